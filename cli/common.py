@@ -20,7 +20,11 @@ def known_errors() -> tuple[type[BaseException], ...]:
 
     from trackagent.sweep import SweepError
 
-    errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError]
+    from trackagent.agent.checkpoint import CheckpointError
+    from trackagent.train import TrainError
+
+    errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError,
+                                         CheckpointError, TrainError]
     try:
         from trackagent.render import EGLUnavailableError
 

@@ -12,10 +12,14 @@ import typer
 from rich.console import Console
 from . import load as load_cmds
 from .common import console, friendly, progress_bar
+from .bench import bench_cmd
+from .train import train_cmd
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Depth-only 6D object pose tracking (TrackAgent toolkit).")
 app.add_typer(load_cmds.app, name="load")
+app.command("train")(train_cmd)
+app.command("bench")(bench_cmd)
 
 
 @app.callback()
@@ -24,7 +28,8 @@ def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logg
                         format="%(levelname)s %(name)s: %(message)s")
 
 
-def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points):
+def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
+                checkpoint=None):
     from trackagent.evaluate import RunConfig, parse_ids
     from trackagent.tracker import TrackerConfig
 
@@ -41,7 +46,8 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
     tc = TrackerConfig(points_per_segment=points, init_noise_deg=deg, init_noise_mm=mm)
-    return RunConfig(tracker=tracker, reinit=reinit, init=init, frames=frames,
+    return RunConfig(tracker=tracker, checkpoint=str(checkpoint) if checkpoint else None,
+                     reinit=reinit, init=init, frames=frames,
                      max_frames=max_frames, objects=tuple(parse_ids(objects)) if objects else None,
                      keyframes_file=str(keyframes) if keyframes else None, tracker_config=tc)
 
@@ -58,14 +64,17 @@ def _ensure_dataset(name: str) -> None:
 
 _OPT_DATASET = typer.Option("ycbv-synth", "--dataset", help="Dataset name or BOP root path.")
 _OPT_MAX_FRAMES = typer.Option(None, "--max-frames", min=1, help="Track at most N frames per sequence.")
-_OPT_TRACKER = typer.Option("icp", "--tracker", help="Pose updater: icp.")
+_OPT_TRACKER = typer.Option("trackagent", "--tracker",
+                            help="Pose updater: trackagent (shipped checkpoint) | reg | ref | early | late | icp.")
+_OPT_CHECKPOINT = typer.Option(None, "--checkpoint", help="Agent checkpoint (default: the shipped one).")
 _OPT_REINIT = typer.Option("every:30", "--reinit",
-                           help="none | every:N | visibility:TAU_MM,MIN_FRACTION")
+                           help="none | every:N | visibility[:TAU_MM,MIN_FRACTION] | auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX]")
 _OPT_INIT = typer.Option("gt", "--init", help="Reinit source: gt | results:FILE (BOP results CSV).")
 _OPT_FRAMES = typer.Option("keyframes", "--frames", help="keyframes | all")
 _OPT_KEYS = typer.Option(None, "--keyframes", help="Keyframe list (YCB-V toolbox keyframe.txt).")
 _OPT_NOISE = typer.Option(None, "--init-noise", help="Perturb every (re)init by DEG,MM.")
-_OPT_POINTS = typer.Option(1024, "--points", help="Observed points sampled per object.")
+_OPT_POINTS = typer.Option(1024, "--points", help="Observed points sampled per object (ICP; the agent "
+                           "uses its checkpoint's size).")
 
 
 @app.command()
@@ -75,6 +84,7 @@ def track(
     dataset: str = _OPT_DATASET,
     objects: Optional[str] = typer.Option(None, "--objects", help="Object ids, e.g. 1,6,14."),
     tracker: str = _OPT_TRACKER,
+    checkpoint: Optional[Path] = _OPT_CHECKPOINT,
     reinit: str = _OPT_REINIT,
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
@@ -95,7 +105,8 @@ def track(
     from trackagent.objects import load_mesh_object
 
     scene_id = parse_scene(seq)
-    cfg = _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points)
+    cfg = _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
+                      checkpoint)
     models = None
     if model is not None:
         if not cfg.objects or len(cfg.objects) != 1:
@@ -106,7 +117,8 @@ def track(
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
     from trackagent.evaluate import make_updater
 
-    updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None))
+    updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
+                           checkpoint=checkpoint)
     plan = plan_sequence(open_dataset(dataset), scene_id, cfg, models=models, updater=updater)
     tracer = _make_viz_tracer(viz, save, f"track_{scene_id}", viz_level)
     out = out or Path("runs") / f"track_{scene_id:06d}_{tracker}"
@@ -144,7 +156,10 @@ def _make_viz_tracer(viz: bool, save: Optional[Path], name: str, level: str = "f
 def eval_(
     dataset: str = _OPT_DATASET,
     scenes: str = typer.Option("48-59", "--scenes", help="Scene ids, e.g. 48-59 or 48,50."),
-    trackers: str = typer.Option("icp", "--trackers", help="Comma-separated trackers."),
+    trackers: str = typer.Option("trackagent", "--trackers",
+                                 help="Comma-separated trackers: trackagent, reg, ref, early, late, icp."),
+    checkpoint: Optional[List[str]] = typer.Option(
+        None, "--checkpoint", help="TRACKER=PATH (repeatable), or PATH for the single agent tracker."),
     reinit: str = _OPT_REINIT,
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
@@ -167,7 +182,8 @@ def eval_(
     names = tuple(t.strip() for t in trackers.split(",") if t.strip())
     cfg = EvalConfig(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
                      run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
-                                     init_noise, points))
+                                     init_noise, points),
+                     checkpoints=_checkpoints(checkpoint or [], names))
     _ensure_dataset(dataset)
     if sweep:
         _sweep(cfg, sweep, references, workers, out)
@@ -183,6 +199,24 @@ def eval_(
 
     print(table_markdown(summary))
     console.print(f"wrote {out}/summary.json, {out}/table.md and results_<tracker>.csv")
+
+
+def _checkpoints(specs: List[str], trackers) -> tuple:
+    from trackagent.evaluate import AGENT_TRACKERS
+
+    agents = [t for t in trackers if t in AGENT_TRACKERS]
+    out = []
+    for spec in specs:
+        name, sep, path = spec.partition("=")
+        if not sep:
+            if len(agents) != 1:
+                raise typer.BadParameter(f"{spec!r}: with {len(agents)} agent trackers, name one: TRACKER=PATH",
+                                         param_hint="--checkpoint")
+            name, path = agents[0], spec
+        if name not in agents:
+            raise typer.BadParameter(f"{name!r} is not an agent tracker of --trackers", param_hint="--checkpoint")
+        out.append((name, path))
+    return tuple(out)
 
 
 @app.command()
@@ -217,8 +251,9 @@ def inspect(
     if plot:
         from trackagent.viewers.plots import plot_run
 
-        vis_thr = _vis_threshold(run_dir)
-        paths = plot_run(rows, run_dir / "plots", vis_threshold=vis_thr)
+        policy = _policy_of(run_dir)
+        paths = plot_run(rows, run_dir / "plots", vis_threshold=policy and policy.visibility_threshold,
+                         step_threshold=policy and policy.step_threshold)
         console.print(f"wrote {len(paths)} plot(s) to {run_dir / 'plots'}")
     if open_case is not None:
         if not 0 <= open_case < len(cases):
@@ -252,7 +287,8 @@ def _sweep(cfg, specs, references, workers, out) -> None:
     console.print(f"wrote {out}/sweep.json, {out}/sweep.md and {path}")
 
 
-def _vis_threshold(run_dir: Path) -> Optional[float]:
+def _policy_of(run_dir: Path):
+    """The reinit policy a run directory was made with (None when unknown)."""
     import json
 
     from trackagent.reinit import parse_reinit_policy
@@ -263,10 +299,9 @@ def _vis_threshold(run_dir: Path) -> Optional[float]:
     conf = json.loads(cfg.read_text())
     reinit = conf.get("reinit") or conf.get("run", {}).get("reinit", "none")
     try:
-        p = parse_reinit_policy(reinit)
+        return parse_reinit_policy(reinit)
     except ValueError:
         return None
-    return p.visibility_threshold
 
 
 def _replot_sweep(sweep_dir: Path) -> None:

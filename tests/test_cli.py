@@ -30,7 +30,7 @@ def tiny(tmp_path_factory, egl_renderer_cls):
 def tracked(tiny, tmp_path_factory):
     run = tmp_path_factory.mktemp("runs") / "run48"
     rrd = run.parent / "seq48.rrd"
-    res = invoke("track", "seq48", "--dataset", tiny, "--frames", "all", "--max-frames", "5",
+    res = invoke("track", "seq48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "5",
                  "--objects", "1,6", "--out", run, "--save", rrd)
     assert res.exit_code == 0, res.output
     return run, rrd, res.output
@@ -185,8 +185,8 @@ def test_eval_sweep_and_inspect_replot(tiny, tmp_path):
     (out / "fig3_reinits_vs_auc.png").unlink()
     res = invoke("inspect", out)
     assert res.exit_code == 0 and (out / "fig3_reinits_vs_auc.png").is_file()
-    one_error_line(invoke("eval", "--dataset", tiny, "--scenes", "48", "--sweep", "step_max=1:2:2",
-                          "--out", tmp_path / "x"), "step_max needs the agent")
+    one_error_line(invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp", "--sweep",
+                          "step_max=1:2:2", "--out", tmp_path / "x"), "step_max needs an agent tracker")
 
 
 def test_inspect_plot(tracked):
@@ -234,3 +234,57 @@ def test_replay_resumes_from_the_saved_estimate(tracked):
     saved = next(r.pose for r in rows if r.index == 1 and r.obj_id == 1)
     start = next(o for o in recs[0].objects if o.obj_id == 1)
     assert not start.reinit and np.allclose(start.cam_from_model_init, saved, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, egl_renderer_cls):
+    """A tiny agent trained by the CLI (1 epoch, 1 batch)."""
+    out = tmp_path_factory.mktemp("train") / "run"
+    res = invoke("train", "--out", out, "--scenes", "1", "--val-scenes", "1", "--scene-frames", "12",
+                 "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--width", "16",
+                 "--points", "32", "--threads", "1", "--export", out / "shipped.pt")
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_train_cli_writes_checkpoint_log_and_plot(trained):
+    for name in ("final.pt", "last.pt", "log.jsonl", "training.png", "config.json", "shipped.pt"):
+        assert (trained / name).is_file(), name
+    res = invoke("train", "--out", trained, "--scenes", "1", "--val-scenes", "1", "--scene-frames", "12",
+                 "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--width", "32",
+                 "--points", "32", "--threads", "1")
+    one_error_line(res, "other settings (widths)", "--restart")
+
+
+def test_agent_track_eval_and_bench(trained, tiny, tmp_path):
+    ckpt = trained / "final.pt"
+    rrd = tmp_path / "a.rrd"
+    res = invoke("track", "48", "--dataset", tiny, "--checkpoint", ckpt, "--frames", "all", "--max-frames", "3",
+                 "--objects", "1", "--save", rrd, "--viz-level", "iteration", "--out", tmp_path / "t",
+                 "--reinit", "auto:10,0.2,2,0.5")
+    assert res.exit_code == 0, res.output
+    from trackagent.runs import read_records
+
+    rows = read_records(tmp_path / "t")
+    assert len(rows) == 3 and all(np.isfinite(r.step_size) for r in rows)
+    cfg = json.loads((tmp_path / "t" / "config.json").read_text())
+    assert cfg["tracker"] == "trackagent" and cfg["updater"]["checkpoint"] == str(ckpt)
+    assert rrd.stat().st_size > 0
+    res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "trackagent,icp", "--checkpoint",
+                 ckpt, "--frames", "all", "--max-frames", "2", "--out", tmp_path / "e")
+    assert res.exit_code == 0, res.output
+    assert "trackagent ADD" in res.output and "icp ADD" in res.output
+    res = invoke("bench", "--checkpoint", ckpt, "--objects", "1,2", "--frames", "2", "--warmup", "1",
+                 "--json", tmp_path / "b.json", "--plot", tmp_path / "b.png")
+    assert res.exit_code == 0, res.output
+    assert set(json.loads((tmp_path / "b.json").read_text())["objects"]) == {"1", "2"}
+
+
+def test_agent_errors_are_one_line(tiny, tmp_path):
+    one_error_line(invoke("track", "48", "--dataset", tiny, "--tracker", "reg", "--max-frames", "1"),
+                   "no checkpoint", "trackagent train --fusion reg")
+    (tmp_path / "bad.pt").write_bytes(b"garbage")
+    one_error_line(invoke("track", "48", "--dataset", tiny, "--checkpoint", tmp_path / "bad.pt", "--max-frames", "1"),
+                   "bad.pt is corrupt")
+    res = invoke("eval", "--dataset", tiny, "--trackers", "icp", "--reinit", "auto:5,0.5,x,1")
+    assert res.exit_code == 2 and "bad reinit policy" in res.output

@@ -5,13 +5,15 @@ from trackagent.bop import CameraInfo, Frame, ObjectAnnotation
 from trackagent.reinit import GtSource, parse_reinit_policy, parse_reinit_source
 
 
-@pytest.mark.parametrize("text,kind", [("none", "none"), ("every:30", "every"), ("visibility:15,0.2", "visibility")])
+@pytest.mark.parametrize("text,kind", [("none", "none"), ("every:30", "every"), ("visibility:15,0.2", "visibility"),
+                                       ("auto:5,0.4,8,0.03", "auto")])
 def test_parse_policies(text, kind):
     p = parse_reinit_policy(text)
     assert p.kind == kind and str(p) == text
 
 
-@pytest.mark.parametrize("bad", ["every", "every:0", "every:x", "visibility:5", "visibility:5,2", "sometimes"])
+@pytest.mark.parametrize("bad", ["every", "every:0", "every:x", "visibility:5", "visibility:5,2", "sometimes",
+                                 "auto:5,0.5,0,0.1", "auto:5,0.5,3", "auto:5,0.5,3,-1"])
 def test_bad_policies_explain(bad):
     with pytest.raises(ValueError, match="every:N"):
         parse_reinit_policy(bad)
@@ -20,6 +22,14 @@ def test_bad_policies_explain(bad):
 def test_plain_visibility_means_the_tuned_default():
     p = parse_reinit_policy("visibility")
     assert (p.kind, p.tau, p.min_fraction) == ("visibility", 0.005, 0.5)
+
+
+def test_auto_policy_thresholds():
+    p = parse_reinit_policy("auto:5,0.4,8,0.03")
+    assert (p.tau, p.min_fraction, p.step_window, p.step_max) == (0.005, 0.4, 8, 0.03)
+    assert p.visibility_threshold == 0.4 and p.step_threshold == 0.03
+    assert parse_reinit_policy("every:30").step_threshold is None
+    assert parse_reinit_policy("auto").kind == "auto"
 
 
 def test_gt_source_and_bad_source():

@@ -120,11 +120,19 @@ def test_settings_bad_config(cfg, match):
 
 
 def test_step_max_needs_the_agent(tmp_path):
-    cfg = SweepConfig(sweeps=(parse_sweep("step_max=0.01:0.05:3"),), references=())
-    with pytest.raises(SweepError, match=r"step_max needs the agent tracker \(--tracker trackagent\), "
-                                         r"which is not available yet"):
+    cfg = SweepConfig(base=EvalConfig(trackers=("icp",)), sweeps=(parse_sweep("step_max=0.01:0.05:3"),),
+                      references=())
+    with pytest.raises(SweepError, match=r"step_max needs an agent tracker .*icp reports no step size"):
         run_sweep(cfg, tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_step_max_makes_auto_policies():
+    cfg = SweepConfig(sweeps=(parse_sweep("step_max=0.02,0.04"),), references=(30,), vis_tau=5.0, vis_min=0.5)
+    s = sweep_settings(cfg)
+    assert [x.policy for x in s] == ["auto:5,0.5,5,0.02", "auto:5,0.5,5,0.04", "every:30"]
+    assert [x.kind for x in s] == ["auto", "auto", "every"]
+    assert s[0].params == {"vis_tau": 5.0, "vis_min": 0.5, "step_window": 5.0, "step_max": 0.02}
 
 
 def test_markdown_sorted_by_reinits_with_best_marked():

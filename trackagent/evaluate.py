@@ -26,7 +26,7 @@ from .tracker import Tracker, TrackerConfig
 
 __all__ = [
     "DATASET_NAMES", "data_root", "resolve_dataset", "parse_scene", "parse_ids",
-    "make_updater", "TRACKERS", "RunConfig", "TrackRun", "SequencePlan", "plan_sequence",
+    "make_updater", "TRACKERS", "AGENT_TRACKERS", "RunConfig", "TrackRun", "SequencePlan", "plan_sequence",
     "run_plan", "track_sequence", "EvalConfig",
     "evaluate", "summarise", "table_markdown", "EvalError",
 ]
@@ -82,26 +82,56 @@ def parse_ids(text: str) -> list[int]:
     return sorted(out)
 
 
-def make_updater(name: str, trace_iterations: bool = False):
+AGENT_TRACKERS = {"trackagent": "hybrid", "reg": "reg", "ref": "ref", "early": "early", "late": "late"}
+"""Agent trackers and their fusion variant (``trackagent`` is the paper's hybrid)."""
+TRACKERS = (*AGENT_TRACKERS, "icp")
+
+
+def make_updater(name: str, trace_iterations: bool = False, checkpoint: str | Path | None = None,
+                 device: str = "cpu"):
     """The pose updater called ``name`` (see ``TRACKERS``); ``trace_iterations`` makes it
-    record every alignment iteration (for the viewer's iteration level)."""
+    record every alignment iteration (for the viewer's iteration level). Agent trackers load
+    ``checkpoint`` (default: the shipped ``data/checkpoints/trackagent_<fusion>.pt``)."""
     if name == "icp":
         from .baselines import IcpConfig, IcpUpdater
 
         return IcpUpdater(IcpConfig(trace_iterations=trace_iterations))
+    if name in AGENT_TRACKERS:
+        from .agent.checkpoint import CheckpointError
+        from .agent.updater import AgentUpdater, default_checkpoint
+
+        fusion = AGENT_TRACKERS[name]
+        path = Path(checkpoint) if checkpoint else default_checkpoint(fusion)
+        if not checkpoint and not path.is_file():
+            raise EvalError(f"tracker {name}: no checkpoint {path}; train one with `trackagent train --fusion "
+                            f"{fusion} --export {path}` or pass --checkpoint PATH")
+        try:
+            updater = AgentUpdater.from_checkpoint(path, name=name, trace_iterations=trace_iterations,
+                                                   device=device)
+        except CheckpointError as exc:
+            raise EvalError(str(exc)) from None
+        if updater.config.fusion != fusion:
+            raise EvalError(f"tracker {name} needs a {fusion} checkpoint; {path} holds a "
+                            f"{updater.config.fusion} network (use --tracker {_tracker_of(updater.config.fusion)})")
+        return updater
     raise EvalError(f"unknown tracker {name!r}: available trackers are {', '.join(TRACKERS)}")
 
 
-TRACKERS = ("icp",)
+def _tracker_of(fusion: str) -> str:
+    return next(t for t, f in AGENT_TRACKERS.items() if f == fusion)
 
 
 @dataclass(frozen=True)
 class RunConfig:
     """What to track and how (shared by ``track`` and ``eval``)."""
 
-    tracker: str = "icp"
+    tracker: str = "trackagent"
+    """Pose updater: trackagent (hybrid agent) | reg | ref | early | late | icp."""
+    checkpoint: str | None = None
+    """Agent checkpoint (None: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"
-    """Reinit policy: none | every:N | visibility:TAU_MM,MIN_FRACTION."""
+    """Reinit policy: none | every:N | visibility:TAU_MM,MIN_FRACTION |
+    auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX."""
     init: str = "gt"
     """Reinit source: gt | results:FILE."""
     frames: str = "keyframes"
@@ -201,7 +231,7 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
     except (ValueError, BopError) as exc:
         raise EvalError(str(exc)) from None
     models = _models(obj_ids, models)
-    tracker = Tracker(models, updater or make_updater(cfg.tracker), policy, source,
+    tracker = Tracker(models, updater or make_updater(cfg.tracker, checkpoint=cfg.checkpoint), policy, source,
                       cfg.tracker_config, renderer=renderer)
     return SequencePlan(dataset, scene, cfg, ids, obj_ids, tracker)
 
@@ -254,8 +284,10 @@ class EvalConfig:
 
     dataset: str = "ycbv-synth"
     scenes: tuple[int, ...] = tuple(range(48, 60))
-    trackers: tuple[str, ...] = ("icp",)
+    trackers: tuple[str, ...] = ("trackagent",)
     run: RunConfig = field(default_factory=RunConfig)
+    checkpoints: tuple[tuple[str, str], ...] = ()
+    """(tracker, checkpoint path) pairs overriding the shipped checkpoints."""
 
 
 def summarise(rows_by_tracker: dict[str, list[RecordRow]], ms_by_tracker: dict[str, float],
@@ -343,7 +375,9 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path,
     done = 0
     for name in cfg.trackers:
         run_cfg = replace(cfg.run, tracker=name)
-        updater = make_updater(name)
+        ckpt = dict(cfg.checkpoints).get(name)
+        run_cfg = replace(run_cfg, checkpoint=ckpt)
+        updater = make_updater(name, checkpoint=ckpt)
         rows, results, ms = [], [], []
         for s in cfg.scenes:
             label = f"{name} scene {s}"

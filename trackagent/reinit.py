@@ -2,7 +2,10 @@
 
 Policies: ``none`` (initialise once), ``every:N`` (fixed interval, the paper's baseline),
 ``visibility:TAU_MM,MIN_FRACTION`` (reinit when fewer than MIN_FRACTION of the rendered
-object pixels are consistent with the observed depth within TAU_MM).
+object pixels are consistent with the observed depth within TAU_MM), and
+``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` (TrackAgent's combination: the visibility
+trigger, or the agent's final-iteration step size averaged over the last WINDOW frames
+above STEP_MAX; needs a pose updater that reports ``step_size``).
 Sources: ``gt`` (benchmarks) and ``results:FILE`` (a BOP results CSV of any pose estimator).
 """
 
@@ -20,7 +23,10 @@ DEFAULT_VISIBILITY = "visibility:5,0.5"
 "Tuning the visibility trigger"): of the settings tried, the one with the fewest reinits whose
 ADD AUC reaches that of ``every:30``."""
 
-__all__ = ["DEFAULT_VISIBILITY", "ReinitPolicy", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource",
+DEFAULT_AUTO = "auto:5,0.5,5,0.05"
+"""What plain ``auto`` means (README, "The agent-uncertainty trigger")."""
+
+__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource",
            "parse_reinit_source"]
 
 
@@ -29,7 +35,7 @@ class ReinitPolicy:
     """A parsed reinit policy."""
 
     kind: str
-    """``none`` | ``every`` | ``visibility``."""
+    """``none`` | ``every`` | ``visibility`` | ``auto``."""
     interval: int = 0
     """Frames between reinits for ``every`` (counted in tracked frames)."""
     tau: float = 0.01
@@ -37,30 +43,49 @@ class ReinitPolicy:
     behind the observed depth."""
     min_fraction: float = 0.0
     """Reinit when the visibility score drops below this fraction."""
+    step_window: int = 0
+    """``auto``: frames over which the agent's final step size is averaged."""
+    step_max: float = float("inf")
+    """``auto``: reinit when that average exceeds this (radians + normalised units, summed
+    over the six axes: ``trackagent.agent.actions.expected_step_size``)."""
+
+    @property
+    def uses_visibility(self) -> bool:
+        return self.kind in ("visibility", "auto")
 
     @property
     def visibility_threshold(self) -> float | None:
         """The visible fraction below which this policy reinits (None: it never looks)."""
-        return self.min_fraction if self.kind == "visibility" else None
+        return self.min_fraction if self.uses_visibility else None
+
+    @property
+    def step_threshold(self) -> float | None:
+        """The averaged step size above which this policy reinits (None: it never looks)."""
+        return self.step_max if self.kind == "auto" else None
 
     def __str__(self) -> str:
         if self.kind == "every":
             return f"every:{self.interval}"
         if self.kind == "visibility":
             return f"visibility:{self.tau * 1000:g},{self.min_fraction:g}"
+        if self.kind == "auto":
+            return f"auto:{self.tau * 1000:g},{self.min_fraction:g},{self.step_window},{self.step_max:g}"
         return self.kind
 
 
 def parse_reinit_policy(text: str) -> ReinitPolicy:
-    """Parse ``none`` | ``every:N`` | ``visibility:TAU_MM,MIN_FRACTION`` | ``visibility``;
-    ValueError explains."""
+    """Parse ``none`` | ``every:N`` | ``visibility:TAU_MM,MIN_FRACTION`` | ``visibility`` |
+    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto``; ValueError explains."""
     text = text.strip().lower()
-    usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5) "
-             f"or visibility (= {DEFAULT_VISIBILITY})")
+    usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
+             f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
+             f"or auto (= {DEFAULT_AUTO})")
     if text == "none":
         return ReinitPolicy("none")
     if text == "visibility":
         text = DEFAULT_VISIBILITY
+    if text == "auto":
+        text = DEFAULT_AUTO
     kind, _, arg = text.partition(":")
     try:
         if kind == "every":
@@ -73,6 +98,12 @@ def parse_reinit_policy(text: str) -> ReinitPolicy:
             if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1:
                 raise ValueError
             return ReinitPolicy("visibility", tau=tau_mm / 1000.0, min_fraction=frac)
+        if kind == "auto":
+            tau_mm, frac, window, step = arg.split(",")
+            tau_mm, frac, step, n = float(tau_mm), float(frac), float(step), int(window)
+            if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1 or n < 1 or not step > 0:
+                raise ValueError
+            return ReinitPolicy("auto", tau=tau_mm / 1000.0, min_fraction=frac, step_window=n, step_max=step)
     except ValueError:
         pass
     raise ValueError(f"bad reinit policy {text!r}: {usage}")

@@ -25,6 +25,8 @@ __all__ = ["RecordRow", "rows_from_records", "write_records", "read_records", "w
 COLUMNS = ["scene_id", "im_id", "index", "obj_id", "reinit", "reinit_reason", "event",
            "visibility", "n_points", "add_mm", "adi_mm", "render_ms", "preprocess_ms",
            "update_ms", "total_ms", "pose", "gt"]
+OPTIONAL_COLUMNS = ["step_size"]
+"""Written always, read when present (tables of earlier versions lack them)."""
 
 
 class RunError(RuntimeError):
@@ -54,6 +56,8 @@ class RecordRow:
     pose: np.ndarray
     """(4, 4) estimate, metres."""
     gt: np.ndarray | None
+    step_size: float = math.nan
+    """The agent's final step size averaged over the reinit policy's window (NaN: no agent)."""
 
 
 def _pose_str(T: np.ndarray | None) -> str:
@@ -89,7 +93,8 @@ def rows_from_records(records: Iterable[FrameRecord], models: dict[int, ObjectMo
             rows.append(RecordRow(fr.scene_id, fr.im_id, fr.index, o.obj_id, o.reinit,
                                   o.reinit_reason, o.event, o.visibility, o.n_points, add, adi,
                                   t["render"], t["preprocess"], t["update"], t["total"],
-                                  o.cam_from_model, o.cam_from_model_gt))
+                                  o.cam_from_model, o.cam_from_model_gt,
+                                  float(o.info.get("step_size_avg", math.nan))))
     return rows
 
 
@@ -99,12 +104,13 @@ def write_records(path: str | Path, rows: Iterable[RecordRow]) -> None:
     tmp = path.with_suffix(".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(COLUMNS)
+        w.writerow(COLUMNS + OPTIONAL_COLUMNS)
         for r in rows:
             w.writerow([r.scene_id, r.im_id, r.index, r.obj_id, int(r.reinit), r.reinit_reason,
                         r.event, f"{r.visibility:.4f}", r.n_points, f"{r.add_mm:.3f}",
                         f"{r.adi_mm:.3f}", f"{r.render_ms:.2f}", f"{r.preprocess_ms:.2f}",
-                        f"{r.update_ms:.2f}", f"{r.total_ms:.2f}", _pose_str(r.pose), _pose_str(r.gt)])
+                        f"{r.update_ms:.2f}", f"{r.total_ms:.2f}", _pose_str(r.pose), _pose_str(r.gt),
+                        f"{r.step_size:.5g}"])
     tmp.replace(path)
 
 
@@ -144,7 +150,8 @@ def read_records(path: str | Path) -> list[RecordRow]:
                     d["reinit"] == "1", d["reinit_reason"], d["event"], float(d["visibility"]),
                     int(d["n_points"]), float(d["add_mm"]), float(d["adi_mm"]),
                     float(d["render_ms"]), float(d["preprocess_ms"]), float(d["update_ms"]),
-                    float(d["total_ms"]), _pose_parse(d["pose"]), _pose_parse(d["gt"])))
+                    float(d["total_ms"]), _pose_parse(d["pose"]), _pose_parse(d["gt"]),
+                    float(d.get("step_size") or "nan")))
             except (ValueError, TypeError, KeyError) as exc:
                 raise RunError(f"{path}:{reader.line_num}: malformed row ({exc})") from exc
     return rows

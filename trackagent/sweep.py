@@ -27,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from .evaluate import TRACKERS, EvalConfig, EvalError, evaluate, open_dataset
+from .evaluate import AGENT_TRACKERS, EvalConfig, EvalError, evaluate, open_dataset
 from .reinit import parse_reinit_policy
 from .runs import write_json
 
@@ -67,20 +67,21 @@ SWEEP_PARAMS: dict[str, SweepParam] = {p.name: p for p in (
                    "most this far behind the observed depth"),
     SweepParam("vis_min", "fraction", 0.0, 1.0,
                doc="reinit when fewer than this fraction of the rendered pixels is visible"),
-    SweepParam("step_max", "normalised step", 0.0, math.inf, lo_open=True, needs_tracker="trackagent",
+    SweepParam("step_max", "normalised step", 0.0, math.inf, lo_open=True, needs_tracker="agent",
                doc="agent uncertainty: reinit when the final-iteration step size, averaged over "
                    "a window, exceeds this"),
+    SweepParam("step_window", "frames", 1.0, math.inf, needs_tracker="agent",
+               doc="agent uncertainty: frames over which the final step size is averaged"),
 )}
 """The sweepable thresholds. A parameter the tracker does not know is refused by
 ``run_sweep`` (``needs_tracker``)."""
 
-_POLICY_PARTS: dict[str, str] = {
-    "visibility": "visibility:{vis_tau:g},{vis_min:g}",
-}
-"""How a grid point becomes a reinit policy string: one trigger per entry, joined by ``+``;
-an entry whose fields are not all in the grid point is left out. Adding the agent-uncertainty
-trigger is this one line, once ``reinit.parse_reinit_policy`` and the agent tracker support
-it: ``"uncertainty": "uncertainty:{step_max:g}",``."""
+_POLICIES: tuple[str, ...] = (
+    "auto:{vis_tau:g},{vis_min:g},{step_window:g},{step_max:g}",
+    "visibility:{vis_tau:g},{vis_min:g}",
+)
+"""How a grid point becomes a reinit policy string: the first pattern whose fields are all
+in the grid point (the agent's thresholds only appear when ``step_max`` is set or swept)."""
 
 _SPEC_HELP = ("use NAME=A:B:N (N values from A to B inclusive) or NAME=V1,V2,..., with NAME one of "
               + ", ".join(SWEEP_PARAMS) + ", e.g. vis_min=0.1:0.5:5 or vis_tau=5:20:4")
@@ -155,6 +156,10 @@ class SweepConfig:
     """Visibility tolerance used when ``vis_tau`` is not swept, millimetres."""
     vis_min: float = 0.3
     """Minimum visible fraction used when ``vis_min`` is not swept, in [0, 1]."""
+    step_window: int = 5
+    """Frames of the agent's step-size average when ``step_window`` is not swept."""
+    step_max: float | None = None
+    """Agent step-size threshold when ``step_max`` is not swept (None: visibility only)."""
     references: tuple[int, ...] = (30, 90, 120)
     """Fixed-interval reference policies ``every:N``, N in tracked frames."""
     workers: int = 1
@@ -229,15 +234,16 @@ def _check_trackers(cfg: SweepConfig) -> None:
     """Refuse parameters the swept tracker does not have."""
     for name, _ in cfg.sweeps:
         need = SWEEP_PARAMS[name].needs_tracker
-        if need and (cfg.tracker != need or need not in TRACKERS):
-            avail = "" if need in TRACKERS else ", which is not available yet"
-            raise SweepError(f"{name} needs the agent tracker (--tracker {need}){avail}")
+        if need == "agent" and cfg.tracker not in AGENT_TRACKERS:
+            raise SweepError(f"{name} needs an agent tracker (--trackers trackagent, or one of "
+                             f"{', '.join(AGENT_TRACKERS)}); {cfg.tracker} reports no step size")
 
 
 def _grid_policy(params: dict[str, float]) -> str:
-    parts = [fmt for fmt in _POLICY_PARTS.values()
-             if all(f in params for f in re.findall(r"{(\w+)", fmt))]
-    return "+".join(fmt.format(**params) for fmt in parts)
+    for fmt in _POLICIES:
+        if all(f in params for f in re.findall(r"{(\w+)", fmt)):
+            return fmt.format(**params)
+    raise SweepError(f"no reinit policy takes the parameters {sorted(params)}")
 
 
 def sweep_settings(cfg: SweepConfig) -> list[Setting]:
@@ -252,10 +258,12 @@ def sweep_settings(cfg: SweepConfig) -> list[Setting]:
     if cfg.sweeps:
         names = [n for n, _ in cfg.sweeps]
         fixed = {n: _round(getattr(cfg, n)) for n in SWEEP_PARAMS if getattr(cfg, n, None) is not None}
+        if "step_max" not in fixed and "step_max" not in names:
+            fixed.pop("step_window", None)  # the window only matters to the agent trigger
         for combo in itertools.product(*(v for _, v in cfg.sweeps)):
             params = {**fixed, **dict(zip(names, combo))}
             policy = _grid_policy(params)
-            out.append(Setting(_slug(policy), policy, "visibility", params))
+            out.append(Setting(_slug(policy), policy, policy.partition(":")[0], params))
     for n in cfg.references:
         policy = f"every:{int(n)}"
         out.append(Setting(_slug(policy), policy, "every", {"interval": int(n)}))

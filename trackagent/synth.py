@@ -39,6 +39,9 @@ __all__ = [
     "camera_path",
     "fit_support_plane",
     "scale_intrinsics",
+    "synth_scene_frames",
+    "with_camera_motion",
+    "read_tum_path",
     "generate_synth",
     "make_replica",
     "MANIFEST_NAME",
@@ -1117,3 +1120,60 @@ def make_replica(poses_dirs: Sequence[str | Path], out_root: str | Path, cfg: Re
     entries = {src.scene_id: {"source": str(src.path.resolve()), "frames": len(ids)} for src, ids in selected}
     _write_manifest(out_root / cfg.split, "replica", asdict(cfg), entries)
     return written
+
+
+# =========================================================================================
+# In-memory scenes (training data)
+
+
+def with_camera_motion(plan: _ScenePlan, world_from_cam: np.ndarray) -> _ScenePlan:
+    """The plan re-shot along a real camera trajectory: the relative motion of
+    ``world_from_cam`` (n, 4, 4) (e.g. a YCB-V training video's path) replaces the synthetic
+    path, starting from the plan's first camera. Frames beyond the path's length are dropped."""
+    base = invert_transform(plan.jobs[0].cam_from_world)  # world_from_cam0 of the plan
+    rel0 = invert_transform(world_from_cam[0])
+    world_from_model = [(oid, base @ T) for oid, T in plan.jobs[0].objects]
+    jobs = []
+    for job, w_from_c in zip(plan.jobs, world_from_cam):
+        cam_from_world = invert_transform(base @ rel0 @ w_from_c)
+        jobs.append(_Job(job.im_id, job.K, cam_from_world,
+                         tuple((oid, cam_from_world @ P) for oid, P in world_from_model)))
+    return replace(plan, jobs=jobs, keyframes=None)
+
+
+def synth_scene_frames(cfg: SynthConfig, scene_id: int,
+                       world_from_cam: np.ndarray | None = None) -> tuple[list[int], Iterator[SceneFrame]]:
+    """One synthetic scene rendered in memory (nothing written): its object ids and an
+    iterator of its noisy ``SceneFrame`` s. ``world_from_cam`` (n, 4, 4) replaces the
+    synthetic camera path by a real one's motion (``with_camera_motion``)."""
+    plan = _synth_plan(cfg, scene_id)
+    if world_from_cam is not None:
+        plan = with_camera_motion(plan, world_from_cam)
+
+    def frames() -> Iterator[SceneFrame]:
+        fr = _FrameRenderer(cfg.width, cfg.height)
+        try:
+            yield from _rendered_frames(fr, plan, cfg.noise_model if cfg.noise else None, lambda: None)
+        finally:
+            fr.close()
+
+    return list(plan.obj_ids), frames()
+
+
+def read_tum_path(path: str | Path) -> np.ndarray:
+    """A TUM trajectory file (``t tx ty tz qx qy qz qw`` per line, camera-to-world, metres)
+    -> (n, 4, 4) world_from_cam. BopError names the file when it cannot be parsed."""
+    from scipy.spatial.transform import Rotation
+
+    path = Path(path)
+    try:
+        rows = np.array([[float(x) for x in ln.split()] for ln in path.read_text().splitlines()
+                         if ln.strip() and not ln.startswith("#")])
+        if rows.ndim != 2 or rows.shape[1] != 8:
+            raise ValueError(f"expected 8 columns, got shape {rows.shape}")
+    except (OSError, ValueError) as e:
+        raise BopError(f"{path}: not a TUM trajectory (t tx ty tz qx qy qz qw per line): {e}") from None
+    out = np.tile(np.eye(4), (len(rows), 1, 1))
+    out[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
+    out[:, :3, 3] = rows[:, 1:4]
+    return out

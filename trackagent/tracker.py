@@ -32,7 +32,9 @@ class TrackerConfig:
     """Configuration of the tracking loop."""
 
     points_per_segment: int = 1024
-    """Observed points sampled per object and frame (with replacement if fewer)."""
+    """Observed points sampled per object and frame (with replacement if fewer). A pose
+    updater with a fixed input size (``points_per_segment`` attribute: the agent) overrides
+    it, so the recorded segment is exactly what the updater saw."""
     min_segment_points: int = 30
     """Fewer observed points than this is an ``empty_segment`` event: the pose is held."""
     visibility_tau: float = 0.01
@@ -93,13 +95,15 @@ def _light(rec: FrameRecord) -> FrameRecord:
 
 
 class _ObjectState:
-    __slots__ = ("pose", "prev_segment", "since_init", "initialised")
+    __slots__ = ("pose", "prev_segment", "since_init", "initialised", "steps")
 
     def __init__(self):
         self.pose: np.ndarray | None = None
         self.prev_segment: np.ndarray | None = None
         self.since_init = 0
         self.initialised = False
+        self.steps: list[float] = []
+        """The updater's final step sizes since the last reinit (the ``auto`` window)."""
 
 
 class Tracker:
@@ -113,6 +117,9 @@ class Tracker:
         self.policy = policy
         self.source = source or GtSource()
         self.config = config or TrackerConfig()
+        fixed = getattr(updater, "points_per_segment", None)
+        if fixed:
+            self.config = replace(self.config, points_per_segment=int(fixed))
         self._renderer = renderer
         self._rng = np.random.default_rng(self.config.seed)
 
@@ -143,11 +150,23 @@ class Tracker:
             pose = perturb_transform(pose, c.init_noise_deg, c.init_noise_mm / 1000.0, self._rng)
         return pose
 
+    def _step_average(self, st: _ObjectState) -> float | None:
+        """Mean of the last ``step_window`` final step sizes (None until the window is full)."""
+        n = self.policy.step_window or 1
+        if len(st.steps) < n:
+            return None
+        return float(np.mean(st.steps[-n:]))
+
     def _scheduled_reinit(self, st: _ObjectState) -> str:
         if not st.initialised:
             return "init"
-        if self.policy.kind == "every" and st.since_init >= self.policy.interval:
-            return f"every:{self.policy.interval}"
+        p = self.policy
+        if p.kind == "every" and st.since_init >= p.interval:
+            return f"every:{p.interval}"
+        if p.kind == "auto":
+            avg = self._step_average(st)
+            if avg is not None and avg > p.step_max:
+                return f"step {avg:.3g}>{p.step_max:g}"
         return ""
 
     def track(self, frames: Iterable[Frame], obj_ids: Sequence[int],
@@ -217,9 +236,9 @@ class Tracker:
         out, masks = self._render(frame, obj_ids, states)
         render_ms = (time.perf_counter() - t_r) * 1000
 
-        tau = self.policy.tau if self.policy.kind == "visibility" else self.config.visibility_tau
+        tau = self.policy.tau if self.policy.uses_visibility else self.config.visibility_tau
         vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
-        if self.policy.kind == "visibility":
+        if self.policy.uses_visibility:
             lost = [oid for oid in obj_ids if oid not in reasons and states[oid].pose is not None
                     and not vis[oid][0] >= self.policy.min_fraction]
             for oid in lost:
@@ -268,7 +287,12 @@ class Tracker:
         for oid in obj_ids:
             st = states[oid]
             res = by_id.get(oid)
+            info = res.info if res is not None else {}
             if res is not None:
+                if "step_size" in res.info:
+                    st.steps.append(float(res.info["step_size"]))
+                    avg = self._step_average(st)
+                    info = {**res.info, "step_size_avg": avg if avg is not None else float(np.mean(st.steps))}
                 if np.isfinite(res.cam_from_model).all():
                     st.pose = res.cam_from_model
                 else:
@@ -287,7 +311,7 @@ class Tracker:
                 segment=segments.get(oid), prev_segment=prev_segments.get(oid),
                 segment_inliers=res.inliers if res is not None else None,
                 iterations=res.iterations if res is not None else (),
-                info=res.info if res is not None else {}))
+                info=info))
 
         rendered_ids = np.zeros(depth.shape, dtype=np.int16)
         visible_ids = np.zeros(depth.shape, dtype=np.int16)
@@ -311,4 +335,5 @@ class Tracker:
         st.prev_segment = None
         st.since_init = 0
         st.initialised = True
+        st.steps = []
         reasons[oid] = reason

@@ -22,7 +22,7 @@ __all__ = ["plot_sweep", "plot_run", "run_plot_name"]
 
 _VIS_COLOR = "tab:blue"
 _REF_COLORS = ("tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
-_REINIT_COLORS = {"every": "tab:orange", "visibility": "tab:red", "uncertainty": "tab:purple"}
+_REINIT_COLORS = {"every": "tab:orange", "visibility": "tab:red", "auto": "tab:purple"}
 _EVENT_COLORS = {"empty_segment": "tab:gray", "no_reinit_pose": "tab:olive", "nan_pose": "tab:pink"}
 _ERR_CLIP_MM = 1000.0
 """Errors above this (and lost poses, inf) are drawn at the clip line, marked with x."""
@@ -123,12 +123,10 @@ def _event_windows(rows: Sequence[RecordRow]):
 
 
 def _step_values(rows: Sequence[RecordRow]) -> np.ndarray | None:
-    """Per-row final-iteration step size when the rows carry one (the agent's records will:
-    a ``step_size`` attribute); None otherwise, and the panel is left out."""
-    vals = [getattr(r, "step_size", None) for r in rows]
-    if all(v is None for v in vals):
-        return None
-    return np.array([np.nan if v is None else v for v in vals], dtype=float)
+    """Per-row agent step size (window average) when the rows carry one; None otherwise
+    (ICP runs), and the panel is left out."""
+    vals = np.array([np.nan if getattr(r, "step_size", None) is None else r.step_size for r in rows], dtype=float)
+    return None if np.isnan(vals).all() else vals
 
 
 def plot_run(rows: Sequence[RecordRow], out_dir: str | Path, vis_threshold: float | None = None,
@@ -219,3 +217,59 @@ def _plot_object(rows: list[RecordRow], scene: int, oid: int, path: Path,
     fig.suptitle(f"scene {scene}, object {oid}: {len(rows)} frames, {n_re} reinit{'' if n_re == 1 else 's'}",
                  fontsize=10)
     return _save(fig, path)
+
+
+def plot_training(log_path: str | Path, out_png: str | Path) -> Path:
+    """Training curves from a ``train`` log (JSONL, one line per epoch): losses, expert
+    agreement, rewards and validation AUC against epochs."""
+    import json
+
+    rows = [json.loads(ln) for ln in Path(log_path).read_text().splitlines() if ln.strip()]
+    ep = [r["epoch"] for r in rows]
+    fig = Figure(figsize=(14, 3.8))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 3)
+    panels = [("losses", ("bc_loss", "seg_loss", "ppo_value")),
+              ("agreement / reward", ("expert_agreement", "reward_in_frame", "reward_cross_frame")),
+              ("validation AUC (%)", ("val_add_auc", "val_adi_auc", "val_hold_add_auc"))]
+    for ax, (title, keys) in zip(axes, panels):
+        for k in keys:
+            ys = [r.get(k, float("nan")) for r in rows]
+            ax.plot(ep, ys, "o-", ms=3, label=k)
+        ax.set_title(title)
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    fig.savefig(out_png, dpi=110)
+    return out_png
+
+
+def plot_bench(result: dict, out_png: str | Path) -> Path:
+    """Stacked per-stage medians (preprocess, render, network) against objects tracked, with
+    the issue's targets (33 ms for one object, 100 ms for five) as dashed lines."""
+    ns = sorted(result["objects"], key=int)
+    x = np.arange(len(ns))
+    fig = Figure(figsize=(6.5, 4))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    bottom = np.zeros(len(ns))
+    for key, colour in (("preprocess_ms", "tab:green"), ("render_ms", "tab:blue"), ("network_ms", "tab:orange")):
+        vals = np.array([result["objects"][n][key] for n in ns])
+        ax.bar(x, vals, bottom=bottom, color=colour, label=key.replace("_ms", ""))
+        bottom += vals
+    ax.plot(x, [result["objects"][n]["ms_per_frame"] for n in ns], "k.-", label="frame total")
+    ax.axhline(33, color="tab:red", ls="--", lw=1, label="33 ms (1 object target)")
+    ax.axhline(100, color="tab:purple", ls="--", lw=1, label="100 ms (5 objects target)")
+    ax.set_xticks(x, ns)
+    ax.set_xlabel("objects tracked together")
+    ax.set_ylabel("ms per frame (median)")
+    ax.set_title(f"{result['device']}, {result['threads']} threads, {result['iterations']} iterations", fontsize=8)
+    ax.legend(fontsize=7)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    return out_png

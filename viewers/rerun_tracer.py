@@ -108,6 +108,7 @@ class RerunTracer:
             self.url = open_viewer(self.rec)
         self._models: dict = {}
         self._vis_threshold: float | None = None
+        self._step_threshold: float | None = None
         self._iteration = 0
         self._static_camera = False
 
@@ -120,8 +121,9 @@ class RerunTracer:
         try:
             policy = parse_reinit_policy(str(info.config.get("reinit", "none")))
             self._vis_threshold = policy.visibility_threshold
+            self._step_threshold = policy.step_threshold
         except ValueError:
-            self._vis_threshold = None
+            self._vis_threshold = self._step_threshold = None
         rec.log("world", rr.ViewCoordinates.RDF, static=True)
         rec.log("world/camera/image/rendered", rr.AnnotationContext(
             [(oid, f"{oid}: {getattr(m, 'name', oid)}", tuple(int(c) for c in _color(oid)))
@@ -146,6 +148,9 @@ class RerunTracer:
         if self._vis_threshold is not None:
             rec.log("plots/visibility/threshold", rr.SeriesLines(colors=[255, 0, 0], widths=1.0,
                                                                  names="reinit threshold"), static=True)
+        if self._step_threshold is not None:
+            rec.log("plots/step_size/threshold", rr.SeriesLines(colors=[255, 0, 0], widths=1.0,
+                                                                names="step threshold"), static=True)
 
     def end_sequence(self) -> None:
         self.rec.flush()
@@ -176,6 +181,8 @@ class RerunTracer:
             rec.log("world/camera/image/visible", rr.SegmentationImage(record.visible_ids, opacity=0.25))
         if self._vis_threshold is not None:
             rec.log("plots/visibility/threshold", rr.Scalars([self._vis_threshold]))
+        if self._step_threshold is not None:
+            rec.log("plots/step_size/threshold", rr.Scalars([self._step_threshold]))
         for o in record.objects:
             self._log_object(record, o)
 

@@ -1,0 +1,65 @@
+"""The agent as a pose updater of the tracking loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from trackagent.agent.network import AgentConfig, AgentNet
+from trackagent.agent.updater import AgentUpdater
+from trackagent.reinit import GtSource, parse_reinit_policy
+from trackagent.tracker import Tracker, UpdateRequest
+
+from conftest import box_model, frames_of
+
+CFG = AgentConfig(widths=(8, 16, 32), head_width=32, seg_width=8, source_points=64, target_points=64,
+                  iterations=4)
+
+
+def _updater(trace=False):
+    torch.manual_seed(0)
+    return AgentUpdater(AgentNet(CFG), trace_iterations=trace)
+
+
+def test_batch_of_objects_with_iteration_records():
+    up = _updater(trace=True)
+    a, b = box_model(1), box_model(2, (0.05, 0.05, 0.12))
+    pose = np.eye(4)
+    pose[2, 3] = 0.7
+    reqs = [UpdateRequest(m, m.points[:100] @ pose[:3, :3].T + pose[:3, 3], None, pose, True) for m in (a, b)]
+    res = up.update(reqs)
+    assert len(res) == 2
+    for r in res:
+        assert r.cam_from_model.shape == (4, 4) and np.isfinite(r.cam_from_model).all()
+        assert np.allclose(r.cam_from_model[:3, :3] @ r.cam_from_model[:3, :3].T, np.eye(3), atol=1e-5)
+        assert len(r.iterations) == 4 and r.inliers.shape == (64,)
+        it = r.iterations[-1].info
+        assert it["rotation_probs"].shape == (3, 11) and len(it["action"]) == 6
+        assert np.allclose(it["rotation_probs"].sum(-1), 1, atol=1e-5)
+        assert r.info["step_size"] >= 0 and np.isclose(it["step_size"], r.info["step_size"])
+        assert np.allclose(r.iterations[-1].cam_from_model, r.cam_from_model)
+
+
+def test_untraced_updates_match_traced_ones():
+    a = box_model(1)
+    pose = np.eye(4)
+    pose[2, 3] = 0.7
+    req = [UpdateRequest(a, a.points[:64] @ pose[:3, :3].T + pose[:3, 3], None, pose, True)]
+    assert np.allclose(_updater(True).update(req)[0].cam_from_model, _updater(False).update(req)[0].cam_from_model)
+
+
+def test_agent_tracks_a_tiny_scene_with_auto_reinit(moving_box):
+    model, poses, depths = moving_box
+    up = _updater()
+    tracker = Tracker({1: model}, up, parse_reinit_policy("auto:10,0.2,2,0.0001"), GtSource())
+    assert tracker.config.points_per_segment == 64  # the updater's input size
+    recs = tracker.track(frames_of(poses, depths), [1])
+    assert len(recs) == 12
+    objs = [r.objects[0] for r in recs]
+    assert all(np.isfinite(o.cam_from_model).all() and o.event == "" for o in objs)
+    assert all("step_size" in o.info and "step_size_avg" in o.info for o in objs)
+    # an untrained agent always proposes steps: the uncertainty trigger fires as soon as its
+    # window (2 frames after the init) is full, then the window restarts
+    assert objs[0].reinit_reason == "init" and not objs[1].reinit
+    assert objs[2].reinit_reason.startswith("step ") and not objs[3].reinit
+    assert objs[4].reinit_reason.startswith("step ")

@@ -1,0 +1,28 @@
+"""The runtime benchmark's shape (timings are measured, never asserted)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from trackagent.agent.network import AgentConfig, AgentNet
+from trackagent.agent.updater import AgentUpdater
+from trackagent.bench import BenchConfig, run_bench
+
+
+@pytest.mark.usefixtures("egl_renderer_cls")
+def test_bench_json_shape(tmp_path):
+    cfg = AgentConfig(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=2)
+    torch.manual_seed(0)
+    net = AgentNet(cfg)
+    res = run_bench(BenchConfig(objects=(1, 3), frames=2, warmup=1, threads=1), lambda: AgentUpdater(net))
+    assert set(res) == {"device", "threads", "iterations", "objects"}
+    assert res["threads"] == 1 and res["iterations"] == 2 and res["device"].startswith("cpu")
+    assert set(res["objects"]) == {"1", "3"}
+    for r in res["objects"].values():
+        assert {"ms_per_frame", "preprocess_ms", "render_ms", "network_ms"} <= set(r)
+        assert all(v >= 0 for v in r.values())
+        assert r["ms_per_frame"] >= r["network_ms"]
+    from trackagent.viewers.plots import plot_bench
+
+    assert plot_bench(res, tmp_path / "b.png").stat().st_size > 5000

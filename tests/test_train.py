@@ -1,0 +1,107 @@
+"""Training: pools and trajectories, a BC step, rewards / GAE / buffers, `train` end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from trackagent.geometry import make_transform, rotation_from_axis_angle
+from trackagent.objects import ycbv_object
+from trackagent.train import TrainConfig, TrainError, train
+from trackagent.train.data import ScenePools, TrajectorySampler, scene_pools
+from trackagent.train.ppo import (REWARD_CLOSER, REWARD_EQUAL, REWARD_FARTHER, ReplayBuffer, Transition, chamfer,
+                                  gae, step_reward)
+from trackagent.train.trainer import _Trainer
+
+TINY = dict(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=3,
+            trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
+            batches_per_epoch=2, batch_size=2, val_trajectories=2, buffer_size=8, threads=1)
+
+
+def _pools(T=8, obj=2) -> ScenePools:
+    """A hand-made scene: object 2 sliding in front of the camera, surface points as the
+    observation and a few background points."""
+    m = ycbv_object(obj)
+    rng = np.random.default_rng(0)
+    gt = np.stack([make_transform(rotation_from_axis_angle([0, 0.02 * t, 0]), [0.01 * t, 0, 0.8])
+                   for t in range(T)])[:, None]
+    fg = np.stack([(m.points[rng.choice(len(m.points), 64)] @ g[0, :3, :3].T + g[0, :3, 3]) for g in gt])[:, None]
+    bg = fg + rng.normal(scale=0.05, size=fg.shape)
+    n = np.full((T, 1), 64, np.int32)
+    return ScenePools(1, np.array([obj]), gt, fg.astype(np.float32), bg[:, :, :16].astype(np.float32), n,
+                      np.full((T, 1), 16, np.int32))
+
+
+def test_sampler_draws_foreground_and_background():
+    s = TrajectorySampler([_pools()], length=3, points=20, fg_fraction=0.8, max_stride=2)
+    b = s.sample(np.random.default_rng(1), 5)
+    assert b.segments.shape == (5, 3, 20, 3) and b.gt.shape == (5, 3, 4, 4)
+    assert b.labels.sum(-1).tolist() == [[16] * 3] * 5
+    with pytest.raises(ValueError, match="no trajectory fits"):
+        TrajectorySampler([_pools(T=2)], length=3, points=20)
+
+
+def test_test_scene_ids_are_refused():
+    from trackagent.synth import SynthConfig
+    from trackagent.train.data import PoolConfig
+
+    with pytest.raises(ValueError, match="YCB-V test video"):
+        scene_pools(50, SynthConfig(split="train"), PoolConfig())
+
+
+def test_a_training_step_reduces_the_bc_loss():
+    torch.manual_seed(0)
+    cfg = TrainConfig(**{**TINY, "seg_coef": 0.0, "buffer_fraction": 0.0, "lr": 3e-3})
+    from trackagent.agent.network import AgentNet
+
+    trainer = _Trainer(cfg, AgentNet(cfg.agent_config()), None)
+    batch = TrajectorySampler([_pools()], 3, 32, max_stride=1).sample(np.random.default_rng(0), 2)
+    losses = []
+    for _ in range(12):
+        acc: dict = {}
+        trainer.batch(batch, 1.0, np.random.default_rng(0), acc)  # expert actions: a fixed trajectory
+        losses.append(np.mean(acc["bc_loss"]))
+    assert losses[-1] < 0.8 * losses[0]
+
+
+def test_rewards_gae_and_buffer():
+    before, after = torch.tensor([1.0, 1.0, 1.0]), torch.tensor([0.5, 1.0, 2.0])
+    assert step_reward(before, after).tolist() == pytest.approx([REWARD_CLOSER, REWARD_EQUAL, REWARD_FARTHER])
+    a = torch.randn(2, 10, 3)
+    assert torch.allclose(chamfer(a, a), torch.zeros(2))
+    adv, ret = gae(torch.ones(1, 3), torch.zeros(1, 3), gamma=1.0, lam=1.0)
+    assert adv.tolist() == [[3.0, 2.0, 1.0]] and torch.equal(adv, ret)
+    buf = ReplayBuffer(5)
+    t = Transition(*(torch.zeros(3, 2) for _ in range(8)))
+    buf.add(t)
+    assert not buf.full
+    buf.add(t)
+    assert buf.full and len(buf) == 5
+    assert len(buf.drain().rot) == 5 and len(buf) == 0
+
+
+@pytest.mark.usefixtures("egl_renderer_cls")
+def test_train_runs_a_tiny_epoch_and_resumes(tmp_path):
+    cfg = TrainConfig(**TINY)
+    calls = []
+    final = train(cfg, tmp_path, progress=lambda *a: calls.append(a[0]))
+    assert final.is_file() and (tmp_path / "last.pt").is_file() and {"scenes", "batches"} <= set(calls)
+    lines = [json.loads(ln) for ln in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert len(lines) == 1 and 0 <= lines[0]["val_add_auc"] <= 100 and "bc_loss" in lines[0]
+    from trackagent.agent.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(final)
+    assert ck.optimizer is None and ck.stats["epoch"] == 1 and TrainConfig.from_dict(ck.train_config) == cfg
+    # resume: one more epoch, the scene cache is reused
+    cache = sorted((tmp_path / "cache").iterdir())
+    mtimes = [p.stat().st_mtime for p in cache]
+    train(TrainConfig(**{**TINY, "epochs": 2}), tmp_path)
+    lines = [json.loads(ln) for ln in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [ln["epoch"] for ln in lines] == [1, 2] and lines[1]["batches"] == 4
+    assert [p.stat().st_mtime for p in cache] == mtimes
+    assert load_checkpoint(tmp_path / "last.pt").stats["epoch"] == 2
+    with pytest.raises(TrainError, match=r"other settings \(fusion\)"):
+        train(TrainConfig(**{**TINY, "epochs": 3, "fusion": "reg"}), tmp_path)

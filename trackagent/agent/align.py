@@ -1,0 +1,74 @@
+"""The agent's object-centric space, shared by tracking and training.
+
+Every object gets a normalised model frame: origin at its bounding-box centre, unit = half
+its diameter (``norm_from_model``). The observed segment is moved into that frame by the
+frame's start estimate; the accumulated step transform ``A`` (B, 4, 4) moves it further, and
+the refined pose is ``cam_from_model = est0 · N⁻¹ · A⁻¹ · N``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..objects import ObjectModel
+from .symmetry import symmetry_transforms
+
+__all__ = ["norm_from_model", "ObjectBank", "apply_transform", "to_normalised", "refined_pose"]
+
+
+def norm_from_model(model: ObjectModel) -> np.ndarray:
+    """(4, 4) similarity: model frame (metres) -> normalised model frame."""
+    s = 2.0 / model.diameter
+    N = np.eye(4)
+    N[:3, :3] *= s
+    N[:3, 3] = -s * model.center
+    return N
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectEntry:
+    norm: np.ndarray
+    """(4, 4) norm_from_model."""
+    points: np.ndarray
+    """(M, 3) model points in the normalised frame (fixed subsample: O_t)."""
+    symmetries: np.ndarray
+    """(S, 4, 4) model-frame symmetry transforms (identity first)."""
+
+
+class ObjectBank:
+    """Per-object constants of the agent (normalisation, O_t samples, symmetries), cached."""
+
+    def __init__(self, target_points: int):
+        self.target_points = target_points
+        self._entries: dict[int, ObjectEntry] = {}
+
+    def get(self, model: ObjectModel) -> ObjectEntry:
+        e = self._entries.get(model.obj_id)
+        if e is None:
+            N = norm_from_model(model)
+            rng = np.random.default_rng(model.obj_id)
+            idx = rng.choice(len(model.points), self.target_points, replace=len(model.points) < self.target_points)
+            pts = model.points[idx] @ N[:3, :3].T + N[:3, 3]
+            e = ObjectEntry(N, pts.astype(np.float32), symmetry_transforms(model))
+            self._entries[model.obj_id] = e
+        return e
+
+
+def apply_transform(T: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) transforms applied to (B, N, 3) points."""
+    return pts @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+
+
+def to_normalised(norm: np.ndarray, cam_from_model: np.ndarray, pts_in_cam: np.ndarray) -> np.ndarray:
+    """(N, 3) camera points -> normalised model frame under the pose ``cam_from_model``."""
+    R, t = cam_from_model[:3, :3], cam_from_model[:3, 3]
+    pts_in_model = (pts_in_cam - t) @ R
+    return pts_in_model @ norm[:3, :3].T + norm[:3, 3]
+
+
+def refined_pose(est0: np.ndarray, norm: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """cam_from_model after the accumulated step ``A`` (4, 4) of the normalised frame."""
+    return est0 @ np.linalg.inv(norm) @ np.linalg.inv(A) @ norm

@@ -1,0 +1,188 @@
+"""The TrackAgent network: PointNet-like encoders, a segmentation branch and a discrete
+policy with a value head, in five fusion variants.
+
+State (``hybrid``, the paper's TrackAgent): [φ_reg(P_t), φ_reg(P_{t-1}), φ_ref(P_t),
+φ_ref(O_t)], global max-pooled features; P_t is the observed segment moved by the current
+estimate into the normalised model frame, P_{t-1} the previous segment under the previous
+estimate, O_t the model's points. The targets do not move within a frame, so their
+embeddings are computed once (``embed_targets``) and reused for all iterations.
+
+The segmentation branch (SporeAgent, Bauer et al. 2022) predicts per-point inlier logits of
+P_t from local + global features of the first encoder; the state's source max-pool runs over
+the predicted inliers only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from .actions import N_CLASSES
+
+__all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
+
+FUSIONS = ("hybrid", "reg", "ref", "early", "late")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Network and inference settings of the agent (saved inside every checkpoint)."""
+
+    fusion: str = "hybrid"
+    """hybrid (registration + refinement features) | reg | ref | early (merged target
+    cloud, one encoder) | late (two policies, distributions averaged)."""
+    widths: tuple[int, ...] = (64, 128, 256)
+    """Per-point MLP widths of each encoder; the last is the global feature size."""
+    head_width: int = 256
+    """Hidden width of the policy / value trunk."""
+    seg_width: int = 32
+    """Hidden width of the segmentation branch."""
+    source_points: int = 256
+    """Points of P_t fed to the network per object."""
+    target_points: int = 256
+    """Points of P_{t-1} and of O_t."""
+    iterations: int = 10
+    """Alignment iterations per frame."""
+
+    def __post_init__(self):
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"unknown fusion {self.fusion!r}: use one of {', '.join(FUSIONS)}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "AgentConfig":
+        d = dict(d)
+        d["widths"] = tuple(d.get("widths", cls.widths))
+        return cls(**d)
+
+
+class PointEncoder(nn.Module):
+    """Shared per-point MLP (ReLU), returning (first-layer features, last-layer features)."""
+
+    def __init__(self, widths: tuple[int, ...]):
+        super().__init__()
+        dims = (3, *widths)
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
+
+    def forward(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N, 3) -> ((B, N, widths[0]), (B, N, widths[-1]))."""
+        x = torch.relu(self.layers[0](pts))
+        first = x
+        for layer in self.layers[1:]:
+            x = torch.relu(layer(x))
+        return first, x
+
+    def embed(self, pts: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3) -> (B, F) global feature (max over points)."""
+        return self.forward(pts)[1].amax(1)
+
+
+class SegmentationHead(nn.Module):
+    """Per-point inlier logits from local + global features."""
+
+    def __init__(self, local: int, global_: int, hidden: int):
+        super().__init__()
+        self.fc1 = nn.Linear(local + global_, hidden)
+        self.fc2 = nn.Linear(hidden, 1)
+
+    def forward(self, local: torch.Tensor, glob: torch.Tensor) -> torch.Tensor:
+        """(B, N, L), (B, F) -> (B, N) logits."""
+        g = glob.unsqueeze(1).expand(-1, local.shape[1], -1)
+        return self.fc2(torch.relu(self.fc1(torch.cat([local, g], -1)))).squeeze(-1)
+
+
+class PolicyHead(nn.Module):
+    """State -> rotation logits (B, 3, 11), translation logits (B, 3, 11), value (B,)."""
+
+    def __init__(self, state: int, hidden: int):
+        super().__init__()
+        self.trunk = nn.Sequential(nn.Linear(state, hidden), nn.ReLU(), nn.Linear(hidden, hidden // 2), nn.ReLU())
+        self.rot = nn.Linear(hidden // 2, 3 * N_CLASSES)
+        self.trans = nn.Linear(hidden // 2, 3 * N_CLASSES)
+        self.value = nn.Linear(hidden // 2, 1)
+
+    def forward(self, state: torch.Tensor):
+        h = self.trunk(state)
+        b = len(state)
+        return (self.rot(h).view(b, 3, N_CLASSES), self.trans(h).view(b, 3, N_CLASSES),
+                self.value(h).squeeze(-1))
+
+
+@dataclass
+class PolicyOutput:
+    """One forward pass over a batch of B objects."""
+
+    rot_logits: torch.Tensor
+    """(B, 3, 11) rotation action log-probabilities per axis."""
+    trans_logits: torch.Tensor
+    """(B, 3, 11) translation action log-probabilities per axis."""
+    value: torch.Tensor
+    """(B,) state value."""
+    seg_logits: torch.Tensor
+    """(B, N) inlier logits of the source points."""
+    parts: tuple = ()
+    """``late`` only: the two policies' (rot, trans) log-probabilities, for their own losses."""
+
+
+def _masked_max(feat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Max over points of (B, N, F) non-negative (post-ReLU) features where mask (B, N) is
+    True (all points where none is); zeroing the others is then the same as dropping them."""
+    mask = mask | ~mask.any(1, keepdim=True)
+    return (feat * mask.unsqueeze(-1).to(feat.dtype)).amax(1)
+
+
+class AgentNet(nn.Module):
+    """The agent in one of the fusion variants (see ``AgentConfig.fusion``)."""
+
+    def __init__(self, config: AgentConfig | None = None):
+        super().__init__()
+        self.config = c = config or AgentConfig()
+        F = c.widths[-1]
+        names = {"hybrid": ("reg", "ref"), "reg": ("reg",), "ref": ("ref",), "early": ("early",),
+                 "late": ("reg", "ref")}[c.fusion]
+        self.encoder_names = names
+        self.encoders = nn.ModuleDict({n: PointEncoder(c.widths) for n in names})
+        self.seg = SegmentationHead(c.widths[0], F, c.seg_width)
+        if c.fusion == "late":
+            self.heads = nn.ModuleList(PolicyHead(2 * F, c.head_width) for _ in names)
+        else:
+            self.heads = nn.ModuleList([PolicyHead(2 * F * len(names), c.head_width)])
+
+    def embed_targets(self, prev: torch.Tensor, model: torch.Tensor) -> torch.Tensor:
+        """Global features of the targets: (B, M, 3) P_{t-1} and (B, M, 3) O_t, normalised model
+        frame -> (B, E, F) one feature per encoder, in ``encoder_names`` order."""
+        feats = []
+        for n in self.encoder_names:
+            if n == "reg":
+                feats.append(self.encoders[n].embed(prev))
+            elif n == "ref":
+                feats.append(self.encoders[n].embed(model))
+            else:  # early: one merged target cloud
+                half = prev.shape[1] // 2
+                feats.append(self.encoders[n].embed(torch.cat([prev[:, :half], model[:, half:]], 1)))
+        return torch.stack(feats, 1)
+
+    def forward(self, source: torch.Tensor, targets: torch.Tensor) -> PolicyOutput:
+        """(B, N, 3) source in the normalised model frame and (B, E, F) target embeddings."""
+        first_name = self.encoder_names[0]
+        local, feat = self.encoders[first_name](source)
+        seg_logits = self.seg(local, feat.amax(1))
+        inliers = (seg_logits > 0).detach()
+        src_feats = [_masked_max(feat, inliers)]
+        for n in self.encoder_names[1:]:
+            src_feats.append(_masked_max(self.encoders[n](source)[1], inliers))
+        states = [torch.cat([s, targets[:, k]], -1) for k, s in enumerate(src_feats)]
+        if self.config.fusion != "late":
+            r, t, v = self.heads[0](torch.cat(states, -1))
+            return PolicyOutput(torch.log_softmax(r, -1), torch.log_softmax(t, -1), v, seg_logits)
+        outs = [h(s) for h, s in zip(self.heads, states)]
+        parts = tuple((torch.log_softmax(r, -1), torch.log_softmax(t, -1)) for r, t, _ in outs)
+        # merged distribution: the renormalised geometric mean of the two policies'
+        rot = torch.log_softmax(sum(p[0] for p in parts) / len(parts), -1)
+        trans = torch.log_softmax(sum(p[1] for p in parts) / len(parts), -1)
+        value = sum(o[2] for o in outs) / len(outs)
+        return PolicyOutput(rot, trans, value, seg_logits, parts)

@@ -1,0 +1,112 @@
+"""The agent as a pose updater of the tracking loop: all objects of a frame go through the
+network together, 10 iterations, argmax actions; per-iteration records for the tracer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from ..tracing import IterationRecord
+from ..tracker import UpdateRequest, UpdateResult
+from .actions import STEP_VALUES, expected_step_size, step_transform, values_of
+from .align import ObjectBank, apply_transform, refined_pose, to_normalised
+from .checkpoint import load_agent
+from .network import AgentNet
+
+__all__ = ["AgentUpdater", "DEFAULT_CHECKPOINT", "default_checkpoint"]
+
+DEFAULT_CHECKPOINT = "trackagent_{fusion}.pt"
+"""File name of the shipped checkpoint of a fusion variant in ``data/checkpoints``."""
+
+
+def default_checkpoint(fusion: str = "hybrid") -> Path:
+    """The shipped checkpoint of ``fusion``: ``<repo>/data/checkpoints/trackagent_<fusion>.pt``."""
+    return Path(__file__).resolve().parents[2] / "data" / "checkpoints" / DEFAULT_CHECKPOINT.format(fusion=fusion)
+
+
+class AgentUpdater:
+    """TrackAgent pose updates for a batch of objects (see ``trackagent.agent.network``)."""
+
+    def __init__(self, net: AgentNet, name: str | None = None, trace_iterations: bool = False,
+                 device: str = "cpu", checkpoint: str | Path | None = None, seed: int = 0):
+        self.net = net.to(device).eval()
+        self.config = net.config
+        self.name = name or ("trackagent" if net.config.fusion == "hybrid" else net.config.fusion)
+        self.trace_iterations = trace_iterations
+        self.device = torch.device(device)
+        self.checkpoint = str(checkpoint) if checkpoint else None
+        self.points_per_segment = net.config.source_points
+        """The tracker samples this many points per segment: exactly what the network sees."""
+        self.bank = ObjectBank(net.config.target_points)
+        self._rng = np.random.default_rng(seed)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, name: str | None = None, trace_iterations: bool = False,
+                        device: str = "cpu") -> "AgentUpdater":
+        net, _ = load_agent(path)
+        return cls(net, name, trace_iterations, device, checkpoint=path)
+
+    def config_dict(self) -> dict:
+        return {"checkpoint": self.checkpoint, **self.config.to_dict()}
+
+    def _inputs(self, requests: Sequence[UpdateRequest]):
+        n, m = self.config.source_points, self.config.target_points
+        src, prev, model, norms = [], [], [], []
+        for r in requests:
+            e = self.bank.get(r.model)
+            seg = r.segment
+            if len(seg) != n:
+                seg = seg[self._rng.choice(len(seg), n, replace=len(seg) < n)]
+            src.append(to_normalised(e.norm, r.cam_from_model, seg))
+            if r.prev_segment is not None and len(r.prev_segment):
+                p = r.prev_segment[self._rng.choice(len(r.prev_segment), m, replace=len(r.prev_segment) < m)]
+                prev.append(to_normalised(e.norm, r.cam_from_model, p))
+            else:  # after a (re)init there is no P_{t-1}: register against the model itself
+                prev.append(e.points)
+            model.append(e.points)
+            norms.append(e.norm)
+        t = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32, device=self.device)  # noqa: E731
+        return t(src), t(prev), t(model), norms
+
+    @torch.inference_mode()
+    def update(self, requests: Sequence[UpdateRequest]) -> list[UpdateResult]:
+        if not requests:
+            return []
+        src0, prev, model, norms = self._inputs(requests)
+        targets = self.net.embed_targets(prev, model)
+        B = len(requests)
+        A = torch.eye(4, device=self.device).repeat(B, 1, 1)
+        traces: list[list[IterationRecord]] = [[] for _ in range(B)]
+        out = None
+        for k in range(self.config.iterations):
+            src = apply_transform(A, src0)
+            out = self.net(src, targets)
+            rot, trans = out.rot_logits.argmax(-1), out.trans_logits.argmax(-1)
+            A = step_transform(rot, trans, src.mean(1)) @ A
+            if self.trace_iterations:
+                self._trace(traces, k, requests, norms, A, out, rot, trans)
+        step = expected_step_size(out.rot_logits.exp(), out.trans_logits.exp()).cpu().numpy()
+        inliers = (out.seg_logits > 0).cpu().numpy()
+        A_np = A.double().cpu().numpy()
+        results = []
+        for b, r in enumerate(requests):
+            pose = refined_pose(r.cam_from_model, norms[b], A_np[b])
+            results.append(UpdateResult(pose, tuple(traces[b]),
+                                        {"step_size": float(step[b]), "inlier_fraction": float(inliers[b].mean())},
+                                        inliers[b]))
+        return results
+
+    def _trace(self, traces, k, requests, norms, A, out, rot, trans) -> None:
+        A_np = A.double().cpu().numpy()
+        rp, tp = out.rot_logits.exp().cpu().numpy(), out.trans_logits.exp().cpu().numpy()
+        step = expected_step_size(out.rot_logits.exp(), out.trans_logits.exp()).cpu().numpy()
+        action = torch.cat([values_of(rot), values_of(trans)], -1).cpu().numpy()
+        for b, r in enumerate(requests):
+            traces[b].append(IterationRecord(k, refined_pose(r.cam_from_model, norms[b], A_np[b]), {
+                "action": [round(float(a), 5) for a in action[b]],
+                "rotation_probs": rp[b], "translation_probs": tp[b],
+                "rotation_steps": STEP_VALUES, "translation_steps": STEP_VALUES,
+                "step_size": float(step[b]), "value": float(out.value[b])}))

@@ -1,0 +1,205 @@
+"""Training data: observed point pools of synthetic scenes, and trajectory batches.
+
+Each training scene (a randomised layout of YCB-V objects from ``trackagent.synth``, along a
+synthetic or a real YCB-V training camera path) is rendered once, in memory, with the depth
+sensor model. Per frame and object we keep a pool of foreground points (observed pixels of
+the object's visible mask) and of background points (observed pixels of a dilated box around
+it, outside the mask), plus the ground-truth pose. Trajectory sampling then draws segments
+with ~80 % foreground / 20 % background — the outliers the segmentation branch must reject.
+Pools are cached as one ``.npz`` per scene, so a resumed training does not re-render.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy import ndimage
+
+from ..geometry import depth_to_points
+from ..synth import SynthConfig, read_tum_path, synth_scene_frames
+
+__all__ = ["PoolConfig", "ScenePools", "build_pools", "TrajectorySampler", "TEST_SCENES"]
+
+log = logging.getLogger("trackagent")
+
+TEST_SCENES = frozenset(range(48, 60))
+"""YCB-V test videos: never used as training scene ids."""
+
+
+@dataclass(frozen=True)
+class PoolConfig:
+    """How training scenes are rendered and reduced to point pools."""
+
+    frames: int = 60
+    """Frames per scene (30 fps)."""
+    fg_points: int = 384
+    """Foreground points kept per frame and object."""
+    bg_points: int = 128
+    """Background points kept per frame and object."""
+    bg_margin_px: int = 12
+    """Background points come from the mask's bounding box grown by this many pixels."""
+    min_points: int = 40
+    """Objects with fewer visible observed pixels are not kept for that frame."""
+
+
+@dataclass
+class ScenePools:
+    """Point pools of one scene: arrays over (frame, object)."""
+
+    scene_id: int
+    obj_ids: np.ndarray
+    """(O,) object ids."""
+    gt: np.ndarray
+    """(T, O, 4, 4) cam_from_model, metres."""
+    fg: np.ndarray
+    """(T, O, F, 3) foreground points, camera frame (rows beyond ``n_fg`` repeat)."""
+    bg: np.ndarray
+    """(T, O, G, 3) background points (rows beyond ``n_bg`` repeat)."""
+    n_fg: np.ndarray
+    """(T, O) valid foreground rows (0: object not usable in that frame)."""
+    n_bg: np.ndarray
+    """(T, O) valid background rows."""
+
+    def save(self, path: Path) -> None:
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, scene_id=self.scene_id, obj_ids=self.obj_ids, gt=self.gt, fg=self.fg.astype(np.float32),
+                 bg=self.bg.astype(np.float32), n_fg=self.n_fg, n_bg=self.n_bg)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> "ScenePools":
+        with np.load(path) as z:
+            return cls(int(z["scene_id"]), z["obj_ids"], z["gt"], z["fg"], z["bg"], z["n_fg"], z["n_bg"])
+
+
+def _pick(rng: np.random.Generator, pts: np.ndarray, n: int) -> tuple[np.ndarray, int]:
+    if len(pts) == 0:
+        return np.zeros((n, 3)), 0
+    idx = rng.choice(len(pts), size=n, replace=len(pts) < n)
+    return pts[idx], min(len(pts), n)
+
+
+def scene_pools(scene_id: int, synth: SynthConfig, cfg: PoolConfig,
+                world_from_cam: np.ndarray | None = None) -> ScenePools:
+    """Render one training scene and reduce it to point pools."""
+    if scene_id in TEST_SCENES:
+        raise ValueError(f"scene id {scene_id} is a YCB-V test video id (48-59); never train on those")
+    obj_ids, frames = synth_scene_frames(synth, scene_id, world_from_cam)
+    rng = np.random.default_rng([synth.seed, scene_id, 17])
+    T, O = synth.frames if world_from_cam is None else min(synth.frames, len(world_from_cam)), len(obj_ids)
+    gt = np.tile(np.eye(4), (T, O, 1, 1))
+    fg = np.zeros((T, O, cfg.fg_points, 3), np.float32)
+    bg = np.zeros((T, O, cfg.bg_points, 3), np.float32)
+    n_fg = np.zeros((T, O), np.int32)
+    n_bg = np.zeros((T, O), np.int32)
+    for t, frame in enumerate(frames):
+        depth, K = frame.depth, frame.camera.K
+        valid = depth > 0
+        for o, (ann, mask) in enumerate(zip(frame.gt, frame.masks_visib)):
+            gt[t, o] = ann.cam_from_model
+            pts = depth_to_points(depth, K, mask & valid)
+            if len(pts) < cfg.min_points:
+                continue
+            fg[t, o], n_fg[t, o] = _pick(rng, pts, cfg.fg_points)
+            v, u = np.nonzero(mask)
+            m = cfg.bg_margin_px
+            box = np.zeros_like(mask)
+            box[max(v.min() - m, 0):v.max() + m + 1, max(u.min() - m, 0):u.max() + m + 1] = True
+            ring = box & ~ndimage.binary_dilation(mask, iterations=2) & valid
+            bg[t, o], n_bg[t, o] = _pick(rng, depth_to_points(depth, K, ring), cfg.bg_points)
+    return ScenePools(scene_id, np.asarray(obj_ids), gt, fg, bg, n_fg, n_bg)
+
+
+def build_pools(cache_dir: str | Path, scene_ids: Sequence[int], synth: SynthConfig, cfg: PoolConfig,
+                camera_paths: Sequence[Path] | None = None,
+                progress: Callable[[int, int], None] | None = None) -> list[ScenePools]:
+    """Pools of ``scene_ids`` (cached in ``cache_dir``; existing files are reused). With
+    ``camera_paths`` (TUM files), scene k follows a window of path k mod len(paths)."""
+    cache = Path(cache_dir)
+    cache.mkdir(parents=True, exist_ok=True)
+    out = []
+    tag = f"s{synth.seed}_f{synth.frames}_{'real' if camera_paths else 'synth'}"
+    for k, sid in enumerate(scene_ids):
+        path = cache / f"scene_{sid:06d}_{tag}.npz"
+        if path.is_file():
+            try:
+                out.append(ScenePools.load(path))
+                if progress:
+                    progress(k + 1, len(scene_ids))
+                continue
+            except (OSError, ValueError, KeyError):
+                log.warning("re-rendering training scene %d: cached pools %s unreadable", sid, path)
+        w_from_c = None
+        if camera_paths:  # a window of a real path, at a start frame fixed by the scene id
+            full = read_tum_path(camera_paths[k % len(camera_paths)])
+            start = int(np.random.default_rng([synth.seed, sid]).integers(0, max(len(full) - synth.frames, 1)))
+            w_from_c = full[start:start + synth.frames]
+        pools = scene_pools(sid, synth, cfg, w_from_c)
+        pools.save(path)
+        out.append(pools)
+        if progress:
+            progress(k + 1, len(scene_ids))
+    return out
+
+
+@dataclass
+class TrajectoryBatch:
+    """B trajectories of L frames: what the trainer needs per frame (numpy, camera frame)."""
+
+    obj_ids: np.ndarray
+    """(B,) object ids."""
+    gt: np.ndarray
+    """(B, L, 4, 4) ground-truth cam_from_model per frame."""
+    segments: np.ndarray
+    """(B, L, N, 3) sampled observed segments."""
+    labels: np.ndarray
+    """(B, L, N) bool, True = foreground (object) point."""
+
+
+class TrajectorySampler:
+    """Draws trajectories of ``length`` frames (stride 1..max_stride) where the object stays
+    observable, with segments of ``points`` points, ``fg_fraction`` of them foreground."""
+
+    def __init__(self, pools: Sequence[ScenePools], length: int, points: int, fg_fraction: float = 0.8,
+                 max_stride: int = 4):
+        self.pools = list(pools)
+        self.length, self.points, self.fg_fraction, self.max_stride = length, points, fg_fraction, max_stride
+        self._starts = []  # (scene index, object index, stride, start frame)
+        for si, p in enumerate(self.pools):
+            ok = p.n_fg > 0
+            T = len(ok)
+            for o in range(ok.shape[1]):
+                for stride in range(1, max_stride + 1):
+                    span = (length - 1) * stride
+                    for t0 in range(0, T - span):
+                        if ok[t0:t0 + span + 1:stride, o].all():
+                            self._starts.append((si, o, stride, t0))
+        if not self._starts:
+            raise ValueError("no trajectory fits the training scenes: render more frames per scene")
+
+    def __len__(self) -> int:
+        return len(self._starts)
+
+    def sample(self, rng: np.random.Generator, batch: int) -> TrajectoryBatch:
+        picks = [self._starts[i] for i in rng.integers(0, len(self._starts), batch)]
+        L, N = self.length, self.points
+        n_fg = int(round(self.fg_fraction * N))
+        ids, gts = np.zeros(batch, np.int64), np.zeros((batch, L, 4, 4))
+        segs, labels = np.zeros((batch, L, N, 3), np.float32), np.zeros((batch, L, N), bool)
+        for b, (si, o, stride, t0) in enumerate(picks):
+            p = self.pools[si]
+            ids[b] = p.obj_ids[o]
+            for j in range(L):
+                t = t0 + j * stride
+                gts[b, j] = p.gt[t, o]
+                nb = N - n_fg if p.n_bg[t, o] > 0 else 0
+                fi = rng.integers(0, p.n_fg[t, o], N - nb)
+                segs[b, j, :N - nb] = p.fg[t, o, fi]
+                labels[b, j, :N - nb] = True
+                if nb:
+                    segs[b, j, N - nb:] = p.bg[t, o, rng.integers(0, p.n_bg[t, o], nb)]
+        return TrajectoryBatch(ids, gts, segs, labels)

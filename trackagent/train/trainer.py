@@ -1,0 +1,435 @@
+"""Training of the agent from scratch on synthetic depth: Behavioural Cloning + PPO.
+
+Per batch: B trajectories of ``trajectory_frames`` consecutive frames (stride 1..4, so the
+motion covers the keyframe gaps of the benchmark too), each frame aligned in
+``iterations`` steps, starting at the ground truth of the first frame; later frames start
+from the previous frame's final estimate, as in tracking. At every step the network is
+trained to imitate the expert (cross-entropy per axis) and to segment the foreground (BCE);
+the actions taken are sampled from the policy (with probability ``expert_mix`` replaced by
+the expert's, decayed to 0), rewarded by the Chamfer step reward, and stored in two replay
+buffers (in-frame steps; final steps across frames) from which PPO updates are made.
+Every epoch: validation ADD/ADI AUC on held-out synthetic scenes, a JSONL log line and an
+atomic checkpoint that ``train`` resumes from.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..agent.actions import N_CLASSES, expert_classes, step_transform
+from ..agent.align import ObjectBank, apply_transform, to_normalised
+from ..agent.checkpoint import Checkpoint, CheckpointError, build_network, git_revision, load_checkpoint, save_checkpoint
+from ..agent.network import AgentConfig, AgentNet
+from ..agent.symmetry import closest_symmetric_pose
+from ..agent.updater import AgentUpdater
+from ..geometry import invert_transform
+from ..metrics import add_error, adi_error, auc
+from ..objects import ycbv_object
+from ..synth import SynthConfig
+from ..tracker import UpdateRequest
+from .data import PoolConfig, TrajectorySampler, build_pools
+from .ppo import ReplayBuffer, Transition, chamfer, gae, log_prob, ppo_loss, step_reward
+
+__all__ = ["TrainConfig", "TrainError", "train", "validate", "export_checkpoint", "LAST", "FINAL", "LOG"]
+
+log = logging.getLogger("trackagent")
+
+LAST, FINAL, LOG = "last.pt", "final.pt", "log.jsonl"
+TRAIN_SCENE_BASE, VAL_SCENE_BASE = 1000, 2000
+"""Training scenes get ids 1001.., validation scenes 2001.. (never the test ids 48-59)."""
+
+
+class TrainError(RuntimeError):
+    """Training cannot start or resume (message names the fix)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines a training run (saved in every checkpoint)."""
+
+    fusion: str = "hybrid"
+    """Network variant: hybrid | reg | ref | early | late."""
+    widths: tuple[int, ...] = (64, 128, 256)
+    """Encoder widths (last = global feature size)."""
+    head_width: int = 256
+    """Policy trunk width."""
+    source_points: int = 256
+    """Points of P_t per object."""
+    target_points: int = 256
+    """Points of P_{t-1} and O_t per object."""
+    iterations: int = 10
+    """Alignment steps per frame."""
+    trajectory_frames: int = 10
+    """Consecutive frames per trajectory."""
+    max_stride: int = 6
+    """Trajectories step through a scene with a random stride of 1..max_stride frames."""
+    scenes: int = 40
+    """Training scenes rendered (ids 1001..)."""
+    val_scenes: int = 4
+    """Held-out validation scenes (ids 2001..)."""
+    scene_frames: int = 60
+    """Frames per rendered scene."""
+    camera_paths: str | None = None
+    """Directory of TUM camera paths (YCB-V training videos): scenes follow their motion."""
+    epochs: int = 16
+    """Epochs to train."""
+    batches_per_epoch: int = 80
+    """Trajectory batches per epoch."""
+    batch_size: int = 4
+    """Trajectories per batch (small: on a CPU an optimizer step per frame of a small batch
+    learns faster per second than a big batch)."""
+    val_trajectories: int = 32
+    """Validation trajectories (fixed)."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    lr_drop_epoch: int = 12
+    """From this epoch on the learning rate is 0.3 x lr (absolute epochs, so a longer run
+    shares its first epochs with a shorter one)."""
+    bc_coef: float = 1.0
+    """Weight of the behavioural-cloning loss."""
+    seg_coef: float = 0.5
+    """Weight of the segmentation loss."""
+    expert_mix: float = 0.5
+    """Initial probability of taking the expert's action instead of a sampled one."""
+    expert_mix_epochs: int = 6
+    """Epochs over which expert_mix decays linearly to 0."""
+    ppo_clip: float = 0.2
+    """PPO ratio clip."""
+    gamma: float = 0.99
+    """Discount."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    value_coef: float = 0.3
+    """Value-loss weight."""
+    entropy_coef: float = 1e-3
+    """Entropy bonus weight."""
+    buffer_size: int = 128
+    """Capacity of each replay buffer (in-frame steps, cross-frame final steps)."""
+    buffer_fraction: float = 0.25
+    """Fraction of the in-frame steps stored for PPO (bounds the PPO share of the compute)."""
+    snapshot_every: int = 0
+    """Also keep ``epoch_NNN.pt`` every this many epochs (0: only last.pt)."""
+    seed: int = 0
+    """Seed of scene rendering, sampling and initialisation."""
+    device: str = "cpu"
+    """Torch device (cpu | cuda)."""
+    threads: int = 2
+    """Torch CPU threads."""
+
+    def agent_config(self) -> AgentConfig:
+        return AgentConfig(fusion=self.fusion, widths=tuple(self.widths), head_width=self.head_width,
+                           source_points=self.source_points, target_points=self.target_points,
+                           iterations=self.iterations)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        d = {k: v for k, v in d.items() if k in known}
+        d["widths"] = tuple(d.get("widths", cls.widths))
+        return cls(**d)
+
+
+# Settings that may change when a run resumes (more epochs; another device or thread count).
+_RESUMABLE = {"epochs", "device", "threads", "snapshot_every"}
+
+
+def _pools(cfg: TrainConfig, cache: Path, progress):
+    synth = SynthConfig(split="train", frames=cfg.scene_frames, seed=cfg.seed)
+    pool_cfg = PoolConfig(frames=cfg.scene_frames)
+    paths = None
+    if cfg.camera_paths:
+        paths = sorted(Path(cfg.camera_paths).glob("*.txt"))
+        if not paths:
+            raise TrainError(f"--camera-paths {cfg.camera_paths}: no TUM .txt trajectories there")
+    train_ids = [TRAIN_SCENE_BASE + k for k in range(1, cfg.scenes + 1)]
+    val_ids = [VAL_SCENE_BASE + k for k in range(1, cfg.val_scenes + 1)]
+    n = len(train_ids) + len(val_ids)
+    tick = (lambda k, _: progress("scenes", k, n)) if progress else None
+    train = build_pools(cache, train_ids, synth, pool_cfg, paths, tick)
+    tick_v = (lambda k, _: progress("scenes", len(train_ids) + k, n)) if progress else None
+    val = build_pools(cache, val_ids, synth, pool_cfg, None, tick_v)
+    return train, val
+
+
+class _Rollout:
+    """Per-frame inputs of a trajectory batch in the agent's normalised space."""
+
+    def __init__(self, bank: ObjectBank, device: torch.device):
+        self.bank, self.device = bank, device
+
+    def tensor(self, a) -> torch.Tensor:
+        return torch.as_tensor(np.stack(a), dtype=torch.float32, device=self.device)
+
+    def frame(self, obj_ids, est, gt, seg, prev_seg, rng):
+        src, prev, model, dbase = [], [], [], []
+        m = self.bank.target_points
+        for b, oid in enumerate(obj_ids):
+            obj = ycbv_object(int(oid))
+            e = self.bank.get(obj)
+            src.append(to_normalised(e.norm, est[b], seg[b]))
+            if prev_seg is None:
+                prev.append(e.points)
+            else:
+                p = prev_seg[b][rng.choice(len(prev_seg[b]), m, replace=len(prev_seg[b]) < m)]
+                prev.append(to_normalised(e.norm, est[b], p))
+            model.append(e.points)
+            G = closest_symmetric_pose(gt[b], est[b], e.symmetries, obj.points[::8])
+            dbase.append(e.norm @ invert_transform(G) @ est[b] @ np.linalg.inv(e.norm))
+        return self.tensor(src), self.tensor(prev), self.tensor(model), self.tensor(dbase)
+
+
+def _bc_loss(out, rot_exp, trans_exp) -> torch.Tensor:
+    pairs = out.parts or ((out.rot_logits, out.trans_logits),)
+    loss = 0.0
+    for rl, tl in pairs:
+        loss = loss + F.nll_loss(rl.reshape(-1, N_CLASSES), rot_exp.reshape(-1)) \
+            + F.nll_loss(tl.reshape(-1, N_CLASSES), trans_exp.reshape(-1))
+    return loss / len(pairs)
+
+
+def _sample(logp: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    B, A, C = logp.shape
+    return torch.multinomial(logp.exp().reshape(-1, C), 1, generator=gen).view(B, A)
+
+
+class _Trainer:
+    def __init__(self, cfg: TrainConfig, net: AgentNet, out: Path):
+        self.cfg, self.net, self.out = cfg, net, out
+        self.device = torch.device(cfg.device)
+        self.opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+        self.bank = ObjectBank(cfg.target_points)
+        self.roll = _Rollout(self.bank, self.device)
+        self.in_frame = ReplayBuffer(cfg.buffer_size)
+        self.cross = ReplayBuffer(cfg.buffer_size)
+        self.gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
+
+    def lr_at(self, epoch: int) -> float:
+        return self.cfg.lr * (0.3 if epoch >= self.cfg.lr_drop_epoch else 1.0)
+
+    def mix_at(self, epoch: int) -> float:
+        return self.cfg.expert_mix * max(0.0, 1.0 - epoch / max(self.cfg.expert_mix_epochs, 1e-9))
+
+    def _ppo(self, buf: ReplayBuffer, acc: dict) -> None:
+        batch = buf.drain()
+        targets = self.net.embed_targets(batch.prev, batch.model)
+        out = self.net(batch.source, targets)
+        loss, info = ppo_loss(out, batch, self.cfg.ppo_clip, self.cfg.value_coef, self.cfg.entropy_coef)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.net.parameters(), 1.0)
+        self.opt.step()
+        for k, v in info.items():
+            acc.setdefault(k, []).append(v)
+
+    def batch(self, traj, mix: float, rng: np.random.Generator, acc: dict) -> None:
+        cfg, dev = self.cfg, self.device
+        B, L = len(traj.obj_ids), cfg.trajectory_frames
+        est = traj.gt[:, 0].copy()
+        prev_seg = None
+        err_prev = torch.zeros(B, device=dev)
+        cross_steps, cross_rewards, cross_values = [], [], []
+        for j in range(L):
+            seg = traj.segments[:, j]
+            src0, prev, model, dbase = self.roll.frame(traj.obj_ids, est, traj.gt[:, j], seg, prev_seg, rng)
+            labels = torch.as_tensor(traj.labels[:, j], dtype=torch.float32, device=dev)
+            o_sub = model[:, ::4]
+            targets = self.net.embed_targets(prev, model)
+            A = torch.eye(4, device=dev).repeat(B, 1, 1)
+            err = chamfer(apply_transform(dbase, o_sub), o_sub)
+            bc = seg_loss = 0.0
+            agree = []
+            rewards, values, steps = [], [], []
+            for k in range(cfg.iterations):
+                src = apply_transform(A, src0)
+                out = self.net(src, targets)
+                centroid = src.mean(1)
+                resid = dbase @ torch.linalg.inv(A)
+                er, et = expert_classes(resid, centroid)
+                bc = bc + _bc_loss(out, er, et)
+                seg_loss = seg_loss + F.binary_cross_entropy_with_logits(out.seg_logits, labels)
+                with torch.no_grad():
+                    ar, at = _sample(out.rot_logits, self.gen), _sample(out.trans_logits, self.gen)
+                    use_expert = torch.rand(B, generator=self.gen) < mix
+                    ar = torch.where(use_expert[:, None], er, ar)
+                    at = torch.where(use_expert[:, None], et, at)
+                    logp = log_prob(out.rot_logits, out.trans_logits, ar, at)
+                    agree.append(float(((out.rot_logits.argmax(-1) == er).float().mean()
+                                        + (out.trans_logits.argmax(-1) == et).float().mean()) / 2))
+                    A = step_transform(ar, at, centroid) @ A
+                    new_err = chamfer(apply_transform(dbase @ torch.linalg.inv(A), o_sub), o_sub)
+                    rewards.append(step_reward(err, new_err))
+                    values.append(out.value.detach())
+                    steps.append((src.detach(), ar, at, logp))
+                    err = new_err
+            loss = (cfg.bc_coef * bc + cfg.seg_coef * seg_loss) / cfg.iterations
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.net.parameters(), 1.0)
+            self.opt.step()
+            acc.setdefault("bc_loss", []).append(float(bc.detach()) / cfg.iterations)
+            acc.setdefault("seg_loss", []).append(float(seg_loss.detach()) / cfg.iterations)
+            acc.setdefault("expert_agreement", []).append(float(np.mean(agree)))
+            # in-frame PPO buffer: GAE over the frame's steps
+            rw, vl = torch.stack(rewards, 1), torch.stack(values, 1)
+            adv, ret = gae(rw, vl, cfg.gamma, cfg.gae_lambda)
+            acc.setdefault("reward_in_frame", []).append(float(rw.mean()))
+            keep = torch.rand(B, cfg.iterations, generator=self.gen) < cfg.buffer_fraction
+            for k, (s, ar, at, lp) in enumerate(steps):
+                sel = keep[:, k].to(dev)
+                if sel.any():
+                    self.in_frame.add(Transition(s[sel], prev[sel], model[sel], ar[sel], at[sel], lp[sel],
+                                                 adv[sel, k], ret[sel, k]))
+                if self.in_frame.full:
+                    self._ppo(self.in_frame, acc)
+            # cross-frame: the final estimate against the previous frame's
+            cross_rewards.append(step_reward(err_prev, err))
+            cross_values.append(values[-1])
+            cross_steps.append((steps[-1], prev, model))
+            err_prev = err
+            acc.setdefault("final_error", []).append(float(err.mean()))
+            A_np = A.double().cpu().numpy()
+            for b, oid in enumerate(traj.obj_ids):
+                e = self.bank.get(ycbv_object(int(oid)))
+                est[b] = est[b] @ np.linalg.inv(e.norm) @ np.linalg.inv(A_np[b]) @ e.norm
+            prev_seg = seg
+        rw, vl = torch.stack(cross_rewards, 1), torch.stack(cross_values, 1)
+        adv, ret = gae(rw, vl, cfg.gamma, cfg.gae_lambda)
+        acc.setdefault("reward_cross_frame", []).append(float(rw.mean()))
+        for j, ((s, ar, at, lp), prev, model) in enumerate(cross_steps):
+            self.cross.add(Transition(s, prev, model, ar, at, lp, adv[:, j], ret[:, j]))
+            if self.cross.full:
+                self._ppo(self.cross, acc)
+
+
+def validate(net: AgentNet, sampler: TrajectorySampler, n: int, seed: int, device: str = "cpu") -> dict:
+    """ADD / ADI AUC of the greedy agent on fixed validation trajectories (GT start, no
+    reinit; every frame's final estimate is one sample). Also the AUC of holding the start
+    pose, for scale."""
+    rng = np.random.default_rng(seed)
+    traj = sampler.sample(rng, n)
+    updater = AgentUpdater(net, device=device, seed=seed)
+    models = [ycbv_object(int(o)) for o in traj.obj_ids]
+    est = traj.gt[:, 0].copy()
+    prev = [None] * n
+    add, adi, hold = [], [], []
+    was_training = net.training
+    net.eval()
+    for j in range(traj.segments.shape[1]):
+        reqs = [UpdateRequest(models[b], traj.segments[b, j].astype(np.float64), prev[b], est[b], j == 0)
+                for b in range(n)]
+        res = updater.update(reqs)
+        for b in range(n):
+            gt = traj.gt[b, j]
+            est[b] = res[b].cam_from_model
+            prev[b] = reqs[b].segment
+            add.append(add_error(models[b].points, est[b], gt))
+            adi.append(adi_error(models[b].points, est[b], gt))
+            hold.append(add_error(models[b].points, traj.gt[b, 0], gt))
+    net.train(was_training)
+    return {"val_add_auc": auc(add), "val_adi_auc": auc(adi), "val_hold_add_auc": auc(hold)}
+
+
+def _check_resume(ckpt: Checkpoint, cfg: TrainConfig, path: Path) -> None:
+    old = TrainConfig.from_dict(ckpt.train_config)
+    diff = [f.name for f in fields(TrainConfig) if f.name not in _RESUMABLE
+            and getattr(old, f.name) != getattr(cfg, f.name)]
+    if diff:
+        raise TrainError(f"{path} was trained with other settings ({', '.join(diff)}); resume with the same "
+                         "settings, or use another --out (or --restart) to start afresh")
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = None,
+          restart: bool = False, cache_dir: str | Path | None = None) -> Path:
+    """Train (or resume) into ``out_dir``: last.pt (every epoch), final.pt, log.jsonl and
+    the rendered scene pools in ``cache_dir`` (default ``out_dir/cache``; runs with the same
+    scene settings can share one).
+
+    ``progress(stage, done, total, info)`` reports ``scenes`` (rendering) and ``batches``.
+    Returns the final checkpoint's path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise TrainError("--device cuda: no CUDA device visible to torch on this machine; use --device cpu")
+    last = out / LAST
+    stats = {"epoch": 0, "batches": 0, "seconds": 0.0}
+    net = AgentNet(cfg.agent_config())
+    ckpt = None
+    if last.is_file() and not restart:
+        try:
+            ckpt = load_checkpoint(last)
+        except CheckpointError as e:
+            raise TrainError(f"{e} (or pass --restart to train afresh in {out})") from None
+        _check_resume(ckpt, cfg, last)
+        net = build_network(ckpt, last)
+        stats = dict(ckpt.stats)
+        log.info("resuming %s at epoch %d", last, stats["epoch"])
+    elif restart and (out / LOG).exists():
+        (out / LOG).unlink()
+    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    net.to(cfg.device).train()
+    trainer = _Trainer(cfg, net, out)
+    rng = np.random.default_rng([cfg.seed, stats["epoch"]])
+    if ckpt is not None and ckpt.optimizer:
+        trainer.opt.load_state_dict(ckpt.optimizer)
+    if ckpt is not None and ckpt.rng:
+        trainer.gen.set_state(ckpt.rng["torch"])
+        rng.bit_generator.state = json.loads(ckpt.rng["numpy"])
+
+    t_data = time.perf_counter()
+    train_pools, val_pools = _pools(cfg, Path(cache_dir) if cache_dir else out / "cache", (lambda s, d, n: progress(s, d, n, {})) if progress else None)
+    sampler = TrajectorySampler(train_pools, cfg.trajectory_frames, cfg.source_points, max_stride=cfg.max_stride)
+    val_sampler = TrajectorySampler(val_pools, cfg.trajectory_frames, cfg.source_points, max_stride=cfg.max_stride)
+    if ckpt is None:
+        stats["data_seconds"] = time.perf_counter() - t_data
+    total = cfg.epochs * cfg.batches_per_epoch
+    for epoch in range(stats["epoch"], cfg.epochs):
+        t0 = time.perf_counter()
+        for g in trainer.opt.param_groups:
+            g["lr"] = trainer.lr_at(epoch)
+        mix = trainer.mix_at(epoch)
+        acc: dict = {}
+        for b in range(cfg.batches_per_epoch):
+            trainer.batch(sampler.sample(rng, cfg.batch_size), mix, rng, acc)
+            stats["batches"] += 1
+            if progress:
+                progress("batches", stats["batches"], total,
+                         {"epoch": epoch + 1, "bc": np.mean(acc["bc_loss"][-10:]),
+                          "agree": np.mean(acc["expert_agreement"][-10:])})
+        val = validate(net, val_sampler, cfg.val_trajectories, cfg.seed + 1, cfg.device)
+        stats["seconds"] += time.perf_counter() - t0
+        stats["epoch"] = epoch + 1
+        line = {"epoch": epoch + 1, "batches": stats["batches"], "seconds": round(stats["seconds"], 1),
+                "lr": trainer.lr_at(epoch), "expert_mix": mix,
+                **{k: float(np.mean(v)) for k, v in acc.items()}, **val}
+        stats["last"] = line
+        with open(out / LOG, "a") as f:
+            f.write(json.dumps(line) + "\n")
+        log.info("epoch %d: %s", epoch + 1, line)
+        save_checkpoint(last, Checkpoint(
+            cfg.agent_config(), {k: v.detach().cpu() for k, v in net.state_dict().items()}, cfg.to_dict(),
+            dict(stats), trainer.opt.state_dict(),
+            {"torch": trainer.gen.get_state(), "numpy": json.dumps(rng.bit_generator.state)}, git_revision()))
+        if cfg.snapshot_every and (epoch + 1) % cfg.snapshot_every == 0:
+            export_checkpoint(last, out / f"epoch_{epoch + 1:03d}.pt")
+    final = out / FINAL
+    export_checkpoint(last, final)
+    return final
+
+
+def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
+    """Copy a training checkpoint without optimizer / RNG state (what ships)."""
+    ckpt = load_checkpoint(src)
+    return save_checkpoint(dst, replace(ckpt, optimizer=None, rng=None))
