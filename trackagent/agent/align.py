@@ -16,7 +16,7 @@ import torch
 from ..objects import ObjectModel
 from .symmetry import symmetry_transforms
 
-__all__ = ["norm_from_model", "ObjectBank", "apply_transform", "to_normalised", "refined_pose"]
+__all__ = ["norm_from_model", "ObjectBank", "apply_transform", "to_normalised", "refined_pose", "clouds"]
 
 
 def norm_from_model(model: ObjectModel) -> np.ndarray:
@@ -72,3 +72,18 @@ def to_normalised(norm: np.ndarray, cam_from_model: np.ndarray, pts_in_cam: np.n
 def refined_pose(est0: np.ndarray, norm: np.ndarray, A: np.ndarray) -> np.ndarray:
     """cam_from_model after the accumulated step ``A`` (4, 4) of the normalised frame."""
     return est0 @ np.linalg.inv(norm) @ np.linalg.inv(A) @ norm
+
+
+def _resample(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    return pts if len(pts) == n else pts[rng.choice(len(pts), n, replace=len(pts) < n)]
+
+
+def clouds(entry: ObjectEntry, est: np.ndarray, segment: np.ndarray, prev_segment: np.ndarray | None,
+           source_points: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The agent's inputs for one object under the start pose ``est`` (4, 4): P_t
+    (source_points, 3) and P_{t-1} (M, 3) in the normalised model frame. Without a previous
+    segment (after a (re)init) P_{t-1} is the model's own points: registration against O_t."""
+    src = to_normalised(entry.norm, est, _resample(segment, source_points, rng))
+    if prev_segment is None or not len(prev_segment):
+        return src, entry.points
+    return src, to_normalised(entry.norm, est, _resample(prev_segment, len(entry.points), rng))

@@ -12,7 +12,7 @@ import torch
 from ..tracing import IterationRecord
 from ..tracker import UpdateRequest, UpdateResult
 from .actions import STEP_VALUES, expected_step_size, step_transform, values_of
-from .align import ObjectBank, apply_transform, refined_pose, to_normalised
+from .align import ObjectBank, apply_transform, clouds, refined_pose
 from .checkpoint import load_agent
 from .network import AgentNet
 
@@ -53,19 +53,12 @@ class AgentUpdater:
         return {"checkpoint": self.checkpoint, **self.config.to_dict()}
 
     def _inputs(self, requests: Sequence[UpdateRequest]):
-        n, m = self.config.source_points, self.config.target_points
         src, prev, model, norms = [], [], [], []
         for r in requests:
             e = self.bank.get(r.model)
-            seg = r.segment
-            if len(seg) != n:
-                seg = seg[self._rng.choice(len(seg), n, replace=len(seg) < n)]
-            src.append(to_normalised(e.norm, r.cam_from_model, seg))
-            if r.prev_segment is not None and len(r.prev_segment):
-                p = r.prev_segment[self._rng.choice(len(r.prev_segment), m, replace=len(r.prev_segment) < m)]
-                prev.append(to_normalised(e.norm, r.cam_from_model, p))
-            else:  # after a (re)init there is no P_{t-1}: register against the model itself
-                prev.append(e.points)
+            s, p = clouds(e, r.cam_from_model, r.segment, r.prev_segment, self.config.source_points, self._rng)
+            src.append(s)
+            prev.append(p)
             model.append(e.points)
             norms.append(e.norm)
         t = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32, device=self.device)  # noqa: E731

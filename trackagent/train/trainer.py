@@ -26,12 +26,12 @@ import torch
 import torch.nn.functional as F
 
 from ..agent.actions import N_CLASSES, expert_classes, step_transform
-from ..agent.align import ObjectBank, apply_transform, to_normalised
+from ..agent.align import ObjectBank, apply_transform, clouds
 from ..agent.checkpoint import Checkpoint, CheckpointError, build_network, git_revision, load_checkpoint, save_checkpoint
 from ..agent.network import AgentConfig, AgentNet
 from ..agent.symmetry import closest_symmetric_pose
 from ..agent.updater import AgentUpdater
-from ..geometry import invert_transform
+from ..geometry import invert_transform, perturb_transform
 from ..metrics import add_error, adi_error, auc
 from ..objects import ycbv_object
 from ..synth import SynthConfig
@@ -70,6 +70,11 @@ class TrainConfig:
     """Alignment steps per frame."""
     trajectory_frames: int = 10
     """Consecutive frames per trajectory."""
+    init_rot_deg: float = 10.0
+    """Each trajectory starts from its first frame's GT perturbed by up to this rotation
+    (uniform angle, random axis), degrees: the expert's labels then span all step sizes."""
+    init_trans_m: float = 0.02
+    """... and up to this translation (uniform length, random direction), metres."""
     max_stride: int = 6
     """Trajectories step through a scene with a random stride of 1..max_stride frames."""
     scenes: int = 40
@@ -80,7 +85,7 @@ class TrainConfig:
     """Frames per rendered scene."""
     camera_paths: str | None = None
     """Directory of TUM camera paths (YCB-V training videos): scenes follow their motion."""
-    epochs: int = 16
+    epochs: int = 14
     """Epochs to train."""
     batches_per_epoch: int = 80
     """Trajectory batches per epoch."""
@@ -96,12 +101,19 @@ class TrainConfig:
     shares its first epochs with a shorter one)."""
     bc_coef: float = 1.0
     """Weight of the behavioural-cloning loss."""
-    seg_coef: float = 0.5
+    seg_coef: float = 1.0
     """Weight of the segmentation loss."""
-    expert_mix: float = 0.5
+    expert_mix: float = 0.7
     """Initial probability of taking the expert's action instead of a sampled one."""
-    expert_mix_epochs: int = 6
-    """Epochs over which expert_mix decays linearly to 0."""
+    expert_mix_epochs: int = 8
+    """Epochs over which expert_mix decays linearly to ``expert_mix_final``."""
+    expert_mix_final: float = 0.3
+    """Expert share after the decay."""
+    rollout: str = "sample"
+    """Non-expert actions: ``sample`` (from the policy, on-policy for PPO) or ``greedy``
+    (argmax, DAgger-style: the states the tracker will visit)."""
+    ppo: bool = True
+    """Make PPO updates from the replay buffers (False: behavioural cloning only)."""
     ppo_clip: float = 0.2
     """PPO ratio clip."""
     gamma: float = 0.99
@@ -174,16 +186,12 @@ class _Rollout:
 
     def frame(self, obj_ids, est, gt, seg, prev_seg, rng):
         src, prev, model, dbase = [], [], [], []
-        m = self.bank.target_points
         for b, oid in enumerate(obj_ids):
             obj = ycbv_object(int(oid))
             e = self.bank.get(obj)
-            src.append(to_normalised(e.norm, est[b], seg[b]))
-            if prev_seg is None:
-                prev.append(e.points)
-            else:
-                p = prev_seg[b][rng.choice(len(prev_seg[b]), m, replace=len(prev_seg[b]) < m)]
-                prev.append(to_normalised(e.norm, est[b], p))
+            s, p = clouds(e, est[b], seg[b], None if prev_seg is None else prev_seg[b], len(seg[b]), rng)
+            src.append(s)
+            prev.append(p)
             model.append(e.points)
             G = closest_symmetric_pose(gt[b], est[b], e.symmetries, obj.points[::8])
             dbase.append(e.norm @ invert_transform(G) @ est[b] @ np.linalg.inv(e.norm))
@@ -219,7 +227,9 @@ class _Trainer:
         return self.cfg.lr * (0.3 if epoch >= self.cfg.lr_drop_epoch else 1.0)
 
     def mix_at(self, epoch: int) -> float:
-        return self.cfg.expert_mix * max(0.0, 1.0 - epoch / max(self.cfg.expert_mix_epochs, 1e-9))
+        c = self.cfg
+        frac = min(1.0, epoch / max(c.expert_mix_epochs, 1e-9))
+        return c.expert_mix + (c.expert_mix_final - c.expert_mix) * frac
 
     def _ppo(self, buf: ReplayBuffer, acc: dict) -> None:
         batch = buf.drain()
@@ -236,7 +246,8 @@ class _Trainer:
     def batch(self, traj, mix: float, rng: np.random.Generator, acc: dict) -> None:
         cfg, dev = self.cfg, self.device
         B, L = len(traj.obj_ids), cfg.trajectory_frames
-        est = traj.gt[:, 0].copy()
+        est = np.stack([perturb_transform(g, rng.uniform(0, cfg.init_rot_deg), rng.uniform(0, cfg.init_trans_m), rng)
+                        for g in traj.gt[:, 0]])
         prev_seg = None
         err_prev = torch.zeros(B, device=dev)
         cross_steps, cross_rewards, cross_values = [], [], []
@@ -260,7 +271,10 @@ class _Trainer:
                 bc = bc + _bc_loss(out, er, et)
                 seg_loss = seg_loss + F.binary_cross_entropy_with_logits(out.seg_logits, labels)
                 with torch.no_grad():
-                    ar, at = _sample(out.rot_logits, self.gen), _sample(out.trans_logits, self.gen)
+                    if cfg.rollout == "greedy":
+                        ar, at = out.rot_logits.argmax(-1), out.trans_logits.argmax(-1)
+                    else:
+                        ar, at = _sample(out.rot_logits, self.gen), _sample(out.trans_logits, self.gen)
                     use_expert = torch.rand(B, generator=self.gen) < mix
                     ar = torch.where(use_expert[:, None], er, ar)
                     at = torch.where(use_expert[:, None], et, at)
@@ -285,13 +299,13 @@ class _Trainer:
             rw, vl = torch.stack(rewards, 1), torch.stack(values, 1)
             adv, ret = gae(rw, vl, cfg.gamma, cfg.gae_lambda)
             acc.setdefault("reward_in_frame", []).append(float(rw.mean()))
-            keep = torch.rand(B, cfg.iterations, generator=self.gen) < cfg.buffer_fraction
+            keep = torch.rand(B, cfg.iterations, generator=self.gen) < (cfg.buffer_fraction if cfg.ppo else 0.0)
             for k, (s, ar, at, lp) in enumerate(steps):
                 sel = keep[:, k].to(dev)
                 if sel.any():
                     self.in_frame.add(Transition(s[sel], prev[sel], model[sel], ar[sel], at[sel], lp[sel],
                                                  adv[sel, k], ret[sel, k]))
-                if self.in_frame.full:
+                if self.in_frame.full and cfg.ppo:
                     self._ppo(self.in_frame, acc)
             # cross-frame: the final estimate against the previous frame's
             cross_rewards.append(step_reward(err_prev, err))
@@ -309,7 +323,7 @@ class _Trainer:
         acc.setdefault("reward_cross_frame", []).append(float(rw.mean()))
         for j, ((s, ar, at, lp), prev, model) in enumerate(cross_steps):
             self.cross.add(Transition(s, prev, model, ar, at, lp, adv[:, j], ret[:, j]))
-            if self.cross.full:
+            if self.cross.full and cfg.ppo:
                 self._ppo(self.cross, acc)
 
 
