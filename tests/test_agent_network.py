@@ -17,7 +17,7 @@ def test_shapes_of_every_fusion(fusion):
     net = AgentNet(AgentConfig(fusion=fusion, **SMALL))
     prev, model, src = torch.randn(3, 20, 3), torch.randn(3, 20, 3), torch.randn(3, 24, 3)
     targets = net.embed_targets(prev, model)
-    assert targets.shape == (3, len(net.encoder_names), 32)
+    assert targets.shape == (3, len(net.encoder_names), 32 + 9)
     out = net(src, targets)
     assert out.rot_logits.shape == out.trans_logits.shape == (3, 3, 11)
     assert out.value.shape == (3,) and out.seg_logits.shape == (3, 24)

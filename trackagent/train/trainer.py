@@ -85,7 +85,7 @@ class TrainConfig:
     """Frames per rendered scene."""
     camera_paths: str | None = None
     """Directory of TUM camera paths (YCB-V training videos): scenes follow their motion."""
-    epochs: int = 14
+    epochs: int = 12
     """Epochs to train."""
     batches_per_epoch: int = 80
     """Trajectory batches per epoch."""
