@@ -86,3 +86,12 @@ def test_corrupt_missing_and_foreign_files_are_refused(tmp_path):
     torch.save({"weights": torch.zeros(2)}, tmp_path / "foreign.pt")
     with pytest.raises(CheckpointError, match="not a TrackAgent checkpoint"):
         load_checkpoint(tmp_path / "foreign.pt")
+
+
+def test_moments_are_weighted_centroid_and_covariance():
+    from trackagent.agent.network import moments
+
+    pts = torch.tensor([[[1.0, 0, 0], [-1.0, 0, 0], [0, 0, 0], [9.0, 9.0, 9.0]]])
+    m = moments(pts, torch.tensor([[1.0, 1.0, 1.0, 0.0]]))
+    assert torch.allclose(m[0, :3], torch.zeros(3))
+    assert torch.allclose(m[0, 3:], torch.tensor([10 * 2 / 3, 0, 0, 0, 0, 0]), atol=1e-6)  # xx, xy, xz, yy, yz, zz

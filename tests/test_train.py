@@ -105,3 +105,17 @@ def test_train_runs_a_tiny_epoch_and_resumes(tmp_path):
     assert load_checkpoint(tmp_path / "last.pt").stats["epoch"] == 2
     with pytest.raises(TrainError, match=r"other settings \(fusion\)"):
         train(TrainConfig(**{**TINY, "epochs": 3, "fusion": "reg"}), tmp_path)
+
+
+def test_ppo_loss_stays_bounded_for_stale_log_probs():
+    from types import SimpleNamespace
+
+    from trackagent.train.ppo import ppo_loss
+
+    logits = torch.log_softmax(torch.zeros(4, 3, 11), -1)
+    out = SimpleNamespace(rot_logits=logits, trans_logits=logits, value=torch.zeros(4))
+    z = torch.zeros(4, 3, dtype=torch.long)
+    batch = Transition(None, None, None, z, z, torch.full((4,), -200.0), torch.tensor([1.0, -1.0, 2.0, -2.0]),
+                       torch.zeros(4))
+    loss, info = ppo_loss(out, batch, clip=0.2, value_coef=0.3, entropy_coef=0.0)
+    assert torch.isfinite(loss) and abs(info["ppo_policy"]) < 5

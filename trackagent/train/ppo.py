@@ -16,6 +16,8 @@ __all__ = ["REWARD_CLOSER", "REWARD_EQUAL", "REWARD_FARTHER", "chamfer", "step_r
            "ReplayBuffer", "ppo_loss"]
 
 REWARD_CLOSER, REWARD_EQUAL, REWARD_FARTHER = 0.5, -0.1, -0.6
+DUAL_CLIP = 3.0
+"""Lower bound of the surrogate for negative advantages, in units of the advantage."""
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -105,10 +107,15 @@ def entropy(rot_logp: torch.Tensor, trans_logp: torch.Tensor) -> torch.Tensor:
 def ppo_loss(out, batch: Transition, clip: float, value_coef: float, entropy_coef: float) -> tuple[torch.Tensor, dict]:
     """Clipped surrogate + value + entropy loss of a network output on stored transitions."""
     lp = log_prob(out.rot_logits, out.trans_logits, batch.rot, batch.trans)
-    ratio = (lp - batch.logp).exp()
+    # the log-ratio is clamped and, for negative advantages, the ratio capped (dual-clip PPO,
+    # Ye et al. 2020): replayed steps are a few updates old, and one far-off ratio must not
+    # dominate the batch
+    ratio = (lp - batch.logp).clamp(-20.0, 5.0).exp()
     adv = batch.advantage
     adv = (adv - adv.mean()) / (adv.std() + 1e-6) if len(adv) > 1 else adv
-    policy = -torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
+    surrogate = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
+    surrogate = torch.where(adv < 0, torch.max(surrogate, DUAL_CLIP * adv), surrogate)
+    policy = -surrogate.mean()
     value = (out.value - batch.ret).pow(2).mean()
     ent = entropy(out.rot_logits, out.trans_logits).mean()
     loss = policy + value_coef * value - entropy_coef * ent

@@ -285,7 +285,7 @@ class _Trainer:
                     new_err = chamfer(apply_transform(dbase @ torch.linalg.inv(A), o_sub), o_sub)
                     rewards.append(step_reward(err, new_err))
                     values.append(out.value.detach())
-                    steps.append((src.detach(), ar, at, logp))
+                    steps.append((src.detach(), ar, at, logp, ~use_expert))
                     err = new_err
             loss = (cfg.bc_coef * bc + cfg.seg_coef * seg_loss) / cfg.iterations
             self.opt.zero_grad(set_to_none=True)
@@ -300,8 +300,8 @@ class _Trainer:
             adv, ret = gae(rw, vl, cfg.gamma, cfg.gae_lambda)
             acc.setdefault("reward_in_frame", []).append(float(rw.mean()))
             keep = torch.rand(B, cfg.iterations, generator=self.gen) < (cfg.buffer_fraction if cfg.ppo else 0.0)
-            for k, (s, ar, at, lp) in enumerate(steps):
-                sel = keep[:, k].to(dev)
+            for k, (s, ar, at, lp, own) in enumerate(steps):
+                sel = (keep[:, k] & own).to(dev)  # PPO learns from the policy's own actions only
                 if sel.any():
                     self.in_frame.add(Transition(s[sel], prev[sel], model[sel], ar[sel], at[sel], lp[sel],
                                                  adv[sel, k], ret[sel, k]))
@@ -321,8 +321,10 @@ class _Trainer:
         rw, vl = torch.stack(cross_rewards, 1), torch.stack(cross_values, 1)
         adv, ret = gae(rw, vl, cfg.gamma, cfg.gae_lambda)
         acc.setdefault("reward_cross_frame", []).append(float(rw.mean()))
-        for j, ((s, ar, at, lp), prev, model) in enumerate(cross_steps):
-            self.cross.add(Transition(s, prev, model, ar, at, lp, adv[:, j], ret[:, j]))
+        for j, ((s, ar, at, lp, own), prev, model) in enumerate(cross_steps):
+            if own.any():
+                o = own.to(dev)
+                self.cross.add(Transition(s[o], prev[o], model[o], ar[o], at[o], lp[o], adv[o, j], ret[o, j]))
             if self.cross.full and cfg.ppo:
                 self._ppo(self.cross, acc)
 
