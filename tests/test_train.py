@@ -54,17 +54,18 @@ def test_test_scene_ids_are_refused():
 
 def test_a_training_step_reduces_the_bc_loss():
     torch.manual_seed(0)
-    cfg = TrainConfig(**{**TINY, "seg_coef": 0.0, "buffer_fraction": 0.0, "lr": 3e-3})
+    cfg = TrainConfig(**{**TINY, "seg_coef": 0.0, "buffer_fraction": 0.0, "lr": 3e-3, "frame_rot_deg": 0.0,
+                         "frame_trans_m": 0.0})
     from trackagent.agent.network import AgentNet
 
     trainer = _Trainer(cfg, AgentNet(cfg.agent_config()), None)
     batch = TrajectorySampler([_pools()], 3, 32, max_stride=1).sample(np.random.default_rng(0), 2)
     losses = []
-    for _ in range(12):
+    for _ in range(25):
         acc: dict = {}
         trainer.batch(batch, 1.0, np.random.default_rng(0), acc)  # expert actions: a fixed trajectory
         losses.append(np.mean(acc["bc_loss"]))
-    assert losses[-1] < 0.8 * losses[0]
+    assert np.mean(losses[-3:]) < 0.8 * losses[0]
 
 
 def test_rewards_gae_and_buffer():

@@ -75,6 +75,12 @@ class TrainConfig:
     (uniform angle, random axis), degrees: the expert's labels then span all step sizes."""
     init_trans_m: float = 0.02
     """... and up to this translation (uniform length, random direction), metres."""
+    frame_rot_deg: float = 5.0
+    """Every later frame's start pose (the previous final estimate) is perturbed by up to this
+    rotation too, degrees, so that the expert's labels stay informative along the trajectory
+    (without it most steps are 'stay' once the first frame has converged)."""
+    frame_trans_m: float = 0.01
+    """... and up to this translation, metres."""
     max_stride: int = 6
     """Trajectories step through a scene with a random stride of 1..max_stride frames."""
     scenes: int = 40
@@ -252,6 +258,9 @@ class _Trainer:
         err_prev = torch.zeros(B, device=dev)
         cross_steps, cross_rewards, cross_values = [], [], []
         for j in range(L):
+            if j > 0:
+                est = np.stack([perturb_transform(e, rng.uniform(0, cfg.frame_rot_deg),
+                                                  rng.uniform(0, cfg.frame_trans_m), rng) for e in est])
             seg = traj.segments[:, j]
             src0, prev, model, dbase = self.roll.frame(traj.obj_ids, est, traj.gt[:, j], seg, prev_seg, rng)
             labels = torch.as_tensor(traj.labels[:, j], dtype=torch.float32, device=dev)
