@@ -91,7 +91,7 @@ class TrainConfig:
     """Frames per rendered scene."""
     camera_paths: str | None = None
     """Directory of TUM camera paths (YCB-V training videos): scenes follow their motion."""
-    epochs: int = 12
+    epochs: int = 10
     """Epochs to train."""
     batches_per_epoch: int = 80
     """Trajectory batches per epoch."""
@@ -102,7 +102,7 @@ class TrainConfig:
     """Validation trajectories (fixed)."""
     lr: float = 1e-3
     """Adam learning rate."""
-    lr_drop_epoch: int = 12
+    lr_drop_epoch: int = 8
     """From this epoch on the learning rate is 0.3 x lr (absolute epochs, so a longer run
     shares its first epochs with a shorter one)."""
     bc_coef: float = 1.0
