@@ -14,7 +14,7 @@ from .common import console, friendly, progress_bar
 def train_cmd(
     out: Path = typer.Option(Path("runs/train_hybrid"), "--out", help="Run directory (checkpoints, log, plot)."),
     fusion: str = typer.Option("hybrid", "--fusion", help="hybrid | reg | ref | early | late."),
-    epochs: int = typer.Option(10, "--epochs", min=1, help="Epochs (a resumed run may raise it)."),
+    epochs: int = typer.Option(8, "--epochs", min=1, help="Epochs (a resumed run may raise it)."),
     batches: int = typer.Option(80, "--batches-per-epoch", min=1, help="Trajectory batches per epoch."),
     batch_size: int = typer.Option(4, "--batch-size", min=1, help="Trajectories per batch."),
     scenes: int = typer.Option(40, "--scenes", min=1, help="Synthetic training scenes to render."),

@@ -91,7 +91,7 @@ class TrainConfig:
     """Frames per rendered scene."""
     camera_paths: str | None = None
     """Directory of TUM camera paths (YCB-V training videos): scenes follow their motion."""
-    epochs: int = 10
+    epochs: int = 8
     """Epochs to train."""
     batches_per_epoch: int = 80
     """Trajectory batches per epoch."""
@@ -102,18 +102,18 @@ class TrainConfig:
     """Validation trajectories (fixed)."""
     lr: float = 1e-3
     """Adam learning rate."""
-    lr_drop_epoch: int = 8
+    lr_drop_epoch: int = 6
     """From this epoch on the learning rate is 0.3 x lr (absolute epochs, so a longer run
     shares its first epochs with a shorter one)."""
     bc_coef: float = 1.0
     """Weight of the behavioural-cloning loss."""
     seg_coef: float = 1.0
     """Weight of the segmentation loss."""
-    expert_mix: float = 0.7
+    expert_mix: float = 0.2
     """Initial probability of taking the expert's action instead of a sampled one."""
     expert_mix_epochs: int = 8
     """Epochs over which expert_mix decays linearly to ``expert_mix_final``."""
-    expert_mix_final: float = 0.3
+    expert_mix_final: float = 0.2
     """Expert share after the decay."""
     rollout: str = "sample"
     """Non-expert actions: ``sample`` (from the policy, on-policy for PPO) or ``greedy``
