@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from trackagent.runs import (
     COLUMNS,
+    OPTIONAL_COLUMNS,
     RecordRow,
     RunError,
     read_records,
@@ -127,7 +128,7 @@ def test_records_round_trip(tmp_path: Path):
     assert back[2].add_mm == math.inf
     assert np.isnan(back[2].pose[:3]).all()
     # the header is exactly the documented column list
-    assert path.read_text().splitlines()[0].split(",") == COLUMNS
+    assert path.read_text().splitlines()[0].split(",") == COLUMNS + OPTIONAL_COLUMNS
 
 
 def test_write_records_replaces_existing_file(tmp_path: Path):
