@@ -23,8 +23,9 @@ DEFAULT_VISIBILITY = "visibility:5,0.5"
 "Tuning the visibility trigger"): of the settings tried, the one with the fewest reinits whose
 ADD AUC reaches that of ``every:30``."""
 
-DEFAULT_AUTO = "auto:5,0.5,5,0.05"
-"""What plain ``auto`` means (README, "The agent-uncertainty trigger")."""
+DEFAULT_AUTO = "auto:10,0.3,5,0.212"
+"""What plain ``auto`` means: chosen by step_max sweeps of the shipped agent on the replica of
+48-53 and on ycbv-synth 48-59 (README, "The agent: ..."): the best ADD AUC on both."""
 
 __all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource",
            "parse_reinit_source"]

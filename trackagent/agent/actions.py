@@ -1,6 +1,6 @@
 """Discrete actions of the agent, their application and the expert.
 
-The action space is ReAgent's (Bauer, Patten, Vincze, 3DV 2021) as used by TrackAgent: per
+The action space is ReAgent's (Bauer, Patten, Vincze, CVPR 2021) as used by TrackAgent: per
 axis one rotation and one translation choice among 11 classes, ``-STEPS[::-1] | 0 | STEPS``.
 Rotation steps are radians (Euler angles about the normalised model frame's axes, extrinsic
 x-y-z), translation steps are in normalised units (model half-diameter). A step rotates the
