@@ -281,8 +281,8 @@ def test_agent_track_eval_and_bench(trained, tiny, tmp_path):
 
 
 def test_agent_errors_are_one_line(tiny, tmp_path):
-    one_error_line(invoke("track", "48", "--dataset", tiny, "--tracker", "reg", "--max-frames", "1"),
-                   "no checkpoint", "trackagent train --fusion reg")
+    one_error_line(invoke("track", "48", "--dataset", tiny, "--tracker", "reg", "--checkpoint", tmp_path / "nope.pt",
+                          "--max-frames", "1"), "nope.pt not found", "trackagent train")
     (tmp_path / "bad.pt").write_bytes(b"garbage")
     one_error_line(invoke("track", "48", "--dataset", tiny, "--checkpoint", tmp_path / "bad.pt", "--max-frames", "1"),
                    "bad.pt is corrupt")

@@ -279,3 +279,14 @@ def test_table_markdown():
     order = [ln.split("|")[1].strip() for ln in table[2:]]
     assert order[:4] == ["01 002_master_chef_can", "05 006_mustard_bottle", "99 obj_000099",
                          "**All Frames**"]
+
+
+def test_agent_tracker_without_checkpoint_names_the_training_command(monkeypatch, tmp_path):
+    import trackagent.agent.updater as upd
+    from trackagent.evaluate import EvalError, make_updater
+
+    monkeypatch.setattr(upd, "default_checkpoint", lambda fusion="hybrid": tmp_path / f"trackagent_{fusion}.pt")
+    with pytest.raises(EvalError, match=r"tracker late: no checkpoint .*trackagent train --fusion late"):
+        make_updater("late")
+    with pytest.raises(EvalError, match="unknown tracker 'nope'"):
+        make_updater("nope")
