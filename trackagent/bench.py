@@ -68,7 +68,8 @@ def _scene(n: int, frames: int, seed: int) -> tuple[list[int], list[Frame]]:
 def run_bench(cfg: BenchConfig, make_updater, progress=None) -> dict:
     """Time the tracking loop for each object count; returns the benchmark dict
     ``{"device", "threads", "iterations", "objects": {"N": {...medians in ms}}}``.
-    ``make_updater()`` builds a fresh pose updater (the agent); ``progress(done, total)``."""
+    ``make_updater()`` builds the pose updater (the agent), used for every object count;
+    ``progress(done, total)``."""
     from .objects import ycbv_object
 
     torch.set_num_threads(cfg.threads)
@@ -79,7 +80,7 @@ def run_bench(cfg: BenchConfig, make_updater, progress=None) -> dict:
     done = 0
     for n in cfg.objects:
         obj_ids, frames = _scene(n, cfg.frames + cfg.warmup, cfg.seed)
-        tracker = Tracker({o: ycbv_object(o) for o in obj_ids}, make_updater(), ReinitPolicy("none"), GtSource())
+        tracker = Tracker({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy("none"), GtSource())
         times = {"total": [], "preprocess": [], "render": [], "update": []}
         tracked = []
         base = done

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from ..agent.actions import N_CLASSES, expert_classes, step_transform
-from ..agent.align import ObjectBank, apply_transform, clouds
+from ..agent.align import ObjectBank, apply_transform, clouds, refined_pose
 from ..agent.checkpoint import Checkpoint, CheckpointError, build_network, git_revision, load_checkpoint, save_checkpoint
 from ..agent.network import AgentConfig, AgentNet
 from ..agent.symmetry import closest_symmetric_pose
@@ -267,7 +267,8 @@ class _Trainer:
             o_sub = model[:, ::4]
             targets = self.net.embed_targets(prev, model)
             A = torch.eye(4, device=dev).repeat(B, 1, 1)
-            err = chamfer(apply_transform(dbase, o_sub), o_sub)
+            resid = dbase  # maps the current source onto its GT placement; A = I so far
+            err = chamfer(apply_transform(resid, o_sub), o_sub)
             bc = seg_loss = 0.0
             agree = []
             rewards, values, steps = [], [], []
@@ -275,7 +276,6 @@ class _Trainer:
                 src = apply_transform(A, src0)
                 out = self.net(src, targets)
                 centroid = src.mean(1)
-                resid = dbase @ torch.linalg.inv(A)
                 er, et = expert_classes(resid, centroid)
                 bc = bc + _bc_loss(out, er, et)
                 seg_loss = seg_loss + F.binary_cross_entropy_with_logits(out.seg_logits, labels)
@@ -291,7 +291,8 @@ class _Trainer:
                     agree.append(float(((out.rot_logits.argmax(-1) == er).float().mean()
                                         + (out.trans_logits.argmax(-1) == et).float().mean()) / 2))
                     A = step_transform(ar, at, centroid) @ A
-                    new_err = chamfer(apply_transform(dbase @ torch.linalg.inv(A), o_sub), o_sub)
+                    resid = dbase @ torch.linalg.inv(A)
+                    new_err = chamfer(apply_transform(resid, o_sub), o_sub)
                     rewards.append(step_reward(err, new_err))
                     values.append(out.value.detach())
                     steps.append((src.detach(), ar, at, logp, ~use_expert))
@@ -324,8 +325,7 @@ class _Trainer:
             acc.setdefault("final_error", []).append(float(err.mean()))
             A_np = A.double().cpu().numpy()
             for b, oid in enumerate(traj.obj_ids):
-                e = self.bank.get(ycbv_object(int(oid)))
-                est[b] = est[b] @ np.linalg.inv(e.norm) @ np.linalg.inv(A_np[b]) @ e.norm
+                est[b] = refined_pose(est[b], self.bank.get(ycbv_object(int(oid))).norm, A_np[b])
             prev_seg = seg
         rw, vl = torch.stack(cross_rewards, 1), torch.stack(cross_values, 1)
         adv, ret = gae(rw, vl, cfg.gamma, cfg.gae_lambda)
