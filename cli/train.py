@@ -14,20 +14,34 @@ from .common import console, friendly, progress_bar
 def train_cmd(
     out: Path = typer.Option(Path("runs/train_hybrid"), "--out", help="Run directory (checkpoints, log, plot)."),
     fusion: str = typer.Option("hybrid", "--fusion", help="hybrid | reg | ref | early | late."),
-    epochs: int = typer.Option(8, "--epochs", min=1, help="Epochs (a resumed run may raise it)."),
-    batches: int = typer.Option(80, "--batches-per-epoch", min=1, help="Trajectory batches per epoch."),
-    batch_size: int = typer.Option(4, "--batch-size", min=1, help="Trajectories per batch."),
-    scenes: int = typer.Option(40, "--scenes", min=1, help="Synthetic training scenes to render."),
+    encoder: str = typer.Option("geo", "--encoder", help="geo (point-to-plane state; the shipped agent) | "
+                                "pointnet (the paper's global features)."),
+    gn_iterations: int = typer.Option(3, "--gn-iterations", min=0,
+                                      help="geo: Gauss-Newton iterations of the state's point-to-plane solve "
+                                           "(0: no solve in the state)."),
+    separate_trunks: bool = typer.Option(True, "--separate-trunks/--shared-trunk",
+                                         help="Separate rotation / translation trunks."),
+    final_relu: bool = typer.Option(True, "--final-relu/--linear-last-layer",
+                                    help="ReLU after the encoders' last layer."),
+    epochs: int = typer.Option(10, "--epochs", min=1, help="Epochs (a resumed run may raise it)."),
+    batches: int = typer.Option(50, "--batches-per-epoch", min=1, help="Trajectory batches per epoch."),
+    batch_size: int = typer.Option(32, "--batch-size", min=1, help="Trajectories per batch."),
+    scenes: int = typer.Option(80, "--scenes", min=1, help="Synthetic training scenes to render."),
     val_scenes: int = typer.Option(4, "--val-scenes", min=1, help="Held-out validation scenes."),
     scene_frames: int = typer.Option(60, "--scene-frames", min=10, help="Frames per training scene."),
-    width: int = typer.Option(256, "--width", min=8, help="Encoder global feature size (last encoder width)."),
-    points: int = typer.Option(256, "--points", min=16, help="Points per cloud (P_t, P_{t-1}, O_t)."),
+    widths: str = typer.Option("32,64,128", "--widths", metavar="W1,W2,...",
+                               help="Per-point encoder widths (the last is the feature size)."),
+    points: int = typer.Option(128, "--points", min=16, help="Points of P_t and P_{t-1}."),
+    model_points: int = typer.Option(256, "--model-points", min=16, help="Points of O_t."),
     camera_paths: Optional[Path] = typer.Option(
         None, "--camera-paths", help="Directory of TUM camera paths (e.g. ../shared/data/ycbv/train_camera_paths)."),
     cache: Optional[Path] = typer.Option(None, "--cache", help="Scene-pool cache (default OUT/cache; shareable)."),
     snapshot_every: int = typer.Option(0, "--snapshot-every", min=0, help="Keep epoch_NNN.pt every N epochs."),
     device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
-    threads: int = typer.Option(2, "--threads", min=1, help="Torch CPU threads."),
+    threads: int = typer.Option(1, "--threads", min=1, help="Torch CPU threads (1 leaves a core free and was "
+                                "faster than 2 whenever another job ran)."),
+    probe_samples: int = typer.Option(504, "--probe-samples", min=0,
+                                      help="Learning-benchmark samples scored after every epoch (0: none)."),
     seed: int = typer.Option(0, "--seed"),
     restart: bool = typer.Option(False, "--restart", help="Ignore OUT/last.pt and train afresh."),
     export: Optional[Path] = typer.Option(None, "--export", help="Also copy the final weights here "
@@ -37,9 +51,16 @@ def train_cmd(
     from trackagent.train import LOG, TrainConfig, export_checkpoint, train
 
     try:
-        cfg = TrainConfig(fusion=fusion, epochs=epochs, batches_per_epoch=batches, batch_size=batch_size,
+        try:
+            width_tuple = tuple(int(w) for w in widths.split(","))
+        except ValueError:
+            raise typer.BadParameter(f"--widths {widths!r}: give comma-separated integers, e.g. 32,64,128")
+        cfg = TrainConfig(fusion=fusion, encoder=encoder, gn_state=encoder == "geo" and gn_iterations > 0,
+                          gn_iterations=max(gn_iterations, 1), separate_trunks=separate_trunks,
+                          final_relu=final_relu, epochs=epochs, batches_per_epoch=batches, batch_size=batch_size,
                           scenes=scenes, val_scenes=val_scenes, scene_frames=scene_frames,
-                          widths=(64, 128, width), source_points=points, target_points=points,
+                          widths=width_tuple, source_points=points, target_points=model_points,
+                          probe_samples=probe_samples,
                           camera_paths=str(camera_paths) if camera_paths else None,
                           snapshot_every=snapshot_every, device=device, threads=threads, seed=seed)
         cfg.agent_config()

@@ -74,18 +74,33 @@ def _diameter(vertices: np.ndarray) -> float:
     return float(d.max())
 
 
-def _surface_points(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
-    """Area-weighted uniform surface sampling with a fixed seed; (n, 3)."""
+def _surface_samples(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted uniform surface sampling with a fixed seed: (n, 3) points and the (n,)
+    index of the face each lies on."""
     rng = np.random.default_rng(seed)
     tri = vertices[faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     if area.sum() <= 0:
-        return vertices[rng.choice(len(vertices), n)]
+        return vertices[rng.choice(len(vertices), n)], np.zeros(n, np.int64)
     f = rng.choice(len(faces), size=n, p=area / area.sum())
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)
     w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    return np.einsum("nk,nkd->nd", w, tri[f])
+    return np.einsum("nk,nkd->nd", w, tri[f]), f
+
+
+def _surface_points(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """Area-weighted uniform surface sampling with a fixed seed; (n, 3)."""
+    return _surface_samples(vertices, faces, n, seed)[0]
+
+
+def model_point_normals(model: "ObjectModel") -> np.ndarray:
+    """(MODEL_POINTS, 3) unit normals of ``model.points`` (the faces they were sampled on;
+    orientation follows the mesh's winding, zero for degenerate faces)."""
+    _, f = _surface_samples(model.vertices, model.faces, len(model.points), seed=model.obj_id)
+    tri = model.vertices[model.faces[f]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def _make_model(obj_id: int, name: str, vertices: np.ndarray, faces: np.ndarray,

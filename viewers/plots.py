@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from trackagent.runs import RecordRow
 from trackagent.sweep import SweepRow
 
-__all__ = ["plot_sweep", "plot_run", "run_plot_name"]
+__all__ = ["plot_sweep", "plot_run", "run_plot_name", "plot_training", "plot_learning", "plot_bench"]
 
 _VIS_COLOR = "tab:blue"
 _REF_COLORS = ("tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
@@ -226,12 +226,13 @@ def plot_training(log_path: str | Path, out_png: str | Path) -> Path:
 
     rows = [json.loads(ln) for ln in Path(log_path).read_text().splitlines() if ln.strip()]
     ep = [r["epoch"] for r in rows]
-    fig = Figure(figsize=(14, 3.8))
+    fig = Figure(figsize=(18, 3.8))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 3)
+    axes = fig.subplots(1, 4)
     panels = [("losses", ("bc_loss", "seg_loss", "ppo_value")),
               ("agreement / reward", ("expert_agreement", "reward_in_frame", "reward_cross_frame")),
-              ("validation AUC (%)", ("val_add_auc", "val_adi_auc", "val_hold_add_auc"))]
+              ("validation AUC (%)", ("val_add_auc", "val_adi_auc", "val_hold_add_auc")),
+              ("learning benchmark: sign accuracy", ("probe_rot_sign_acc", "probe_trans_sign_acc"))]
     for ax, (title, keys) in zip(axes, panels):
         for k in keys:
             ys = [r.get(k, float("nan")) for r in rows]
@@ -240,6 +241,43 @@ def plot_training(log_path: str | Path, out_png: str | Path) -> Path:
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    fig.savefig(out_png, dpi=110)
+    return out_png
+
+
+LEARNING_PANELS = (("rotation-sign accuracy (≥ 1°)", "probe_rot_sign_acc"),
+                   ("translation-sign accuracy (≥ 2 mm)", "probe_trans_sign_acc"),
+                   ("median ADD after 10 steps (mm)", "probe_after_add_mm"),
+                   ("median ADD from an exact start (mm)", "probe_exact_after_add_mm"))
+
+
+def plot_learning(runs: dict[str, list[dict]], out_png: str | Path) -> Path:
+    """The learning benchmark of training runs: each panel a probe figure against agent steps
+    seen (top row) and training wall time (bottom row); ``runs`` maps a label to its
+    per-epoch log rows (``log.jsonl``)."""
+    fig = Figure(figsize=(16, 7))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, len(LEARNING_PANELS))
+    for col, (title, key) in enumerate(LEARNING_PANELS):
+        for label, rows in runs.items():
+            rows = [r for r in rows if key in r]
+            if not rows:
+                continue
+            ys = [r[key] for r in rows]
+            axes[0, col].plot([r.get("steps", 0) / 1e6 for r in rows], ys, "o-", ms=3, label=label)
+            axes[1, col].plot([r.get("seconds", 0) / 60 for r in rows], ys, "o-", ms=3, label=label)
+        axes[0, col].set_title(title, fontsize=9)
+        axes[0, col].set_xlabel("agent steps seen (M)")
+        axes[1, col].set_xlabel("training wall time (min)")
+        for ax in axes[:, col]:
+            ax.grid(alpha=0.3)
+            if "sign" in key:
+                ax.axhline(0.9, color="k", ls="--", lw=0.8)
+            elif "exact" in key:
+                ax.axhline(2.0, color="k", ls="--", lw=0.8)
+    axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     out_png = Path(out_png)
     fig.savefig(out_png, dpi=110)

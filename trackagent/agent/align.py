@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..objects import ObjectModel
-from .symmetry import symmetry_transforms
+from ..objects import ObjectModel, model_point_normals
+from .symmetry import closest_symmetric_pose, symmetry_axis, symmetry_transforms
 
 __all__ = ["norm_from_model", "ObjectBank", "apply_transform", "to_normalised", "refined_pose", "clouds"]
 
@@ -36,6 +36,25 @@ class ObjectEntry:
     """(M, 3) model points in the normalised frame (fixed subsample: O_t)."""
     symmetries: np.ndarray
     """(S, 4, 4) model-frame symmetry transforms (identity first)."""
+    normals: np.ndarray
+    """(M, 3) unit surface normals of ``points`` (from the mesh)."""
+    axis: np.ndarray | None
+    """(3,) model-frame axis of a continuous shape symmetry (through ``centre``), or None."""
+    centre: np.ndarray
+    """(3,) bounding-box centre, model frame, metres."""
+    check_points: np.ndarray
+    """(K, 3) model points (metres) that pick the closest symmetric ground-truth variant."""
+
+    def target_pose(self, cam_from_model_gt: np.ndarray, cam_from_model_est: np.ndarray) -> np.ndarray:
+        """The ground-truth variant the expert steers to: closest to the estimate among the
+        discrete symmetries, turned about the continuous axis to match the estimate."""
+        return closest_symmetric_pose(cam_from_model_gt, cam_from_model_est, self.symmetries, self.check_points,
+                                      self.axis, self.centre)
+
+    @property
+    def points_normals(self) -> np.ndarray:
+        """(M, 6) O_t as the network takes it: points and normals."""
+        return np.concatenate([self.points, self.normals], 1)
 
 
 class ObjectBank:
@@ -52,7 +71,9 @@ class ObjectBank:
             rng = np.random.default_rng(model.obj_id)
             idx = rng.choice(len(model.points), self.target_points, replace=len(model.points) < self.target_points)
             pts = model.points[idx] @ N[:3, :3].T + N[:3, 3]
-            e = ObjectEntry(N, pts.astype(np.float32), symmetry_transforms(model))
+            normals = model_point_normals(model)[idx]  # N is a scaling: normals do not change
+            e = ObjectEntry(N, pts.astype(np.float32), symmetry_transforms(model), normals.astype(np.float32),
+                            symmetry_axis(model), model.center, model.points[::8])
             self._entries[model.obj_id] = e
         return e
 
@@ -80,10 +101,13 @@ def _resample(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 
 def clouds(entry: ObjectEntry, est: np.ndarray, segment: np.ndarray, prev_segment: np.ndarray | None,
            source_points: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The agent's inputs for one object under the start pose ``est`` (4, 4): P_t
-    (source_points, 3) and P_{t-1} (M, 3) in the normalised model frame. Without a previous
-    segment (after a (re)init) P_{t-1} is the model's own points: registration against O_t."""
+    """The agent's inputs for one object under the start pose ``est`` (4, 4): P_t and P_{t-1},
+    each (source_points, 3), in the normalised model frame. Without a previous segment (after
+    a (re)init) P_{t-1} is a subsample of the model's own points: registration against O_t.
+    (The network estimates P_{t-1}'s normals from its neighbourhoods, so it must not hold
+    repeated points beyond what the segment itself repeats.)"""
     src = to_normalised(entry.norm, est, _resample(segment, source_points, rng))
     if prev_segment is None or not len(prev_segment):
-        return src, entry.points
-    return src, to_normalised(entry.norm, est, _resample(prev_segment, len(entry.points), rng))
+        pts = entry.points
+        return src, pts[:source_points] if len(pts) >= source_points else _resample(pts, source_points, rng)
+    return src, to_normalised(entry.norm, est, _resample(prev_segment, source_points, rng))

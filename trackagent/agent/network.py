@@ -10,6 +10,12 @@ embeddings are computed once (``embed_targets``) and reused for all iterations.
 The segmentation branch (SporeAgent, Bauer et al. 2022) predicts per-point inlier logits of
 P_t from local + global features of the first encoder; the state's source max-pool runs over
 the predicted inliers only.
+
+Encoders (``AgentConfig.encoder``): ``pointnet`` embeds each cloud on its own (the paper's
+design); ``geo`` embeds P_t *against* each target — per-point point-to-plane terms against
+the nearest target point (``trackagent.agent.geo``), mean + max pooled over the inliers, plus
+optionally the Gauss-Newton step of those terms (``gn_state``). O_t comes with the mesh's
+normals, P_{t-1} with normals from its own neighbourhoods.
 """
 
 from __future__ import annotations
@@ -20,10 +26,12 @@ import torch
 from torch import nn
 
 from .actions import N_CLASSES
+from .geo import GEO_FEATURES, GN_FEATURES, gn_features, icp_step, knn_normals, plane_terms
 
 __all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
 
 FUSIONS = ("hybrid", "reg", "ref", "early", "late")
+ENCODERS = ("pointnet", "geo")
 
 
 @dataclass(frozen=True)
@@ -51,9 +59,29 @@ class AgentConfig:
     sensitive to them much sooner (measured: translation-direction accuracy 0.74 vs 0.51 after
     200 supervised steps with x20)."""
 
+    encoder: str = "pointnet"
+    """pointnet (each cloud embedded on its own, global max-pool; the paper's design) | geo
+    (P_t embedded against each target through per-point point-to-plane terms; learns rotation
+    at CPU scale, see ``trackagent.agent.geo``). The default is the old network's, so older
+    checkpoints load unchanged; ``trackagent train`` defaults to geo."""
+    gn_state: bool = False
+    """geo only: add the robust point-to-plane solve of the inliers (``icp_step``) to the state."""
+    gn_iterations: int = 3
+    """Gauss-Newton iterations of that solve (correspondences re-found each time)."""
+    separate_trunks: bool = False
+    """Separate rotation and translation trunks (state -> head_width -> head_width/2 each, value
+    on both outputs), as in ReAgent / SporeAgent; False: one shared trunk."""
+    final_relu: bool = True
+    """ReLU after the encoder's last layer (False: linear last layer before the max-pool, as in
+    ReAgent / SporeAgent)."""
+
     def __post_init__(self):
         if self.fusion not in FUSIONS:
             raise ValueError(f"unknown fusion {self.fusion!r}: use one of {', '.join(FUSIONS)}")
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"unknown encoder {self.encoder!r}: use one of {', '.join(ENCODERS)}")
+        if self.gn_state and self.encoder != "geo":
+            raise ValueError("gn_state needs encoder='geo'")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -68,18 +96,22 @@ class AgentConfig:
 class PointEncoder(nn.Module):
     """Shared per-point MLP (ReLU), returning (first-layer features, last-layer features)."""
 
-    def __init__(self, widths: tuple[int, ...], input_scale: float = 1.0):
+    def __init__(self, widths: tuple[int, ...], input_scale: float = 1.0, inputs: int = 3,
+                 final_relu: bool = True):
         super().__init__()
-        dims = (3, *widths)
+        dims = (inputs, *widths)
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
         self.input_scale = input_scale
+        self.final_relu = final_relu
 
     def forward(self, pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, N, 3) -> ((B, N, widths[0]), (B, N, widths[-1]))."""
+        """(B, N, C) -> ((B, N, widths[0]), (B, N, widths[-1]))."""
         x = torch.relu(self.layers[0](pts * self.input_scale))
         first = x
-        for layer in self.layers[1:]:
-            x = torch.relu(layer(x))
+        last = len(self.layers) - 2
+        for k, layer in enumerate(self.layers[1:]):
+            x = layer(x)
+            x = torch.relu(x) if (k < last or self.final_relu) else x
         return first, x
 
     def embed(self, pts: torch.Tensor) -> torch.Tensor:
@@ -124,18 +156,25 @@ MOMENTS = 9
 class PolicyHead(nn.Module):
     """State -> rotation logits (B, 3, 11), translation logits (B, 3, 11), value (B,)."""
 
-    def __init__(self, state: int, hidden: int):
+    def __init__(self, state: int, hidden: int, separate: bool = False):
         super().__init__()
-        self.trunk = nn.Sequential(nn.Linear(state, hidden), nn.ReLU(), nn.Linear(hidden, hidden // 2), nn.ReLU())
+        trunk = lambda: nn.Sequential(nn.Linear(state, hidden), nn.ReLU(),  # noqa: E731
+                                      nn.Linear(hidden, hidden // 2), nn.ReLU())
+        self.trunk = trunk()
+        self.trunk_trans = trunk() if separate else None
         self.rot = nn.Linear(hidden // 2, 3 * N_CLASSES)
         self.trans = nn.Linear(hidden // 2, 3 * N_CLASSES)
-        self.value = nn.Linear(hidden // 2, 1)
+        self.value = nn.Linear(hidden // 2 * (2 if separate else 1), 1)
 
     def forward(self, state: torch.Tensor):
         h = self.trunk(state)
         b = len(state)
-        return (self.rot(h).view(b, 3, N_CLASSES), self.trans(h).view(b, 3, N_CLASSES),
-                self.value(h).squeeze(-1))
+        if self.trunk_trans is None:
+            return (self.rot(h).view(b, 3, N_CLASSES), self.trans(h).view(b, 3, N_CLASSES),
+                    self.value(h).squeeze(-1))
+        ht = self.trunk_trans(state)
+        return (self.rot(h).view(b, 3, N_CLASSES), self.trans(ht).view(b, 3, N_CLASSES),
+                self.value(torch.cat([h, ht], -1)).squeeze(-1))
 
 
 @dataclass
@@ -155,9 +194,41 @@ class PolicyOutput:
 
 
 def _masked_max(feat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Max over points of (B, N, F) non-negative (post-ReLU) features where mask (B, N) is
-    True; zeroing the others is then the same as dropping them."""
-    return (feat * mask.unsqueeze(-1).to(feat.dtype)).amax(1)
+    """Max over points of (B, N, F) features where mask (B, N) is True (at least one per row)."""
+    return feat.masked_fill(~mask.unsqueeze(-1), float("-inf")).amax(1)
+
+
+def _masked_mean(feat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    w = mask.unsqueeze(-1).to(feat.dtype)
+    return (feat * w).sum(1) / w.sum(1).clamp_min(1.0)
+
+
+class GeoEncoder(nn.Module):
+    """P_t against one target: per-point MLP over point-to-plane terms (``plane_terms``),
+    pooled by inlier mean + max, optionally with the Gauss-Newton step of the inliers."""
+
+    def __init__(self, widths: tuple[int, ...], gn_state: bool, final_relu: bool = True, gn_iterations: int = 3):
+        super().__init__()
+        self.mlp = PointEncoder(widths, 1.0, GEO_FEATURES, final_relu)
+        self.gn_state, self.gn_iterations = gn_state, gn_iterations
+        self.out_features = 2 * widths[-1] + (GN_FEATURES if gn_state else 0)
+
+    def local(self, source: torch.Tensor, target: torch.Tensor):
+        """Per-point features of (B, N, 3) source against a (B, M, 6) target (points + normals):
+        ((B, N, widths[0]), (B, N, widths[-1]), (J, r) for the Gauss-Newton step)."""
+        feats, J, r, dist = plane_terms(source, target[..., :3], target[..., 3:])
+        first, last = self.mlp(feats)
+        return first, last, (source, target, (J, r, dist))
+
+    def pool(self, last: torch.Tensor, pair, inliers: torch.Tensor) -> torch.Tensor:
+        """(B, out_features) global feature over the inlier points."""
+        parts = [_masked_mean(last, inliers), _masked_max(last, inliers)]
+        if self.gn_state:
+            source, target, terms = pair
+            step = icp_step(source, target[..., :3], target[..., 3:], inliers.to(source.dtype), self.gn_iterations,
+                            terms)
+            parts.append(gn_features(step))
+        return torch.cat(parts, -1)
 
 
 class AgentNet(nn.Module):
@@ -170,17 +241,34 @@ class AgentNet(nn.Module):
         names = {"hybrid": ("reg", "ref"), "reg": ("reg",), "ref": ("ref",), "early": ("early",),
                  "late": ("reg", "ref")}[c.fusion]
         self.encoder_names = names
-        self.encoders = nn.ModuleDict({n: PointEncoder(c.widths, c.input_scale) for n in names})
-        self.seg = SegmentationHead(c.widths[0], F, c.seg_width)
-        G = F + MOMENTS
-        if c.fusion == "late":
-            self.heads = nn.ModuleList(PolicyHead(2 * G, c.head_width) for _ in names)
+        if c.encoder == "geo":
+            self.encoders = nn.ModuleDict({n: GeoEncoder(c.widths, c.gn_state, c.final_relu, c.gn_iterations) for n in names})
+            G = self.encoders[names[0]].out_features
+            state_per_encoder = G
         else:
-            self.heads = nn.ModuleList([PolicyHead(2 * G * len(names), c.head_width)])
+            self.encoders = nn.ModuleDict({n: PointEncoder(c.widths, c.input_scale, final_relu=c.final_relu)
+                                           for n in names})
+            G = F + MOMENTS
+            state_per_encoder = 2 * G
+        self.seg = SegmentationHead(c.widths[0], F, c.seg_width)
+        if c.fusion == "late":
+            self.heads = nn.ModuleList(PolicyHead(state_per_encoder, c.head_width, c.separate_trunks) for _ in names)
+        else:
+            self.heads = nn.ModuleList([PolicyHead(state_per_encoder * len(names), c.head_width, c.separate_trunks)])
 
-    def embed_targets(self, prev: torch.Tensor, model: torch.Tensor) -> torch.Tensor:
-        """Global features of the targets: (B, M, 3) P_{t-1} and (B, M, 3) O_t, normalised model
-        frame -> (B, E, F + 9) one feature per encoder, in ``encoder_names`` order."""
+    def embed_targets(self, prev: torch.Tensor, model: torch.Tensor):
+        """What the source is compared against, computed once per frame: P_{t-1} and O_t as
+        (B, M, 6) points + unit normals (or (B, M, 3): normals estimated here), in the
+        normalised model frame. ``pointnet``: (B, E, F + 9) one global feature per encoder, in
+        ``encoder_names`` order; ``geo``: a list of (B, M_k, 6) target clouds with normals."""
+        if self.config.encoder == "geo":
+            with torch.no_grad():
+                prev6, model6 = (c if c.shape[-1] == 6 else torch.cat([c, knn_normals(c)], -1) for c in (prev, model))
+                clouds = {"reg": prev6, "ref": model6}
+                if "early" in self.encoder_names:
+                    clouds["early"] = torch.cat([prev6[:, :prev6.shape[1] // 2], model6[:, model6.shape[1] // 2:]], 1)
+                return [clouds[n] for n in self.encoder_names]
+        prev, model = prev[..., :3], model[..., :3]
         feats = []
         for n in self.encoder_names:
             if n == "reg":
@@ -192,8 +280,16 @@ class AgentNet(nn.Module):
                 feats.append(self.encoders[n].embed(torch.cat([prev[:, :half], model[:, half:]], 1)))
         return torch.stack(feats, 1)
 
-    def forward(self, source: torch.Tensor, targets: torch.Tensor) -> PolicyOutput:
-        """(B, N, 3) source in the normalised model frame and (B, E, F) target embeddings."""
+    def _source_states(self, source: torch.Tensor, targets):
+        """Per-encoder state parts of the source and the segmentation logits."""
+        if self.config.encoder == "geo":
+            locals_ = [self.encoders[n].local(source, targets[k]) for k, n in enumerate(self.encoder_names)]
+            first, last, _ = locals_[0]
+            seg_logits = self.seg(first, last.amax(1))
+            inliers = (seg_logits > 0).detach()
+            inliers = inliers | ~inliers.any(1, keepdim=True)  # none predicted: use every point
+            states = [self.encoders[n].pool(la, jr, inliers) for n, (_, la, jr) in zip(self.encoder_names, locals_)]
+            return states, seg_logits
         first_name = self.encoder_names[0]
         local, feat = self.encoders[first_name](source)
         seg_logits = self.seg(local, feat.amax(1))
@@ -203,7 +299,11 @@ class AgentNet(nn.Module):
         src_feats = [torch.cat([_masked_max(feat, inliers), mom], -1)]
         for n in self.encoder_names[1:]:
             src_feats.append(torch.cat([_masked_max(self.encoders[n](source)[1], inliers), mom], -1))
-        states = [torch.cat([s, targets[:, k]], -1) for k, s in enumerate(src_feats)]
+        return [torch.cat([s, targets[:, k]], -1) for k, s in enumerate(src_feats)], seg_logits
+
+    def forward(self, source: torch.Tensor, targets) -> PolicyOutput:
+        """(B, N, 3) source in the normalised model frame and the targets of ``embed_targets``."""
+        states, seg_logits = self._source_states(source, targets)
         if self.config.fusion != "late":
             r, t, v = self.heads[0](torch.cat(states, -1))
             return PolicyOutput(torch.log_softmax(r, -1), torch.log_softmax(t, -1), v, seg_logits)

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from ..geometry import make_transform, rotation_angle, rotation_from_axis_angle
 from ..objects import ObjectModel, _surface_points
 
-__all__ = ["symmetry_transforms", "closest_symmetric_pose"]
+__all__ = ["symmetry_transforms", "symmetry_axis", "closest_symmetric_pose"]
 
 _ORDERS = (2, 3, 4, 6, 12)
 
@@ -58,13 +58,59 @@ def symmetry_transforms(model: ObjectModel, tolerance: float = 0.005) -> np.ndar
     return _cached(model.obj_id, id(model), tolerance, model)
 
 
+_TWIST_TEST_DEG = (7.0, 19.0, 43.0, 101.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_axis(obj_id: int, key: int, tolerance: float, model: ObjectModel) -> np.ndarray | None:
+    pts = model.points
+    centre = model.center
+    tree = cKDTree(pts)
+    other = _surface_points(model.vertices, model.faces, len(pts), seed=model.obj_id + 7919)
+    floor = float(tree.query(other, k=1)[0].mean())
+    for axis in _axes(pts):
+        ok = True
+        for deg in _TWIST_TEST_DEG:
+            R = rotation_from_axis_angle(axis * np.deg2rad(deg))
+            d, _ = tree.query((pts - centre) @ R.T + centre, k=1)
+            if d.mean() >= floor + tolerance * model.diameter:
+                ok = False
+                break
+        if ok:
+            return axis / np.linalg.norm(axis)
+    return None
+
+
+def symmetry_axis(model: ObjectModel, tolerance: float = 0.005) -> np.ndarray | None:
+    """(3,) model-frame axis (through the bounding-box centre) about which the *shape* is
+    rotationally symmetric (cans, the bowl, the marker), or None. Depth alone cannot see a
+    rotation about it, flagged symmetric or not (texture is invisible to a depth sensor), so
+    the expert and the learning benchmark ignore that component."""
+    return _cached_axis(model.obj_id, id(model), tolerance, model)
+
+
+def _twist_aligned(variant: np.ndarray, est: np.ndarray, axis: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """``variant`` turned about ``axis`` (through ``centre``, model frame) by the twist of the
+    model-frame rotation from it to ``est`` (swing-twist decomposition)."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(variant[:3, :3].T @ est[:3, :3]).as_quat()  # x, y, z, w
+    theta = 2.0 * np.arctan2(float(q[:3] @ axis), float(q[3]))
+    R = rotation_from_axis_angle(axis * theta)
+    return variant @ make_transform(R, centre - R @ centre)
+
+
 def closest_symmetric_pose(cam_from_model_gt: np.ndarray, cam_from_model_est: np.ndarray,
-                           syms: np.ndarray, points: np.ndarray) -> np.ndarray:
+                           syms: np.ndarray, points: np.ndarray, axis: np.ndarray | None = None,
+                           centre: np.ndarray | None = None) -> np.ndarray:
     """The ground-truth variant ``gt @ S`` whose placement of ``points`` (N, 3) is closest
-    (mean distance) to the estimate's."""
-    if len(syms) == 1:
-        return cam_from_model_gt
+    (mean distance) to the estimate's; with a continuous symmetry ``axis`` (through
+    ``centre``), each variant is first turned about it to match the estimate."""
     variants = cam_from_model_gt @ syms
+    if axis is not None:
+        variants = np.stack([_twist_aligned(v, cam_from_model_est, axis, centre) for v in variants])
+    if len(variants) == 1:
+        return variants[0]
     est = points @ cam_from_model_est[:3, :3].T + cam_from_model_est[:3, 3]
     placed = np.einsum("sij,nj->sni", variants[:, :3, :3], points) + variants[:, None, :3, 3]
     return variants[int(np.linalg.norm(placed - est, axis=-1).mean(1).argmin())]

@@ -59,7 +59,7 @@ class AgentUpdater:
             s, p = clouds(e, r.cam_from_model, r.segment, r.prev_segment, self.config.source_points, self._rng)
             src.append(s)
             prev.append(p)
-            model.append(e.points)
+            model.append(e.points_normals)
             norms.append(e.norm)
         t = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32, device=self.device)  # noqa: E731
         return t(src), t(prev), t(model), norms

@@ -29,7 +29,6 @@ from ..agent.actions import N_CLASSES, expert_classes, step_transform
 from ..agent.align import ObjectBank, apply_transform, clouds, refined_pose
 from ..agent.checkpoint import Checkpoint, CheckpointError, build_network, git_revision, load_checkpoint, save_checkpoint
 from ..agent.network import AgentConfig, AgentNet
-from ..agent.symmetry import closest_symmetric_pose
 from ..agent.updater import AgentUpdater
 from ..geometry import invert_transform, perturb_transform
 from ..metrics import add_error, adi_error, auc
@@ -37,6 +36,7 @@ from ..objects import ycbv_object
 from ..synth import SynthConfig
 from ..tracker import UpdateRequest
 from .data import PoolConfig, TrajectorySampler, build_pools
+from .probe import ProbeConfig, build_probe_set, run_probe
 from .ppo import ReplayBuffer, Transition, chamfer, gae, log_prob, ppo_loss, step_reward
 
 __all__ = ["TrainConfig", "TrainError", "train", "validate", "export_checkpoint", "LAST", "FINAL", "LOG"]
@@ -58,14 +58,25 @@ class TrainConfig:
 
     fusion: str = "hybrid"
     """Network variant: hybrid | reg | ref | early | late."""
-    widths: tuple[int, ...] = (64, 128, 256)
+    encoder: str = "geo"
+    """pointnet (the paper's global-feature encoders) | geo (point-to-plane terms; see
+    ``trackagent.agent.geo``)."""
+    gn_state: bool = True
+    """geo: the inliers' robust point-to-plane solve is part of the state."""
+    gn_iterations: int = 3
+    """Gauss-Newton iterations of that solve."""
+    separate_trunks: bool = True
+    """Separate rotation / translation trunks (ReAgent / SporeAgent)."""
+    final_relu: bool = True
+    """ReLU after the encoders' last layer (False as in ReAgent / SporeAgent)."""
+    widths: tuple[int, ...] = (32, 64, 128)
     """Encoder widths (last = global feature size)."""
     head_width: int = 256
     """Policy trunk width."""
-    source_points: int = 256
-    """Points of P_t per object."""
+    source_points: int = 128
+    """Points of P_t (and P_{t-1}) per object."""
     target_points: int = 256
-    """Points of P_{t-1} and O_t per object."""
+    """Points of O_t per object."""
     iterations: int = 10
     """Alignment steps per frame."""
     trajectory_frames: int = 10
@@ -83,7 +94,7 @@ class TrainConfig:
     """... and up to this translation, metres."""
     max_stride: int = 6
     """Trajectories step through a scene with a random stride of 1..max_stride frames."""
-    scenes: int = 40
+    scenes: int = 80
     """Training scenes rendered (ids 1001..)."""
     val_scenes: int = 4
     """Held-out validation scenes (ids 2001..)."""
@@ -91,18 +102,18 @@ class TrainConfig:
     """Frames per rendered scene."""
     camera_paths: str | None = None
     """Directory of TUM camera paths (YCB-V training videos): scenes follow their motion."""
-    epochs: int = 8
+    epochs: int = 10
     """Epochs to train."""
-    batches_per_epoch: int = 80
+    batches_per_epoch: int = 50
     """Trajectory batches per epoch."""
-    batch_size: int = 4
-    """Trajectories per batch (small: on a CPU an optimizer step per frame of a small batch
-    learns faster per second than a big batch)."""
+    batch_size: int = 32
+    """Trajectories per batch: their objects go through the network together (one optimizer
+    step per frame of the batch)."""
     val_trajectories: int = 32
     """Validation trajectories (fixed)."""
     lr: float = 1e-3
     """Adam learning rate."""
-    lr_drop_epoch: int = 6
+    lr_drop_epoch: int = 8
     """From this epoch on the learning rate is 0.3 x lr (absolute epochs, so a longer run
     shares its first epochs with a shorter one)."""
     bc_coef: float = 1.0
@@ -111,7 +122,7 @@ class TrainConfig:
     """Weight of the segmentation loss."""
     expert_mix: float = 0.2
     """Initial probability of taking the expert's action instead of a sampled one."""
-    expert_mix_epochs: int = 8
+    expert_mix_epochs: int = 10
     """Epochs over which expert_mix decays linearly to ``expert_mix_final``."""
     expert_mix_final: float = 0.2
     """Expert share after the decay."""
@@ -132,7 +143,7 @@ class TrainConfig:
     """Entropy bonus weight."""
     buffer_size: int = 128
     """Capacity of each replay buffer (in-frame steps, cross-frame final steps)."""
-    buffer_fraction: float = 0.25
+    buffer_fraction: float = 0.1
     """Fraction of the in-frame steps stored for PPO (bounds the PPO share of the compute)."""
     snapshot_every: int = 0
     """Also keep ``epoch_NNN.pt`` every this many epochs (0: only last.pt)."""
@@ -140,13 +151,18 @@ class TrainConfig:
     """Seed of scene rendering, sampling and initialisation."""
     device: str = "cpu"
     """Torch device (cpu | cuda)."""
-    threads: int = 2
+    threads: int = 1
     """Torch CPU threads."""
+    probe_samples: int = 504
+    """Samples of the learning benchmark (``trackagent.train.probe``) run after every epoch
+    (0: none)."""
 
     def agent_config(self) -> AgentConfig:
         return AgentConfig(fusion=self.fusion, widths=tuple(self.widths), head_width=self.head_width,
                            source_points=self.source_points, target_points=self.target_points,
-                           iterations=self.iterations)
+                           iterations=self.iterations, encoder=self.encoder, gn_state=self.gn_state,
+                           separate_trunks=self.separate_trunks, final_relu=self.final_relu,
+                           gn_iterations=self.gn_iterations)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -160,7 +176,7 @@ class TrainConfig:
 
 
 # Settings that may change when a run resumes (more epochs; another device or thread count).
-_RESUMABLE = {"epochs", "device", "threads", "snapshot_every"}
+_RESUMABLE = {"epochs", "device", "threads", "snapshot_every", "probe_samples"}
 
 
 def _pools(cfg: TrainConfig, cache: Path, progress):
@@ -198,8 +214,8 @@ class _Rollout:
             s, p = clouds(e, est[b], seg[b], None if prev_seg is None else prev_seg[b], len(seg[b]), rng)
             src.append(s)
             prev.append(p)
-            model.append(e.points)
-            G = closest_symmetric_pose(gt[b], est[b], e.symmetries, obj.points[::8])
+            model.append(e.points_normals)
+            G = e.target_pose(gt[b], est[b])
             dbase.append(e.norm @ invert_transform(G) @ est[b] @ np.linalg.inv(e.norm))
         return self.tensor(src), self.tensor(prev), self.tensor(model), self.tensor(dbase)
 
@@ -211,6 +227,11 @@ def _bc_loss(out, rot_exp, trans_exp) -> torch.Tensor:
         loss = loss + F.nll_loss(rl.reshape(-1, N_CLASSES), rot_exp.reshape(-1)) \
             + F.nll_loss(tl.reshape(-1, N_CLASSES), trans_exp.reshape(-1))
     return loss / len(pairs)
+
+
+def _tick(acc: dict, key: str, since: float) -> None:
+    """Accumulate the seconds since ``since`` under ``key`` (the epoch's time profile)."""
+    acc.setdefault(key, []).append(time.perf_counter() - since)
 
 
 def _sample(logp: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
@@ -238,6 +259,7 @@ class _Trainer:
         return c.expert_mix + (c.expert_mix_final - c.expert_mix) * frac
 
     def _ppo(self, buf: ReplayBuffer, acc: dict) -> None:
+        t_ppo = time.perf_counter()
         batch = buf.drain()
         targets = self.net.embed_targets(batch.prev, batch.model)
         out = self.net(batch.source, targets)
@@ -248,6 +270,7 @@ class _Trainer:
         self.opt.step()
         for k, v in info.items():
             acc.setdefault(k, []).append(v)
+        _tick(acc, "time_ppo", t_ppo)
 
     def batch(self, traj, mix: float, rng: np.random.Generator, acc: dict) -> None:
         cfg, dev = self.cfg, self.device
@@ -262,9 +285,12 @@ class _Trainer:
                 est = np.stack([perturb_transform(e, rng.uniform(0, cfg.frame_rot_deg),
                                                   rng.uniform(0, cfg.frame_trans_m), rng) for e in est])
             seg = traj.segments[:, j]
+            t_prep = time.perf_counter()
             src0, prev, model, dbase = self.roll.frame(traj.obj_ids, est, traj.gt[:, j], seg, prev_seg, rng)
+            _tick(acc, "time_prep", t_prep)
+            t_roll = time.perf_counter()
             labels = torch.as_tensor(traj.labels[:, j], dtype=torch.float32, device=dev)
-            o_sub = model[:, ::4]
+            o_sub = model[:, ::4, :3]
             targets = self.net.embed_targets(prev, model)
             A = torch.eye(4, device=dev).repeat(B, 1, 1)
             resid = dbase  # maps the current source onto its GT placement; A = I so far
@@ -298,10 +324,13 @@ class _Trainer:
                     steps.append((src.detach(), ar, at, logp, ~use_expert))
                     err = new_err
             loss = (cfg.bc_coef * bc + cfg.seg_coef * seg_loss) / cfg.iterations
+            _tick(acc, "time_forward", t_roll)
+            t_back = time.perf_counter()
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.net.parameters(), 1.0)
             self.opt.step()
+            _tick(acc, "time_backward", t_back)
             acc.setdefault("bc_loss", []).append(float(bc.detach()) / cfg.iterations)
             acc.setdefault("seg_loss", []).append(float(seg_loss.detach()) / cfg.iterations)
             acc.setdefault("expert_agreement", []).append(float(np.mean(agree)))
@@ -419,7 +448,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
     val_sampler = TrajectorySampler(val_pools, cfg.trajectory_frames, cfg.source_points, max_stride=cfg.max_stride)
     if ckpt is None:
         stats["data_seconds"] = time.perf_counter() - t_data
+    probe_cfg = ProbeConfig(samples=cfg.probe_samples)
+    probe_set = build_probe_set(probe_cfg, cfg.source_points, Path(cache_dir) if cache_dir else out / "cache") \
+        if cfg.probe_samples else None
     total = cfg.epochs * cfg.batches_per_epoch
+    steps_per_batch = cfg.batch_size * cfg.trajectory_frames * cfg.iterations
     for epoch in range(stats["epoch"], cfg.epochs):
         t0 = time.perf_counter()
         for g in trainer.opt.param_groups:
@@ -429,16 +462,25 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
         for b in range(cfg.batches_per_epoch):
             trainer.batch(sampler.sample(rng, cfg.batch_size), mix, rng, acc)
             stats["batches"] += 1
+            stats["steps"] = stats.get("steps", 0) + steps_per_batch
             if progress:
                 progress("batches", stats["batches"], total,
                          {"epoch": epoch + 1, "bc": np.mean(acc["bc_loss"][-10:]),
                           "agree": np.mean(acc["expert_agreement"][-10:])})
+        train_s = time.perf_counter() - t0
         val = validate(net, val_sampler, cfg.val_trajectories, cfg.seed + 1, cfg.device)
+        probe = {}
+        if probe_set is not None:
+            t_p = time.perf_counter()
+            probe = {f"probe_{k}": v for k, v in run_probe(net, probe_set, probe_cfg, cfg.device).items()}
+            probe["probe_seconds"] = round(time.perf_counter() - t_p, 1)
         stats["seconds"] += time.perf_counter() - t0
         stats["epoch"] = epoch + 1
-        line = {"epoch": epoch + 1, "batches": stats["batches"], "seconds": round(stats["seconds"], 1),
+        line = {"epoch": epoch + 1, "batches": stats["batches"], "steps": stats["steps"],
+                "seconds": round(stats["seconds"], 1), "steps_per_s": round(cfg.batches_per_epoch * steps_per_batch / train_s, 1),
                 "lr": trainer.lr_at(epoch), "expert_mix": mix,
-                **{k: float(np.mean(v)) for k, v in acc.items()}, **val}
+                **{k: float(np.mean(v)) for k, v in acc.items() if not k.startswith("time_")},
+                **{k: round(float(np.sum(v)), 2) for k, v in acc.items() if k.startswith("time_")}, **val, **probe}
         stats["last"] = line
         with open(out / LOG, "a") as f:
             f.write(json.dumps(line) + "\n")

@@ -1,0 +1,77 @@
+"""The learning benchmark (issue 8): how well checkpoints or training runs see rotation and
+translation, and whether an aligned start stays aligned (see ``trackagent.train.probe``).
+
+    # figures of finished checkpoints, on the fixed held-out probe set
+    python benchmarks/learning.py --checkpoint geo=runs/train_geo/final.pt --checkpoint old=data/checkpoints/trackagent_hybrid.pt
+    # curves of training runs (every epoch's figures from their log.jsonl) against steps and time
+    python benchmarks/learning.py --run geo=runs/train_geo --run pointnet=runs/train_pointnet --plot docs/learning.png
+
+Writes one JSON (``--json``) with the machine, the probe settings and every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from trackagent.agent.checkpoint import load_agent
+from trackagent.train.probe import ProbeConfig, build_probe_set, run_probe
+from trackagent.viewers.plots import plot_learning
+
+
+def _pair(text: str) -> tuple[str, Path]:
+    name, sep, path = text.partition("=")
+    return (name, Path(path)) if sep else (Path(text).stem, Path(text))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", action="append", default=[], type=_pair, metavar="NAME=PATH",
+                    help="a checkpoint to probe now (repeatable)")
+    ap.add_argument("--run", action="append", default=[], type=_pair, metavar="NAME=DIR",
+                    help="a training run whose per-epoch probe figures (log.jsonl) are plotted (repeatable)")
+    ap.add_argument("--samples", type=int, default=ProbeConfig.samples)
+    ap.add_argument("--cache", type=Path, default=Path("runs/probe_cache"), help="probe-set cache")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=Path("runs/learning.json"))
+    ap.add_argument("--plot", type=Path, default=None, help="PNG of the runs' curves")
+    a = ap.parse_args()
+    if not a.checkpoint and not a.run:
+        ap.error("give at least one --checkpoint or --run")
+    torch.set_num_threads(a.threads)
+    cfg = ProbeConfig(samples=a.samples)
+    out = {"machine": platform.processor() or platform.machine(), "threads": a.threads, "probe": cfg.to_dict(),
+           "checkpoints": {}, "runs": {}}
+    for name, path in a.checkpoint:
+        net, ckpt = load_agent(path)
+        ps = build_probe_set(cfg, net.config.source_points, a.cache)
+        t0 = time.perf_counter()
+        res = run_probe(net, ps, cfg)
+        res["seconds"] = round(time.perf_counter() - t0, 1)
+        res["agent_steps_trained"] = ckpt.stats.get("steps")
+        res["config"] = net.config.to_dict()
+        out["checkpoints"][name] = res
+        print(name, json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items()
+                                if k != "config"}))
+    runs = {}
+    for name, d in a.run:
+        log = d / "log.jsonl"
+        if not log.is_file():
+            ap.error(f"--run {d}: no log.jsonl there (is it a `trackagent train` directory?)")
+        runs[name] = [json.loads(ln) for ln in log.read_text().splitlines() if ln.strip()]
+        out["runs"][name] = [{k: v for k, v in r.items() if k.startswith("probe_") or k in ("epoch", "steps", "seconds")}
+                             for r in runs[name]]
+    a.json.parent.mkdir(parents=True, exist_ok=True)
+    a.json.write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {a.json}")
+    if a.plot and runs:
+        print(f"wrote {plot_learning(runs, a.plot)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,115 @@
+"""The geometry-aware state: normals, point-to-plane terms, the Gauss-Newton step, the geo net."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from trackagent.agent.actions import euler_to_matrix
+from trackagent.agent.geo import GEO_FEATURES, gauss_newton_step, knn_normals, plane_terms
+from trackagent.agent.network import FUSIONS, AgentConfig, AgentNet
+from trackagent.objects import model_point_normals
+
+SMALL = dict(widths=(8, 16, 32), head_width=32, seg_width=8, source_points=24, target_points=40)
+
+
+def _sphere(n=400, seed=0):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 3))
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def test_knn_normals_of_a_sphere_point_outwards():
+    pts = _sphere(2000)
+    n = knn_normals(torch.as_tensor(pts[None], dtype=torch.float32))[0].numpy()
+    err = np.degrees(np.arccos(np.clip(np.einsum("ni,ni->n", n, pts), -1, 1)))
+    assert np.median(err) < 3.0 and err.max() < 15.0
+
+
+def test_knn_normals_of_a_plane_are_its_normal():
+    rng = np.random.default_rng(1)
+    pts = np.c_[rng.uniform(-1, 1, (200, 2)), np.zeros(200)]
+    n = knn_normals(torch.as_tensor(pts[None], dtype=torch.float32))[0].numpy()
+    assert np.abs(n[:, 2]).min() > 0.99
+
+
+def test_mesh_normals_of_a_box_are_axis_aligned_and_outward(tmp_path):
+    from tests.conftest import box_model
+
+    m = box_model(1)
+    n = model_point_normals(m)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
+    assert np.abs(n).max(1).min() > 0.999  # every normal is a face axis
+    assert (np.einsum("ni,ni->n", n, m.points - m.center) > 0).mean() > 0.99
+
+
+@pytest.mark.parametrize("axis", range(6))
+def test_gauss_newton_step_recovers_a_small_motion(axis):
+    """Source = target moved by a small rotation about its centroid (or a translation): the
+    step has the sign and roughly the size of the motion that undoes it."""
+    tgt = _sphere(600)
+    x = np.zeros(6)
+    x[axis] = 0.02
+    src_c = tgt.mean(0)
+    R = euler_to_matrix(torch.tensor(x[None, :3]))[0].numpy()
+    src = (tgt - src_c) @ R.T + src_c + x[3:]
+    t = lambda a: torch.as_tensor(a[None], dtype=torch.float32)  # noqa: E731
+    _, J, r, _ = plane_terms(t(src), t(tgt), t(tgt))  # unit sphere: normal = point
+    step = gauss_newton_step(J, r, torch.ones(1, len(src)))[0].numpy()
+    # rotations of a sphere about its centre are unobservable: only translations are checked there
+    if axis >= 3:
+        assert np.sign(step[axis]) == -1 and abs(step[axis] + 0.02) < 0.006
+        assert np.abs(np.delete(step[3:], axis - 3)).max() < 0.004
+
+
+def test_gauss_newton_step_sees_the_rotation_of_a_box():
+    from tests.conftest import box_model
+
+    m = box_model(1)
+    tgt = m.points - m.center
+    normals = model_point_normals(m)
+    for axis in range(3):
+        w = np.zeros(3)
+        w[axis] = 0.03
+        R = euler_to_matrix(torch.tensor(w[None]))[0].numpy()
+        c = tgt.mean(0)
+        src = (tgt - c) @ R.T + c
+        t = lambda a: torch.as_tensor(a[None], dtype=torch.float32)  # noqa: E731
+        _, J, r, _ = plane_terms(t(src), t(tgt), t(normals))
+        step = gauss_newton_step(J, r, torch.ones(1, len(src)))[0].numpy()
+        assert np.sign(step[axis]) == -1 and np.argmax(np.abs(step[:3])) == axis
+
+
+def test_plane_terms_shapes():
+    feats, J, r, dist = plane_terms(torch.randn(2, 10, 3), torch.randn(2, 7, 3), torch.randn(2, 7, 3))
+    assert feats.shape == (2, 10, GEO_FEATURES) and J.shape == (2, 10, 6) and r.shape == dist.shape == (2, 10)
+
+
+@pytest.mark.parametrize("fusion", FUSIONS)
+def test_geo_network_shapes_of_every_fusion(fusion):
+    net = AgentNet(AgentConfig(fusion=fusion, encoder="geo", gn_state=True, separate_trunks=True, **SMALL))
+    prev, model, src = torch.randn(3, 40, 6), torch.randn(3, 40, 6), torch.randn(3, 24, 3)
+    out = net(src, net.embed_targets(prev, model))
+    assert out.rot_logits.shape == out.trans_logits.shape == (3, 3, 11)
+    assert out.value.shape == (3,) and out.seg_logits.shape == (3, 24)
+    out.rot_logits.sum().backward()
+
+
+def test_geo_network_accepts_targets_without_normals():
+    net = AgentNet(AgentConfig(encoder="geo", **SMALL))
+    targets = net.embed_targets(torch.randn(2, 40, 3), torch.randn(2, 40, 3))
+    assert [t.shape for t in targets] == [(2, 40, 6), (2, 40, 6)]
+
+
+def test_bad_encoder_settings_are_refused():
+    with pytest.raises(ValueError, match="unknown encoder 'mlp'"):
+        AgentConfig(encoder="mlp")
+    with pytest.raises(ValueError, match="gn_state needs encoder='geo'"):
+        AgentConfig(gn_state=True)
+
+
+def test_linear_last_layer():
+    net = AgentNet(AgentConfig(final_relu=False, **SMALL))
+    _, last = net.encoders["reg"](torch.randn(2, 24, 3))
+    assert (last < 0).any()

@@ -1,0 +1,139 @@
+"""The geometry-aware state of the agent: per-point point-to-plane terms against the target.
+
+Global max-pooled PointNet features of the raw clouds learn the *rotation* of a residual
+misalignment very slowly (measured in issue 8 and in ``trackagent.train.probe``: rotation-sign
+accuracy at chance after 1,500 supervised steps). What the alignment needs is local: for every
+source point p its nearest target point q and the target's normal n there. With p centred at
+the source centroid, the point-to-plane residual r = (q - p)·n and the Jacobian row
+J = [p × n, n] are the terms of the linearised alignment problem of point-to-plane ICP
+(Chen & Medioni 1992; Low 2004): a small rotation ω about the centroid and translation t
+reduce r when J·[ω, t] ≈ r. Each point's encoder input is built from those terms (the
+encoder only has to learn how to weigh and pool them), and the Gauss-Newton step of the
+inlier points, x = (Σ JᵀJ + λI)⁻¹ Σ Jᵀr, is offered to the policy as part of the state.
+
+All functions run without gradients through the geometry (inputs are data); the network
+learns on top of them.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["GEO_FEATURES", "GN_FEATURES", "nearest", "knn_normals", "plane_terms", "gauss_newton_step",
+           "robust_weights", "icp_step", "gn_features"]
+
+GEO_FEATURES = 19
+"""Per-point encoder inputs of ``plane_terms``."""
+GN_FEATURES = 12
+"""Global features of one Gauss-Newton step (``gn_features``)."""
+
+
+def nearest(src: torch.Tensor, tgt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest target point of every source point: (B, N, 3), (B, M, 3) -> (squared
+    distance (B, N), index (B, N)). Squared distances through one batched matmul (3x faster
+    than ``torch.cdist`` + ``argmin`` on a CPU core)."""
+    d2 = torch.baddbmm((tgt * tgt).sum(-1).unsqueeze(1), src, tgt.transpose(1, 2), alpha=-2.0)
+    v, idx = d2.min(-1)
+    return (v + (src * src).sum(-1)).clamp_min(0.0), idx
+
+
+def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """(B, M, C) gathered at (B, N) indices -> (B, N, C)."""
+    return torch.gather(x, 1, idx.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+
+
+@torch.no_grad()
+def knn_normals(pts: torch.Tensor, k: int = 10) -> torch.Tensor:
+    """Unit normals of a (B, M, 3) cloud from the covariance of each point's k nearest
+    neighbours (smallest eigenvector), oriented towards -z of the frame's centroid view
+    (consistent within a cloud; the state only uses sign-invariant products of them or
+    learns the sign). Used for P_{t-1}, whose normals the depth image no longer holds once
+    resampled."""
+    B, M, _ = pts.shape
+    k = min(k, M)
+    idx = torch.cdist(pts, pts).topk(k, largest=False).indices  # (B, M, k)
+    nb = torch.gather(pts.unsqueeze(1).expand(-1, M, -1, -1), 2, idx.unsqueeze(-1).expand(-1, -1, -1, 3))
+    d = nb - nb.mean(2, keepdim=True)
+    cov = d.transpose(2, 3) @ d + 1e-9 * torch.eye(3, dtype=pts.dtype, device=pts.device)
+    n = torch.linalg.eigh(cov).eigenvectors[..., 0]  # (B, M, 3), smallest eigenvalue first
+    outward = pts - pts.mean(1, keepdim=True)
+    flip = (n * outward).sum(-1, keepdim=True) < 0
+    return torch.where(flip, -n, n)
+
+
+@torch.no_grad()
+def plane_terms(src: torch.Tensor, tgt: torch.Tensor, tgt_normals: torch.Tensor,
+                scale: float = 10.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Point-to-plane terms of every source point against its nearest target point.
+
+    src (B, N, 3), tgt (B, M, 3), tgt_normals (B, M, 3), all in the normalised model frame.
+    Returns (features (B, N, 19), J (B, N, 6), r (B, N), dist (B, N)): features are the
+    centred point p, the target normal n, the offset d = q - s (x scale), r (x scale), p × n,
+    r·(p × n) and r·n (x scale); J = [p × n, n] and r = d·n unscaled, for
+    ``gauss_newton_step``; dist = |d|."""
+    d2, idx = nearest(src, tgt)
+    q, n = _gather(tgt, idx), _gather(tgt_normals, idx)
+    p = src - src.mean(1, keepdim=True)
+    d = q - src
+    r = (d * n).sum(-1)
+    pxn = torch.cross(p, n, dim=-1)
+    rs = (r * scale).unsqueeze(-1)
+    feats = torch.cat([p, n, d * scale, rs, pxn, rs * pxn, rs * n], -1)
+    return feats, torch.cat([pxn, n], -1), r, d2.sqrt()
+
+
+@torch.no_grad()
+def gauss_newton_step(J: torch.Tensor, r: torch.Tensor, weights: torch.Tensor,
+                      damping: float = 1e-3) -> torch.Tensor:
+    """One damped Gauss-Newton step of point-to-plane alignment over weighted points:
+    J (B, N, 6), r (B, N), weights (B, N) in [0, 1] -> (B, 6) [ω (rad, about the source
+    centroid), t (normalised units)] that reduces r. Damping is relative to the mean weight,
+    so an object with no inliers gets a zero step instead of a singular solve."""
+    w = weights.to(J.dtype)
+    Jw = J * w.unsqueeze(-1)
+    H = Jw.transpose(1, 2) @ J / w.sum(1).clamp_min(1.0)[:, None, None]
+    g = (Jw * r.unsqueeze(-1)).sum(1) / w.sum(1).clamp_min(1.0)[:, None]
+    H = H + damping * torch.eye(6, dtype=J.dtype, device=J.device)
+    return torch.linalg.solve(H, g.unsqueeze(-1)).squeeze(-1)
+
+
+def robust_weights(dist: torch.Tensor, factor: float = 3.0, floor: float = 0.01) -> torch.Tensor:
+    """(B, N) 0/1 weights from (B, N) nearest-target distances: the points within ``factor``
+    x the median of their cloud (+ ``floor`` normalised units). Without it the background
+    points of a segment dominate the solve (measured on the probe set: rotation-sign accuracy
+    of one step 0.56 without, 0.78 with)."""
+    return (dist < factor * dist.median(1, keepdim=True).values + floor).to(dist.dtype)
+
+
+@torch.no_grad()
+def icp_step(src: torch.Tensor, tgt: torch.Tensor, tgt_normals: torch.Tensor, weights: torch.Tensor,
+             iterations: int = 3, first: tuple | None = None) -> torch.Tensor:
+    """A few robust point-to-plane Gauss-Newton iterations (correspondences re-found each
+    time) of the weighted source against the target; the accumulated motion as (B, 6)
+    [Euler angles (rad) about the source centroid, translation (normalised units)] — the
+    parametrisation of the agent's actions. On the probe set (5° / 2 cm starts, 20 %
+    background) three iterations reach rotation-sign accuracy 0.86, five 0.89, against 0.78
+    for one. ``first``: (J, r, dist) of ``plane_terms`` at ``src``, when already computed."""
+    from .actions import euler_to_matrix, matrix_to_euler
+
+    B = len(src)
+    c0 = src.mean(1)
+    R_acc = torch.eye(3, dtype=src.dtype, device=src.device).repeat(B, 1, 1)
+    t_acc = torch.zeros(B, 3, dtype=src.dtype, device=src.device)
+    cur = src
+    for k in range(iterations):
+        J, r, dist = first if (k == 0 and first is not None) else plane_terms(cur, tgt, tgt_normals)[1:]
+        x = gauss_newton_step(J, r, weights * robust_weights(dist))
+        R = euler_to_matrix(x[:, :3])
+        c = cur.mean(1)
+        t = c - (R @ c.unsqueeze(-1)).squeeze(-1) + x[:, 3:]
+        cur = cur @ R.transpose(1, 2) + t.unsqueeze(1)
+        R_acc, t_acc = R @ R_acc, (R @ t_acc.unsqueeze(-1)).squeeze(-1) + t
+    trans = (R_acc @ c0.unsqueeze(-1)).squeeze(-1) + t_acc - c0
+    return torch.cat([matrix_to_euler(R_acc), trans], -1)
+
+
+def gn_features(step: torch.Tensor) -> torch.Tensor:
+    """(B, 6) Gauss-Newton step -> (B, 12) policy inputs: linear (x 20) and log-like
+    (asinh(x / 0.002)), because the action classes are log-spaced (0.00066 ... 0.054)."""
+    return torch.cat([20.0 * step, torch.asinh(step / 0.002)], -1)
