@@ -55,7 +55,7 @@ def test_gauss_newton_step_recovers_a_small_motion(axis):
     R = euler_to_matrix(torch.tensor(x[None, :3]))[0].numpy()
     src = (tgt - src_c) @ R.T + src_c + x[3:]
     t = lambda a: torch.as_tensor(a[None], dtype=torch.float32)  # noqa: E731
-    _, J, r, _ = plane_terms(t(src), t(tgt), t(tgt))  # unit sphere: normal = point
+    _, J, r, _ = plane_terms(t(src), t(np.c_[tgt, tgt]))  # unit sphere: normal = point
     step = gauss_newton_step(J, r, torch.ones(1, len(src)))[0].numpy()
     # rotations of a sphere about its centre are unobservable: only translations are checked there
     if axis >= 3:
@@ -76,13 +76,13 @@ def test_gauss_newton_step_sees_the_rotation_of_a_box():
         c = tgt.mean(0)
         src = (tgt - c) @ R.T + c
         t = lambda a: torch.as_tensor(a[None], dtype=torch.float32)  # noqa: E731
-        _, J, r, _ = plane_terms(t(src), t(tgt), t(normals))
+        _, J, r, _ = plane_terms(t(src), t(np.c_[tgt, normals]))
         step = gauss_newton_step(J, r, torch.ones(1, len(src)))[0].numpy()
         assert np.sign(step[axis]) == -1 and np.argmax(np.abs(step[:3])) == axis
 
 
 def test_plane_terms_shapes():
-    feats, J, r, dist = plane_terms(torch.randn(2, 10, 3), torch.randn(2, 7, 3), torch.randn(2, 7, 3))
+    feats, J, r, dist = plane_terms(torch.randn(2, 10, 3), torch.randn(2, 7, 6))
     assert feats.shape == (2, 10, GEO_FEATURES) and J.shape == (2, 10, 6) and r.shape == dist.shape == (2, 10)
 
 
@@ -113,3 +113,27 @@ def test_linear_last_layer():
     net = AgentNet(AgentConfig(final_relu=False, **SMALL))
     _, last = net.encoders["reg"](torch.randn(2, 24, 3))
     assert (last < 0).any()
+
+
+def test_surface_grid_lookup_matches_exact_nearest_neighbours():
+    """The grid's answer is the exact nearest surface point of the cell centre: for points on
+    and near a box's surface it is within a cell of the true nearest point."""
+    from tests.conftest import box_model
+    from trackagent.agent.geo import GRID_EXTENT, GridTarget, correspondences, surface_grid
+
+    m = box_model(1)
+    pts = (m.points - m.center) / (m.diameter / 2)
+    normals = model_point_normals(m)
+    R = 48
+    grid = GridTarget(torch.as_tensor(surface_grid(pts, normals, R))[None], torch.zeros(2, dtype=torch.long))
+    rng = np.random.default_rng(0)
+    query = torch.as_tensor((pts[rng.choice(len(pts), 64)] + rng.normal(scale=0.02, size=(64, 3)))[None].repeat(2, 0),
+                            dtype=torch.float32)
+    exact = torch.as_tensor(np.c_[pts, normals][None].repeat(2, 0), dtype=torch.float32)
+    q_grid, n_grid = correspondences(query, grid)
+    q_exact, _ = correspondences(query, exact)
+    d_grid = (q_grid - query).norm(dim=-1)
+    d_exact = (q_exact - query).norm(dim=-1)
+    cell = 2 * GRID_EXTENT / R
+    assert (d_grid - d_exact).max() < np.sqrt(3) * cell
+    assert torch.allclose(n_grid.norm(dim=-1), torch.ones(2, 64), atol=2e-3)

@@ -95,3 +95,34 @@ def test_moments_are_weighted_centroid_and_covariance():
     m = moments(pts, torch.tensor([[1.0, 1.0, 1.0, 0.0]]))
     assert torch.allclose(m[0, :3], torch.zeros(3))
     assert torch.allclose(m[0, 3:], torch.tensor([10 * 2 / 3, 0, 0, 0, 0, 0]), atol=1e-6)  # xx, xy, xz, yy, yz, zz
+
+
+@pytest.mark.parametrize("switches", [dict(encoder="geo", gn_state=True, gn_iterations=2),
+                                      dict(encoder="geo", separate_trunks=True, final_relu=False),
+                                      dict(separate_trunks=True), dict(final_relu=False)])
+def test_every_network_switch_round_trips_in_a_checkpoint(tmp_path, switches):
+    cfg = AgentConfig(**SMALL, **switches)
+    path = save_checkpoint(tmp_path / "s.pt", _ckpt(cfg))
+    net, back = load_agent(path)
+    assert back.agent == cfg and all(getattr(net.config, k) == v for k, v in switches.items())
+
+
+def test_a_checkpoint_of_the_old_network_loads_as_the_pointnet_agent(tmp_path):
+    """Files written before the encoder switches existed carry no such keys: they load as
+    the global-feature network they were trained as."""
+    ck = _ckpt(AgentConfig(**SMALL))
+    path = save_checkpoint(tmp_path / "old.pt", ck)
+    blob = torch.load(path, weights_only=True)
+    for key in ("encoder", "gn_state", "gn_iterations", "separate_trunks", "final_relu"):
+        del blob["agent"][key]
+    torch.save(blob, path)
+    net, back = load_agent(path)
+    assert back.agent.encoder == "pointnet" and not back.agent.separate_trunks and back.agent.final_relu
+    assert all(torch.equal(net.state_dict()[k], v) for k, v in ck.state_dict.items())
+
+
+def test_a_geo_checkpoint_given_to_a_pointnet_config_is_refused(tmp_path):
+    geo = AgentNet(AgentConfig(encoder="geo", **SMALL)).state_dict()
+    save_checkpoint(tmp_path / "g.pt", Checkpoint(AgentConfig(**SMALL), geo))
+    with pytest.raises(CheckpointError, match=r"g\.pt does not match the hybrid network"):
+        load_agent(tmp_path / "g.pt")

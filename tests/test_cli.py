@@ -241,8 +241,9 @@ def trained(tmp_path_factory, egl_renderer_cls):
     """A tiny agent trained by the CLI (1 epoch, 1 batch)."""
     out = tmp_path_factory.mktemp("train") / "run"
     res = invoke("train", "--out", out, "--scenes", "1", "--val-scenes", "1", "--scene-frames", "12",
-                 "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--width", "16",
-                 "--points", "32", "--threads", "1", "--export", out / "shipped.pt")
+                 "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--widths", "8,16",
+                 "--points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0",
+                 "--export", out / "shipped.pt")
     assert res.exit_code == 0, res.output
     return out
 
@@ -251,8 +252,8 @@ def test_train_cli_writes_checkpoint_log_and_plot(trained):
     for name in ("final.pt", "last.pt", "log.jsonl", "training.png", "config.json", "shipped.pt"):
         assert (trained / name).is_file(), name
     res = invoke("train", "--out", trained, "--scenes", "1", "--val-scenes", "1", "--scene-frames", "12",
-                 "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--width", "32",
-                 "--points", "32", "--threads", "1")
+                 "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--widths", "8,32",
+                 "--points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0")
     one_error_line(res, "other settings (widths)", "--restart")
 
 

@@ -18,7 +18,7 @@ from trackagent.train.trainer import _Trainer
 
 TINY = dict(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=3,
             trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
-            batches_per_epoch=2, batch_size=2, val_trajectories=2, buffer_size=8, threads=1)
+            batches_per_epoch=2, batch_size=2, val_trajectories=2, buffer_size=8, threads=1, probe_samples=3)
 
 
 def _pools(T=8, obj=2) -> ScenePools:
@@ -76,7 +76,7 @@ def test_rewards_gae_and_buffer():
     adv, ret = gae(torch.ones(1, 3), torch.zeros(1, 3), gamma=1.0, lam=1.0)
     assert adv.tolist() == [[3.0, 2.0, 1.0]] and torch.equal(adv, ret)
     buf = ReplayBuffer(5)
-    t = Transition(*(torch.zeros(3, 2) for _ in range(8)))
+    t = Transition(*(torch.zeros(3, 2) for _ in range(9)))
     buf.add(t)
     assert not buf.full
     buf.add(t)
@@ -92,6 +92,9 @@ def test_train_runs_a_tiny_epoch_and_resumes(tmp_path):
     assert final.is_file() and (tmp_path / "last.pt").is_file() and {"scenes", "batches"} <= set(calls)
     lines = [json.loads(ln) for ln in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert len(lines) == 1 and 0 <= lines[0]["val_add_auc"] <= 100 and "bc_loss" in lines[0]
+    # the learning benchmark, the agent steps seen and the throughput are logged every epoch
+    assert 0 <= lines[0]["probe_rot_sign_acc"] <= 1 and lines[0]["probe_samples"] == 3
+    assert lines[0]["steps"] == 2 * 2 * 3 * 3 and lines[0]["steps_per_s"] > 0
     from trackagent.agent.checkpoint import load_checkpoint
 
     ck = load_checkpoint(final)
@@ -117,6 +120,6 @@ def test_ppo_loss_stays_bounded_for_stale_log_probs():
     out = SimpleNamespace(rot_logits=logits, trans_logits=logits, value=torch.zeros(4))
     z = torch.zeros(4, 3, dtype=torch.long)
     batch = Transition(None, None, None, z, z, torch.full((4,), -200.0), torch.tensor([1.0, -1.0, 2.0, -2.0]),
-                       torch.zeros(4))
+                       torch.zeros(4), z[:, 0])
     loss, info = ppo_loss(out, batch, clip=0.2, value_coef=0.3, entropy_coef=0.0)
     assert torch.isfinite(loss) and abs(info["ppo_policy"]) < 5

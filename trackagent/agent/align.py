@@ -9,11 +9,13 @@ the refined pose is ``cam_from_model = est0 · N⁻¹ · A⁻¹ · N``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import torch
 
 from ..objects import ObjectModel, model_point_normals
+from .geo import GridTarget, surface_grid
 from .symmetry import closest_symmetric_pose, symmetry_axis, symmetry_transforms
 
 __all__ = ["norm_from_model", "ObjectBank", "apply_transform", "to_normalised", "refined_pose", "clouds"]
@@ -58,11 +60,33 @@ class ObjectEntry:
 
 
 class ObjectBank:
-    """Per-object constants of the agent (normalisation, O_t samples, symmetries), cached."""
+    """Per-object constants of the agent (normalisation, O_t samples, symmetries, surface
+    grids), cached."""
 
-    def __init__(self, target_points: int):
+    def __init__(self, target_points: int, grid_resolution: int = 0):
         self.target_points = target_points
+        self.grid_resolution = grid_resolution
         self._entries: dict[int, ObjectEntry] = {}
+        self._grids: list[np.ndarray] = []
+        self._slots: dict[int, int] = {}
+        self._stack: torch.Tensor | None = None
+
+    def grid_target(self, models: Sequence[ObjectModel], device: torch.device | str = "cpu") -> GridTarget | None:
+        """The dense O_t of ``models`` (one per batch row) as surface grids, or None when the
+        bank has no grid resolution."""
+        if not self.grid_resolution:
+            return None
+        for m in models:
+            if m.obj_id not in self._slots:
+                e = self.get(m)
+                pts = m.points @ e.norm[:3, :3].T + e.norm[:3, 3]
+                self._slots[m.obj_id] = len(self._grids)
+                self._grids.append(surface_grid(pts, model_point_normals(m), self.grid_resolution))
+                self._stack = None
+        if self._stack is None or self._stack.device != torch.device(device):
+            self._stack = torch.as_tensor(np.stack(self._grids), device=device)
+        slots = torch.as_tensor([self._slots[m.obj_id] for m in models], dtype=torch.long, device=device)
+        return GridTarget(self._stack, slots)
 
     def get(self, model: ObjectModel) -> ObjectEntry:
         e = self._entries.get(model.obj_id)

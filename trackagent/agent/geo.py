@@ -17,10 +17,17 @@ learns on top of them.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
 import torch
 
-__all__ = ["GEO_FEATURES", "GN_FEATURES", "nearest", "knn_normals", "plane_terms", "gauss_newton_step",
-           "robust_weights", "icp_step", "gn_features"]
+__all__ = ["GEO_FEATURES", "GN_FEATURES", "GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
+           "correspondences", "plane_terms", "gauss_newton_step", "robust_weights", "icp_step", "gn_features"]
+
+GRID_EXTENT = 1.5
+"""Half-size of the surface grid's cube in the normalised model frame (the object lies within
+about 1 of its centre; the rest leaves room for misaligned source points)."""
 
 GEO_FEATURES = 19
 """Per-point encoder inputs of ``plane_terms``."""
@@ -40,6 +47,53 @@ def nearest(src: torch.Tensor, tgt: torch.Tensor) -> tuple[torch.Tensor, torch.T
 def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """(B, M, C) gathered at (B, N) indices -> (B, N, C)."""
     return torch.gather(x, 1, idx.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+
+
+def surface_grid(points: np.ndarray, normals: np.ndarray, resolution: int) -> np.ndarray:
+    """The nearest surface point and its normal at every cell centre of a ``resolution``^3
+    grid over [-GRID_EXTENT, GRID_EXTENT]^3: (resolution^3, 6) float16 (half the memory; the
+    rounding is < 1e-3 normalised units), x-major. Looking
+    the nearest model point up here costs one gather per source point whatever the number of
+    model points, so O_t can be dense (measured on the probe set with a quantised
+    point-to-plane policy: 2,048 model points drift 1.3 mm from an exact start, 256 points
+    3.6 mm)."""
+    from scipy.spatial import cKDTree
+
+    c = (np.arange(resolution) + 0.5) * (2 * GRID_EXTENT / resolution) - GRID_EXTENT
+    centres = np.stack(np.meshgrid(c, c, c, indexing="ij"), -1).reshape(-1, 3)
+    _, idx = cKDTree(points).query(centres, k=1)
+    return np.concatenate([points[idx], normals[idx]], 1).astype(np.float16)
+
+
+@dataclass
+class GridTarget:
+    """O_t of a batch as surface grids: ``grids`` (O, R^3, 6) of every known object (from
+    ``surface_grid``) and each batch row's ``slots`` (B,) into them."""
+
+    grids: torch.Tensor
+    slots: torch.Tensor
+
+    @property
+    def resolution(self) -> int:
+        return int(round(self.grids.shape[1] ** (1 / 3)))
+
+    def lookup(self, pts: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3) normalised-frame points -> (B, N, 6) nearest surface point + normal."""
+        R = self.resolution
+        ijk = ((pts + GRID_EXTENT) * (R / (2 * GRID_EXTENT))).long().clamp(0, R - 1)
+        flat = (ijk[..., 0] * R + ijk[..., 1]) * R + ijk[..., 2]
+        return self.grids[self.slots.unsqueeze(1), flat].to(pts.dtype)
+
+
+def correspondences(src: torch.Tensor, target) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest target point and normal of every source point: (B, N, 3) source against a
+    (B, M, 6) cloud with normals (exact) or a ``GridTarget``; (q (B, N, 3), n (B, N, 3))."""
+    if isinstance(target, GridTarget):
+        qn = target.lookup(src)
+        return qn[..., :3], qn[..., 3:]
+    _, idx = nearest(src, target[..., :3])
+    qn = _gather(target, idx)
+    return qn[..., :3], qn[..., 3:]
 
 
 @torch.no_grad()
@@ -62,24 +116,22 @@ def knn_normals(pts: torch.Tensor, k: int = 10) -> torch.Tensor:
 
 
 @torch.no_grad()
-def plane_terms(src: torch.Tensor, tgt: torch.Tensor, tgt_normals: torch.Tensor,
-                scale: float = 10.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def plane_terms(src: torch.Tensor, target, scale: float = 10.0) -> tuple[torch.Tensor, ...]:
     """Point-to-plane terms of every source point against its nearest target point.
 
-    src (B, N, 3), tgt (B, M, 3), tgt_normals (B, M, 3), all in the normalised model frame.
-    Returns (features (B, N, 19), J (B, N, 6), r (B, N), dist (B, N)): features are the
-    centred point p, the target normal n, the offset d = q - s (x scale), r (x scale), p × n,
-    r·(p × n) and r·n (x scale); J = [p × n, n] and r = d·n unscaled, for
+    src (B, N, 3) and the target ((B, M, 6) points + normals, or a ``GridTarget``), in the
+    normalised model frame. Returns (features (B, N, 19), J (B, N, 6), r (B, N), dist (B, N)):
+    features are the centred point p, the target normal n, the offset d = q - s (x scale),
+    r (x scale), p × n, r·(p × n) and r·n (x scale); J = [p × n, n] and r = d·n unscaled, for
     ``gauss_newton_step``; dist = |d|."""
-    d2, idx = nearest(src, tgt)
-    q, n = _gather(tgt, idx), _gather(tgt_normals, idx)
+    q, n = correspondences(src, target)
     p = src - src.mean(1, keepdim=True)
     d = q - src
     r = (d * n).sum(-1)
     pxn = torch.cross(p, n, dim=-1)
     rs = (r * scale).unsqueeze(-1)
     feats = torch.cat([p, n, d * scale, rs, pxn, rs * pxn, rs * n], -1)
-    return feats, torch.cat([pxn, n], -1), r, d2.sqrt()
+    return feats, torch.cat([pxn, n], -1), r, d.norm(dim=-1)
 
 
 @torch.no_grad()
@@ -106,8 +158,8 @@ def robust_weights(dist: torch.Tensor, factor: float = 3.0, floor: float = 0.01)
 
 
 @torch.no_grad()
-def icp_step(src: torch.Tensor, tgt: torch.Tensor, tgt_normals: torch.Tensor, weights: torch.Tensor,
-             iterations: int = 3, first: tuple | None = None) -> torch.Tensor:
+def icp_step(src: torch.Tensor, target, weights: torch.Tensor, iterations: int = 3,
+             first: tuple | None = None) -> torch.Tensor:
     """A few robust point-to-plane Gauss-Newton iterations (correspondences re-found each
     time) of the weighted source against the target; the accumulated motion as (B, 6)
     [Euler angles (rad) about the source centroid, translation (normalised units)] — the
@@ -122,7 +174,7 @@ def icp_step(src: torch.Tensor, tgt: torch.Tensor, tgt_normals: torch.Tensor, we
     t_acc = torch.zeros(B, 3, dtype=src.dtype, device=src.device)
     cur = src
     for k in range(iterations):
-        J, r, dist = first if (k == 0 and first is not None) else plane_terms(cur, tgt, tgt_normals)[1:]
+        J, r, dist = first if (k == 0 and first is not None) else plane_terms(cur, target)[1:]
         x = gauss_newton_step(J, r, weights * robust_weights(dist))
         R = euler_to_matrix(x[:, :3])
         c = cur.mean(1)

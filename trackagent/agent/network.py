@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from .actions import N_CLASSES
-from .geo import GEO_FEATURES, GN_FEATURES, gn_features, icp_step, knn_normals, plane_terms
+from .geo import GEO_FEATURES, GN_FEATURES, GridTarget, gn_features, icp_step, knn_normals, plane_terms
 
 __all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
 
@@ -68,6 +68,10 @@ class AgentConfig:
     """geo only: add the robust point-to-plane solve of the inliers (``icp_step``) to the state."""
     gn_iterations: int = 3
     """Gauss-Newton iterations of that solve (correspondences re-found each time)."""
+    model_grid: int = 0
+    """geo: O_t for the refinement encoder as a surface grid of this many cells per axis over
+    all the model's surface points (``trackagent.agent.geo.surface_grid``); 0: exact nearest
+    neighbours among ``target_points`` samples."""
     separate_trunks: bool = False
     """Separate rotation and translation trunks (state -> head_width -> head_width/2 each, value
     on both outputs), as in ReAgent / SporeAgent; False: one shared trunk."""
@@ -82,6 +86,8 @@ class AgentConfig:
             raise ValueError(f"unknown encoder {self.encoder!r}: use one of {', '.join(ENCODERS)}")
         if self.gn_state and self.encoder != "geo":
             raise ValueError("gn_state needs encoder='geo'")
+        if self.model_grid and self.encoder != "geo":
+            raise ValueError("model_grid needs encoder='geo'")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -214,9 +220,10 @@ class GeoEncoder(nn.Module):
         self.out_features = 2 * widths[-1] + (GN_FEATURES if gn_state else 0)
 
     def local(self, source: torch.Tensor, target: torch.Tensor):
-        """Per-point features of (B, N, 3) source against a (B, M, 6) target (points + normals):
+        """Per-point features of (B, N, 3) source against a target ((B, M, 6) points + normals, or
+        a ``GridTarget``):
         ((B, N, widths[0]), (B, N, widths[-1]), (J, r) for the Gauss-Newton step)."""
-        feats, J, r, dist = plane_terms(source, target[..., :3], target[..., 3:])
+        feats, J, r, dist = plane_terms(source, target)
         first, last = self.mlp(feats)
         return first, last, (source, target, (J, r, dist))
 
@@ -225,8 +232,7 @@ class GeoEncoder(nn.Module):
         parts = [_masked_mean(last, inliers), _masked_max(last, inliers)]
         if self.gn_state:
             source, target, terms = pair
-            step = icp_step(source, target[..., :3], target[..., 3:], inliers.to(source.dtype), self.gn_iterations,
-                            terms)
+            step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
             parts.append(gn_features(step))
         return torch.cat(parts, -1)
 
@@ -256,15 +262,16 @@ class AgentNet(nn.Module):
         else:
             self.heads = nn.ModuleList([PolicyHead(state_per_encoder * len(names), c.head_width, c.separate_trunks)])
 
-    def embed_targets(self, prev: torch.Tensor, model: torch.Tensor):
+    def embed_targets(self, prev: torch.Tensor, model: torch.Tensor, grid: GridTarget | None = None):
         """What the source is compared against, computed once per frame: P_{t-1} and O_t as
         (B, M, 6) points + unit normals (or (B, M, 3): normals estimated here), in the
         normalised model frame. ``pointnet``: (B, E, F + 9) one global feature per encoder, in
-        ``encoder_names`` order; ``geo``: a list of (B, M_k, 6) target clouds with normals."""
+        ``encoder_names`` order; ``geo``: a list of targets, (B, M_k, 6) clouds with normals, or
+        ``grid`` (the dense O_t of ``AgentConfig.model_grid``) for the refinement encoder."""
         if self.config.encoder == "geo":
             with torch.no_grad():
                 prev6, model6 = (c if c.shape[-1] == 6 else torch.cat([c, knn_normals(c)], -1) for c in (prev, model))
-                clouds = {"reg": prev6, "ref": model6}
+                clouds = {"reg": prev6, "ref": grid if grid is not None else model6}
                 if "early" in self.encoder_names:
                     clouds["early"] = torch.cat([prev6[:, :prev6.shape[1] // 2], model6[:, model6.shape[1] // 2:]], 1)
                 return [clouds[n] for n in self.encoder_names]

@@ -40,7 +40,7 @@ class AgentUpdater:
         self.checkpoint = str(checkpoint) if checkpoint else None
         self.points_per_segment = net.config.source_points
         """The tracker samples this many points per segment: exactly what the network sees."""
-        self.bank = ObjectBank(net.config.target_points)
+        self.bank = ObjectBank(net.config.target_points, net.config.model_grid)
         self._rng = np.random.default_rng(seed)
 
     @classmethod
@@ -69,7 +69,8 @@ class AgentUpdater:
         if not requests:
             return []
         src0, prev, model, norms = self._inputs(requests)
-        targets = self.net.embed_targets(prev, model)
+        grid = self.bank.grid_target([r.model for r in requests], self.device)
+        targets = self.net.embed_targets(prev, model, grid)
         B = len(requests)
         A = torch.eye(4, device=self.device).repeat(B, 1, 1)
         traces: list[list[IterationRecord]] = [[] for _ in range(B)]

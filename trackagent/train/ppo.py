@@ -59,6 +59,8 @@ class Transition:
     logp: torch.Tensor
     advantage: torch.Tensor
     ret: torch.Tensor
+    slots: torch.Tensor
+    """(B,) surface-grid slots of the objects (``ObjectBank.grid_target``; zeros without grids)."""
 
 
 class ReplayBuffer:

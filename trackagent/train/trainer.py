@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from ..agent.actions import N_CLASSES, expert_classes, step_transform
+from ..agent.geo import GridTarget
 from ..agent.align import ObjectBank, apply_transform, clouds, refined_pose
 from ..agent.checkpoint import Checkpoint, CheckpointError, build_network, git_revision, load_checkpoint, save_checkpoint
 from ..agent.network import AgentConfig, AgentNet
@@ -65,6 +66,9 @@ class TrainConfig:
     """geo: the inliers' robust point-to-plane solve is part of the state."""
     gn_iterations: int = 3
     """Gauss-Newton iterations of that solve."""
+    model_grid: int = 96
+    """geo: O_t of the refinement encoder as a surface grid of this many cells per axis over
+    all model points (0: exact nearest neighbours among ``target_points``)."""
     separate_trunks: bool = True
     """Separate rotation / translation trunks (ReAgent / SporeAgent)."""
     final_relu: bool = True
@@ -162,7 +166,7 @@ class TrainConfig:
                            source_points=self.source_points, target_points=self.target_points,
                            iterations=self.iterations, encoder=self.encoder, gn_state=self.gn_state,
                            separate_trunks=self.separate_trunks, final_relu=self.final_relu,
-                           gn_iterations=self.gn_iterations)
+                           gn_iterations=self.gn_iterations, model_grid=self.model_grid)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -208,8 +212,9 @@ class _Rollout:
 
     def frame(self, obj_ids, est, gt, seg, prev_seg, rng):
         src, prev, model, dbase = [], [], [], []
-        for b, oid in enumerate(obj_ids):
-            obj = ycbv_object(int(oid))
+        objs = [ycbv_object(int(oid)) for oid in obj_ids]
+        grid = self.bank.grid_target(objs, self.device)
+        for b, obj in enumerate(objs):
             e = self.bank.get(obj)
             s, p = clouds(e, est[b], seg[b], None if prev_seg is None else prev_seg[b], len(seg[b]), rng)
             src.append(s)
@@ -217,7 +222,7 @@ class _Rollout:
             model.append(e.points_normals)
             G = e.target_pose(gt[b], est[b])
             dbase.append(e.norm @ invert_transform(G) @ est[b] @ np.linalg.inv(e.norm))
-        return self.tensor(src), self.tensor(prev), self.tensor(model), self.tensor(dbase)
+        return self.tensor(src), self.tensor(prev), self.tensor(model), self.tensor(dbase), grid
 
 
 def _bc_loss(out, rot_exp, trans_exp) -> torch.Tensor:
@@ -244,7 +249,7 @@ class _Trainer:
         self.cfg, self.net, self.out = cfg, net, out
         self.device = torch.device(cfg.device)
         self.opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-        self.bank = ObjectBank(cfg.target_points)
+        self.bank = ObjectBank(cfg.target_points, cfg.model_grid)
         self.roll = _Rollout(self.bank, self.device)
         self.in_frame = ReplayBuffer(cfg.buffer_size)
         self.cross = ReplayBuffer(cfg.buffer_size)
@@ -261,7 +266,8 @@ class _Trainer:
     def _ppo(self, buf: ReplayBuffer, acc: dict) -> None:
         t_ppo = time.perf_counter()
         batch = buf.drain()
-        targets = self.net.embed_targets(batch.prev, batch.model)
+        grid = GridTarget(self.bank.grid_target([], self.device).grids, batch.slots) if self.cfg.model_grid else None
+        targets = self.net.embed_targets(batch.prev, batch.model, grid)
         out = self.net(batch.source, targets)
         loss, info = ppo_loss(out, batch, self.cfg.ppo_clip, self.cfg.value_coef, self.cfg.entropy_coef)
         self.opt.zero_grad(set_to_none=True)
@@ -286,12 +292,13 @@ class _Trainer:
                                                   rng.uniform(0, cfg.frame_trans_m), rng) for e in est])
             seg = traj.segments[:, j]
             t_prep = time.perf_counter()
-            src0, prev, model, dbase = self.roll.frame(traj.obj_ids, est, traj.gt[:, j], seg, prev_seg, rng)
+            src0, prev, model, dbase, grid = self.roll.frame(traj.obj_ids, est, traj.gt[:, j], seg, prev_seg, rng)
+            slots = grid.slots if grid is not None else torch.zeros(B, dtype=torch.long, device=dev)
             _tick(acc, "time_prep", t_prep)
             t_roll = time.perf_counter()
             labels = torch.as_tensor(traj.labels[:, j], dtype=torch.float32, device=dev)
             o_sub = model[:, ::4, :3]
-            targets = self.net.embed_targets(prev, model)
+            targets = self.net.embed_targets(prev, model, grid)
             A = torch.eye(4, device=dev).repeat(B, 1, 1)
             resid = dbase  # maps the current source onto its GT placement; A = I so far
             err = chamfer(apply_transform(resid, o_sub), o_sub)
@@ -343,13 +350,13 @@ class _Trainer:
                 sel = (keep[:, k] & own).to(dev)  # PPO learns from the policy's own actions only
                 if sel.any():
                     self.in_frame.add(Transition(s[sel], prev[sel], model[sel], ar[sel], at[sel], lp[sel],
-                                                 adv[sel, k], ret[sel, k]))
+                                                 adv[sel, k], ret[sel, k], slots[sel]))
                 if self.in_frame.full and cfg.ppo:
                     self._ppo(self.in_frame, acc)
             # cross-frame: the final estimate against the previous frame's
             cross_rewards.append(step_reward(err_prev, err))
             cross_values.append(values[-1])
-            cross_steps.append((steps[-1], prev, model))
+            cross_steps.append((steps[-1], prev, model, slots))
             err_prev = err
             acc.setdefault("final_error", []).append(float(err.mean()))
             A_np = A.double().cpu().numpy()
@@ -359,10 +366,10 @@ class _Trainer:
         rw, vl = torch.stack(cross_rewards, 1), torch.stack(cross_values, 1)
         adv, ret = gae(rw, vl, cfg.gamma, cfg.gae_lambda)
         acc.setdefault("reward_cross_frame", []).append(float(rw.mean()))
-        for j, ((s, ar, at, lp, own), prev, model) in enumerate(cross_steps):
+        for j, ((s, ar, at, lp, own), prev, model, slots) in enumerate(cross_steps):
             if own.any():
                 o = own.to(dev)
-                self.cross.add(Transition(s[o], prev[o], model[o], ar[o], at[o], lp[o], adv[o, j], ret[o, j]))
+                self.cross.add(Transition(s[o], prev[o], model[o], ar[o], at[o], lp[o], adv[o, j], ret[o, j], slots[o]))
             if self.cross.full and cfg.ppo:
                 self._ppo(self.cross, acc)
 
