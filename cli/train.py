@@ -19,6 +19,9 @@ def train_cmd(
     gn_iterations: int = typer.Option(3, "--gn-iterations", min=0,
                                       help="geo: Gauss-Newton iterations of the state's point-to-plane solve "
                                            "(0: no solve in the state)."),
+    model_grid: int = typer.Option(96, "--model-grid", min=0,
+                                   help="geo: O_t as a surface grid of N^3 cells over all model points "
+                                        "(0: exact nearest neighbours among --model-points samples)."),
     separate_trunks: bool = typer.Option(True, "--separate-trunks/--shared-trunk",
                                          help="Separate rotation / translation trunks."),
     final_relu: bool = typer.Option(True, "--final-relu/--linear-last-layer",
@@ -57,6 +60,7 @@ def train_cmd(
             raise typer.BadParameter(f"--widths {widths!r}: give comma-separated integers, e.g. 32,64,128")
         cfg = TrainConfig(fusion=fusion, encoder=encoder, gn_state=encoder == "geo" and gn_iterations > 0,
                           gn_iterations=max(gn_iterations, 1), separate_trunks=separate_trunks,
+                          model_grid=model_grid if encoder == "geo" else 0,
                           final_relu=final_relu, epochs=epochs, batches_per_epoch=batches, batch_size=batch_size,
                           scenes=scenes, val_scenes=val_scenes, scene_frames=scene_frames,
                           widths=width_tuple, source_points=points, target_points=model_points,
@@ -72,6 +76,14 @@ def train_cmd(
         tasks: dict[str, int] = {}
 
         def progress(stage, done, total, info):
+            if stage == "epoch":
+                probe = ""
+                if "probe_rot_sign_acc" in info:
+                    probe = (f", sign accuracy rotation {info['probe_rot_sign_acc']:.3f} / translation "
+                             f"{info['probe_trans_sign_acc']:.3f}, exact start -> {info['probe_exact_after_add_mm']:.2f} mm ADD")
+                bar.console.print(f"epoch {done}/{total}: {info['steps']:,} agent steps, {info['steps_per_s']:.0f} steps/s"
+                                  f"{probe}, validation ADD AUC {info['val_add_auc']:.1f}")
+                return
             if stage not in tasks:
                 tasks[stage] = bar.add_task("rendering scenes" if stage == "scenes" else "training batches",
                                             total=total)

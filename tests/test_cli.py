@@ -245,6 +245,7 @@ def trained(tmp_path_factory, egl_renderer_cls):
                  "--points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0",
                  "--export", out / "shipped.pt")
     assert res.exit_code == 0, res.output
+    assert "epoch 1/1: 100 agent steps" in res.output  # one summary line per epoch
     return out
 
 

@@ -89,7 +89,7 @@ def test_train_runs_a_tiny_epoch_and_resumes(tmp_path):
     cfg = TrainConfig(**TINY)
     calls = []
     final = train(cfg, tmp_path, progress=lambda *a: calls.append(a[0]))
-    assert final.is_file() and (tmp_path / "last.pt").is_file() and {"scenes", "batches"} <= set(calls)
+    assert final.is_file() and (tmp_path / "last.pt").is_file() and {"scenes", "batches", "epoch"} <= set(calls)
     lines = [json.loads(ln) for ln in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert len(lines) == 1 and 0 <= lines[0]["val_add_auc"] <= 100 and "bc_loss" in lines[0]
     # the learning benchmark, the agent steps seen and the throughput are logged every epoch

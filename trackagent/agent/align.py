@@ -59,6 +59,20 @@ class ObjectEntry:
         return np.concatenate([self.points, self.normals], 1)
 
 
+_GRIDS: dict[tuple, np.ndarray] = {}
+"""Surface grids by (object id, name, vertex count, resolution): built once per process
+(about a second per object), shared by every updater and trainer."""
+
+
+def _model_grid(model: ObjectModel, resolution: int) -> np.ndarray:
+    key = (model.obj_id, model.name, len(model.vertices), resolution)
+    if key not in _GRIDS:
+        N = norm_from_model(model)
+        pts = model.points @ N[:3, :3].T + N[:3, 3]
+        _GRIDS[key] = surface_grid(pts, model_point_normals(model), resolution)
+    return _GRIDS[key]
+
+
 class ObjectBank:
     """Per-object constants of the agent (normalisation, O_t samples, symmetries, surface
     grids), cached."""
@@ -78,10 +92,8 @@ class ObjectBank:
             return None
         for m in models:
             if m.obj_id not in self._slots:
-                e = self.get(m)
-                pts = m.points @ e.norm[:3, :3].T + e.norm[:3, 3]
                 self._slots[m.obj_id] = len(self._grids)
-                self._grids.append(surface_grid(pts, model_point_normals(m), self.grid_resolution))
+                self._grids.append(_model_grid(m, self.grid_resolution))
                 self._stack = None
         if self._stack is None or self._stack.device != torch.device(device):
             self._stack = torch.as_tensor(np.stack(self._grids), device=device)

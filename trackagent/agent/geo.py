@@ -61,7 +61,7 @@ def surface_grid(points: np.ndarray, normals: np.ndarray, resolution: int) -> np
 
     c = (np.arange(resolution) + 0.5) * (2 * GRID_EXTENT / resolution) - GRID_EXTENT
     centres = np.stack(np.meshgrid(c, c, c, indexing="ij"), -1).reshape(-1, 3)
-    _, idx = cKDTree(points).query(centres, k=1)
+    _, idx = cKDTree(points).query(centres, k=1, workers=-1)
     return np.concatenate([points[idx], normals[idx]], 1).astype(np.float16)
 
 

@@ -417,7 +417,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
     the rendered scene pools in ``cache_dir`` (default ``out_dir/cache``; runs with the same
     scene settings can share one).
 
-    ``progress(stage, done, total, info)`` reports ``scenes`` (rendering) and ``batches``.
+    ``progress(stage, done, total, info)`` reports ``scenes`` (rendering), ``batches`` and
+    ``epoch`` (info: the epoch's log line).
     Returns the final checkpoint's path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -489,6 +490,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
                 **{k: float(np.mean(v)) for k, v in acc.items() if not k.startswith("time_")},
                 **{k: round(float(np.sum(v)), 2) for k, v in acc.items() if k.startswith("time_")}, **val, **probe}
         stats["last"] = line
+        if progress:
+            progress("epoch", epoch + 1, cfg.epochs, line)
         with open(out / LOG, "a") as f:
             f.write(json.dumps(line) + "\n")
         log.info("epoch %d: %s", epoch + 1, line)
