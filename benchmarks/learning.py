@@ -6,6 +6,9 @@ translation, and whether an aligned start stays aligned (see ``trackagent.train.
     # curves of training runs (every epoch's figures from their log.jsonl) against steps and time
     python benchmarks/learning.py --run geo=runs/train_geo --run pointnet=runs/train_pointnet --plot docs/learning.png
 
+    # the reference without learning: the geo state's Gauss-Newton solve, quantised to the actions
+    python benchmarks/learning.py --gn-policy
+
 Writes one JSON (``--json``) with the machine, the probe settings and every figure.
 """
 
@@ -19,9 +22,24 @@ from pathlib import Path
 
 import torch
 
+from trackagent.agent.actions import N_CLASSES, _largest_step_classes
 from trackagent.agent.checkpoint import load_agent
+from trackagent.agent.geo import icp_step
+from trackagent.agent.network import AgentConfig, AgentNet, PolicyOutput
 from trackagent.train.probe import ProbeConfig, build_probe_set, run_probe
 from trackagent.viewers.plots import plot_learning
+
+
+class GNPolicy(AgentNet):
+    """No learning: each step is the largest action not exceeding the state's robust
+    point-to-plane solve against O_t (all segment points, no segmentation)."""
+
+    def forward(self, source, targets):
+        weights = torch.ones(source.shape[:2])
+        x = icp_step(source, targets[-1], weights, self.config.gn_iterations)
+        onehot = lambda c: torch.log_softmax(20.0 * torch.nn.functional.one_hot(c, N_CLASSES).float(), -1)  # noqa: E731
+        return PolicyOutput(onehot(_largest_step_classes(x[:, :3])), onehot(_largest_step_classes(x[:, 3:])),
+                            torch.zeros(len(source)), torch.ones(source.shape[:2]))
 
 
 def _pair(text: str) -> tuple[str, Path]:
@@ -35,25 +53,30 @@ def main() -> None:
                     help="a checkpoint to probe now (repeatable)")
     ap.add_argument("--run", action="append", default=[], type=_pair, metavar="NAME=DIR",
                     help="a training run whose per-epoch probe figures (log.jsonl) are plotted (repeatable)")
+    ap.add_argument("--gn-policy", action="store_true",
+                    help="also probe the quantised Gauss-Newton policy (no network; grid 96, 3 iterations)")
     ap.add_argument("--samples", type=int, default=ProbeConfig.samples)
     ap.add_argument("--cache", type=Path, default=Path("runs/probe_cache"), help="probe-set cache")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=Path("runs/learning.json"))
     ap.add_argument("--plot", type=Path, default=None, help="PNG of the runs' curves")
     a = ap.parse_args()
-    if not a.checkpoint and not a.run:
-        ap.error("give at least one --checkpoint or --run")
+    if not a.checkpoint and not a.run and not a.gn_policy:
+        ap.error("give at least one --checkpoint, --run or --gn-policy")
     torch.set_num_threads(a.threads)
     cfg = ProbeConfig(samples=a.samples)
     out = {"machine": platform.processor() or platform.machine(), "threads": a.threads, "probe": cfg.to_dict(),
            "checkpoints": {}, "runs": {}}
-    for name, path in a.checkpoint:
-        net, ckpt = load_agent(path)
+    nets = [(name, *load_agent(path)) for name, path in a.checkpoint]
+    if a.gn_policy:
+        nets.append(("gn-policy", GNPolicy(AgentConfig(encoder="geo", fusion="ref", source_points=128,
+                                                       gn_state=True, model_grid=96)), None))
+    for name, net, ckpt in nets:
         ps = build_probe_set(cfg, net.config.source_points, a.cache)
         t0 = time.perf_counter()
         res = run_probe(net, ps, cfg)
         res["seconds"] = round(time.perf_counter() - t0, 1)
-        res["agent_steps_trained"] = ckpt.stats.get("steps")
+        res["agent_steps_trained"] = ckpt.stats.get("steps") if ckpt else 0
         res["config"] = net.config.to_dict()
         out["checkpoints"][name] = res
         print(name, json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items()

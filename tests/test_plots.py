@@ -98,3 +98,13 @@ def test_plot_run_step_panel_hook(tmp_path):
     (p2,) = plot_run(base, tmp_path / "nostep", vis_threshold=0.3)
     h3, h2 = _png_ok(p3)[1], _png_ok(p2)[1]
     assert h3 > h2
+
+
+def test_learning_plot_draws_runs_against_steps_and_time(tmp_path):
+    from trackagent.viewers.plots import plot_learning
+
+    rows = [{"epoch": e, "steps": 160_000 * e, "seconds": 500.0 * e, "probe_rot_sign_acc": 0.5 + 0.1 * e,
+             "probe_trans_sign_acc": 0.9, "probe_after_add_mm": 5.0 / e, "probe_exact_after_add_mm": 3.0 / e}
+            for e in (1, 2, 3)]
+    no_probe = [{"epoch": 1, "steps": 1000, "seconds": 10.0}]  # runs without the benchmark are skipped
+    _png_ok(plot_learning({"a": rows, "b": rows[:1], "c": no_probe}, tmp_path / "l.png"))

@@ -275,8 +275,10 @@ def plot_learning(runs: dict[str, list[dict]], out_png: str | Path) -> Path:
             ax.grid(alpha=0.3)
             if "sign" in key:
                 ax.axhline(0.9, color="k", ls="--", lw=0.8)
-            elif "exact" in key:
-                ax.axhline(2.0, color="k", ls="--", lw=0.8)
+            else:  # errors span 1-100 mm across encoders
+                ax.set_yscale("log")
+                if "exact" in key:
+                    ax.axhline(2.0, color="k", ls="--", lw=0.8)
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     out_png = Path(out_png)
