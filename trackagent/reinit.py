@@ -23,9 +23,11 @@ DEFAULT_VISIBILITY = "visibility:5,0.5"
 "Tuning the visibility trigger"): of the settings tried, the one with the fewest reinits whose
 ADD AUC reaches that of ``every:30``."""
 
-DEFAULT_AUTO = "auto:10,0.3,5,0.212"
-"""What plain ``auto`` means: chosen by step_max sweeps of the shipped agent on the replica of
-48-53 and on ycbv-synth 48-59 (README, "The agent: ..."): the best ADD AUC on both."""
+DEFAULT_AUTO = "auto:10,0.3,5,0.06"
+"""What plain ``auto`` means: the step threshold lies between the geo agent's final step size
+on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and on lost ones
+(median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
+"The agent: ..."); the visibility part as before."""
 
 __all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource",
            "parse_reinit_source"]
