@@ -10,4 +10,4 @@ TR="trackagent"; [ "${2:-}" = "--with-icp" ] && TR="icp,trackagent"
 E="env OMP_NUM_THREADS=1 .venv/bin/trackagent eval --dataset data/ycbv-replica --scenes 48-53 --frames keyframes --checkpoint trackagent=$CK"
 $E --trackers $TR --reinit every:30 --out runs/t1_every30
 $E --trackers $TR --reinit every:1 --init-noise 5,20 --out runs/refine
-$E --trackers trackagent --sweep step_max=0.06,0.08,0.12 --references 30 --out runs/sweep_auto
+$E --trackers trackagent --reinit auto:10,0.3,5,0.06 --out runs/auto
