@@ -119,4 +119,3 @@ def sample_points(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarr
         return np.zeros((0, 3))
     idx = rng.choice(m, size=n, replace=m < n)
     return pts[idx]
-

@@ -8,6 +8,7 @@ the refined pose is ``cam_from_model = est0 · N⁻¹ · A⁻¹ · N``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -53,9 +54,9 @@ class ObjectEntry:
         return closest_symmetric_pose(cam_from_model_gt, cam_from_model_est, self.symmetries, self.check_points,
                                       self.axis, self.centre)
 
-    @property
+    @functools.cached_property
     def points_normals(self) -> np.ndarray:
-        """(M, 6) O_t as the network takes it: points and normals."""
+        """(M, 6) O_t as the network takes it: points and normals (built once per object)."""
         return np.concatenate([self.points, self.normals], 1)
 
 
@@ -95,9 +96,14 @@ class ObjectBank:
                 self._slots[m.obj_id] = len(self._grids)
                 self._grids.append(_model_grid(m, self.grid_resolution))
                 self._stack = None
-        if self._stack is None or self._stack.device != torch.device(device):
-            self._stack = torch.as_tensor(np.stack(self._grids), device=device)
         slots = torch.as_tensor([self._slots[m.obj_id] for m in models], dtype=torch.long, device=device)
+        return self.grid_of_slots(slots)
+
+    def grid_of_slots(self, slots: torch.Tensor) -> GridTarget:
+        """The surface grids of objects already in the bank, by their (B,) slots (as stored
+        with replayed transitions)."""
+        if self._stack is None or self._stack.device != slots.device:
+            self._stack = torch.as_tensor(np.stack(self._grids), device=slots.device)
         return GridTarget(self._stack, slots)
 
     def get(self, model: ObjectModel) -> ObjectEntry:

@@ -1,8 +1,8 @@
 """The geometry-aware state of the agent: per-point point-to-plane terms against the target.
 
 Global max-pooled PointNet features of the raw clouds learn the *rotation* of a residual
-misalignment very slowly (measured in issue 8 and in ``trackagent.train.probe``: rotation-sign
-accuracy at chance after 1,500 supervised steps). What the alignment needs is local: for every
+misalignment very slowly (issue 8's supervised probes: rotation-sign accuracy at chance after
+1,500 steps; the learning benchmark ``trackagent.train.probe``: 0.51 after 64,000 agent steps). What the alignment needs is local: for every
 source point p its nearest target point q and the target's normal n there. With p centred at
 the source centroid, the point-to-plane residual r = (q - p)·n and the Jacobian row
 J = [p × n, n] are the terms of the linearised alignment problem of point-to-plane ICP
@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+from .actions import euler_to_matrix, matrix_to_euler
 
 __all__ = ["GEO_FEATURES", "GN_FEATURES", "GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
            "correspondences", "plane_terms", "gauss_newton_step", "robust_weights", "icp_step", "gn_features"]
@@ -99,10 +101,8 @@ def correspondences(src: torch.Tensor, target) -> tuple[torch.Tensor, torch.Tens
 @torch.no_grad()
 def knn_normals(pts: torch.Tensor, k: int = 10) -> torch.Tensor:
     """Unit normals of a (B, M, 3) cloud from the covariance of each point's k nearest
-    neighbours (smallest eigenvector), oriented towards -z of the frame's centroid view
-    (consistent within a cloud; the state only uses sign-invariant products of them or
-    learns the sign). Used for P_{t-1}, whose normals the depth image no longer holds once
-    resampled."""
+    neighbours (smallest eigenvector), oriented away from the cloud's centroid (consistent
+    within a cloud; the Gauss-Newton solve does not depend on the sign). Used for P_{t-1}."""
     B, M, _ = pts.shape
     k = min(k, M)
     idx = torch.cdist(pts, pts).topk(k, largest=False).indices  # (B, M, k)
@@ -166,8 +166,6 @@ def icp_step(src: torch.Tensor, target, weights: torch.Tensor, iterations: int =
     parametrisation of the agent's actions. On the probe set (5° / 2 cm starts, 20 %
     background) three iterations reach rotation-sign accuracy 0.86, five 0.89, against 0.78
     for one. ``first``: (J, r, dist) of ``plane_terms`` at ``src``, when already computed."""
-    from .actions import euler_to_matrix, matrix_to_euler
-
     B = len(src)
     c0 = src.mean(1)
     R_acc = torch.eye(3, dtype=src.dtype, device=src.device).repeat(B, 1, 1)

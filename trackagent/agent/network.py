@@ -221,17 +221,17 @@ class GeoEncoder(nn.Module):
 
     def local(self, source: torch.Tensor, target: torch.Tensor):
         """Per-point features of (B, N, 3) source against a target ((B, M, 6) points + normals, or
-        a ``GridTarget``):
-        ((B, N, widths[0]), (B, N, widths[-1]), (J, r) for the Gauss-Newton step)."""
+        a ``GridTarget``): ((B, N, widths[0]), (B, N, widths[-1]), what ``pool`` needs for the
+        Gauss-Newton solve: (source, target, the first iteration's (J, r, dist)))."""
         feats, J, r, dist = plane_terms(source, target)
         first, last = self.mlp(feats)
         return first, last, (source, target, (J, r, dist))
 
-    def pool(self, last: torch.Tensor, pair, inliers: torch.Tensor) -> torch.Tensor:
+    def pool(self, last: torch.Tensor, solve_inputs, inliers: torch.Tensor) -> torch.Tensor:
         """(B, out_features) global feature over the inlier points."""
         parts = [_masked_mean(last, inliers), _masked_max(last, inliers)]
         if self.gn_state:
-            source, target, terms = pair
+            source, target, terms = solve_inputs
             step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
             parts.append(gn_features(step))
         return torch.cat(parts, -1)
@@ -249,13 +249,11 @@ class AgentNet(nn.Module):
         self.encoder_names = names
         if c.encoder == "geo":
             self.encoders = nn.ModuleDict({n: GeoEncoder(c.widths, c.gn_state, c.final_relu, c.gn_iterations) for n in names})
-            G = self.encoders[names[0]].out_features
-            state_per_encoder = G
+            state_per_encoder = self.encoders[names[0]].out_features
         else:
             self.encoders = nn.ModuleDict({n: PointEncoder(c.widths, c.input_scale, final_relu=c.final_relu)
                                            for n in names})
-            G = F + MOMENTS
-            state_per_encoder = 2 * G
+            state_per_encoder = 2 * (F + MOMENTS)
         self.seg = SegmentationHead(c.widths[0], F, c.seg_width)
         if c.fusion == "late":
             self.heads = nn.ModuleList(PolicyHead(state_per_encoder, c.head_width, c.separate_trunks) for _ in names)

@@ -29,24 +29,29 @@ def _axes(pts: np.ndarray) -> np.ndarray:
     return np.concatenate([np.eye(3), vecs.T])  # exact model axes first: they win ties
 
 
+def _self_fit(model: ObjectModel, tolerance: float):
+    """A test of whether a rotation R (3, 3) about the bounding-box centre maps the surface onto
+    itself: the mean nearest-neighbour distance of the rotated points stays within the sampling
+    floor (how far an independent surface sample lies from these points) + ``tolerance`` x the
+    diameter."""
+    pts, centre = model.points, model.center
+    tree = cKDTree(pts)
+    other = _surface_points(model.vertices, model.faces, len(pts), seed=model.obj_id + 7919)
+    limit = float(tree.query(other, k=1)[0].mean()) + tolerance * model.diameter
+    return lambda R: float(tree.query((pts - centre) @ R.T + centre, k=1)[0].mean()) < limit
+
+
 @functools.lru_cache(maxsize=64)
 def _cached(obj_id: int, key: int, tolerance: float, model: ObjectModel) -> np.ndarray:
-    pts = model.points
+    fits = _self_fit(model, tolerance)
     centre = model.center
-    tree = cKDTree(pts)
-    # the sampling floor: how far an independent surface sample lies from these points
-    other = _surface_points(model.vertices, model.faces, len(pts), seed=model.obj_id + 7919)
-    floor = float(tree.query(other, k=1)[0].mean())
     found = [np.eye(4)]
-    for axis in _axes(pts):
+    for axis in _axes(model.points):
         for n in _ORDERS:
             for k in range(1, n):
                 R = rotation_from_axis_angle(axis * 2 * np.pi * k / n)
-                T = make_transform(R, centre - R @ centre)
-                d, _ = tree.query(pts @ R.T + T[:3, 3], k=1)
-                if d.mean() < floor + tolerance * model.diameter and not any(
-                        rotation_angle(F[:3, :3].T @ R) < 0.1 for F in found):
-                    found.append(T)
+                if fits(R) and not any(rotation_angle(F[:3, :3].T @ R) < 0.1 for F in found):
+                    found.append(make_transform(R, centre - R @ centre))
     return np.stack(found)
 
 
@@ -63,20 +68,9 @@ _TWIST_TEST_DEG = (7.0, 19.0, 43.0, 101.0)
 
 @functools.lru_cache(maxsize=64)
 def _cached_axis(obj_id: int, key: int, tolerance: float, model: ObjectModel) -> np.ndarray | None:
-    pts = model.points
-    centre = model.center
-    tree = cKDTree(pts)
-    other = _surface_points(model.vertices, model.faces, len(pts), seed=model.obj_id + 7919)
-    floor = float(tree.query(other, k=1)[0].mean())
-    for axis in _axes(pts):
-        ok = True
-        for deg in _TWIST_TEST_DEG:
-            R = rotation_from_axis_angle(axis * np.deg2rad(deg))
-            d, _ = tree.query((pts - centre) @ R.T + centre, k=1)
-            if d.mean() >= floor + tolerance * model.diameter:
-                ok = False
-                break
-        if ok:
+    fits = _self_fit(model, tolerance)
+    for axis in _axes(model.points):
+        if all(fits(rotation_from_axis_angle(axis * np.deg2rad(deg))) for deg in _TWIST_TEST_DEG):
             return axis / np.linalg.norm(axis)
     return None
 

@@ -26,7 +26,6 @@ import torch
 import torch.nn.functional as F
 
 from ..agent.actions import N_CLASSES, expert_classes, step_transform
-from ..agent.geo import GridTarget
 from ..agent.align import ObjectBank, apply_transform, clouds, refined_pose
 from ..agent.checkpoint import Checkpoint, CheckpointError, build_network, git_revision, load_checkpoint, save_checkpoint
 from ..agent.network import AgentConfig, AgentNet
@@ -266,7 +265,7 @@ class _Trainer:
     def _ppo(self, buf: ReplayBuffer, acc: dict) -> None:
         t_ppo = time.perf_counter()
         batch = buf.drain()
-        grid = GridTarget(self.bank.grid_target([], self.device).grids, batch.slots) if self.cfg.model_grid else None
+        grid = self.bank.grid_of_slots(batch.slots) if self.cfg.model_grid else None
         targets = self.net.embed_targets(batch.prev, batch.model, grid)
         out = self.net(batch.source, targets)
         loss, info = ppo_loss(out, batch, self.cfg.ppo_clip, self.cfg.value_coef, self.cfg.entropy_coef)
