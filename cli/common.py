@@ -22,9 +22,10 @@ def known_errors() -> tuple[type[BaseException], ...]:
 
     from trackagent.agent.checkpoint import CheckpointError
     from trackagent.train import TrainError
+    from trackagent.sources import SourceError
 
     errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError,
-                                         CheckpointError, TrainError]
+                                         CheckpointError, TrainError, SourceError]
     try:
         from trackagent.render import EGLUnavailableError
 

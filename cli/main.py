@@ -10,6 +10,7 @@ from typing import List, Optional
 
 import typer
 from rich.console import Console
+from . import demo as demo_cmds
 from . import load as load_cmds
 from .common import console, friendly, progress_bar
 from .bench import bench_cmd
@@ -18,6 +19,7 @@ from .train import train_cmd
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Depth-only 6D object pose tracking (TrackAgent toolkit).")
 app.add_typer(load_cmds.app, name="load")
+app.add_typer(demo_cmds.app, name="demo")
 app.command("train")(train_cmd)
 app.command("bench")(bench_cmd)
 
@@ -77,41 +79,89 @@ _OPT_POINTS = typer.Option(1024, "--points", help="Observed points sampled per o
                            "uses its checkpoint's size).")
 
 
+_OPT_SOURCE_HELP = ("Track from your own depth source instead of a dataset sequence: a depth-image folder, "
+                    "a .bag / .mcap / .db3 file or ROS 2 bag folder, or realsense[:SERIAL|FILE].")
+
+
 @app.command()
 @friendly
 def track(
-    seq: str = typer.Argument(..., help="Sequence: 48, seq48 or 000048."),
+    seq: Optional[str] = typer.Argument(None, help="Sequence: 48, seq48 or 000048 (omit with --source)."),
     dataset: str = _OPT_DATASET,
     objects: Optional[str] = typer.Option(None, "--objects", help="Object ids, e.g. 1,6,14."),
     tracker: str = _OPT_TRACKER,
     checkpoint: Optional[Path] = _OPT_CHECKPOINT,
-    reinit: str = _OPT_REINIT,
+    reinit: Optional[str] = typer.Option(None, "--reinit", help=_OPT_REINIT.help + " Default: every:30 on a "
+                                         "dataset, auto with --source."),
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
     max_frames: Optional[int] = _OPT_MAX_FRAMES,
     keyframes: Optional[Path] = _OPT_KEYS,
     init_noise: Optional[str] = _OPT_NOISE,
     points: int = _OPT_POINTS,
-    model: Optional[Path] = typer.Option(None, "--model", help="Mesh of a custom object (needs one --objects id)."),
+    model: Optional[List[str]] = typer.Option(
+        None, "--model", help="Mesh of your object (PLY/OBJ/STL), or ID=PATH; repeat for several objects "
+        "(ids 1, 2, ... in order). On a dataset: one --objects id."),
     model_units: str = typer.Option("mm", "--model-units", help="Units of --model: mm | m."),
+    source: Optional[str] = typer.Option(None, "--source", help=_OPT_SOURCE_HELP),
+    intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", help="Camera intrinsics JSON (fx, fy, cx, cy "
+                                              "or a 3x3 K, or a BOP scene_camera.json); needed for a folder."),
+    depth_scale: Optional[float] = typer.Option(None, "--depth-scale", help="Folder images: mm per depth unit "
+                                                "(default 1)."),
+    depth_topic: Optional[str] = typer.Option(None, "--depth-topic", help="Bag: the depth Image topic "
+                                              "(default: the first depth topic)."),
+    info_topic: Optional[str] = typer.Option(None, "--info-topic", help="Bag: the CameraInfo topic "
+                                             "(default: the depth topic's camera_info)."),
+    init_pose: Optional[Path] = typer.Option(None, "--init-pose", help="First frame's camera-from-model pose, "
+                                             "metres: JSON 4x4 or {\"ID\": 4x4}, .npy, or text."),
+    on_lost: str = typer.Option("hold", "--on-lost", help="With --source, when a reinit trigger fires: hold "
+                                "(keep tracking, record lost) | init-pose (re-read --init-pose)."),
+    poses_out: Optional[Path] = typer.Option(None, "--poses-out", help="Write poses as a BOP results CSV, "
+                                             "line by line (with --source: scene_id 0, im_id = frame index)."),
+    jsonl: bool = typer.Option(False, "--jsonl", help="With --source: one JSON line per frame and object "
+                               "on stdout (stamp, obj_id, 4x4, visibility, step size, events)."),
     viz: bool = typer.Option(False, "--viz", help="Open the Rerun viewer (web viewer when headless)."),
     save: Optional[Path] = typer.Option(None, "--save", help="Write a Rerun recording (.rrd)."),
     viz_level: str = typer.Option("frame", "--viz-level", help="Viewer detail: frame | iteration."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/track_<seq>_<tracker>)."),
 ):
-    """Track the objects of one sequence and print its ADD / ADI AUC."""
+    """Track the objects of one sequence and print its ADD / ADI AUC, or track your own
+    objects from a depth source (--source, --model, --init-pose)."""
+    if source is not None:
+        if seq is not None:
+            raise typer.BadParameter("give a sequence or --source, not both", param_hint="SEQ")
+        from .track_source import track_source
+
+        track_source(source, models=model or [], model_units=model_units, tracker=tracker, checkpoint=checkpoint,
+                     reinit=reinit or "auto", init=None if init == "gt" else init, init_pose=init_pose,
+                     on_lost=on_lost, intrinsics=intrinsics, depth_scale=depth_scale, depth_topic=depth_topic,
+                     info_topic=info_topic, max_frames=max_frames, points=points, viz=viz, save=save,
+                     viz_level=viz_level, out=out, poses_out=poses_out, jsonl=jsonl, make_tracer=_make_viz_tracer)
+        return
+    if seq is None:
+        raise typer.BadParameter("give a sequence (e.g. 48) or --source SOURCE", param_hint="SEQ")
+    if init_pose is not None or jsonl:
+        raise typer.BadParameter("--init-pose and --jsonl are for --source; on a dataset use --init "
+                                 "gt | results:FILE", param_hint="--init-pose" if init_pose else "--jsonl")
     from trackagent.evaluate import open_dataset, parse_scene, plan_sequence, run_plan, save_run, summarise, table_markdown
     from trackagent.tracing import FrameCounter, TracerList
     from trackagent.objects import load_mesh_object
 
     scene_id = parse_scene(seq)
-    cfg = _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
-                      checkpoint)
+    cfg = _run_config(tracker, reinit or "every:30", init, frames, max_frames, objects, keyframes, init_noise,
+                      points, checkpoint)
     models = None
-    if model is not None:
-        if not cfg.objects or len(cfg.objects) != 1:
-            raise typer.BadParameter("--model needs exactly one object id in --objects", param_hint="--model")
-        models = {cfg.objects[0]: load_mesh_object(model, model_units, cfg.objects[0])}
+    if model:
+        from .track_source import parse_models
+
+        if len(model) != 1:
+            raise typer.BadParameter("on a dataset, give one --model (with one --objects id)", param_hint="--model")
+        paths = parse_models(model)
+        if "=" not in model[0]:
+            if not cfg.objects or len(cfg.objects) != 1:
+                raise typer.BadParameter("--model needs exactly one object id in --objects", param_hint="--model")
+            paths = {cfg.objects[0]: paths[1]}
+        models = {oid: load_mesh_object(p, model_units, oid) for oid, p in paths.items()}
     _ensure_dataset(dataset)
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
@@ -127,6 +177,11 @@ def track(
         counter = FrameCounter(lambda n: bar.update(task, completed=n))
         run = run_plan(plan, TracerList([counter] + ([tracer] if tracer else [])))
     save_run(run, out)
+    if poses_out is not None:
+        from trackagent.bop import write_results_csv
+        from trackagent.evaluate import result_rows
+
+        write_results_csv(poses_out, result_rows(run))
     summary = summarise({tracker: run.rows}, {tracker: run.ms_per_frame}, dataset, cfg)
     from trackagent.runs import write_json
 

@@ -52,7 +52,7 @@ def test_empty_and_nan_depth_are_recorded_events(moving_box):
 
     tr = Tracker({1: model}, IcpUpdater(), parse_reinit_policy("none"))
     recs = tr.track(frames_of(poses, depths, edit), [1])
-    assert [r.objects[0].event for r in recs[3:5]] == ["empty_segment"] * 2
+    assert [r.objects[0].event for r in recs[3:5]] == ["no_depth"] * 2  # a frame without any depth
     held = recs[3].objects[0].cam_from_model
     assert np.allclose(held, recs[2].objects[0].cam_from_model)
     assert all(np.isfinite(r.objects[0].cam_from_model).all() for r in recs)

@@ -39,6 +39,7 @@ __all__ = [
     "write_models_info",
     "ResultRow",
     "write_results_csv",
+    "ResultsCsvStream",
     "read_results_csv",
     "read_keyframe_file",
 ]
@@ -84,6 +85,10 @@ class Frame:
     """(H, W) float32 metres, 0 where the sensor gave no depth."""
     gt: tuple[ObjectAnnotation, ...] = ()
     """Ground truth, in ``scene_gt.json`` order (empty when unknown)."""
+    stamp: float | None = None
+    """Capture time, seconds (a sensor's or a bag's header stamp; None for datasets)."""
+    color: np.ndarray | None = field(default=None, repr=False)
+    """(H, W, 3) uint8 colour image beside the depth, shown by viewers, never used to track."""
 
     @property
     def K(self) -> np.ndarray:
@@ -587,19 +592,46 @@ class ResultRow:
 _CSV_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
 
 
+def _result_line(r: ResultRow) -> str:
+    T = _check_pose(r.cam_from_model, f"result scene {r.scene_id} im {r.im_id} obj {r.obj_id}")
+    R = " ".join(f"{x:.9g}" for x in T[:3, :3].reshape(-1))
+    t = " ".join(f"{x:.6f}" for x in T[:3, 3] * 1000.0)
+    return (f"{int(r.scene_id)},{int(r.im_id)},{int(r.obj_id)},{float(r.score):.9g},{R},{t},"
+            f"{float(r.time):.9g}")
+
+
 def write_results_csv(path: str | Path, rows: Iterable[ResultRow]) -> None:
     """BOP results CSV: ``scene_id,im_id,obj_id,score,R,t,time`` (R row-major, space
     separated; t in mm). Written atomically."""
     path = Path(path)
-    lines = [_CSV_HEADER]
-    for r in rows:
-        T = _check_pose(r.cam_from_model, f"result scene {r.scene_id} im {r.im_id} obj {r.obj_id}")
-        R = " ".join(f"{x:.9g}" for x in T[:3, :3].reshape(-1))
-        t = " ".join(f"{x:.6f}" for x in T[:3, 3] * 1000.0)
-        lines.append(f"{int(r.scene_id)},{int(r.im_id)},{int(r.obj_id)},{float(r.score):.9g},{R},{t},"
-                     f"{float(r.time):.9g}")
+    lines = [_CSV_HEADER] + [_result_line(r) for r in rows]
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_atomic(path, "\n".join(lines) + "\n")
+
+
+class ResultsCsvStream:
+    """A BOP results CSV written as poses arrive (one flushed line per estimate), for live
+    sources whose run may be cut off: every line on disk is a complete row."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self.path.open("w", encoding="utf-8")
+        self._file.write(_CSV_HEADER + "\n")
+        self._file.flush()
+
+    def write(self, rows: Iterable[ResultRow]) -> None:
+        self._file.writelines(_result_line(r) + "\n" for r in rows)
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> "ResultsCsvStream":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def read_results_csv(path: str | Path) -> list[ResultRow]:

@@ -27,7 +27,7 @@ from .tracker import Tracker, TrackerConfig
 __all__ = [
     "DATASET_NAMES", "data_root", "resolve_dataset", "parse_scene", "parse_ids",
     "make_updater", "TRACKERS", "AGENT_TRACKERS", "RunConfig", "TrackRun", "SequencePlan", "plan_sequence",
-    "run_plan", "track_sequence", "EvalConfig",
+    "run_plan", "track_sequence", "save_run", "result_rows", "EvalConfig",
     "evaluate", "summarise", "table_markdown", "EvalError",
 ]
 
@@ -262,11 +262,11 @@ def save_run(run: TrackRun, out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     write_records(out / "records.csv", run.rows)
     write_json(out / "config.json", run.config)
-    write_results_csv(out / "results.csv", _result_rows(run))
+    write_results_csv(out / "results.csv", result_rows(run))
     return out
 
 
-def _result_rows(run: TrackRun) -> list[ResultRow]:
+def result_rows(run: TrackRun) -> list[ResultRow]:
     rows = []
     for fr in run.records:
         t = fr.timings_ms["total"] / 1000.0
@@ -385,7 +385,7 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path,
             run = track_sequence(dataset, s, run_cfg, tracer=tracer, updater=updater)
             done += totals[s]
             rows += run.rows
-            results += _result_rows(run)
+            results += result_rows(run)
             ms += [r.timings_ms["total"] for r in run.records]
         write_results_csv(out / f"results_{name}.csv", results)
         write_records(out / f"records_{name}.csv", rows)

@@ -29,7 +29,7 @@ on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and o
 (median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
 "The agent: ..."); the visibility part as before."""
 
-__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource",
+__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource", "InitPoseSource",
            "parse_reinit_source"]
 
 
@@ -116,9 +116,16 @@ class ReinitSource:
     """Gives the pose to (re)initialise an object from, or None when it has none."""
 
     name = "source"
+    missing_event = "no_reinit_pose"
+    """The event recorded when a trigger fires and ``pose`` has nothing (the pose is held)."""
 
     def pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
         raise NotImplementedError
+
+    def requested(self, obj_id: int) -> bool:
+        """True when the source has a new pose for the object that should be applied now
+        (an external estimator's; see ``InitPoseSource.set_pose``)."""
+        return False
 
 
 class GtSource(ReinitSource):
@@ -147,6 +154,40 @@ class ResultsSource(ReinitSource):
 
     def pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
         return self._poses.get((frame.scene_id, frame.im_id, obj_id))
+
+
+class InitPoseSource(ReinitSource):
+    """Poses given by the user (``--init-pose``, the Python API's ``set_pose``) for sources
+    without ground truth. The first frame initialises from them; a later trigger either
+    re-reads them (``on_lost="init-pose"``) or holds the current pose and records ``lost``
+    (``on_lost="hold"``, the default: the object has moved since the first frame)."""
+
+    missing_event = "lost"
+
+    def __init__(self, poses: dict[int, np.ndarray], on_lost: str = "hold", name: str = "init-pose"):
+        if on_lost not in ("hold", "init-pose"):
+            raise ValueError(f"on_lost must be 'hold' or 'init-pose', got {on_lost!r}")
+        self.name = name
+        self.on_lost = on_lost
+        self._poses = {int(k): np.asarray(v, dtype=np.float64) for k, v in poses.items()}
+        self._used: set[int] = set()
+        self._pending: set[int] = set()
+
+    def set_pose(self, obj_id: int, cam_from_model: np.ndarray) -> None:
+        """Reinitialise ``obj_id`` from this pose at the next frame."""
+        self._poses[int(obj_id)] = np.asarray(cam_from_model, dtype=np.float64)
+        self._pending.add(int(obj_id))
+        self._used.discard(int(obj_id))
+
+    def requested(self, obj_id: int) -> bool:
+        return obj_id in self._pending
+
+    def pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
+        self._pending.discard(obj_id)
+        if obj_id not in self._poses or (obj_id in self._used and self.on_lost == "hold"):
+            return None
+        self._used.add(obj_id)
+        return self._poses[obj_id].copy()
 
 
 def parse_reinit_source(text: str) -> ReinitSource:

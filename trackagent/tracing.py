@@ -54,8 +54,11 @@ class ObjectFrameRecord:
     reinit_reason: str = ""
     """``init``, ``every:N``, ``visibility`` ... empty when no reinit."""
     event: str = ""
-    """Recorded anomaly: ``empty_segment`` (pose held), ``nan_pose`` (update rejected),
-    ``no_reinit_pose`` (source had no pose; held)."""
+    """Recorded anomaly: ``empty_segment`` (pose held), ``no_depth`` (the frame had no valid
+    depth at all; pose held), ``nan_pose`` (update rejected), ``no_reinit_pose`` (source had
+    no pose; held), ``lost`` (a reinit trigger fired on a source without ground truth and
+    there was no pose to reinit from: the pose is held and tracking goes on from it;
+    ``reinit_reason`` names the trigger)."""
     segment: np.ndarray | None = field(default=None, repr=False)
     """(N, 3) sampled observed points in the camera frame, metres."""
     segment_inliers: np.ndarray | None = field(default=None, repr=False)

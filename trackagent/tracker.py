@@ -169,6 +169,12 @@ class Tracker:
                 return f"step {avg:.3g}>{p.step_max:g}"
         return ""
 
+    def start(self, obj_ids: Sequence[int], tracer: Tracer | None = None,
+              resume: dict[int, tuple[np.ndarray, int]] | None = None) -> "TrackingSession":
+        """A session tracking ``obj_ids`` one frame at a time (live sources, the Python API);
+        ``track`` runs one over a whole sequence. ``resume``: see ``track``."""
+        return TrackingSession(self, obj_ids, tracer or NullTracer(), resume)
+
     def track(self, frames: Iterable[Frame], obj_ids: Sequence[int],
               tracer: Tracer | None = None,
               resume: dict[int, tuple[np.ndarray, int]] | None = None) -> list[FrameRecord]:
@@ -178,27 +184,14 @@ class Tracker:
         reinit)``: those objects continue from a saved state instead of initialising
         (used to replay a window of an earlier run).
         """
-        tracer = tracer or NullTracer()
-        states = {oid: _ObjectState() for oid in obj_ids}
-        for oid, (pose, since) in (resume or {}).items():
-            if oid in states and np.isfinite(pose).all():
-                st = states[oid]
-                st.pose, st.since_init, st.initialised = np.array(pose, dtype=np.float64), int(since), True
+        session = self.start(obj_ids, tracer, resume)
         records: list[FrameRecord] = []
-        started = False
-        for index, frame in enumerate(frames):
-            if not started:
-                h, w = frame.depth.shape
-                tracer.start_sequence(
-                    SequenceInfo(frame.scene_id, self.updater.name, tuple(obj_ids), w, h,
-                                 self.resolved_config()),
-                    {oid: self.models[oid] for oid in obj_ids})
-                started = True
-            rec = self._track_frame(frame, index, obj_ids, states)
-            tracer.log_frame(frame, rec)
-            records.append(rec if self.config.history_arrays else _light(rec))
-        if started:
-            tracer.end_sequence()
+        try:
+            for frame in frames:
+                rec = session.step(frame)
+                records.append(rec if self.config.history_arrays else _light(rec))
+        finally:
+            session.close()
         return records
 
     def _render(self, frame: Frame, obj_ids, states):
@@ -226,11 +219,12 @@ class Tracker:
         depth = np.nan_to_num(frame.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         reasons: dict[int, str] = {}
         events: dict[int, str] = {}
+        held: dict[int, str] = {}  # triggers that fired without a pose to reinit from (pose held)
         for oid in obj_ids:
             st = states[oid]
-            reason = self._scheduled_reinit(st)
+            reason = self._scheduled_reinit(st) or ("external" if self.source.requested(oid) else "")
             if reason:
-                self._apply_reinit(frame, oid, st, reason, reasons, events)
+                self._apply_reinit(frame, oid, st, reason, reasons, events, held)
 
         t_r = time.perf_counter()
         out, masks = self._render(frame, obj_ids, states)
@@ -244,7 +238,7 @@ class Tracker:
             for oid in lost:
                 self._apply_reinit(frame, oid, states[oid],
                                    f"visibility {vis[oid][0]:.2f}<{self.policy.min_fraction:g}",
-                                   reasons, events)
+                                   reasons, events, held)
             if lost:
                 t_r = time.perf_counter()
                 out, masks = self._render(frame, obj_ids, states)
@@ -254,6 +248,9 @@ class Tracker:
         t_p = time.perf_counter()
         requests, req_ids, segments, n_points = [], [], {}, {}
         valid = depth > 0
+        if not valid.any():  # a sensor dropout: every object holds its pose
+            for oid in obj_ids:
+                events.setdefault(oid, "no_depth")
         for oid in obj_ids:
             st = states[oid]
             mask = masks.get(oid)
@@ -307,7 +304,7 @@ class Tracker:
             obj_records.append(ObjectFrameRecord(
                 obj_id=oid, cam_from_model=pose.copy(), cam_from_model_init=start,
                 cam_from_model_gt=gt.get(oid), visibility=vis[oid][0], n_points=n_points[oid],
-                reinit=oid in reasons, reinit_reason=reasons.get(oid, ""), event=events.get(oid, ""),
+                reinit=oid in reasons, reinit_reason=reasons.get(oid, held.get(oid, "")), event=events.get(oid, ""),
                 segment=segments.get(oid), prev_segment=prev_segments.get(oid),
                 segment_inliers=res.inliers if res is not None else None,
                 iterations=res.iterations if res is not None else (),
@@ -326,10 +323,11 @@ class Tracker:
                         "total": total_ms},
             rendered_ids=rendered_ids, visible_ids=visible_ids)
 
-    def _apply_reinit(self, frame, oid, st: _ObjectState, reason: str, reasons, events) -> None:
+    def _apply_reinit(self, frame, oid, st: _ObjectState, reason: str, reasons, events, held) -> None:
         pose = self._init_pose(frame, oid)
         if pose is None:
-            events[oid] = "no_reinit_pose"
+            events[oid] = self.source.missing_event if st.initialised else "no_reinit_pose"
+            held[oid] = reason
             return
         st.pose = pose
         st.prev_segment = None
@@ -337,3 +335,40 @@ class Tracker:
         st.initialised = True
         st.steps = []
         reasons[oid] = reason
+
+
+class TrackingSession:
+    """One pass of a ``Tracker`` over frames given one at a time (``Tracker.start``)."""
+
+    def __init__(self, tracker: Tracker, obj_ids: Sequence[int], tracer: Tracer,
+                 resume: dict[int, tuple[np.ndarray, int]] | None = None):
+        self.tracker = tracker
+        self.obj_ids = list(obj_ids)
+        self.tracer = tracer
+        self.states = {oid: _ObjectState() for oid in self.obj_ids}
+        for oid, (pose, since) in (resume or {}).items():
+            if oid in self.states and np.isfinite(pose).all():
+                st = self.states[oid]
+                st.pose, st.since_init, st.initialised = np.array(pose, dtype=np.float64), int(since), True
+        self.index = 0
+        self._started = False
+
+    def step(self, frame: Frame) -> FrameRecord:
+        """Track one frame; returns its full record (arrays included) and streams it to the tracer."""
+        t = self.tracker
+        if not self._started:
+            h, w = frame.depth.shape
+            self.tracer.start_sequence(
+                SequenceInfo(frame.scene_id, t.updater.name, tuple(self.obj_ids), w, h, t.resolved_config()),
+                {oid: t.models[oid] for oid in self.obj_ids})
+            self._started = True
+        rec = t._track_frame(frame, self.index, self.obj_ids, self.states)
+        self.tracer.log_frame(frame, rec)
+        self.index += 1
+        return rec
+
+    def close(self) -> None:
+        """End the sequence (the tracer's ``end_sequence``); safe to call twice."""
+        if self._started:
+            self.tracer.end_sequence()
+            self._started = False

@@ -169,6 +169,9 @@ class RerunTracer:
                                                      image_plane_distance=0.3), static=True)
             self._static_camera = True
         rec.log("world/camera/image/depth", rr.DepthImage(frame.depth, meter=1.0))
+        color = getattr(frame, "color", None)
+        if color is not None:  # shown beside the depth, never used to track
+            rec.log("world/camera/image/color", rr.Image(color))
 
     def log_frame(self, frame, record: FrameRecord) -> None:
         rec = self.rec

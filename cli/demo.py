@@ -1,0 +1,60 @@
+"""``trackagent demo ...``: examples that need nothing external."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .common import console, friendly, progress_bar
+
+app = typer.Typer(no_args_is_help=True, help="Examples that need nothing external.")
+
+
+@app.command("own-object")
+@friendly
+def own_object(
+    out: Path = typer.Option(Path("runs/own_object"), "--out", help="Where the example's files go."),
+    frames: int = typer.Option(90, "--frames", min=2, help="Frames rendered (30 fps)."),
+    tracker: str = typer.Option("trackagent", "--tracker", help="trackagent | ref | reg | icp ..."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Agent checkpoint (default: shipped)."),
+    width: int = typer.Option(640, "--width", min=32, help="Image width, pixels."),
+    height: int = typer.Option(480, "--height", min=24, help="Image height, pixels."),
+):
+    """Render a stand-in "user" mesh (YCB-V's mustard bottle, in clutter, with sensor noise)
+    into a depth-PNG folder and a ROS 2 bag, track it from each with --init-pose, and print
+    the ADD it reached against the generator's poses."""
+    from rich.table import Table
+
+    from trackagent.own_object import make_own_object_example, run_own_object_demo
+
+    with progress_bar(console) as bar:
+        task = bar.add_task("render example", total=frames)
+        ex = make_own_object_example(out, frames=frames, size=(width, height),
+                                     progress=lambda d, t: bar.update(task, completed=d))
+        tasks = {}
+
+        def progress(name, done, total):
+            if name not in tasks:
+                tasks[name] = bar.add_task(f"{tracker} from the {name}", total=total)
+            bar.update(tasks[name], completed=done)
+
+        results = run_own_object_demo(ex, tracker=tracker, checkpoint=checkpoint, progress=progress)
+    table = Table(title=f"own-object example: {frames} frames, {tracker}, start from --init-pose, reinit auto")
+    for col in ("source", "ADD AUC %", "ADI AUC %", "median ADD mm", "max ADD mm", "lost"):
+        table.add_column(col, justify="left" if col == "source" else "right")
+    for name, r in results.items():
+        table.add_row(name, f"{r['add_auc']:.1f}", f"{r['adi_auc']:.1f}", f"{r['add_median_mm']:.1f}",
+                      f"{r['add_max_mm']:.1f}", str(r["lost_events"]))
+    from rich.console import Console
+
+    Console().print(table)
+    from trackagent.runs import write_json
+
+    write_json(out / "results.json", results)
+    console.print(f"files in {out}; the same from the command line:\n"
+                  f"  trackagent track --source {ex.folder} --intrinsics {ex.intrinsics} --model {ex.mesh} "
+                  f"--init-pose {ex.init_pose} --tracker {tracker}\n"
+                  f"  trackagent track --source {ex.bag} --model {ex.mesh} --init-pose {ex.init_pose} "
+                  f"--tracker {tracker} --poses-out {out / 'poses.csv'}")

@@ -1,0 +1,167 @@
+"""The Python API: track your own objects in your own code, one frame at a time.
+
+    import trackagent
+
+    tracker = trackagent.Tracker.from_checkpoint(models=["mesh.ply"], init_pose="init_pose.json")
+    for frame in trackagent.sources.open("recording.mcap"):
+        poses = tracker.step(frame)          # {obj_id: PoseEstimate}
+        print(poses[1].cam_from_model)       # (4, 4) camera-from-model, metres
+
+``Tracker`` wraps the tracking loop (``trackagent.tracker.Tracker``) as a stream: the CLI's
+``trackagent track --source`` uses exactly this class.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence, Union
+
+import numpy as np
+
+from .bop import Frame, ResultRow
+from .objects import ObjectModel, load_mesh_object
+from .reinit import InitPoseSource, ReinitSource, parse_reinit_policy, parse_reinit_source
+from .tracing import FrameRecord, ObjectFrameRecord, Tracer
+from .tracker import Tracker as _Loop
+from .tracker import TrackerConfig, _light
+
+__all__ = ["Tracker", "PoseEstimate", "load_models"]
+
+ModelSpec = Union[str, Path, ObjectModel]
+DEFAULT_REINIT = "auto"
+"""Triggers for a source without ground truth: visibility or (agent) step size; with the
+default ``on_lost="hold"`` a trigger holds the pose and records ``lost``."""
+
+
+@dataclass(frozen=True, eq=False)
+class PoseEstimate:
+    """One object's result of one frame."""
+
+    obj_id: int
+    cam_from_model: np.ndarray = field(repr=False)
+    """(4, 4) camera-from-model, metres (NaN before the object has a pose)."""
+    visibility: float
+    """Fraction of the rendered object consistent with the observed depth (NaN: not rendered)."""
+    step_size: float | None
+    """The agent's final step size (None for ICP): small when converged, large when lost."""
+    event: str
+    """``""`` or a recorded event: ``lost``, ``no_depth``, ``empty_segment``, ``no_reinit_pose`` ..."""
+    reinit: bool
+    reinit_reason: str
+    im_id: int
+    stamp: float | None
+
+    @classmethod
+    def of(cls, frame: Frame, rec: ObjectFrameRecord) -> "PoseEstimate":
+        step = rec.info.get("step_size")
+        return cls(rec.obj_id, rec.cam_from_model, float(rec.visibility), None if step is None else float(step),
+                   rec.event, bool(rec.reinit), rec.reinit_reason, int(frame.im_id), frame.stamp)
+
+    def to_json(self) -> dict:
+        """A JSON-ready dict (the CLI's ``--jsonl`` line)."""
+        finite = lambda x: x if x is not None and np.isfinite(x) else None  # noqa: E731
+        return {"im_id": self.im_id, "stamp": self.stamp, "obj_id": self.obj_id,
+                "cam_from_model": [[finite(float(v)) for v in row] for row in self.cam_from_model],
+                "visibility": finite(self.visibility), "step_size": finite(self.step_size),
+                "event": self.event, "reinit": self.reinit, "reinit_reason": self.reinit_reason}
+
+
+def load_models(models: Iterable[ModelSpec] | Mapping[int, ModelSpec], units: str = "mm") -> dict[int, ObjectModel]:
+    """Objects by id from mesh paths (ids 1, 2, ... in order), ``{id: path}`` or ObjectModels."""
+    items = list(models.items()) if isinstance(models, Mapping) else list(enumerate(models, start=1))
+    out: dict[int, ObjectModel] = {}
+    for oid, m in items:
+        if isinstance(m, ObjectModel):
+            out[int(m.obj_id if not isinstance(models, Mapping) else oid)] = m
+        else:
+            out[int(oid)] = load_mesh_object(m, units, int(oid))
+    if not out:
+        raise ValueError("give at least one model")
+    return out
+
+
+def _init_source(obj_ids: Sequence[int], init_pose, init: str | None, on_lost: str) -> ReinitSource:
+    if init_pose is not None and init is not None:
+        raise ValueError("give init_pose or init, not both")
+    if init is not None:
+        return parse_reinit_source(init)
+    if init_pose is None:
+        return InitPoseSource({}, on_lost)
+    if isinstance(init_pose, (str, Path)):
+        from .sources import read_init_poses
+
+        return InitPoseSource(read_init_poses(init_pose, obj_ids), on_lost, name=f"init-pose:{init_pose}")
+    from .sources.poses import check_rigid
+
+    poses = init_pose if isinstance(init_pose, Mapping) else {obj_ids[0]: init_pose}
+    return InitPoseSource({int(k): check_rigid(v, f"init pose of object {k}") for k, v in poses.items()}, on_lost)
+
+
+class Tracker:
+    """Tracks objects frame by frame. ``step(frame)`` returns every object's ``PoseEstimate``.
+
+    ``init_pose``: the first frame's poses (a file ``read_init_poses`` reads, a (4, 4) array for
+    one object, or ``{obj_id: (4, 4)}``); ``init``: ``results:FILE`` (a BOP results CSV, also
+    used for reinits) instead; neither: objects wait for ``set_pose``. ``reinit``: a reinit
+    policy (``trackagent.reinit``); ``on_lost``: ``hold`` (keep tracking from the current pose,
+    record ``lost``) or ``init-pose`` (re-read the initial poses) when a trigger fires.
+    """
+
+    def __init__(self, models: Iterable[ModelSpec] | Mapping[int, ModelSpec], updater, *,
+                 init_pose=None, init: str | None = None, reinit: str = DEFAULT_REINIT, on_lost: str = "hold",
+                 config: TrackerConfig | None = None, tracer: Tracer | None = None, model_units: str = "mm",
+                 keep_records: bool = True):
+        self.models = load_models(models, model_units)
+        self.obj_ids = sorted(self.models)
+        self.source = _init_source(self.obj_ids, init_pose, init, on_lost)
+        self.loop = _Loop(self.models, updater, parse_reinit_policy(reinit), self.source, config)
+        self._session = self.loop.start(self.obj_ids, tracer)
+        self.keep_records = keep_records
+        self.records: list[FrameRecord] = []
+        """The light records of every frame so far (``keep_records``), for saving a run."""
+
+    @classmethod
+    def from_checkpoint(cls, models: Iterable[ModelSpec] | Mapping[int, ModelSpec],
+                        checkpoint: str | Path | None = None, *, tracker: str = "trackagent",
+                        trace_iterations: bool = False, **kwargs) -> "Tracker":
+        """A tracker with an agent checkpoint (default: the shipped one of ``tracker``'s fusion
+        variant) or ``tracker="icp"``; other arguments as ``Tracker``."""
+        from .evaluate import make_updater
+
+        return cls(models, make_updater(tracker, trace_iterations=trace_iterations, checkpoint=checkpoint), **kwargs)
+
+    def set_pose(self, obj_id: int, cam_from_model: np.ndarray) -> None:
+        """Reinitialise ``obj_id`` from a pose of your own estimator at the next ``step``."""
+        from .sources.poses import check_rigid
+
+        if not isinstance(self.source, InitPoseSource):
+            raise ValueError("set_pose needs a tracker made with init_pose (or neither init_pose nor init)")
+        self.source.set_pose(obj_id, check_rigid(cam_from_model, f"set_pose object {obj_id}"))
+
+    def step(self, frame: Frame) -> dict[int, PoseEstimate]:
+        """Track one frame; every object's estimate by id."""
+        rec = self._session.step(frame)
+        if self.keep_records:
+            self.records.append(_light(rec))
+        self.last_record = rec
+        return {o.obj_id: PoseEstimate.of(frame, o) for o in rec.objects}
+
+    def result_rows(self, poses: dict[int, PoseEstimate], seconds: float = -1.0) -> list[ResultRow]:
+        """BOP results rows of one step's estimates (objects with a pose)."""
+        scene = int(self.last_record.scene_id)
+        return [ResultRow(scene, p.im_id, oid, 1.0, p.cam_from_model, seconds)
+                for oid, p in poses.items() if np.isfinite(p.cam_from_model).all()]
+
+    def resolved_config(self) -> dict:
+        return self.loop.resolved_config()
+
+    def close(self) -> None:
+        """End the sequence (the tracer finishes its recording)."""
+        self._session.close()
+
+    def __enter__(self) -> "Tracker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
