@@ -9,6 +9,7 @@ Python API: https://intelrealsense.github.io/librealsense/python_docs/
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -21,6 +22,7 @@ from .intrinsics import read_intrinsics
 __all__ = ["RealSenseSource", "frame_from_realsense", "write_realsense_recording"]
 
 _RECORDING_SUFFIXES = (".db3", ".bag")
+log = logging.getLogger("trackagent")
 
 
 def _rs():
@@ -94,7 +96,7 @@ class RealSenseSource:
     def __iter__(self) -> Iterator[Frame]:
         pipe, units, K = self._start()
         try:
-            index = 0
+            index, last = 0, None
             while True:
                 ok, frames = pipe.try_wait_for_frames(self.timeout_ms)
                 if not ok:
@@ -104,6 +106,11 @@ class RealSenseSource:
                 depth = frames.get_depth_frame()
                 if not depth:
                     continue
+                number = depth.get_frame_number()
+                if last is not None and number > last + 1:
+                    log.warning("%s: %d frame(s) missing before frame number %d", self.description,
+                                number - last - 1, number)
+                last = number
                 yield frame_from_realsense(index, depth, units, K)
                 index += 1
         finally:
@@ -152,7 +159,8 @@ def write_realsense_recording(path: str | Path, depths_m: Sequence[np.ndarray], 
             f.profile = profile.as_video_stream_profile()
             sensor.on_video_frame(f)
             queue.wait_for_frame(2000)
-            time.sleep(0.01)  # the recorder writes asynchronously
+            time.sleep(0.02)  # the recorder writes asynchronously
+        time.sleep(0.5)  # let it write the last frames before the device closes
     finally:
         sensor.stop()
         sensor.close()

@@ -1,0 +1,77 @@
+"""The Python API (``trackagent.Tracker``) and the README's example of it."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import trackagent
+from trackagent.metrics import add_error
+from trackagent.sources.folder import write_depth_folder
+from trackagent.sources.rosbag import write_depth_bag
+
+from conftest import K
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+@pytest.fixture(scope="module")
+def box_files(moving_box, tmp_path_factory):
+    """The moving box as a user would bring it: a mesh in mm, a depth folder, a bag, a pose."""
+    import json
+
+    model, poses, depths = moving_box
+    root = tmp_path_factory.mktemp("own")
+    trimesh.Trimesh(model.vertices * 1000, model.faces, process=False).export(root / "box.ply")
+    write_depth_folder(root / "folder", depths, K)
+    write_depth_bag(root / "bag", depths, K, fmt="mcap")
+    (root / "init.json").write_text(json.dumps(poses[0].tolist()))
+    return root, model, poses
+
+
+def test_tracker_follows_the_box_from_a_bag(box_files):
+    root, model, poses = box_files
+    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=root / "init.json")
+    with tracker:
+        out = [tracker.step(f) for f in trackagent.sources.open(root / "bag")]
+    assert len(out) == len(poses) and all(set(p) == {1} for p in out)
+    assert out[0][1].reinit and out[0][1].reinit_reason == "init" and not out[1][1].reinit
+    errs = [add_error(model.points, p[1].cam_from_model, T) for p, T in zip(out, poses)]
+    assert max(errs) < 0.004
+    assert out[3][1].stamp == pytest.approx(0.1)
+    assert len(tracker.records) == len(poses)
+
+
+def test_set_pose_and_lost_hold(box_files, moving_box):
+    root, model, poses = box_files
+    far = poses[0].copy()
+    far[:3, 3] += [0.3, 0.0, 0.0]  # off the object: nothing rendered is seen
+    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose={1: far},
+                                                 reinit="visibility:10,0.5")
+    frames = list(trackagent.sources.open(root / "folder", intrinsics=root / "folder" / "intrinsics.json"))
+    a = tracker.step(frames[0])[1]
+    b = tracker.step(frames[1])[1]
+    assert a.reinit and b.event == "lost" and b.reinit_reason.startswith("visibility") and not b.reinit
+    tracker.set_pose(1, poses[2])
+    c = tracker.step(frames[2])[1]
+    assert c.reinit and c.reinit_reason == "external" and c.event == ""
+    assert add_error(model.points, c.cam_from_model, poses[2]) < 0.004
+    with pytest.raises(trackagent.sources.SourceError, match="not a rigid"):
+        tracker.set_pose(1, np.diag([2.0, 1, 1, 1]))
+
+
+def test_readme_example_runs(tmp_path, monkeypatch, capsys):
+    """The README's Python example, as written, on the own-object example's files."""
+    from trackagent.own_object import make_own_object_example
+
+    text = README.read_text()
+    section = text[text.index("## Your own object"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    make_own_object_example(tmp_path / "runs" / "own_object", frames=4, size=(320, 240))
+    exec(compile(code, "README.md", "exec"), {})
+    assert "frames" in capsys.readouterr().out

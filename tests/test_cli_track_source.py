@@ -1,0 +1,152 @@
+"""``trackagent track --source``: each source end to end, poses out, and the bad inputs."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from typer.testing import CliRunner
+
+from trackagent.bop import read_results_csv
+from trackagent.metrics import add_error
+from trackagent.runs import read_records
+from trackagent.sources.folder import write_depth_folder
+from trackagent.sources.rosbag import write_depth_bag
+
+from conftest import K
+
+runner = CliRunner()
+
+
+def cli(*args):
+    from trackagent.cli.main import app
+
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def box(moving_box, tmp_path_factory):
+    model, poses, depths = moving_box
+    root = tmp_path_factory.mktemp("src")
+    trimesh.Trimesh(model.vertices * 1000, model.faces, process=False).export(root / "box.ply")
+    write_depth_folder(root / "folder", depths, K)
+    write_depth_bag(root / "bag.bag", depths, K, fmt="ros1")
+    (root / "init.json").write_text(json.dumps(poses[0].tolist()))
+    return root, model, poses, depths
+
+
+def _icp(*args):
+    return cli("track", "--tracker", "icp", *args)
+
+
+def test_folder_source_poses_out_and_records(box, tmp_path):
+    root, model, poses, _ = box
+    res = _icp("--source", root / "folder", "--intrinsics", root / "folder" / "intrinsics.json",
+               "--model", root / "box.ply", "--init-pose", root / "init.json",
+               "--poses-out", tmp_path / "poses.csv", "--out", tmp_path / "run")
+    assert res.exit_code == 0, res.output
+    rows = read_results_csv(tmp_path / "poses.csv")
+    assert [(r.scene_id, r.im_id, r.obj_id) for r in rows] == [(0, i, 1) for i in range(len(poses))]
+    assert max(add_error(model.points, r.cam_from_model, T) for r, T in zip(rows, poses)) < 0.004
+    recs = read_records(tmp_path / "run")
+    assert len(recs) == len(poses) and recs[0].reinit_reason == "init"
+    conf = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert conf["status"] == "complete" and conf["reinit"].startswith("auto") and "depth folder" in conf["source"]
+
+
+def test_bag_source_jsonl_and_model_ids(box, tmp_path):
+    root, model, poses, _ = box
+    res = _icp("--source", root / "bag.bag", "--model", f"7={root / 'box.ply'}",
+               "--init-pose", root / "init.json", "--jsonl", "--max-frames", 5, "--out", tmp_path / "run")
+    assert res.exit_code == 0, res.output
+    lines = [json.loads(ln) for ln in res.stdout.splitlines() if ln.startswith("{")]
+    assert [d["im_id"] for d in lines] == list(range(5)) and {d["obj_id"] for d in lines} == {7}
+    assert lines[2]["stamp"] == pytest.approx(2 / 30)
+    assert add_error(model.points, np.array(lines[4]["cam_from_model"]), poses[4]) < 0.004
+
+
+def test_realsense_recording_source(box, tmp_path):
+    pytest.importorskip("pyrealsense2")
+    from trackagent.sources.realsense import write_realsense_recording
+
+    root, model, poses, depths = box
+    rec = write_realsense_recording(tmp_path / "rec.db3", depths, K)
+    res = _icp("--source", f"realsense:{rec}", "--model", root / "box.ply", "--init-pose", root / "init.json",
+               "--poses-out", tmp_path / "poses.csv", "--out", tmp_path / "run")
+    assert res.exit_code == 0, res.output
+    rows = read_results_csv(tmp_path / "poses.csv")
+    assert len(rows) == len(poses)
+    assert max(add_error(model.points, r.cam_from_model, T) for r, T in zip(rows, poses)) < 0.004
+
+
+def test_dropout_frame_is_an_event(box, tmp_path):
+    root, model, poses, depths = box
+    ds = [d.copy() for d in depths]
+    ds[4][:] = 0.0
+    write_depth_folder(tmp_path / "f", ds, K)
+    res = _icp("--source", tmp_path / "f", "--intrinsics", tmp_path / "f" / "intrinsics.json",
+               "--model", root / "box.ply", "--init-pose", root / "init.json", "--out", tmp_path / "run")
+    assert res.exit_code == 0, res.output
+    assert [r.event for r in read_records(tmp_path / "run")][3:6] == ["", "no_depth", ""]
+
+
+@pytest.mark.parametrize("case,match", [
+    ("no_intrinsics", "carries no intrinsics; pass --intrinsics"),
+    ("topic", "no sensor_msgs/Image topic '/nope'"),
+    ("no_init", "give the first frame's pose with --init-pose"),
+    ("no_model", "--source needs the object's mesh"),
+    ("not_rigid", "not a rigid transform"),
+    ("missing_source", "source not found"),
+    ("both", "give a sequence or --source, not both"),
+])
+def test_bad_inputs_one_line_nothing_written(box, tmp_path, case, match):
+    root, _, _, _ = box
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(np.diag([1.0, 2.0, 1.0, 1.0]).tolist()))
+    base = ["--model", root / "box.ply", "--init-pose", root / "init.json"]
+    args = {"no_intrinsics": ["--source", root / "folder", *base],
+            "topic": ["--source", root / "bag.bag", "--depth-topic", "/nope", *base],
+            "no_init": ["--source", root / "bag.bag", "--model", root / "box.ply"],
+            "no_model": ["--source", root / "bag.bag", "--init-pose", root / "init.json"],
+            "not_rigid": ["--source", root / "bag.bag", "--model", root / "box.ply", "--init-pose", bad],
+            "missing_source": ["--source", tmp_path / "nothing", *base],
+            "both": ["48", "--source", root / "bag.bag", *base]}[case]
+    res = _icp(*args, "--poses-out", tmp_path / "p.csv", "--out", tmp_path / "run")
+    assert res.exit_code != 0
+    text = re.sub(r"[\s│╭╮╰╯─]+", " ", res.output)  # typer boxes usage errors
+    assert match in text and "Traceback" not in res.output
+    assert not (tmp_path / "p.csv").exists() and not (tmp_path / "run").exists()
+
+
+def test_sigint_keeps_partial_results(box, tmp_path):
+    """Ctrl-C on a (slow) source: exit 130, one line, the poses so far on disk."""
+    root, _, poses, depths = box
+    many = [d for _ in range(40) for d in depths]  # 480 frames
+    write_depth_folder(tmp_path / "long", many, K)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "trackagent.cli.main", "track", "--tracker", "icp",
+                             "--source", str(tmp_path / "long"), "--intrinsics", str(tmp_path / "long" / "intrinsics.json"),
+                             "--model", str(root / "box.ply"), "--init-pose", str(root / "init.json"),
+                             "--poses-out", str(tmp_path / "p.csv"), "--out", str(tmp_path / "run")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.time() + 120
+    while time.time() < deadline and (not (tmp_path / "p.csv").exists()
+                                      or len((tmp_path / "p.csv").read_text().splitlines()) < 6):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted at frame" in err and "Traceback" not in err
+    n = len(read_records(tmp_path / "run"))
+    assert 5 <= n < len(many)
+    assert len(read_results_csv(tmp_path / "p.csv")) >= n - 1
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["status"] == "interrupted"

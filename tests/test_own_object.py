@@ -1,0 +1,29 @@
+"""``trackagent demo own-object``: the example renders, writes both sources and tracks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from trackagent.own_object import make_own_object_example, run_own_object_demo, score_poses
+
+
+def test_example_tracks_from_folder_and_bag(tmp_path, egl_renderer_cls):
+    ex = make_own_object_example(tmp_path / "ex", frames=6, size=(320, 240))
+    for p in (ex.mesh, ex.init_pose, ex.gt_poses, ex.intrinsics, ex.bag / "metadata.yaml"):
+        assert p.is_file(), p
+    assert len(list((ex.folder / "depth").glob("*.png"))) == 6
+    np.testing.assert_allclose(json.loads(ex.init_pose.read_text()), np.load(ex.gt_poses)[0], atol=1e-8)
+    res = run_own_object_demo(ex, tracker="icp")
+    assert set(res) == {"folder", "bag"}
+    for r in res.values():
+        assert r["frames"] == 6 and r["add_median_mm"] < 10.0  # tracked, not lost
+    assert res["folder"]["add_auc"] == res["bag"]["add_auc"]  # the same depth through both sources
+
+
+def test_score_poses_counts_missing_as_failures():
+    pts = np.random.default_rng(0).normal(size=(50, 3)) * 0.05
+    gt = np.tile(np.eye(4), (2, 1, 1))
+    s = score_poses(pts, [np.eye(4), np.full((4, 4), np.nan)], gt)
+    assert s["add_auc"] == 50.0 and s["add_max_mm"] == float("inf")
