@@ -1,0 +1,104 @@
+"""Synthetic YCB-V-like scenes: objects resting on a table along a hand-held camera orbit,
+written to disk (``generate_synth``) or rendered in memory (``synth_scene_frames``)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..bop import SceneFrame
+from ..geometry import invert_transform, transform_points
+from ..objects import YCBV_IDS, ycbv_test_scenes
+from .background import _background
+from .camera import _k_matrix, _keyframes, camera_path, scale_intrinsics
+from .config import Progress, SynthConfig
+from .frames import _FrameRenderer, _Job, _rendered_frames, _ScenePlan
+from .layout import _footprint, _hull_vertices, _layout
+from .writer import _write_manifest, _write_scenes
+
+__all__ = ["generate_synth", "synth_scene_frames", "with_camera_motion"]
+
+
+def _scene_objects(cfg: SynthConfig, scene_id: int, rng: np.random.Generator) -> list[int]:
+    if cfg.split == "test":
+        return list(ycbv_test_scenes()[scene_id]["obj_ids"])
+    n = int(rng.integers(cfg.train_objects[0], cfg.train_objects[1] + 1))
+    return sorted(int(i) for i in rng.choice(YCBV_IDS, size=min(n, len(YCBV_IDS)), replace=False))
+
+
+
+def _synth_plan(cfg: SynthConfig, scene_id: int) -> _ScenePlan:
+    """Layout, camera path, background and keyframes of one synthetic scene."""
+    split_code = 0 if cfg.split == "test" else 1
+    s_layout, s_path, s_bg, s_noise, s_keys = np.random.SeedSequence([cfg.seed, split_code, scene_id]).spawn(5)
+    rng = np.random.default_rng(s_layout)
+    objects = _layout(rng, _scene_objects(cfg, scene_id, rng), cfg.background.margin_m)
+    world_pts = [transform_points(T, _hull_vertices(oid)) for oid, T in objects]
+    allpts = np.concatenate(world_pts)
+    cams = camera_path(np.random.default_rng(s_path), cfg.frames, 0.5 * (allpts.min(0) + allpts.max(0)), cfg)
+    cam_xy = np.stack([invert_transform(T)[:2, 3] for T in cams])
+    parts = _background(np.random.default_rng(s_bg), cfg.background,
+                        [_footprint(p[:, :2]) for p in world_pts], cam_xy)
+    K = scale_intrinsics(_k_matrix(cfg.intrinsics), cfg.intrinsics_size, (cfg.width, cfg.height))
+    im_ids = list(range(1, cfg.frames + 1))
+    jobs = [_Job(im, K, T, tuple((oid, T @ P) for oid, P in objects)) for im, T in zip(im_ids, cams)]
+    keyframes = _keyframes(np.random.default_rng(s_keys), im_ids, cfg.keyframe_gap)
+    return _ScenePlan(scene_id, jobs, parts, keyframes, [oid for oid, _ in objects], s_noise)
+
+
+
+def generate_synth(root: str | Path, cfg: SynthConfig | None = None, progress: Progress | None = None,
+                   workers: int | None = None) -> list[int]:
+    """Generate a synthetic YCB-V-like split: ROOT/<split>/<scene:06d>/ (BOP) and ROOT/models.
+
+    ``progress(done_frames, total_frames)`` is called as frames complete. ``workers``:
+    processes rendering scenes in parallel (None = one per core for bigger jobs; the output
+    does not depend on it). Returns the scene ids written. The resolved config lands in
+    ROOT/<split>/synth_config.json.
+    """
+    cfg = (cfg or SynthConfig()).resolved()
+    root = Path(root)
+    tasks = [(_synth_plan, (cfg, sid)) for sid in cfg.scenes]
+    written = _write_scenes(root, cfg.split, tasks, (cfg.width, cfg.height), cfg.noise_model if cfg.noise else None,
+                            cfg.frames * len(cfg.scenes), progress, workers)
+    _write_manifest(root / cfg.split, "synth", asdict(cfg), {sid: {} for sid in written})
+    return written
+
+
+
+def with_camera_motion(plan: _ScenePlan, world_from_cam: np.ndarray) -> _ScenePlan:
+    """The plan re-shot along a real camera trajectory: the relative motion of
+    ``world_from_cam`` (n, 4, 4) (e.g. a YCB-V training video's path) replaces the synthetic
+    path, starting from the plan's first camera. Frames beyond the path's length are dropped."""
+    base = invert_transform(plan.jobs[0].cam_from_world)  # world_from_cam0 of the plan
+    rel0 = invert_transform(world_from_cam[0])
+    world_from_model = [(oid, base @ T) for oid, T in plan.jobs[0].objects]
+    jobs = []
+    for job, w_from_c in zip(plan.jobs, world_from_cam):
+        cam_from_world = invert_transform(base @ rel0 @ w_from_c)
+        jobs.append(_Job(job.im_id, job.K, cam_from_world,
+                         tuple((oid, cam_from_world @ P) for oid, P in world_from_model)))
+    return replace(plan, jobs=jobs, keyframes=None)
+
+
+
+def synth_scene_frames(cfg: SynthConfig, scene_id: int,
+                       world_from_cam: np.ndarray | None = None) -> tuple[list[int], Iterator[SceneFrame]]:
+    """One synthetic scene rendered in memory (nothing written): its object ids and an
+    iterator of its noisy ``SceneFrame`` s. ``world_from_cam`` (n, 4, 4) replaces the
+    synthetic camera path by a real one's motion (``with_camera_motion``)."""
+    plan = _synth_plan(cfg, scene_id)
+    if world_from_cam is not None:
+        plan = with_camera_motion(plan, world_from_cam)
+
+    def frames() -> Iterator[SceneFrame]:
+        fr = _FrameRenderer(cfg.width, cfg.height)
+        try:
+            yield from _rendered_frames(fr, plan, cfg.noise_model if cfg.noise else None, lambda: None)
+        finally:
+            fr.close()
+
+    return list(plan.obj_ids), frames()
