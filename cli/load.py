@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
+from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 from typing import List, Optional
 
@@ -33,29 +36,83 @@ def print_summary(root: Path, split: Optional[str] = None) -> None:
     Console().print(table)
 
 
-def _replace_dir(out: Path, force: bool) -> None:
-    if out.exists():
-        if not force:
-            raise typer.BadParameter(f"{out} exists; pass --force to regenerate it", param_hint="--out")
-        shutil.rmtree(out)
+@contextlib.contextmanager
+def _stoppable(status: Callable[[], dict], scene_ids, again: str):
+    """Ctrl-C during a generation: one line with what is complete and how to go on, exit 130
+    (finished scenes are kept; the interrupted one leaves nothing behind)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        st = status()
+        done = [s for s in scene_ids if st.get(s) == "done"]
+        console.print(f"[yellow]interrupted:[/] {len(done)} of {len(scene_ids)} scene(s) complete; {again}",
+                      highlight=False)
+        raise typer.Exit(130)
 
 
-def _generate(out: Path, cfg) -> None:
-    from trackagent.synth import generate_synth
+def _generate(out: Path, cfg, again: str = "run the same command again to resume") -> None:
+    from trackagent.synth import generate_synth, synth_scene_status
 
-    with progress_bar(console) as bar:
+    cfg = cfg.resolved()
+    with _stoppable(lambda: synth_scene_status(out, cfg), cfg.scenes, again), progress_bar(console) as bar:
         task = bar.add_task(f"ycbv-synth {cfg.split}", total=None)
         generate_synth(out, cfg, progress=lambda d, t: bar.update(task, completed=d, total=t))
 
 
 def generate_default() -> Path:
-    """Generate the embedded default dataset (``ycbv-synth`` test split, default config)."""
+    """Generate (or finish) the embedded default dataset (``ycbv-synth`` test split, default config)."""
     from trackagent.evaluate import resolve_dataset
     from trackagent.synth import SynthConfig
 
     out = resolve_dataset("ycbv-synth")
     _generate(out, SynthConfig())
     return out
+
+
+def ensure_scenes(name: str, scene_ids: Iterable[int]) -> None:
+    """Before a command reads ``scene_ids`` of dataset ``name``: the first use of a scene of the
+    embedded ``ycbv-synth`` renders just that scene (with the settings the dataset was made
+    with); elsewhere a scene that an interrupted generation left unfinished is named, with the
+    command that finishes it."""
+    from trackagent.evaluate import EvalError, resolve_dataset
+    from trackagent.synth import SynthConfig, read_manifest
+
+    root = resolve_dataset(name)
+    split_dir = root / "test"
+    manifest = read_manifest(split_dir)
+    absent = [s for s in sorted(set(scene_ids))
+              if not (split_dir / f"{s:06d}").is_dir() or f"{s:06d}" in manifest["pending"]]
+    if not absent:
+        return
+    if name == "ycbv-synth":
+        if manifest.get("kind") == "synth":
+            cfg = SynthConfig.from_dict(manifest["config"])
+        elif not any(split_dir.glob("0*")):
+            cfg = SynthConfig()
+        else:
+            return  # scenes made by something else: leave them; the reader names what is there
+        todo = tuple(s for s in absent if s in SynthConfig(split=cfg.split).resolved().scenes)
+        if todo:
+            console.print(f"[cyan]first use of scene(s) {', '.join(map(str, todo))}: generating "
+                          f"{'it' if len(todo) == 1 else 'them'} into {root} ({cfg.frames} frames each)[/]",
+                          highlight=False)
+            _generate(root, replace(cfg, scenes=todo), again="the next command generates the rest")
+        return
+    unfinished = [s for s in absent if f"{s:06d}" in manifest["pending"]]
+    if unfinished:
+        raise EvalError(f"scene(s) {unfinished} of {root} are not there: their generation was interrupted; "
+                        f"run `{_resume_command(root, manifest, unfinished)}` to finish them")
+
+
+def _resume_command(root: Path, manifest: dict, scene_ids: list[int]) -> str:
+    """The ``trackagent load`` line that finishes the pending ``scene_ids`` of a manifest."""
+    pending = [manifest["pending"][f"{s:06d}"] for s in scene_ids]
+    if manifest.get("kind") == "replica":
+        poses = " ".join(str(e.get("source", "POSES")) for e in pending)
+        return f"trackagent load replica --out {root} --poses {poses}"
+    cfg = manifest.get("config", {})
+    return (f"trackagent load ycbv-synth --out {root} --scenes {','.join(map(str, scene_ids))} "
+            f"--frames {cfg.get('frames', 90)} --seed {cfg.get('seed', 0)}")
 
 
 @app.command("ycbv-synth")
@@ -66,13 +123,16 @@ def ycbv_synth(
     split: str = typer.Option("test", "--split", help="test | train"),
     frames: Optional[int] = typer.Option(None, "--frames", min=2, help="Frames per scene."),
     seed: int = typer.Option(0, "--seed"),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing split."),
+    force: bool = typer.Option(False, "--force", help="Delete the split and generate it anew (needed when it "
+                               "holds scenes made with other settings)."),
 ):
-    """Deterministic synthetic YCB-V-like dataset in BOP format."""
-    from dataclasses import replace
+    """Deterministic synthetic YCB-V-like dataset in BOP format.
 
+    Resumable: scenes already complete with the same settings are kept, so after an
+    interruption the same command finishes the rest.
+    """
     from trackagent.evaluate import parse_ids, resolve_dataset
-    from trackagent.synth import SynthConfig
+    from trackagent.synth import MANIFEST_NAME, SynthConfig, synth_scene_status
 
     if split not in ("test", "train"):
         raise typer.BadParameter("use test or train", param_hint="--split")
@@ -84,7 +144,17 @@ def ycbv_synth(
         cfg = replace(cfg, scenes=tuple(range(1, 21)))
     if frames:
         cfg = replace(cfg, frames=frames)
-    _replace_dir(out / split, force)
+    if force and (out / split).exists():
+        shutil.rmtree(out / split)
+    status = synth_scene_status(out, cfg)
+    other = [s for s, v in status.items() if v == "different"]
+    if other:
+        raise typer.BadParameter(f"{out / split} holds scene(s) {other} made with other settings or not by "
+                                 f"this generator (see {MANIFEST_NAME}); pass --force to regenerate the split, "
+                                 "or choose another --out", param_hint="--out")
+    done = [s for s in cfg.resolved().scenes if status[s] == "done"]
+    if done:
+        console.print(f"scene(s) {', '.join(map(str, done))} already complete: kept", highlight=False)
     _generate(out, cfg)
     print_summary(out, split)
 
@@ -100,8 +170,11 @@ def replica(
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1),
     force: bool = typer.Option(False, "--force", help="Overwrite existing scenes."),
 ):
-    """Render depth + masks for existing BOP pose annotations (the "YCB-V replica")."""
-    from trackagent.synth import ReplicaConfig, make_replica
+    """Render depth + masks for existing BOP pose annotations (the "YCB-V replica").
+
+    Resumable: scenes already made from the same folders and settings are kept.
+    """
+    from trackagent.synth import MANIFEST_NAME, ReplicaConfig, make_replica, replica_scene_status
 
     if frames not in ("keyframes", "all"):
         raise typer.BadParameter("use keyframes or all", param_hint="--frames")
@@ -109,11 +182,20 @@ def replica(
     for p in poses:
         if not (p / "scene_gt.json").is_file():
             raise typer.BadParameter(f"{p} has no scene_gt.json", param_hint="--poses")
-        target = out / "test" / p.name
-        if target.exists():
-            _replace_dir(target, force)
     cfg = ReplicaConfig(frames=frames, max_frames=max_frames)
-    with progress_bar(console) as bar:
+    status = replica_scene_status(poses, out, cfg)
+    other = [p for p in poses if p.name.isdigit() and status.get(int(p.name)) == "different"]
+    if other and not force:
+        raise typer.BadParameter(f"{', '.join(str(out / 'test' / p.name) for p in other)} exist(s), made from "
+                                 f"other poses or settings (see {MANIFEST_NAME}); pass --force to regenerate",
+                                 param_hint="--out")
+    if force:
+        for p in poses:
+            if (out / "test" / p.name).exists():
+                shutil.rmtree(out / "test" / p.name)
+    ids = sorted(status)
+    with _stoppable(lambda: replica_scene_status(poses, out, cfg), ids, "run the same command again to resume"), \
+            progress_bar(console) as bar:
         task = bar.add_task("replica", total=None)
         make_replica(list(poses), out, cfg, progress=lambda d, t: bar.update(task, completed=d, total=t))
     print_summary(out)

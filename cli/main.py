@@ -52,14 +52,9 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
                      keyframes_file=str(keyframes) if keyframes else None, tracker_config=tc)
 
 
-def _ensure_dataset(name: str) -> None:
-    """Generate the embedded default dataset on first use."""
-    from trackagent.evaluate import resolve_dataset
-
-    if name == "ycbv-synth" and not resolve_dataset(name).exists():
-        console.print("[cyan]first use: generating the embedded synthetic dataset ycbv-synth "
-                      f"into {resolve_dataset(name)}[/]")
-        load_cmds.generate_default()
+def _ensure_dataset(name: str, scenes) -> None:
+    """First use of a scene of the embedded dataset generates just that scene."""
+    load_cmds.ensure_scenes(name, scenes)
 
 
 _OPT_DATASET = typer.Option("ycbv-synth", "--dataset", help="Dataset name or BOP root path.")
@@ -112,7 +107,7 @@ def track(
         if not cfg.objects or len(cfg.objects) != 1:
             raise typer.BadParameter("--model needs exactly one object id in --objects", param_hint="--model")
         models = {cfg.objects[0]: load_mesh_object(model, model_units, cfg.objects[0])}
-    _ensure_dataset(dataset)
+    _ensure_dataset(dataset, [scene_id])
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
     from trackagent.evaluate import make_updater
@@ -184,7 +179,7 @@ def eval_(
                      run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
                                      init_noise, points),
                      checkpoints=_checkpoints(checkpoint or [], names))
-    _ensure_dataset(dataset)
+    _ensure_dataset(dataset, cfg.scenes)
     if sweep:
         _sweep(cfg, sweep, references, workers, out)
         return

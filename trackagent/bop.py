@@ -37,6 +37,8 @@ __all__ = [
     "BopDataset",
     "write_scene",
     "write_models_info",
+    "models_info_entries",
+    "remove_stale_staging",
     "ResultRow",
     "write_results_csv",
     "read_results_csv",
@@ -195,11 +197,46 @@ def _pose_to_json(T: np.ndarray, r_key: str, t_key: str, what: str) -> dict:
     return {r_key: T[:3, :3].reshape(-1).tolist(), t_key: (T[:3, 3] * 1000.0).tolist()}
 
 
+def _staging_name(target: Path, kind: str) -> Path:
+    """A hidden sibling ``.<name>.<kind>-<pid>-<random>`` of ``target``: the pid tells
+    ``remove_stale_staging`` whether its writer is still alive."""
+    return target.parent / f".{target.name}.{kind}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+_STAGING_RE = re.compile(r"\.(?P<name>.+)\.(?:tmp|old)-(?:(?P<pid>\d+)-)?[0-9a-f]{8}")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def remove_stale_staging(folder: str | Path) -> list[Path]:
+    """Remove the hidden staging folders (``write_scene``'s ``.<scene>.tmp-*`` / ``.old-*``)
+    that a killed writer left in ``folder``; folders of a live process are kept. Returns the
+    removed paths."""
+    folder = Path(folder)
+    removed = []
+    if not folder.is_dir():
+        return removed
+    for p in folder.iterdir():
+        m = _STAGING_RE.fullmatch(p.name)
+        if m and p.is_dir() and not (m["pid"] and _pid_alive(int(m["pid"]))):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+    return removed
+
+
 @contextlib.contextmanager
 def _temp_sibling(target: Path) -> Iterator[Path]:
     """An empty hidden folder beside ``target``; removed on exit unless renamed away."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.parent / f".{target.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp = _staging_name(target, "tmp")
     tmp.mkdir()
     try:
         yield tmp
@@ -211,7 +248,7 @@ def _temp_sibling(target: Path) -> Iterator[Path]:
 def _replace_dir(src: Path, dst: Path) -> None:
     """Move folder ``src`` to ``dst`` by rename, replacing an existing ``dst``."""
     if dst.exists():
-        old = dst.parent / f".{dst.name}.old-{uuid.uuid4().hex[:8]}"
+        old = _staging_name(dst, "old")
         os.replace(dst, old)
         os.replace(src, dst)
         shutil.rmtree(old, ignore_errors=True)
@@ -533,14 +570,15 @@ def _write_scene_files(out: Path, scene_dir: Path, frames: Iterable[SceneFrame],
         (out / "keyframes.json").write_text(json.dumps({"keyframes": ids}) + "\n", encoding="utf-8")
 
 
-def write_models_info(models_dir: str | Path, objects: Iterable) -> None:
+def write_models_info(models_dir: str | Path, objects: Iterable, merge: bool = False) -> None:
     """Write ``models_info.json`` (diameter, min/size in mm, symmetries flag) and one
-    ``obj_0000NN.ply`` (mm) per ``ObjectModel``."""
+    ``obj_0000NN.ply`` (mm) per ``ObjectModel``. ``merge``: keep the entries of an existing
+    ``models_info.json`` (models added scene by scene)."""
     import trimesh
 
     models_dir = Path(models_dir)
     models_dir.mkdir(parents=True, exist_ok=True)
-    info: dict[int, dict] = {}
+    info: dict[int, dict] = models_info_entries(models_dir) if merge else {}
     for obj in objects:
         v_mm = np.asarray(obj.vertices, dtype=np.float64) * 1000.0
         lo, hi = v_mm.min(0), v_mm.max(0)
@@ -554,8 +592,17 @@ def write_models_info(models_dir: str | Path, objects: Iterable) -> None:
         mesh = trimesh.Trimesh(vertices=v_mm, faces=np.asarray(obj.faces), process=False)
         _write_atomic(ply, mesh.export(file_type="ply"))
     tmp = models_dir / "models_info.json.tmp"
-    _write_json_table(tmp, info)
+    _write_json_table(tmp, dict(sorted(info.items())))
     os.replace(tmp, models_dir / "models_info.json")
+
+
+def models_info_entries(models_dir: str | Path) -> dict[int, dict]:
+    """The entries of ``models_info.json`` by object id ({} when absent or unreadable)."""
+    try:
+        data = json.loads((Path(models_dir) / "models_info.json").read_text())
+        return {int(k): v for k, v in data.items()}
+    except (OSError, ValueError, AttributeError):
+        return {}
 
 
 def _write_atomic(path: Path, data: str | bytes) -> None:

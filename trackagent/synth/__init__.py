@@ -12,7 +12,8 @@
 One module per concern: ``config`` (the two generators' configs), ``noise`` (sensor model),
 ``layout`` (stable poses, placement, support plane), ``camera`` (intrinsics, orbit, keyframes,
 TUM paths), ``background`` (table, wall, clutter), ``frames`` (render plans and the frame
-renderer), ``writer`` (scenes to disk, manifest), ``scenes`` and ``replica`` (the generators).
+renderer), ``writer`` (scenes to disk, scene by scene, resumable), ``manifest`` (which scene
+was made how), ``scenes`` and ``replica`` (the generators).
 Everything is metres / radians internally; BOP's millimetres only appear in ``bop``.
 """
 
@@ -24,10 +25,12 @@ from .layout import (_footprint, _hull_vertices, _layout, _overlap, _place, _rot
                      fit_support_plane)
 from .noise import (NoiseConfig, _blob_field, _edge_band, _extremum3, _normals_cos, _projector_shadow,
                     apply_depth_noise)
-from .replica import _replica_ids, _replica_plan, _replica_task_plan, _up_hint, make_replica
-from .scenes import _scene_objects, _synth_plan, generate_synth, synth_scene_frames, with_camera_motion
-from .writer import (MANIFEST_NAME, _auto_workers, _init_worker, _PlanTask, _render_in_processes, _render_scenes,
-                     _scene_worker, _write_manifest, _write_scenes, log)
+from .manifest import MANIFEST_NAME, SCENE_STATES, _write_manifest, read_manifest, scene_status
+from .replica import _replica_ids, _replica_plan, _replica_task_plan, _up_hint, make_replica, replica_scene_status
+from .scenes import (_scene_objects, _synth_plan, generate_synth, synth_scene_frames, synth_scene_status,
+                     with_camera_motion)
+from .writer import (_auto_workers, _init_worker, _PlanTask, _render_in_processes, _render_scenes, _scene_worker,
+                     _write_scenes, log)
 
 __all__ = [
     "NoiseConfig",
@@ -44,4 +47,9 @@ __all__ = [
     "generate_synth",
     "make_replica",
     "MANIFEST_NAME",
+    "SCENE_STATES",
+    "read_manifest",
+    "scene_status",
+    "synth_scene_status",
+    "replica_scene_status",
 ]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 from .background import BackgroundConfig
 from .noise import NoiseConfig
@@ -97,6 +97,26 @@ class SynthConfig:
         if self.scenes is not None:
             return self
         return replace(self, scenes=_TEST_SCENES if self.split == "test" else _TRAIN_SCENES)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SynthConfig:
+        """The config from its ``asdict`` / JSON form (e.g. a manifest's); unknown keys ignored."""
+        kw = _known_fields(cls, d)
+        if isinstance(kw.get("background"), dict):
+            kw["background"] = BackgroundConfig(**_known_fields(BackgroundConfig, kw["background"]))
+        if isinstance(kw.get("noise_model"), dict):
+            kw["noise_model"] = NoiseConfig(**_known_fields(NoiseConfig, kw["noise_model"]))
+        return cls(**kw)
+
+
+def _tuples(v):
+    """JSON lists back to the configs' tuples (nested)."""
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
+
+
+def _known_fields(cls, d: dict) -> dict:
+    names = {f.name for f in fields(cls)}
+    return {k: _tuples(v) for k, v in d.items() if k in names}
 
 
 

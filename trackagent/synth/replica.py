@@ -16,9 +16,10 @@ from .camera import scale_intrinsics
 from .config import Progress, ReplicaConfig
 from .frames import _Job, _ScenePlan
 from .layout import _footprint, _hull_vertices, fit_support_plane
-from .writer import _write_manifest, _write_scenes
+from .manifest import scene_status
+from .writer import _SceneSpec, _write_scenes
 
-__all__ = ["make_replica"]
+__all__ = ["make_replica", "replica_scene_status"]
 
 
 def _replica_ids(src: BopScene, cfg: ReplicaConfig) -> list[int]:
@@ -81,6 +82,18 @@ def _replica_task_plan(path: str, scene_id: int, ids: list[int], cfg: ReplicaCon
 
 
 
+def _replica_specs(poses_dirs: Sequence[str | Path], cfg: ReplicaConfig) -> list[_SceneSpec]:
+    specs = []
+    for d in map(Path, poses_dirs):
+        if not d.name.isdigit():
+            raise BopError(f"{d}: the folder name must be the scene id (e.g. 000048)")
+        src = BopScene(d, int(d.name))
+        ids = _replica_ids(src, cfg)
+        specs.append(_SceneSpec(src.scene_id, (_replica_task_plan, (str(src.path), src.scene_id, ids, cfg)), len(ids),
+                                {"source": str(src.path.resolve()), "frames": len(ids)}))
+    return specs
+
+
 def make_replica(poses_dirs: Sequence[str | Path], out_root: str | Path, cfg: ReplicaConfig | None = None,
                  progress: Progress | None = None, workers: int | None = None) -> list[int]:
     """Render depth + masks for annotated BOP pose folders (e.g. shared ``test_gt/000048``).
@@ -88,20 +101,19 @@ def make_replica(poses_dirs: Sequence[str | Path], out_root: str | Path, cfg: Re
     Each folder needs scene_gt.json and scene_camera.json (with cam_R_w2c / cam_t_w2c);
     its name is the scene id. Writes OUT/<split>/<scene:06d>/ with the folder's real
     intrinsics (scaled to the output size) and poses, the keyframe list restricted to the
-    rendered frames, OUT/models, and OUT/<split>/synth_config.json. ``progress`` and
-    ``workers`` as in ``generate_synth``. Returns the scene ids.
+    rendered frames, OUT/models, and OUT/<split>/synth_config.json. Scene by scene and
+    resumable as ``generate_synth``: a scene already made from the same folder with the same
+    config is kept. ``progress`` and ``workers`` as there. Returns the scene ids.
     """
     cfg = cfg or ReplicaConfig()
-    out_root = Path(out_root)
-    selected = []
-    for d in map(Path, poses_dirs):
-        if not d.name.isdigit():
-            raise BopError(f"{d}: the folder name must be the scene id (e.g. 000048)")
-        src = BopScene(d, int(d.name))
-        selected.append((src, _replica_ids(src, cfg)))
-    tasks = [(_replica_task_plan, (str(src.path), src.scene_id, ids, cfg)) for src, ids in selected]
-    written = _write_scenes(out_root, cfg.split, tasks, cfg.size, cfg.noise_model if cfg.noise else None,
-                            sum(len(ids) for _, ids in selected), progress, workers)
-    entries = {src.scene_id: {"source": str(src.path.resolve()), "frames": len(ids)} for src, ids in selected}
-    _write_manifest(out_root / cfg.split, "replica", asdict(cfg), entries)
-    return written
+    return _write_scenes(Path(out_root), cfg.split, "replica", asdict(cfg), _replica_specs(poses_dirs, cfg), cfg.size,
+                         cfg.noise_model if cfg.noise else None, progress, workers)
+
+
+def replica_scene_status(poses_dirs: Sequence[str | Path], out_root: str | Path,
+                         cfg: ReplicaConfig | None = None) -> dict[int, str]:
+    """Per scene of ``poses_dirs``: "done", "missing" or "different" in OUT (as
+    ``synth_scene_status``)."""
+    cfg = cfg or ReplicaConfig()
+    specs = _replica_specs(poses_dirs, cfg)
+    return scene_status(Path(out_root) / cfg.split, "replica", asdict(cfg), {s.scene_id: s.entry for s in specs})

@@ -17,9 +17,10 @@ from .camera import _k_matrix, _keyframes, camera_path, scale_intrinsics
 from .config import Progress, SynthConfig
 from .frames import _FrameRenderer, _Job, _rendered_frames, _ScenePlan
 from .layout import _footprint, _hull_vertices, _layout
-from .writer import _write_manifest, _write_scenes
+from .manifest import scene_status
+from .writer import _SceneSpec, _write_scenes
 
-__all__ = ["generate_synth", "synth_scene_frames", "with_camera_motion"]
+__all__ = ["generate_synth", "synth_scene_status", "synth_scene_frames", "with_camera_motion"]
 
 
 def _scene_objects(cfg: SynthConfig, scene_id: int, rng: np.random.Generator) -> list[int]:
@@ -50,23 +51,35 @@ def _synth_plan(cfg: SynthConfig, scene_id: int) -> _ScenePlan:
 
 
 
+def _synth_specs(cfg: SynthConfig) -> list[_SceneSpec]:
+    return [_SceneSpec(sid, (_synth_plan, (cfg, sid)), cfg.frames) for sid in cfg.scenes]
+
+
 def generate_synth(root: str | Path, cfg: SynthConfig | None = None, progress: Progress | None = None,
                    workers: int | None = None) -> list[int]:
     """Generate a synthetic YCB-V-like split: ROOT/<split>/<scene:06d>/ (BOP) and ROOT/models.
 
-    ``progress(done_frames, total_frames)`` is called as frames complete. ``workers``:
-    processes rendering scenes in parallel (None = one per core for bigger jobs; the output
-    does not depend on it). Returns the scene ids written. The resolved config lands in
-    ROOT/<split>/synth_config.json.
+    Scene by scene: a scene already complete with this config (``synth_scene_status`` "done")
+    is kept, any other is (re)rendered and recorded in ROOT/<split>/synth_config.json as soon
+    as it is in place, so an interrupted call resumes when called again.
+    ``progress(done_frames, total_frames)`` is called as frames complete (frames still to
+    render). ``workers``: processes rendering scenes in parallel (None = one per core for
+    bigger jobs; the output does not depend on it). Returns the config's scene ids.
     """
     cfg = (cfg or SynthConfig()).resolved()
-    root = Path(root)
-    tasks = [(_synth_plan, (cfg, sid)) for sid in cfg.scenes]
-    written = _write_scenes(root, cfg.split, tasks, (cfg.width, cfg.height), cfg.noise_model if cfg.noise else None,
-                            cfg.frames * len(cfg.scenes), progress, workers)
-    _write_manifest(root / cfg.split, "synth", asdict(cfg), {sid: {} for sid in written})
-    return written
+    return _write_scenes(Path(root), cfg.split, "synth", asdict(cfg), _synth_specs(cfg), (cfg.width, cfg.height),
+                         cfg.noise_model if cfg.noise else None, progress, workers)
 
+
+def synth_scene_status(root: str | Path, cfg: SynthConfig | None = None) -> dict[int, str]:
+    """Per scene id of ``cfg`` and of every scene folder already in ROOT/<split>: "done"
+    (complete, made with this config), "missing" (absent, or left unfinished by an interrupted
+    generation) or "different" (made with other settings, or not by this generator)."""
+    cfg = (cfg or SynthConfig()).resolved()
+    split_dir = Path(root) / cfg.split
+    present = {int(d.name) for d in split_dir.glob("[0-9]*") if d.is_dir() and d.name.isdigit()}
+    ids = sorted(set(cfg.scenes) | present)
+    return scene_status(split_dir, "synth", asdict(cfg), {sid: {} for sid in ids})
 
 
 def with_camera_motion(plan: _ScenePlan, world_from_cam: np.ndarray) -> _ScenePlan:

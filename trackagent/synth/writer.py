@@ -1,18 +1,23 @@
-"""Writing planned scenes to disk as BOP folders (serially or over processes), the models and
-the generation manifest ``synth_config.json``."""
+"""Writing planned scenes to disk as BOP folders, serially or over processes, scene by scene:
+each finished scene is recorded at once (its models, its manifest entry), so an interrupted
+generation resumes where it stopped and a rerun skips what is complete. An interrupt stops the
+worker processes at once; staging folders that killed writers left behind are removed.
+"""
 
 from __future__ import annotations
 
-import json
 import logging
 import os
+import signal
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..bop import write_models_info, write_scene
+from ..bop import models_info_entries, remove_stale_staging, write_models_info, write_scene
 from ..objects import ycbv_object
 from .config import DEPTH_SCALE, Progress
 from .frames import _FrameRenderer, _rendered_frames, _ScenePlan
+from .manifest import MANIFEST_NAME, _write_manifest, scene_status
 from .noise import NoiseConfig
 
 __all__ = ["MANIFEST_NAME"]
@@ -20,20 +25,20 @@ __all__ = ["MANIFEST_NAME"]
 log = logging.getLogger("trackagent")
 
 
-MANIFEST_NAME = "synth_config.json"
-"""Marker written to ROOT/<split>/ after generation: the resolved config of every scene."""
-
-
-
 _PlanTask = tuple[Callable[..., _ScenePlan], tuple]
 """A picklable recipe for one scene: (top-level plan builder, its arguments)."""
 
 
+SceneDone = Callable[[int, list[int]], None]
+"""Called with (scene_id, obj_ids) as soon as a scene's folder is in place."""
+
 
 def _render_scenes(tasks: Sequence[_PlanTask], root: Path, split: str, size: tuple[int, int],
-                   noise: NoiseConfig | None, tick: Callable[[], None]) -> list[tuple[int, list[int]]]:
+                   noise: NoiseConfig | None, tick: Callable[[], None],
+                   on_scene: SceneDone | None = None) -> list[tuple[int, list[int]]]:
     """Build, render and write each task's scene as ROOT/<split>/<scene:06d>/ in this
-    process; ``tick()`` after every frame. Returns (scene_id, obj_ids) per scene."""
+    process; ``tick()`` after every frame, ``on_scene`` after every scene. Returns
+    (scene_id, obj_ids) per scene."""
     out = []
     fr = _FrameRenderer(*size)
     try:
@@ -43,21 +48,23 @@ def _render_scenes(tasks: Sequence[_PlanTask], root: Path, split: str, size: tup
                         keyframes=plan.keyframes, depth_scale=DEPTH_SCALE)
             out.append((plan.scene_id, plan.obj_ids))
             log.info("scene %d: objects %s, %d frames", plan.scene_id, plan.obj_ids, len(plan.jobs))
+            if on_scene is not None:
+                on_scene(plan.scene_id, plan.obj_ids)
     finally:
         fr.close()
     return out
-
 
 
 _PROGRESS_QUEUE = None
 """In a worker process: the queue that receives one item per rendered frame."""
 
 
-
 def _init_worker(queue) -> None:
+    """Worker set-up: the progress queue, and Ctrl-C left to the parent (which stops the
+    workers itself), so a terminal's SIGINT to the whole group does not half-run them."""
     global _PROGRESS_QUEUE
     _PROGRESS_QUEUE = queue
-
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _scene_worker(task: _PlanTask, root: Path, split: str, size: tuple[int, int],
@@ -66,11 +73,12 @@ def _scene_worker(task: _PlanTask, root: Path, split: str, size: tuple[int, int]
     return _render_scenes([task], root, split, size, noise, lambda: _PROGRESS_QUEUE.put(1))
 
 
-
 def _render_in_processes(tasks: Sequence[_PlanTask], workers: int, args: tuple,
-                         report: Callable[[int], None]) -> list[tuple[int, list[int]]]:
+                         report: Callable[[int], None], on_scene: SceneDone) -> None:
     """Scenes spread over ``workers`` spawned processes (own GL context each); output is
-    identical to the serial path because every scene and frame has its own seed."""
+    identical to the serial path because every scene and frame has its own seed.
+    ``on_scene`` runs here, in the parent, as each scene finishes. On any exception (a
+    worker's error, KeyboardInterrupt) the workers are terminated at once, not waited for."""
     import multiprocessing
     import queue as queue_mod
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -90,22 +98,21 @@ def _render_in_processes(tasks: Sequence[_PlanTask], workers: int, args: tuple,
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(q,))
     try:
-        futures = [pool.submit(_scene_worker, task, *args) for task in tasks]
-        pending = set(futures)
+        pending = {pool.submit(_scene_worker, task, *args) for task in tasks}
         while pending:
             finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
             drain()
             for f in finished:
-                f.result()  # re-raise a worker's error now
+                for sid, obj_ids in f.result():  # re-raises a worker's error now
+                    on_scene(sid, obj_ids)
         drain()
-        return [r for f in futures for r in f.result()]
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
         raise
     finally:
-        pool.shutdown(wait=True)
+        pool.shutdown(wait=True, cancel_futures=True)
         q.close()
-
 
 
 def _auto_workers(workers: int | None, n_scenes: int, total_frames: int) -> int:
@@ -117,12 +124,42 @@ def _auto_workers(workers: int | None, n_scenes: int, total_frames: int) -> int:
     return max(1, min(cores, n_scenes))
 
 
+@dataclass(frozen=True)
+class _SceneSpec:
+    """One scene a generator asks for: its id, the picklable recipe, the manifest fields
+    beyond kind / config (a replica's source), and its frame count (progress)."""
 
-def _write_scenes(root: Path, split: str, tasks: Sequence[_PlanTask], size: tuple[int, int],
-                  noise: NoiseConfig | None, total_frames: int, progress: Progress | None,
+    scene_id: int
+    task: _PlanTask
+    frames: int
+    entry: dict = field(default_factory=dict)
+
+
+def _add_models(models_dir: Path, obj_ids: Sequence[int]) -> None:
+    """Write the BOP models of ``obj_ids`` not in ``models_dir`` yet (merged models_info)."""
+    have = models_info_entries(models_dir)
+    new = [o for o in obj_ids if o not in have or not (models_dir / f"obj_{o:06d}.ply").is_file()]
+    if new:
+        write_models_info(models_dir, [ycbv_object(o) for o in new], merge=True)
+
+
+def _write_scenes(root: Path, split: str, kind: str, config: dict, specs: Sequence[_SceneSpec],
+                  size: tuple[int, int], noise: NoiseConfig | None, progress: Progress | None,
                   workers: int | None) -> list[int]:
-    """Render and write every task's scene and the used models; returns the scene ids."""
+    """Render and write the scenes of ``specs`` that are not complete with these settings
+    (``scene_status``), each recorded in the manifest and its models added as it finishes;
+    returns every spec's scene id (all complete on return)."""
+    split_dir = root / split
+    for p in remove_stale_staging(split_dir):
+        log.info("removed %s, left by an interrupted generation", p)
+    status = scene_status(split_dir, kind, config, {s.scene_id: s.entry for s in specs})
+    todo = [s for s in specs if status[s.scene_id] != "done"]
+    if len(todo) < len(specs):
+        log.info("%s: %d of %d scenes already complete", split_dir, len(specs) - len(todo), len(specs))
+    total_frames = sum(s.frames for s in todo)
     done = 0
+    finished: set[int] = set()
+    entries = {s.scene_id: s.entry for s in todo}
 
     def report(n: int) -> None:
         nonlocal done
@@ -130,43 +167,31 @@ def _write_scenes(root: Path, split: str, tasks: Sequence[_PlanTask], size: tupl
         if progress is not None:
             progress(done, total_frames)
 
+    def on_scene(sid: int, obj_ids: list[int]) -> None:
+        _add_models(root / "models", obj_ids)
+        _write_manifest(split_dir, kind, config, {sid: {**entries[sid], "objects": list(obj_ids)}})
+        finished.add(sid)
+
     report(0)
-    n_workers = _auto_workers(workers, len(tasks), total_frames)
+    if not todo:
+        return [s.scene_id for s in specs]
+    _write_manifest(split_dir, kind, config, {}, pending=entries)
+    n_workers = _auto_workers(workers, len(todo), total_frames)
     args = (root, split, size, noise)
-    results = None
-    if n_workers > 1:
-        from concurrent.futures.process import BrokenProcessPool
+    try:
+        if n_workers > 1:
+            from concurrent.futures.process import BrokenProcessPool
 
-        try:
-            results = _render_in_processes(tasks, n_workers, args, report)
-            report(total_frames - done)  # frame ticks still in flight in the queue
-        except BrokenProcessPool:
-            log.warning("the scene worker processes died (a calling script without "
-                        "`if __name__ == '__main__':`?); generating in this process instead")
-            done = 0
-    if results is None:
-        results = _render_scenes(tasks, *args, lambda: report(1))
-    used = sorted({oid for _, ids in results for oid in ids})
-    write_models_info(root / "models", [ycbv_object(i) for i in used])
-    return [sid for sid, _ in results]
-
-
-
-def _write_manifest(split_dir: Path, kind: str, config: dict, scenes: dict[int, dict]) -> None:
-    """Merge per-scene entries into ROOT/<split>/synth_config.json (written last: complete)."""
-    path = split_dir / MANIFEST_NAME
-    data: dict = {"generator": "trackagent.synth", "scenes": {}}
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-            if isinstance(old.get("scenes"), dict):
-                data["scenes"] = old["scenes"]
-        except (OSError, ValueError, AttributeError):
-            log.warning("replacing unreadable %s", path)
-    data["kind"], data["config"] = kind, config
-    for sid, entry in scenes.items():
-        data["scenes"][f"{sid:06d}"] = {"kind": kind, "config": config, **entry}
-    data["scenes"] = dict(sorted(data["scenes"].items()))
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    tmp.replace(path)
+            try:
+                _render_in_processes([s.task for s in todo], n_workers, args, report, on_scene)
+                report(total_frames - done)  # frame ticks still in flight in the queue
+            except BrokenProcessPool:
+                log.warning("the scene worker processes died (a calling script without "
+                            "`if __name__ == '__main__':`?); generating in this process instead")
+                done = sum(s.frames for s in todo if s.scene_id in finished)
+        rest = [s.task for s in todo if s.scene_id not in finished]
+        if rest:
+            _render_scenes(rest, *args, lambda: report(1), on_scene)
+    finally:
+        remove_stale_staging(split_dir)  # what terminated workers were writing
+    return [s.scene_id for s in specs]
