@@ -47,6 +47,8 @@ def friendly(fn):
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except (typer.Exit, KeyboardInterrupt):
+            raise  # before known_errors(): its imports (torch) would delay a Ctrl-C by seconds
         except known_errors() as exc:
             console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
             raise typer.Exit(1)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,8 +94,7 @@ def _render_in_processes(tasks: Sequence[_PlanTask], workers: int, args: tuple,
                 n += q.get_nowait()
             except queue_mod.Empty:
                 break
-        if n:
-            report(n)
+        report(n)  # also with 0: the caller's interrupt check runs every poll
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(q,))
     try:
@@ -124,6 +124,33 @@ def _auto_workers(workers: int | None, n_scenes: int, total_frames: int) -> int:
     return max(1, min(cores, n_scenes))
 
 
+class _Interrupt:
+    """SIGINT during a generation: KeyboardInterrupt at once as usual, and again at the next
+    frame or poll (``check``) should a library have swallowed the first one."""
+
+    def __init__(self):
+        self.hit = False
+        self._previous = None
+
+    def __enter__(self) -> _Interrupt:
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        self.hit = True
+        raise KeyboardInterrupt
+
+    def check(self) -> None:
+        if self.hit:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
 @dataclass(frozen=True)
 class _SceneSpec:
     """One scene a generator asks for: its id, the picklable recipe, the manifest fields
@@ -143,6 +170,58 @@ def _add_models(models_dir: Path, obj_ids: Sequence[int]) -> None:
         write_models_info(models_dir, [ycbv_object(o) for o in new], merge=True)
 
 
+class _Generation:
+    """One ``_write_scenes`` call: frame progress, the scenes finished so far (recorded in the
+    manifest with their models as they finish) and the interrupt checks."""
+
+    def __init__(self, root: Path, split_dir: Path, kind: str, config: dict, todo: Sequence[_SceneSpec],
+                 progress: Progress | None):
+        self.root, self.split_dir, self.kind, self.config = root, split_dir, kind, config
+        self.entries = {s.scene_id: s.entry for s in todo}
+        self.total = sum(s.frames for s in todo)
+        self.frames = {s.scene_id: s.frames for s in todo}
+        self.done = 0
+        self.finished: set[int] = set()
+        self.progress = progress
+        self.interrupt = _Interrupt()
+
+    def report(self, n: int) -> None:
+        self.interrupt.check()
+        self.done += n
+        if self.progress is not None:
+            self.progress(self.done, self.total)
+
+    def on_scene(self, sid: int, obj_ids: list[int]) -> None:
+        _add_models(self.root / "models", obj_ids)
+        _write_manifest(self.split_dir, self.kind, self.config, {sid: {**self.entries[sid], "objects": list(obj_ids)}})
+        self.finished.add(sid)
+        self.interrupt.check()
+
+    def render(self, todo: Sequence[_SceneSpec], workers: int, args: tuple) -> None:
+        """Over processes when ``workers`` > 1 (in this process when they cannot start), then
+        whatever is left here; staging folders of terminated workers removed at the end."""
+        try:
+            with self.interrupt:
+                if workers > 1:
+                    self._in_processes(todo, workers, args)
+                rest = [s.task for s in todo if s.scene_id not in self.finished]
+                if rest:
+                    _render_scenes(rest, *args, lambda: self.report(1), self.on_scene)
+        finally:
+            remove_stale_staging(self.split_dir)
+
+    def _in_processes(self, todo: Sequence[_SceneSpec], workers: int, args: tuple) -> None:
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            _render_in_processes([s.task for s in todo], workers, args, self.report, self.on_scene)
+            self.report(self.total - self.done)  # frame ticks still in flight in the queue
+        except BrokenProcessPool:
+            log.warning("the scene worker processes died (a calling script without "
+                        "`if __name__ == '__main__':`?); generating in this process instead")
+            self.done = sum(self.frames[sid] for sid in self.finished)
+
+
 def _write_scenes(root: Path, split: str, kind: str, config: dict, specs: Sequence[_SceneSpec],
                   size: tuple[int, int], noise: NoiseConfig | None, progress: Progress | None,
                   workers: int | None) -> list[int]:
@@ -156,42 +235,9 @@ def _write_scenes(root: Path, split: str, kind: str, config: dict, specs: Sequen
     todo = [s for s in specs if status[s.scene_id] != "done"]
     if len(todo) < len(specs):
         log.info("%s: %d of %d scenes already complete", split_dir, len(specs) - len(todo), len(specs))
-    total_frames = sum(s.frames for s in todo)
-    done = 0
-    finished: set[int] = set()
-    entries = {s.scene_id: s.entry for s in todo}
-
-    def report(n: int) -> None:
-        nonlocal done
-        done += n
-        if progress is not None:
-            progress(done, total_frames)
-
-    def on_scene(sid: int, obj_ids: list[int]) -> None:
-        _add_models(root / "models", obj_ids)
-        _write_manifest(split_dir, kind, config, {sid: {**entries[sid], "objects": list(obj_ids)}})
-        finished.add(sid)
-
-    report(0)
-    if not todo:
-        return [s.scene_id for s in specs]
-    _write_manifest(split_dir, kind, config, {}, pending=entries)
-    n_workers = _auto_workers(workers, len(todo), total_frames)
-    args = (root, split, size, noise)
-    try:
-        if n_workers > 1:
-            from concurrent.futures.process import BrokenProcessPool
-
-            try:
-                _render_in_processes([s.task for s in todo], n_workers, args, report, on_scene)
-                report(total_frames - done)  # frame ticks still in flight in the queue
-            except BrokenProcessPool:
-                log.warning("the scene worker processes died (a calling script without "
-                            "`if __name__ == '__main__':`?); generating in this process instead")
-                done = sum(s.frames for s in todo if s.scene_id in finished)
-        rest = [s.task for s in todo if s.scene_id not in finished]
-        if rest:
-            _render_scenes(rest, *args, lambda: report(1), on_scene)
-    finally:
-        remove_stale_staging(split_dir)  # what terminated workers were writing
+    run = _Generation(root, split_dir, kind, config, todo, progress)
+    run.report(0)
+    if todo:
+        _write_manifest(split_dir, kind, config, {}, pending=run.entries)
+        run.render(todo, _auto_workers(workers, len(todo), run.total), (root, split, size, noise))
     return [s.scene_id for s in specs]
