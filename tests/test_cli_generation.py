@@ -1,0 +1,85 @@
+"""Dataset generation from the CLI: Ctrl-C, resume, scenes on first use, interrupted datasets."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from trackagent.bop import BopDataset
+from trackagent.cli.main import app
+from trackagent.synth import SynthConfig, generate_synth, read_manifest
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def hidden(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+def cli(*args) -> list[str]:
+    return [sys.executable, "-m", "trackagent.cli.main", *map(str, args)]
+
+
+def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path):
+    cmd = cli("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48,49", "--frames", "12")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    split = tmp_path / "test"
+    deadline = time.monotonic() + 240
+    while "000048" not in read_manifest(split)["scenes"] and proc.poll() is None:
+        assert time.monotonic() < deadline, "scene 48 not finished in 240 s"
+        time.sleep(0.1)
+    assert proc.poll() is None, proc.stdout.read().decode()
+    proc.send_signal(signal.SIGINT)  # while scene 49 renders
+    out = proc.communicate(timeout=30)[0].decode()
+    assert proc.returncode == 130, out
+    assert "interrupted: 1 of 2 scene(s) complete" in out and "Traceback" not in out
+    assert hidden(split) == []
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "scene(s) 48 already complete" in res.stderr and "--force" not in res.stderr
+    assert BopDataset(tmp_path).scene_ids() == [48, 49] and hidden(split) == []
+    assert len(BopDataset(tmp_path).scene(49).im_ids) == 12
+
+
+def test_load_refuses_a_split_made_with_other_settings(egl_renderer_cls, tmp_path):
+    generate_synth(tmp_path, SynthConfig(scenes=(48,), frames=3, width=160, height=120))
+    res = invoke("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48", "--frames", "3")
+    assert res.exit_code == 2 and "other settings" in res.output and "--force" in res.output
+
+
+def test_first_use_of_a_scene_generates_just_that_scene(egl_renderer_cls, tmp_path, monkeypatch):
+    monkeypatch.setenv("TRACKAGENT_DATA", str(tmp_path))
+    root = tmp_path / "ycbv-synth"
+    assert invoke("load", "ycbv-synth", "--out", root, "--scenes", "48", "--frames", "3").exit_code == 0
+    res = invoke("track", "49", "--tracker", "icp", "--frames", "all", "--out", tmp_path / "run")
+    assert res.exit_code == 0, res.output
+    assert "first use of scene(s) 49" in res.output
+    ds = BopDataset(root)
+    assert ds.scene_ids() == [48, 49] and len(ds.scene(49).im_ids) == 3  # the dataset's own settings
+
+
+def test_a_scene_left_by_an_interrupted_generation_is_named_with_the_fix(egl_renderer_cls, tmp_path):
+    class Stop(Exception):
+        pass
+
+    def stop_in_scene_49(done, total):
+        if done >= 4:
+            raise Stop
+
+    with pytest.raises(Stop):
+        generate_synth(tmp_path, SynthConfig(scenes=(48, 49), frames=3, width=160, height=120),
+                       progress=stop_in_scene_49, workers=1)
+    res = invoke("track", "49", "--dataset", tmp_path, "--tracker", "icp")
+    assert res.exit_code == 1
+    assert "interrupted" in res.output and f"trackagent load ycbv-synth --out {tmp_path} --scenes 49" in res.output
