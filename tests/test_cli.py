@@ -68,9 +68,10 @@ def test_eval_summary_shape(tiny, tmp_path):
     assert s["protocol"] == {"frames": "keyframes", "reinit": "every:3", "init": "gt"}
     icp = s["trackers"]["icp"]
     assert set(icp) == {"all", "objects", "reinits", "ms_per_frame"}
-    assert set(icp["all"]) == {"add_auc", "adi_auc", "samples"}
+    aucs = {"add_auc", "adi_auc", "adds_auc", "add_vocap", "adi_vocap", "adds_vocap"}
+    assert set(icp["all"]) == aucs | {"samples"}
     one = next(iter(icp["objects"].values()))
-    assert set(one) == {"name", "add_auc", "adi_auc", "samples", "reinits"}
+    assert set(one) == aucs | {"name", "samples", "reinits"}
     assert 50 < icp["all"]["add_auc"] <= 100 and icp["all"]["adi_auc"] >= icp["all"]["add_auc"] - 1e-9
     assert (out / "results_icp.csv").is_file() and (out / "table.md").is_file()
     from trackagent.bop import BopDataset, read_results_csv

@@ -11,6 +11,7 @@ import pytest
 
 from trackagent.bop import BopDataset, BopError, CameraInfo, ObjectAnnotation, SceneFrame, write_scene
 from trackagent.evaluate import (
+    METRICS_NOTE,
     EvalError,
     RunConfig,
     _frame_ids,
@@ -187,25 +188,33 @@ def _rows_icp():
 
 
 def _expected():
+    # exact area; VOCap = exact + 100 * (largest error <= 0.1 m) / (0.1 m * n); no object here is
+    # in the ADD(-S) symmetric list, so ADD(-S) = ADD
     return {
         "dataset": "ycbv-synth",
         "protocol": {"frames": "keyframes", "reinit": "every:30", "init": "gt"},
+        "metrics": METRICS_NOTE,
         "trackers": {
             "icp": {
                 "all": {"add_auc": (100 + 50 + 0 + 0 + 0) / 5, "adi_auc": (100 + 90 + 80 + 0 + 0) / 5,
-                        "samples": 5},
+                        "adds_auc": 30.0, "add_vocap": 30.0 + 20.0, "adi_vocap": 54.0 + 4.0,
+                        "adds_vocap": 50.0, "samples": 5},
                 "objects": {
-                    "1": {"name": "002_master_chef_can", "add_auc": 75.0, "adi_auc": 95.0,
+                    "1": {"name": "002_master_chef_can", "add_auc": 75.0, "adi_auc": 95.0, "adds_auc": 75.0,
+                          "add_vocap": 75.0 + 25.0, "adi_vocap": 95.0 + 5.0, "adds_vocap": 100.0,
                           "samples": 2, "reinits": 1},
-                    "5": {"name": "006_mustard_bottle", "add_auc": 0.0, "adi_auc": 80 / 3,
+                    "5": {"name": "006_mustard_bottle", "add_auc": 0.0, "adi_auc": 80 / 3, "adds_auc": 0.0,
+                          "add_vocap": 100 / 3, "adi_vocap": 80 / 3 + 20 / 3, "adds_vocap": 100 / 3,
                           "samples": 3, "reinits": 1},
                 },
                 "reinits": 2,
                 "ms_per_frame": 12.5,
             },
             "other": {
-                "all": {"add_auc": 75.0, "adi_auc": 90.0, "samples": 1},
-                "objects": {"99": {"name": "obj_000099", "add_auc": 75.0, "adi_auc": 90.0,
+                "all": {"add_auc": 75.0, "adi_auc": 90.0, "adds_auc": 75.0, "add_vocap": 100.0,
+                        "adi_vocap": 100.0, "adds_vocap": 100.0, "samples": 1},
+                "objects": {"99": {"name": "obj_000099", "add_auc": 75.0, "adi_auc": 90.0, "adds_auc": 75.0,
+                                   "add_vocap": 100.0, "adi_vocap": 100.0, "adds_vocap": 100.0,
                                    "samples": 1, "reinits": 0}},
                 "reinits": 0,
                 "ms_per_frame": 3.0,
@@ -246,6 +255,12 @@ def test_summarise_two_samples_0_and_50mm_is_75():
     assert s["trackers"]["t"]["reinits"] == 0
 
 
+def test_summarise_add_s_is_adi_for_the_symmetric_objects():
+    rows = [_r(0, 13, 50.0, 10.0), _r(0, 2, 50.0, 10.0)]  # 024_bowl (symmetric), 003_cracker_box
+    objs = summarise({"t": rows}, {"t": 1.0}, "d", RunConfig())["trackers"]["t"]["objects"]
+    assert objs["13"]["adds_auc"] == pytest.approx(90.0) and objs["2"]["adds_auc"] == pytest.approx(50.0)
+
+
 def test_summarise_no_gt_rows():
     s = summarise({"t": [_r(0, 1, math.nan, math.nan)]}, {"t": 1.0}, "d", RunConfig())
     t = s["trackers"]["t"]
@@ -264,13 +279,15 @@ def test_table_markdown():
     md = table_markdown(_summary())
     lines = md.splitlines()
     assert lines[0].startswith("Dataset `ycbv-synth`; frames: keyframes; reinit: every:30; init: gt.")
-    assert "| object | icp ADD | icp ADI | other ADD | other ADI |" in lines
-    assert "| 01 002_master_chef_can | 75.0 | 95.0 | - | - |" in lines
-    assert "| 05 006_mustard_bottle | 0.0 | 26.7 | - | - |" in lines
-    assert "| 99 obj_000099 | - | - | 75.0 | 90.0 |" in lines
-    assert "| **All Frames** | **30.0** | **54.0** | **75.0** | **90.0** |" in lines
-    assert "| reinits | 2 |  | 0 |  |" in lines
-    assert "| ms/frame | 12.5 |  | 3.0 |  |" in lines
+    assert "exact area (the VOCap row: the YCB-Video toolbox's AUC); 2620 model points" in lines[0]
+    assert "| object | icp ADD | icp ADI | icp ADD(-S) | other ADD | other ADI | other ADD(-S) |" in lines
+    assert "| 01 002_master_chef_can | 75.0 | 95.0 | 75.0 | - | - | - |" in lines
+    assert "| 05 006_mustard_bottle | 0.0 | 26.7 | 0.0 | - | - | - |" in lines
+    assert "| 99 obj_000099 | - | - | - | 75.0 | 90.0 | 75.0 |" in lines
+    assert "| **All Frames** | **30.0** | **54.0** | **30.0** | **75.0** | **90.0** | **75.0** |" in lines
+    assert "| All Frames, VOCap | 50.0 | 58.0 | 50.0 | 100.0 | 100.0 | 100.0 |" in lines
+    assert "| reinits | 2 |  |  | 0 |  |  |" in lines
+    assert "| ms/frame | 12.5 |  |  | 3.0 |  |  |" in lines
     assert lines[-1] == "Samples (frame, object): icp: 5, other: 1."
     # every table row has the header's column count
     table = [ln for ln in lines if ln.startswith("|")]

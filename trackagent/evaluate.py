@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .bop import BopDataset, BopError, Frame, ResultRow, read_keyframe_file, write_results_csv
-from .metrics import auc
+from .metrics import ADDS_SYMMETRIC_IDS, EVAL_POINTS, add_s_errors, auc, vocap_auc
 from .objects import ObjectModel, ycbv_object
 from .reinit import parse_reinit_policy, parse_reinit_source
 from .runs import RecordRow, rows_from_records, write_json, write_records
@@ -298,25 +298,38 @@ def summarise(rows_by_tracker: dict[str, list[RecordRow]], ms_by_tracker: dict[s
     names = {k: v["name"] for k, v in ycbv_table().items()}
     out = {"dataset": dataset,
            "protocol": {"frames": run_cfg.frames, "reinit": run_cfg.reinit, "init": run_cfg.init},
+           "metrics": METRICS_NOTE,
            "trackers": {}}
     for name, rows in rows_by_tracker.items():
         scored = [r for r in rows if not np.isnan(r.add_mm)]
         objs = {}
         for oid in sorted({r.obj_id for r in scored}):
             mine = [r for r in scored if r.obj_id == oid]
-            objs[str(oid)] = {"name": names.get(oid, f"obj_{oid:06d}"),
-                              "add_auc": auc([r.add_mm / 1000 for r in mine]),
-                              "adi_auc": auc([r.adi_mm / 1000 for r in mine]),
+            objs[str(oid)] = {"name": names.get(oid, f"obj_{oid:06d}"), **_aucs(mine),
                               "samples": len(mine),
                               "reinits": _reinits(r for r in rows if r.obj_id == oid)}
         out["trackers"][name] = {
-            "all": {"add_auc": auc([r.add_mm / 1000 for r in scored]),
-                    "adi_auc": auc([r.adi_mm / 1000 for r in scored]),
-                    "samples": len(scored)},
+            "all": {**_aucs(scored), "samples": len(scored)},
             "objects": objs,
             "reinits": _reinits(rows),
             "ms_per_frame": ms_by_tracker[name]}
     return out
+
+
+METRICS_NOTE = {"auc": "exact area under accuracy vs threshold on (0, 0.1 m], %",
+                "vocap": "the YCB-Video toolbox's VOCap on the same errors, %",
+                "add_s": f"ADI for objects {sorted(ADDS_SYMMETRIC_IDS)}, ADD otherwise",
+                "points": EVAL_POINTS}
+"""How the ``summary.json`` numbers are defined (``docs/metrics.md``)."""
+
+
+def _aucs(rows) -> dict:
+    """ADD / ADI / ADD(-S) AUCs of rows with GT: exact area, and the toolbox's VOCap beside."""
+    add = [r.add_mm / 1000 for r in rows]
+    adi = [r.adi_mm / 1000 for r in rows]
+    add_s = add_s_errors([r.obj_id for r in rows], add, adi)
+    return {"add_auc": auc(add), "adi_auc": auc(adi), "adds_auc": auc(add_s),
+            "add_vocap": vocap_auc(add), "adi_vocap": vocap_auc(adi), "adds_vocap": vocap_auc(add_s)}
 
 
 def _reinits(rows) -> int:
@@ -325,14 +338,17 @@ def _reinits(rows) -> int:
 
 
 def table_markdown(summary: dict) -> str:
-    """A Table-1-style Markdown table: per object ADD / ADI AUC per tracker, All Frames row,
-    reinits and ms/frame."""
+    """A Table-1-style Markdown table: per object ADD / ADI / ADD(-S) AUC (exact area) per
+    tracker, the All Frames row, the same row as the YCB-Video toolbox's VOCap, reinits and
+    ms/frame."""
     trackers = list(summary["trackers"])
     p = summary["protocol"]
-    head = "| object | " + " | ".join(f"{t} ADD | {t} ADI" for t in trackers) + " |"
-    sep = "|---|" + "---:|---:|" * len(trackers)
+    head = "| object | " + " | ".join(f"{t} ADD | {t} ADI | {t} ADD(-S)" for t in trackers) + " |"
+    sep = "|---|" + "---:|---:|---:|" * len(trackers)
     lines = [f"Dataset `{summary['dataset']}`; frames: {p['frames']}; reinit: {p['reinit']}; "
-             f"init: {p['init']}. AUC of ADD / ADI on (0, 0.1 m], %.", "", head, sep]
+             f"init: {p['init']}. AUC of ADD / ADI / ADD(-S) on (0, 0.1 m], %: exact area "
+             f"(the VOCap row: the YCB-Video toolbox's AUC); {EVAL_POINTS} model points; ADD(-S) "
+             f"uses ADI for objects {', '.join(map(str, sorted(ADDS_SYMMETRIC_IDS)))}.", "", head, sep]
     oids = sorted({int(o) for t in trackers for o in summary["trackers"][t]["objects"]})
     for oid in oids:
         cells = []
@@ -340,17 +356,17 @@ def table_markdown(summary: dict) -> str:
         for t in trackers:
             o = summary["trackers"][t]["objects"].get(str(oid))
             name = o["name"] if o else name
-            cells += [f"{o['add_auc']:.1f}", f"{o['adi_auc']:.1f}"] if o else ["-", "-"]
+            cells += [f"{o[k]:.1f}" for k in ("add_auc", "adi_auc", "adds_auc")] if o else ["-"] * 3
         lines.append(f"| {oid:02d} {name} | " + " | ".join(cells) + " |")
-    cells = []
-    for t in trackers:
-        a = summary["trackers"][t]["all"]
-        cells += [f"**{a['add_auc']:.1f}**", f"**{a['adi_auc']:.1f}**"]
-    lines.append("| **All Frames** | " + " | ".join(cells) + " |")
+    for label, keys in (("**All Frames**", ("add_auc", "adi_auc", "adds_auc")),
+                        ("All Frames, VOCap", ("add_vocap", "adi_vocap", "adds_vocap"))):
+        bold = "**" if label.startswith("**") else ""
+        cells = [f"{bold}{summary['trackers'][t]['all'][k]:.1f}{bold}" for t in trackers for k in keys]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines.append("| reinits | " + " | ".join(
-        f"{summary['trackers'][t]['reinits']} | " for t in trackers) + " |")
+        f"{summary['trackers'][t]['reinits']} |  | " for t in trackers) + " |")
     lines.append("| ms/frame | " + " | ".join(
-        f"{summary['trackers'][t]['ms_per_frame']:.1f} | " for t in trackers) + " |")
+        f"{summary['trackers'][t]['ms_per_frame']:.1f} |  | " for t in trackers) + " |")
     samples = ", ".join(f"{t}: {summary['trackers'][t]['all']['samples']}" for t in trackers)
     lines += ["", f"Samples (frame, object): {samples}."]
     return "\n".join(lines) + "\n"

@@ -16,7 +16,7 @@ from typing import Iterable
 import numpy as np
 
 from .objects import ObjectModel
-from .metrics import add_error, adi_error
+from .metrics import add_error, adi_error, evaluation_points
 from .tracing import FrameRecord
 
 __all__ = ["RecordRow", "rows_from_records", "write_records", "read_records", "write_json",
@@ -77,7 +77,8 @@ def _pose_parse(text: str) -> np.ndarray | None:
 
 
 def rows_from_records(records: Iterable[FrameRecord], models: dict[int, ObjectModel]) -> list[RecordRow]:
-    """Flatten frame records into rows, with ADD / ADI errors (mm) against GT when known."""
+    """Flatten frame records into rows, with ADD / ADI errors (mm) against GT when known
+    (on the ``metrics.evaluation_points`` of each model)."""
     rows = []
     for fr in records:
         t = fr.timings_ms
@@ -85,7 +86,7 @@ def rows_from_records(records: Iterable[FrameRecord], models: dict[int, ObjectMo
             add = adi = math.nan
             if o.cam_from_model_gt is not None:
                 if np.isfinite(o.cam_from_model).all():
-                    pts = models[o.obj_id].points
+                    pts = evaluation_points(models[o.obj_id])
                     add = 1000 * add_error(pts, o.cam_from_model, o.cam_from_model_gt)
                     adi = 1000 * adi_error(pts, o.cam_from_model, o.cam_from_model_gt)
                 else:
