@@ -54,14 +54,9 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
                      keyframes_file=str(keyframes) if keyframes else None, tracker_config=tc)
 
 
-def _ensure_dataset(name: str) -> None:
-    """Generate the embedded default dataset on first use."""
-    from trackagent.evaluate import resolve_dataset
-
-    if name == "ycbv-synth" and not resolve_dataset(name).exists():
-        console.print("[cyan]first use: generating the embedded synthetic dataset ycbv-synth "
-                      f"into {resolve_dataset(name)}[/]")
-        load_cmds.generate_default()
+def _ensure_dataset(name: str, scenes) -> None:
+    """First use of a scene of the embedded dataset generates just that scene."""
+    load_cmds.ensure_scenes(name, scenes)
 
 
 _OPT_DATASET = typer.Option("ycbv-synth", "--dataset", help="Dataset name or BOP root path.")
@@ -162,7 +157,7 @@ def track(
                 raise typer.BadParameter("--model needs exactly one object id in --objects", param_hint="--model")
             paths = {cfg.objects[0]: paths[1]}
         models = {oid: load_mesh_object(p, model_units, oid) for oid, p in paths.items()}
-    _ensure_dataset(dataset)
+    _ensure_dataset(dataset, [scene_id])
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
     from trackagent.evaluate import make_updater
@@ -239,7 +234,7 @@ def eval_(
                      run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
                                      init_noise, points),
                      checkpoints=_checkpoints(checkpoint or [], names))
-    _ensure_dataset(dataset)
+    _ensure_dataset(dataset, cfg.scenes)
     if sweep:
         _sweep(cfg, sweep, references, workers, out)
         return
