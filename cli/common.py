@@ -21,10 +21,12 @@ def known_errors() -> tuple[type[BaseException], ...]:
     from trackagent.sweep import SweepError
 
     from trackagent.agent.checkpoint import CheckpointError
+    from trackagent.executors import ExecutorError
+    from trackagent.jobs import JobsFailed
     from trackagent.train import TrainError
 
     errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError,
-                                         CheckpointError, TrainError]
+                                         CheckpointError, TrainError, ExecutorError, JobsFailed]
     try:
         from trackagent.render import EGLUnavailableError
 

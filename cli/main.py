@@ -170,7 +170,12 @@ def eval_(
     out: Path = typer.Option(Path("runs/eval"), "--out", help="Output directory."),
     sweep: Optional[List[str]] = typer.Option(None, "--sweep", help="Sweep a reinit threshold: vis_min=A:B:N, vis_tau=A:B:N (mm), step_max=C:D:M; repeat for a grid."),
     references: str = typer.Option("30,90,120", "--references", help="With --sweep: fixed reinit intervals to compare against."),
-    workers: int = typer.Option(1, "--workers", min=1, help="With --sweep: settings run in parallel processes."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Shorthand for --executor processes:N."),
+    executor: Optional[str] = typer.Option(None, "--executor", help="Where the (tracker, reinit, scene) jobs run: "
+                                           "serial (default) | processes:N | ray | ray:ADDRESS (docs/cluster.md)."),
+    resume: bool = typer.Option(False, "--resume", help="Skip the jobs finished by an earlier run into --out."),
+    worker_data: str = typer.Option("path", "--worker-data", help="How workers get the dataset: path (every "
+                                    "worker sees it) | render (synthetic / replica scenes rendered on the worker)."),
 ):
     """Evaluate trackers over scenes: BOP results CSVs, summary.json and a Table-1-style table.
 
@@ -178,7 +183,10 @@ def eval_(
     table and the reinits-vs-AUC plot (the paper's Fig. 3 analog).
     """
     from trackagent.evaluate import EvalConfig, evaluate, parse_ids
+    from trackagent.executors import check_executor, executor_option
 
+    spec = executor_option(executor, workers)
+    check_executor(spec)
     names = tuple(t.strip() for t in trackers.split(",") if t.strip())
     cfg = EvalConfig(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
                      run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
@@ -186,15 +194,15 @@ def eval_(
                      checkpoints=_checkpoints(checkpoint or [], names))
     _ensure_dataset(dataset)
     if sweep:
-        _sweep(cfg, sweep, references, workers, out)
+        _sweep(cfg, sweep, references, spec, resume, worker_data, out)
         return
     with progress_bar(console) as bar:
-        task = bar.add_task("eval", total=None)
+        task = bar.add_task(f"eval jobs on {spec.label}", total=None)
 
         def progress(label, done, total):
             bar.update(task, description=label, completed=done, total=total)
 
-        summary = evaluate(cfg, out, progress)
+        summary = evaluate(cfg, out, progress, executor=spec, resume=resume, worker_data=worker_data)
     from trackagent.evaluate import table_markdown
 
     print(table_markdown(summary))
@@ -269,7 +277,7 @@ def inspect(
         tracer.finish(console)
 
 
-def _sweep(cfg, specs, references, workers, out) -> None:
+def _sweep(cfg, specs, references, executor, resume, worker_data, out) -> None:
     from trackagent.sweep import SweepConfig, parse_sweep, run_sweep, sweep_markdown
     from trackagent.viewers.plots import plot_sweep
 
@@ -278,10 +286,14 @@ def _sweep(cfg, specs, references, workers, out) -> None:
     except ValueError:
         raise typer.BadParameter("use whole numbers, e.g. 30,90,120", param_hint="--references")
     scfg = SweepConfig(base=cfg, sweeps=tuple(parse_sweep(s) for s in specs), references=refs,
-                       workers=workers)
+                       executor=executor, worker_data=worker_data)
     with progress_bar(console) as bar:
-        task = bar.add_task("sweep settings", total=None)
-        rows = run_sweep(scfg, out, progress=lambda d, t: bar.update(task, completed=d, total=t))
+        task = bar.add_task("sweep jobs", total=None)
+
+        def progress(done, total):
+            bar.update(task, description=f"sweep: {total} jobs on {executor.label}", completed=done, total=total)
+
+        rows = run_sweep(scfg, out, progress=progress, resume=resume)
     path = plot_sweep(rows, out / "fig3_reinits_vs_auc.png")
     print(sweep_markdown(rows))
     console.print(f"wrote {out}/sweep.json, {out}/sweep.md and {path}")

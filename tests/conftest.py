@@ -72,3 +72,13 @@ def frames_of(poses, depths, edit=None):
         if edit:
             d = edit(i, d)
         yield Frame(0, i + 1, CameraInfo(K, 0.1), d, (ObjectAnnotation(1, T),))
+
+
+@pytest.fixture(scope="session")
+def ray_local():
+    """A local Ray instance (2 CPUs) shared by the tests, or a skip when Ray is not installed."""
+    ray = pytest.importorskip("ray")
+    if not ray.is_initialized():
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

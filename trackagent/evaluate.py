@@ -16,19 +16,19 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .bop import BopDataset, BopError, Frame, ResultRow, read_keyframe_file, write_results_csv
+from .bop import BopDataset, BopError, Frame, read_keyframe_file, write_results_csv
 from .metrics import auc
 from .objects import ObjectModel, ycbv_object
 from .reinit import parse_reinit_policy, parse_reinit_source
 from .runs import RecordRow, rows_from_records, write_json, write_records
-from .tracing import FrameCounter, NullTracer
+from .tracing import NullTracer
 from .tracker import Tracker, TrackerConfig
 
 __all__ = [
     "DATASET_NAMES", "data_root", "resolve_dataset", "parse_scene", "parse_ids",
     "make_updater", "TRACKERS", "AGENT_TRACKERS", "RunConfig", "TrackRun", "SequencePlan", "plan_sequence",
     "run_plan", "track_sequence", "EvalConfig",
-    "evaluate", "summarise", "table_markdown", "EvalError",
+    "evaluate", "check_evaluation", "write_evaluation", "summarise", "table_markdown", "EvalError",
 ]
 
 log = logging.getLogger("trackagent")
@@ -262,18 +262,10 @@ def save_run(run: TrackRun, out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     write_records(out / "records.csv", run.rows)
     write_json(out / "config.json", run.config)
-    write_results_csv(out / "results.csv", _result_rows(run))
+    from .jobs import result_rows
+
+    write_results_csv(out / "results.csv", result_rows(run.rows))
     return out
-
-
-def _result_rows(run: TrackRun) -> list[ResultRow]:
-    rows = []
-    for fr in run.records:
-        t = fr.timings_ms["total"] / 1000.0
-        for o in fr.objects:
-            if np.isfinite(o.cam_from_model).all():
-                rows.append(ResultRow(fr.scene_id, fr.im_id, o.obj_id, 1.0, o.cam_from_model, t))
-    return rows
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -357,42 +349,67 @@ def table_markdown(summary: dict) -> str:
 
 
 def evaluate(cfg: EvalConfig, out_dir: str | Path,
-             progress: Callable[[str, int, int], None] | None = None) -> dict:
+             progress: Callable[[str, int, int], None] | None = None, executor=None,
+             resume: bool = False, worker_data: str = "path") -> dict:
     """Run every tracker over every scene; write ``results_<tracker>.csv`` (BOP),
     ``summary.json``, ``table.md`` and ``config.json`` into ``out_dir``; return the summary.
 
-    ``progress(label, done_frames, total_frames)`` is called after every frame.
+    Every (tracker, scene) is one job (``trackagent.jobs``) run by ``executor`` (an
+    ``ExecutorSpec``; default serial) and stored in ``out_dir/jobs``; ``resume`` skips the
+    stored ones; ``worker_data`` is how workers get the dataset (``path`` | ``render``, see
+    ``trackagent.worker_data``). ``progress(label, done_jobs, total_jobs)`` is called after
+    every job. JobsFailed names the jobs that failed twice (the others stay stored).
     """
+    from .jobs import plan_jobs, run_eval_jobs
+
+    dataset = check_evaluation(cfg, executor)
+    jobs = plan_jobs(cfg, dataset.root, worker_data)
+    results = run_eval_jobs(jobs, out_dir, executor, resume, progress)
+    rows_by: dict[str, list[RecordRow]] = {t: [] for t in cfg.trackers}
+    for job, rows in zip(jobs, results):
+        rows_by[job.run.tracker] += rows
+    return write_evaluation(cfg, dataset.root, out_dir, rows_by)
+
+
+def check_evaluation(cfg: EvalConfig, executor=None) -> BopDataset:
+    """Everything that can be checked before a job starts: executor, dataset, scenes,
+    frames, policies, trackers and checkpoints. Returns the opened dataset."""
+    from .executors import check_executor
+    from .jobs import load_updater
+
+    if executor is not None:
+        check_executor(executor)
     dataset = open_dataset(cfg.dataset)
     missing = [s for s in cfg.scenes if s not in dataset.scene_ids()]
     if missing:
         raise EvalError(f"scene(s) {missing} not in {dataset.root} (it has {dataset.scene_ids()})")
-    totals = {s: len(_frame_ids(dataset.scene(s), cfg.run)) for s in cfg.scenes}
-    total = sum(totals.values()) * len(cfg.trackers)
+    for s in cfg.scenes:
+        _frame_ids(dataset.scene(s), cfg.run)
+    try:
+        parse_reinit_policy(cfg.run.reinit)
+        parse_reinit_source(cfg.run.init)
+    except (ValueError, BopError) as exc:
+        raise EvalError(str(exc)) from None
+    for name in cfg.trackers:
+        load_updater(name, dict(cfg.checkpoints).get(name))
+    return dataset
+
+
+def write_evaluation(cfg: EvalConfig, root: str | Path, out_dir: str | Path,
+                     rows_by_tracker: dict[str, list[RecordRow]]) -> dict:
+    """Write the result files of an evaluation from its rows; return the summary."""
+    from .jobs import ms_per_frame, result_rows
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rows_by, ms_by = {}, {}
-    done = 0
-    for name in cfg.trackers:
-        run_cfg = replace(cfg.run, tracker=name)
-        ckpt = dict(cfg.checkpoints).get(name)
-        run_cfg = replace(run_cfg, checkpoint=ckpt)
-        updater = make_updater(name, checkpoint=ckpt)
-        rows, results, ms = [], [], []
-        for s in cfg.scenes:
-            label = f"{name} scene {s}"
-            tracer = FrameCounter(lambda d, lab=label, base=done: progress and progress(lab, base + d, total))
-            run = track_sequence(dataset, s, run_cfg, tracer=tracer, updater=updater)
-            done += totals[s]
-            rows += run.rows
-            results += _result_rows(run)
-            ms += [r.timings_ms["total"] for r in run.records]
-        write_results_csv(out / f"results_{name}.csv", results)
+    ms_by = {}
+    for name, rows in rows_by_tracker.items():
+        write_results_csv(out / f"results_{name}.csv", result_rows(rows))
         write_records(out / f"records_{name}.csv", rows)
-        rows_by[name], ms_by[name] = rows, float(np.mean(ms)) if ms else float("nan")
-    summary = summarise(rows_by, ms_by, cfg.dataset, cfg.run)
+        ms_by[name] = ms_per_frame(rows)
+    summary = summarise(rows_by_tracker, ms_by, cfg.dataset, cfg.run)
     write_json(out / "summary.json", summary)
-    write_json(out / "config.json", {"dataset": str(dataset.root), "scenes": list(cfg.scenes),
+    write_json(out / "config.json", {"dataset": str(root), "scenes": list(cfg.scenes),
                                      "trackers": list(cfg.trackers), "run": asdict(cfg.run)})
     (out / "table.md").write_text(table_markdown(summary))
     return summary

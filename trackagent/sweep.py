@@ -8,8 +8,9 @@ own run directory, and tabulates ADD / ADI AUC against the number of reinits::
     OUT/sweep.json        the resolved sweep config and one row per setting
     OUT/sweep.md          the trade-off table, sorted by reinits, best ADD AUC marked
 
-Settings run in worker processes when ``workers > 1``; each worker opens its own EGL
-context, hence the ``spawn`` start method.
+Every (setting, scene) is one eval job (``trackagent.jobs``); all jobs of a sweep go to one
+executor (serial, local processes or Ray, ``trackagent.executors``) and finished jobs are
+stored in ``OUT/jobs``, so ``resume`` reruns only what is missing.
 """
 
 from __future__ import annotations
@@ -18,16 +19,15 @@ import itertools
 import json
 import logging
 import math
-import multiprocessing
 import re
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from .evaluate import AGENT_TRACKERS, EvalConfig, EvalError, evaluate, open_dataset
+from .evaluate import AGENT_TRACKERS, EvalConfig, check_evaluation, write_evaluation
+from .executors import ExecutorSpec
 from .reinit import parse_reinit_policy
 from .runs import write_json
 
@@ -162,8 +162,11 @@ class SweepConfig:
     """Agent step-size threshold when ``step_max`` is not swept (None: visibility only)."""
     references: tuple[int, ...] = (30, 90, 120)
     """Fixed-interval reference policies ``every:N``, N in tracked frames."""
-    workers: int = 1
-    """Settings evaluated in parallel (worker processes, one EGL context each)."""
+    executor: ExecutorSpec = field(default_factory=ExecutorSpec)
+    """What runs the jobs (serial, local processes, Ray)."""
+    worker_data: str = "path"
+    """How workers get the dataset: ``path`` (every worker sees it) | ``render`` (rendered on
+    the worker from the recipe of a synthetic / replica dataset)."""
 
     @property
     def tracker(self) -> str:
@@ -226,8 +229,6 @@ def _check_config(cfg: SweepConfig) -> None:
         raise SweepError(f"bad reference interval(s) {bad_refs}: use whole numbers of frames >= 1, e.g. 30,90,120")
     if not cfg.sweeps and not cfg.references:
         raise SweepError("nothing to sweep: give at least one --sweep NAME=A:B:N or a reference interval")
-    if not isinstance(cfg.workers, (int, np.integer)) or cfg.workers < 1:
-        raise SweepError(f"bad workers {cfg.workers!r}: use a whole number >= 1")
 
 
 def _check_trackers(cfg: SweepConfig) -> None:
@@ -280,11 +281,6 @@ def sweep_settings(cfg: SweepConfig) -> list[Setting]:
     return unique
 
 
-def _eval_setting(base: EvalConfig, policy: str, out_dir: str) -> dict:
-    """Evaluate one setting (top level: runs in a spawned worker)."""
-    return evaluate(replace(base, run=replace(base.run, reinit=policy)), out_dir)
-
-
 def _row(setting: Setting, summary: dict, tracker: str) -> SweepRow:
     t = summary["trackers"][tracker]
     return SweepRow(setting.policy, setting.kind, dict(setting.params), float(t["all"]["add_auc"]),
@@ -293,50 +289,44 @@ def _row(setting: Setting, summary: dict, tracker: str) -> SweepRow:
 
 
 def run_sweep(cfg: SweepConfig, out_dir: str | Path,
-              progress: Callable[[int, int], None] | None = None) -> list[SweepRow]:
+              progress: Callable[[int, int], None] | None = None, resume: bool = False) -> list[SweepRow]:
     """Evaluate every setting of ``cfg`` into ``out_dir/runs/<slug>``; write ``sweep.json``
     and ``sweep.md``; return the rows in setting order.
 
-    ``progress(done_settings, total_settings)`` is called once before the first and after
-    every finished setting. SweepError explains a bad config; EvalError (from ``evaluate``)
-    a bad dataset, scene or protocol. With ``workers > 1`` the calling script needs the usual
-    ``if __name__ == "__main__":`` guard (spawned workers re-import the main module).
+    The (setting, scene) jobs run on ``cfg.executor``; ``resume`` skips the jobs stored in
+    ``out_dir/jobs`` by an earlier run. ``progress(done_jobs, total_jobs)`` is called once
+    before the first and after every finished job. SweepError explains a bad config;
+    EvalError a bad dataset, scene or protocol; ExecutorError an unusable executor (all
+    before any job starts); JobsFailed the jobs that failed twice (the settings whose jobs
+    all finished are written). Local processes need the usual ``if __name__ == "__main__":``
+    guard in a calling script (spawned workers re-import the main module).
     """
+    from .jobs import JobsFailed, plan_jobs, run_eval_jobs
+
     settings = sweep_settings(cfg)
     _check_trackers(cfg)
-    dataset = open_dataset(cfg.base.dataset)  # fail before starting workers
-    missing = [sc for sc in cfg.base.scenes if sc not in dataset.scene_ids()]
-    if missing:
-        raise EvalError(f"scene(s) {missing} not in {dataset.root} (it has {dataset.scene_ids()})")
+    dataset = check_evaluation(cfg.base, cfg.executor)
     out = Path(out_dir)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    total = len(settings)
-    summaries: list[dict | None] = [None] * total
-    if progress:
-        progress(0, total)
-    jobs = [(cfg.base, s.policy, str(out / "runs" / s.slug)) for s in settings]
-    if cfg.workers <= 1 or total <= 1:
-        for i, job in enumerate(jobs):
-            log.info("sweep %d/%d: %s", i + 1, total, settings[i].policy)
-            summaries[i] = _eval_setting(*job)
-            if progress:
-                progress(i + 1, total)
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(cfg.workers, total), mp_context=ctx) as pool:
-            futures = {pool.submit(_eval_setting, *job): i for i, job in enumerate(jobs)}
-            done = 0
-            try:
-                for fut in as_completed(futures):
-                    summaries[futures[fut]] = fut.result()
-                    done += 1
-                    log.info("sweep %d/%d: %s", done, total, settings[futures[fut]].policy)
-                    if progress:
-                        progress(done, total)
-            except BaseException:
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
-    rows = [_row(s, summ, cfg.tracker) for s, summ in zip(settings, summaries)]
+    jobs = plan_jobs(cfg.base, dataset.root, cfg.worker_data, [s.policy for s in settings])
+    failed: JobsFailed | None = None
+    try:
+        results = run_eval_jobs(jobs, out, cfg.executor, resume,
+                                (lambda _, d, t: progress(d, t)) if progress else None)
+    except JobsFailed as exc:
+        failed, results = exc, exc.results
+    rows_by_policy: dict[str, list | None] = {s.policy: [] for s in settings}
+    for job, rows in zip(jobs, results):
+        got = rows_by_policy[job.run.reinit]
+        rows_by_policy[job.run.reinit] = None if got is None or rows is None else got + rows
+    summaries = {}
+    for s in settings:
+        if rows_by_policy[s.policy] is not None:
+            base = replace(cfg.base, run=replace(cfg.base.run, reinit=s.policy))
+            summaries[s.policy] = write_evaluation(base, dataset.root, out / "runs" / s.slug,
+                                                   {cfg.tracker: rows_by_policy[s.policy]})
+    if failed is not None:
+        raise failed
+    rows = [_row(s, summaries[s.policy], cfg.tracker) for s in settings]
     write_json(out / SWEEP_JSON, {"config": _config_dict(cfg),
                                   "rows": [asdict(r) for r in rows]})
     tmp = out / (SWEEP_MD + ".tmp")
@@ -347,6 +337,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str | Path,
 
 def _config_dict(cfg: SweepConfig) -> dict:
     d = asdict(cfg)
+    d.pop("executor")  # results do not depend on it: sweep.json is the same from every executor
     d["sweeps"] = [[name, list(values)] for name, values in cfg.sweeps]
     d["references"] = list(cfg.references)
     d["tracker"] = cfg.tracker

@@ -49,6 +49,11 @@ class AgentUpdater:
         net, _ = load_agent(path)
         return cls(net, name, trace_iterations, device, checkpoint=path)
 
+    def reseed(self, seed: int = 0) -> None:
+        """Restart the point-sampling stream, so that a run's result does not depend on the
+        runs this updater made before (eval jobs share one updater per worker)."""
+        self._rng = np.random.default_rng(seed)
+
     def config_dict(self) -> dict:
         return {"checkpoint": self.checkpoint, **self.config.to_dict()}
 
