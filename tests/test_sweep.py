@@ -9,6 +9,7 @@ from dataclasses import asdict, replace
 import pytest
 
 from trackagent.evaluate import EvalConfig, RunConfig
+from trackagent.executors import parse_executor
 from trackagent.sweep import (
     SweepConfig,
     SweepError,
@@ -112,7 +113,6 @@ def test_policy_of_a_linspace_value_round_trips():
     (SweepConfig(sweeps=(("vis_min", ()),)), "has no values"),
     (SweepConfig(references=(0,)), "bad reference"),
     (SweepConfig(references=()), "nothing to sweep"),
-    (SweepConfig(workers=0), "bad workers"),
 ])
 def test_settings_bad_config(cfg, match):
     with pytest.raises(SweepError, match=match):
@@ -175,7 +175,7 @@ def _comparable(rows):
 def test_run_sweep_end_to_end_and_deterministic(tiny_dataset, tmp_path):
     base = EvalConfig(dataset=str(tiny_dataset), scenes=(48,), trackers=("icp",),
                       run=RunConfig(frames="all"))
-    cfg = SweepConfig(base=base, sweeps=(parse_sweep("vis_min=0.2:0.6:2"),), references=(3,), workers=1)
+    cfg = SweepConfig(base=base, sweeps=(parse_sweep("vis_min=0.2:0.6:2"),), references=(3,))
     calls = []
     rows1 = run_sweep(cfg, tmp_path / "w1", progress=lambda d, t: calls.append((d, t)))
     assert calls == [(0, 3), (1, 3), (2, 3), (3, 3)]
@@ -198,5 +198,65 @@ def test_run_sweep_end_to_end_and_deterministic(tiny_dataset, tmp_path):
     assert md.count("(best)") >= 1 and "`every:3`" in md and "`visibility:10,0.6`" in md
     assert not list((tmp_path / "w1").glob("*.tmp"))
 
-    rows2 = run_sweep(replace(cfg, workers=2), tmp_path / "w2")
-    assert _comparable(rows2) == _comparable(rows1)
+
+
+def _no_timing(obj):
+    """summary.json / sweep.json without the timings (ms_per_frame), which no run repeats."""
+    if isinstance(obj, dict):
+        return {k: _no_timing(v) for k, v in obj.items() if k != "ms_per_frame"}
+    if isinstance(obj, list):
+        return [_no_timing(v) for v in obj]
+    return obj
+
+
+def _outputs(out):
+    files = [out / "sweep.json", *sorted(out.glob("runs/*/summary.json"))]
+    return {str(f.relative_to(out)): _no_timing(json.loads(f.read_text())) for f in files}
+
+
+def test_same_outputs_from_serial_processes_and_ray(tiny_dataset, tmp_path, ray_local):
+    base = EvalConfig(dataset=str(tiny_dataset), scenes=(48,), trackers=("icp",),
+                      run=RunConfig(frames="all", max_frames=4))
+    cfg = SweepConfig(base=base, sweeps=(parse_sweep("vis_min=0.2:0.6:2"),), references=(2,))
+    outs = {}
+    for label in ("serial", "processes:2", "ray"):
+        calls = []
+        run_sweep(replace(cfg, executor=parse_executor(label)), tmp_path / label.replace(":", "_"),
+                  progress=lambda d, t: calls.append((d, t)))
+        assert calls[0] == (0, 3) and calls[-1] == (3, 3)
+        outs[label] = _outputs(tmp_path / label.replace(":", "_"))
+    assert len(outs["serial"]) == 4  # sweep.json + 3 settings
+    assert outs["processes:2"] == outs["serial"] and outs["ray"] == outs["serial"]
+
+
+def test_failed_job_is_reported_others_kept_and_resume_runs_only_it(tiny_dataset, tmp_path, monkeypatch):
+    import trackagent.jobs as jobs
+
+    base = EvalConfig(dataset=str(tiny_dataset), scenes=(48,), trackers=("icp",),
+                      run=RunConfig(frames="all", max_frames=3))
+    cfg = SweepConfig(base=base, sweeps=(), references=(1, 2, 3))
+    real, ran = jobs.run_eval_job, []
+
+    def failing(job):
+        ran.append(job.name)
+        if job.run.reinit == "every:2":
+            raise RuntimeError("disk full")
+        return real(job)
+
+    monkeypatch.setattr(jobs, "run_eval_job", failing)
+    with pytest.raises(jobs.JobsFailed, match=r"1 of 3 jobs failed twice: icp every:2 scene 48 "
+                                              r"\(RuntimeError: disk full\).*--resume") as info:
+        run_sweep(cfg, tmp_path / "s")
+    assert "\n" not in str(info.value)
+    assert ran.count("icp every:2 scene 48") == 2 and len(ran) == 4
+    assert sorted(p.name for p in (tmp_path / "s" / "runs").iterdir()) == ["every_1", "every_3"]
+    assert not (tmp_path / "s" / "sweep.json").exists()
+    ran.clear()
+    monkeypatch.setattr(jobs, "run_eval_job", lambda job: ran.append(job.name) or real(job))
+    rows = run_sweep(cfg, tmp_path / "s", resume=True)
+    assert ran == ["icp every:2 scene 48"] and [r.policy for r in rows] == ["every:1", "every:2", "every:3"]
+    ran.clear()
+    again = run_sweep(cfg, tmp_path / "s", resume=True)  # everything stored: nothing runs, same rows
+    assert ran == [] and [asdict(r) for r in again] == [asdict(r) for r in rows]
+    run_sweep(cfg, tmp_path / "fresh")
+    assert _outputs(tmp_path / "fresh") == _outputs(tmp_path / "s")
