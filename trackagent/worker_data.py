@@ -76,7 +76,11 @@ def _trimmed_poses(source: Path, im_ids: list[int]) -> dict:
                 continue
             raise ValueError(f"--worker-data render: the replica's source {f} is missing; use --worker-data path")
         data = json.loads(f.read_text())
-        out[name] = {k: v for k, v in data.items() if k in keep} if name != "keyframes.json" else data
+        if name == "keyframes.json":
+            keys = data["keyframes"] if isinstance(data, dict) else data
+            out[name] = {"keyframes": [k for k in keys if str(k) in keep]}
+        else:
+            out[name] = {k: v for k, v in data.items() if k in keep}
     return out
 
 

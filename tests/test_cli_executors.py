@@ -1,0 +1,74 @@
+"""`trackagent eval --executor / --workers / --resume / --worker-data` and their bad input:
+one error line with the fix, exit 1, nothing started."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from trackagent.cli.main import app
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def one_error_line(res, *needles):
+    assert res.exit_code == 1, res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), res.output
+    for n in needles:
+        assert n in lines[0], res.output
+
+
+@pytest.mark.parametrize("args,needles", [
+    (["--executor", "proceses:2"], ["unknown executor 'proceses:2'", "processes:N"]),
+    (["--executor", "processes:x"], ["e.g. processes:2"]),
+    (["--executor", "ray", "--workers", "2"], ["give one of --workers / --executor"]),
+    (["--executor", "ray:127.0.0.1:1"], ["cannot reach a Ray cluster at 127.0.0.1:1", "ray start --head"]),
+])
+def test_bad_executor_is_one_line_and_starts_nothing(args, needles, tmp_path):
+    if "ray:127.0.0.1:1" in args:
+        pytest.importorskip("ray")
+    out = tmp_path / "out"
+    res = invoke("eval", "--dataset", tmp_path / "nodata", "--trackers", "icp", "--out", out, *args)
+    one_error_line(res, *needles)
+    assert not out.exists()
+
+
+def test_ray_not_installed(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    res = invoke("eval", "--dataset", tmp_path, "--trackers", "icp", "--executor", "ray", "--out", tmp_path / "o")
+    one_error_line(res, "needs Ray, which is not installed", 'pip install -e ".[cluster]"')
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, egl_renderer_cls):
+    from trackagent.synth import SynthConfig, generate_synth
+
+    root = tmp_path_factory.mktemp("exec_ds")
+    generate_synth(root, SynthConfig(split="test", scenes=(48,), frames=4, width=128, height=96), workers=1)
+    return root
+
+
+def test_eval_resume_and_render_mode(tiny, tmp_path):
+    base = ["eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp", "--frames", "all"]
+    res = invoke(*base, "--out", tmp_path / "a")
+    assert res.exit_code == 0, res.output
+    assert "1 jobs on serial" in res.output
+    res = invoke(*base, "--out", tmp_path / "a", "--resume")
+    assert res.exit_code == 0 and "(1 done before)" in res.output, res.output
+    res = invoke(*base, "--out", tmp_path / "b", "--worker-data", "render")
+    assert res.exit_code == 0, res.output
+
+    def summary(d):
+        s = json.loads((tmp_path / d / "summary.json").read_text())
+        s["trackers"]["icp"].pop("ms_per_frame")
+        return s
+
+    assert summary("a") == summary("b")
