@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -36,6 +37,7 @@ from ..objects import ycbv_object
 from ..synth import SynthConfig
 from ..tracker import UpdateRequest
 from .data import PoolConfig, TrajectorySampler, build_pools
+from .distributed import SINGLE, Dist, check_batch, from_env, weights_digest
 from .probe import ProbeConfig, build_probe_set, run_probe
 from .ppo import ReplayBuffer, Transition, chamfer, gae, log_prob, ppo_loss, step_reward
 
@@ -244,15 +246,27 @@ def _sample(logp: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 
 
 class _Trainer:
-    def __init__(self, cfg: TrainConfig, net: AgentNet, out: Path):
-        self.cfg, self.net, self.out = cfg, net, out
+    def __init__(self, cfg: TrainConfig, net: AgentNet, out: Path, ddp: Dist = SINGLE):
+        self.cfg, self.net, self.out, self.ddp = cfg, net, out, ddp
         self.device = torch.device(cfg.device)
         self.opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
         self.bank = ObjectBank(cfg.target_points, cfg.model_grid)
         self.roll = _Rollout(self.bank, self.device)
-        self.in_frame = ReplayBuffer(cfg.buffer_size)
-        self.cross = ReplayBuffer(cfg.buffer_size)
+        self.in_frame = ReplayBuffer(cfg.buffer_size // ddp.world)  # the ranks' buffers make up one PPO batch
+        self.cross = ReplayBuffer(cfg.buffer_size // ddp.world)
         self.gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
+
+    def step(self, loss: torch.Tensor) -> None:
+        """Backward, gradients averaged over the ranks, clip, optimizer step."""
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.ddp.average_gradients(self.net)
+        torch.nn.utils.clip_grad_norm_(self.net.parameters(), 1.0)
+        self.opt.step()
+
+    def ppo_ready(self, buf: ReplayBuffer) -> bool:
+        """Time for a PPO step from ``buf`` (when every rank's buffer is full)."""
+        return self.cfg.ppo and self.ddp.all(buf.full)
 
     def lr_at(self, epoch: int) -> float:
         return self.cfg.lr * (0.3 if epoch >= self.cfg.lr_drop_epoch else 1.0)
@@ -269,10 +283,7 @@ class _Trainer:
         targets = self.net.embed_targets(batch.prev, batch.model, grid)
         out = self.net(batch.source, targets)
         loss, info = ppo_loss(out, batch, self.cfg.ppo_clip, self.cfg.value_coef, self.cfg.entropy_coef)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.net.parameters(), 1.0)
-        self.opt.step()
+        self.step(loss)
         for k, v in info.items():
             acc.setdefault(k, []).append(v)
         _tick(acc, "time_ppo", t_ppo)
@@ -332,10 +343,7 @@ class _Trainer:
             loss = (cfg.bc_coef * bc + cfg.seg_coef * seg_loss) / cfg.iterations
             _tick(acc, "time_forward", t_roll)
             t_back = time.perf_counter()
-            self.opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.net.parameters(), 1.0)
-            self.opt.step()
+            self.step(loss)
             _tick(acc, "time_backward", t_back)
             acc.setdefault("bc_loss", []).append(float(bc.detach()) / cfg.iterations)
             acc.setdefault("seg_loss", []).append(float(seg_loss.detach()) / cfg.iterations)
@@ -350,7 +358,7 @@ class _Trainer:
                 if sel.any():
                     self.in_frame.add(Transition(s[sel], prev[sel], model[sel], ar[sel], at[sel], lp[sel],
                                                  adv[sel, k], ret[sel, k], slots[sel]))
-                if self.in_frame.full and cfg.ppo:
+                if self.ppo_ready(self.in_frame):
                     self._ppo(self.in_frame, acc)
             # cross-frame: the final estimate against the previous frame's
             cross_rewards.append(step_reward(err_prev, err))
@@ -369,7 +377,7 @@ class _Trainer:
             if own.any():
                 o = own.to(dev)
                 self.cross.add(Transition(s[o], prev[o], model[o], ar[o], at[o], lp[o], adv[o, j], ret[o, j], slots[o]))
-            if self.cross.full and cfg.ppo:
+            if self.ppo_ready(self.cross):
                 self._ppo(self.cross, acc)
 
 
@@ -416,14 +424,42 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
     the rendered scene pools in ``cache_dir`` (default ``out_dir/cache``; runs with the same
     scene settings can share one).
 
+    Under ``torchrun`` (WORLD_SIZE > 1) every process runs this function as one rank of a
+    data-parallel run (``trackagent.train.distributed``): ``batch_size`` is the global batch,
+    split over the ranks; rank 0 reports ``progress`` and writes the files.
+
     ``progress(stage, done, total, info)`` reports ``scenes`` (rendering), ``batches`` and
     ``epoch`` (info: the epoch's log line).
     Returns the final checkpoint's path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(cfg.threads)
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    try:
+        check_batch(cfg.batch_size, world, cfg.buffer_size)
+    except ValueError as exc:
+        raise TrainError(str(exc)) from None
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise TrainError("--device cuda: no CUDA device visible to torch on this machine; use --device cpu")
+    ddp = from_env(cfg.device)
+    try:
+        return _train(cfg, Path(out_dir), progress if ddp.main else None, restart, cache_dir, ddp)
+    finally:
+        ddp.close()
+
+
+def _rank0_first(ddp: Dist, fn: Callable):
+    """``fn()`` on rank 0, then on the others (which then read what rank 0 cached)."""
+    if not ddp.main:
+        ddp.barrier()
+    result = fn()
+    if ddp.main:
+        ddp.barrier()
+    return result
+
+
+def _train(cfg: TrainConfig, out: Path, progress: Callable | None, restart: bool,
+           cache_dir: str | Path | None, ddp: Dist) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads)
+    device = f"cuda:{ddp.local_rank}" if cfg.device.startswith("cuda") and ddp.world > 1 else cfg.device
     last = out / LAST
     stats = {"epoch": 0, "batches": 0, "seconds": 0.0}
     net = AgentNet(cfg.agent_config())
@@ -437,11 +473,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
         net = build_network(ckpt, last)
         stats = dict(ckpt.stats)
         log.info("resuming %s at epoch %d", last, stats["epoch"])
-    elif restart and (out / LOG).exists():
+    elif restart and (out / LOG).exists() and ddp.main:
         (out / LOG).unlink()
-    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
-    net.to(cfg.device).train()
-    trainer = _Trainer(cfg, net, out)
+    if ddp.main:
+        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    net.to(device).train()
+    ddp.broadcast(net)  # the ranks start from rank 0's weights
+    trainer = _Trainer(replace(cfg, device=device), net, out, ddp)
     rng = np.random.default_rng([cfg.seed, stats["epoch"]])
     if ckpt is not None and ckpt.optimizer:
         trainer.opt.load_state_dict(ckpt.optimizer)
@@ -450,24 +488,28 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
         rng.bit_generator.state = json.loads(ckpt.rng["numpy"])
 
     t_data = time.perf_counter()
-    train_pools, val_pools = _pools(cfg, Path(cache_dir) if cache_dir else out / "cache", (lambda s, d, n: progress(s, d, n, {})) if progress else None)
+    cache = Path(cache_dir) if cache_dir else out / "cache"
+    train_pools, val_pools = _rank0_first(ddp, lambda: _pools(
+        cfg, cache, (lambda s, d, n: progress(s, d, n, {})) if progress else None))
     sampler = TrajectorySampler(train_pools, cfg.trajectory_frames, cfg.source_points, max_stride=cfg.max_stride)
     val_sampler = TrajectorySampler(val_pools, cfg.trajectory_frames, cfg.source_points, max_stride=cfg.max_stride)
     if ckpt is None:
         stats["data_seconds"] = time.perf_counter() - t_data
     probe_cfg = ProbeConfig(samples=cfg.probe_samples)
-    probe_set = build_probe_set(probe_cfg, cfg.source_points, Path(cache_dir) if cache_dir else out / "cache") \
-        if cfg.probe_samples else None
+    probe_set = build_probe_set(probe_cfg, cfg.source_points, cache) if cfg.probe_samples and ddp.main else None
     total = cfg.epochs * cfg.batches_per_epoch
     steps_per_batch = cfg.batch_size * cfg.trajectory_frames * cfg.iterations
     for epoch in range(stats["epoch"], cfg.epochs):
         t0 = time.perf_counter()
+        if ddp.world > 1:  # every rank its own streams, restarted per epoch: a resumed run repeats them
+            rng = np.random.default_rng([cfg.seed, epoch, ddp.rank])
+            trainer.gen.manual_seed(int(np.random.SeedSequence([cfg.seed, epoch, ddp.rank]).generate_state(1)[0]))
         for g in trainer.opt.param_groups:
             g["lr"] = trainer.lr_at(epoch)
         mix = trainer.mix_at(epoch)
         acc: dict = {}
         for b in range(cfg.batches_per_epoch):
-            trainer.batch(sampler.sample(rng, cfg.batch_size), mix, rng, acc)
+            trainer.batch(sampler.sample(rng, cfg.batch_size // ddp.world), mix, rng, acc)
             stats["batches"] += 1
             stats["steps"] = stats.get("steps", 0) + steps_per_batch
             if progress:
@@ -475,19 +517,26 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
                          {"epoch": epoch + 1, "bc": np.mean(acc["bc_loss"][-10:]),
                           "agree": np.mean(acc["expert_agreement"][-10:])})
         train_s = time.perf_counter() - t0
-        val = validate(net, val_sampler, cfg.val_trajectories, cfg.seed + 1, cfg.device)
+        ranks = _check_ranks(ddp, net, acc)
+        t1 = time.perf_counter()
+        stats["seconds"] += t1 - t0
+        stats["epoch"] = epoch + 1
+        stats["world_size"] = ddp.world
+        if not ddp.main:
+            continue
+        val = validate(net, val_sampler, cfg.val_trajectories, cfg.seed + 1, device)
         probe = {}
         if probe_set is not None:
             t_p = time.perf_counter()
-            probe = {f"probe_{k}": v for k, v in run_probe(net, probe_set, probe_cfg, cfg.device).items()}
+            probe = {f"probe_{k}": v for k, v in run_probe(net, probe_set, probe_cfg, device).items()}
             probe["probe_seconds"] = round(time.perf_counter() - t_p, 1)
-        stats["seconds"] += time.perf_counter() - t0
-        stats["epoch"] = epoch + 1
+        stats["seconds"] += time.perf_counter() - t1
         line = {"epoch": epoch + 1, "batches": stats["batches"], "steps": stats["steps"],
                 "seconds": round(stats["seconds"], 1), "steps_per_s": round(cfg.batches_per_epoch * steps_per_batch / train_s, 1),
                 "lr": trainer.lr_at(epoch), "expert_mix": mix,
                 **{k: float(np.mean(v)) for k, v in acc.items() if not k.startswith("time_")},
-                **{k: round(float(np.sum(v)), 2) for k, v in acc.items() if k.startswith("time_")}, **val, **probe}
+                **{k: round(float(np.sum(v)), 2) for k, v in acc.items() if k.startswith("time_")}, **val, **probe,
+                **ranks}
         stats["last"] = line
         if progress:
             progress("epoch", epoch + 1, cfg.epochs, line)
@@ -501,8 +550,24 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
         if cfg.snapshot_every and (epoch + 1) % cfg.snapshot_every == 0:
             export_checkpoint(last, out / f"epoch_{epoch + 1:03d}.pt")
     final = out / FINAL
-    export_checkpoint(last, final)
+    if ddp.main:
+        export_checkpoint(last, final)
+    ddp.barrier()
     return final
+
+
+def _check_ranks(ddp: Dist, net: AgentNet, acc: dict) -> dict:
+    """Several ranks: their weight digests must agree (TrainError otherwise); returns the
+    log fields ``world_size``, ``rank_weights`` and ``rank_bc_loss`` (per rank)."""
+    if ddp.world == 1:
+        return {}
+    got = ddp.gather([weights_digest(net), float(np.mean(acc.get("bc_loss", [np.nan])))])
+    digests = [g[0] for g in got]
+    if len(set(digests)) != 1:
+        raise TrainError(f"the {ddp.world} ranks' weights differ after a synchronised step (digests {digests}); "
+                         "this is a bug: report it with the command line")
+    return {"world_size": ddp.world, "rank_weights": [f"{int(d):012x}" for d in digests],
+            "rank_bc_loss": [g[1] for g in got]}
 
 
 def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
