@@ -43,6 +43,11 @@ def known_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+def print_error(exc: BaseException) -> None:
+    """The one red error line of a known error."""
+    console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+
+
 def friendly(fn):
     """Turn the library's known errors into one red line and exit code 1."""
 
@@ -51,7 +56,7 @@ def friendly(fn):
         try:
             return fn(*args, **kwargs)
         except known_errors() as exc:
-            console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+            print_error(exc)
             raise typer.Exit(1)
 
     return wrapper

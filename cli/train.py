@@ -49,9 +49,11 @@ def train_cmd(
     restart: bool = typer.Option(False, "--restart", help="Ignore OUT/last.pt and train afresh."),
     export: Optional[Path] = typer.Option(None, "--export", help="Also copy the final weights here "
                                           "(e.g. data/checkpoints/trackagent_hybrid.pt)."),
+    ddp: int = typer.Option(1, "--ddp", min=1, help="Train data-parallel on N local processes (as torchrun "
+                            "--nproc-per-node N; gloo on CPU, nccl on GPUs; --batch-size is split over them)."),
 ):
     """Train the agent from scratch on synthetic depth; rerun the same command to resume."""
-    from trackagent.train import LOG, TrainConfig, export_checkpoint, train
+    from trackagent.train import TrainConfig
 
     try:
         try:
@@ -70,6 +72,60 @@ def train_cmd(
         cfg.agent_config()
     except ValueError as exc:
         raise typer.BadParameter(str(exc))
+    if ddp > 1:
+        _launch(ddp, cfg, out, restart, cache, export)
+    else:
+        _run(cfg, out, restart, cache, export)
+
+
+def _launch(n: int, cfg, out: Path, restart: bool, cache: Optional[Path], export: Optional[Path]) -> None:
+    """``--ddp N``: the same training in N local processes, as torchrun would start them."""
+    import os
+
+    from trackagent.train import TrainError
+    from trackagent.train.distributed import check_batch, launch
+
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise TrainError("--ddp under torchrun: torchrun already started the processes; drop --ddp")
+    try:
+        check_batch(cfg.batch_size, n, cfg.buffer_size)
+    except ValueError as exc:
+        raise TrainError(str(exc)) from None
+    import torch.multiprocessing as mp
+
+    try:
+        launch(n, _rank_entry, (cfg, out, restart, cache, export))
+    except (mp.ProcessExitedException, mp.ProcessRaisedException):
+        raise typer.Exit(1)  # the failing rank printed its error
+
+
+def _rank_entry(cfg, out, restart, cache, export) -> None:
+    """One rank of ``--ddp N`` (a spawned process): known errors as one line from rank 0."""
+    import sys
+
+    from trackagent.train.distributed import env_rank
+
+    from .common import known_errors, print_error
+
+    try:
+        _run(cfg, out, restart, cache, export)
+    except known_errors() as exc:
+        if env_rank() == 0:
+            print_error(exc)
+        sys.exit(1)
+
+
+def _run(cfg, out: Path, restart: bool, cache: Optional[Path], export: Optional[Path]) -> None:
+    """Train in this process (under torchrun: as one rank; only rank 0 prints)."""
+    from trackagent.train import LOG, TrainError, export_checkpoint, train
+    from trackagent.train.distributed import env_rank
+
+    if env_rank() != 0:
+        try:
+            train(cfg, out, None, restart=restart, cache_dir=cache)
+        except TrainError:
+            raise SystemExit(1)  # rank 0 prints the error
+        return
     if (out / "last.pt").is_file() and not restart:
         console.print(f"[cyan]resuming from {out / 'last.pt'}[/]")
     with progress_bar() as bar:

@@ -72,3 +72,21 @@ def test_eval_resume_and_render_mode(tiny, tmp_path):
         return s
 
     assert summary("a") == summary("b")
+
+
+@pytest.mark.parametrize("args,needles", [
+    (["--ddp", "3", "--batch-size", "4"], ["3 processes do not divide --batch-size 4", "--batch-size 3"]),
+])
+def test_train_ddp_bad_world_size(args, needles, tmp_path):
+    res = invoke("train", "--out", tmp_path / "run", *args)
+    one_error_line(res, *needles)
+    assert not (tmp_path / "run").exists()
+
+
+def test_train_under_torchrun_with_bad_world_size(tmp_path, monkeypatch):
+    for k, v in {"WORLD_SIZE": "3", "RANK": "0", "LOCAL_RANK": "0"}.items():
+        monkeypatch.setenv(k, v)
+    one_error_line(invoke("train", "--out", tmp_path / "run", "--batch-size", "4"), "do not divide")
+    monkeypatch.setenv("RANK", "1")  # the other ranks exit 1 without a word
+    res = invoke("train", "--out", tmp_path / "run", "--batch-size", "4")
+    assert res.exit_code == 1 and res.output.strip() == ""
