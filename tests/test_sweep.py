@@ -18,6 +18,7 @@ from trackagent.sweep import (
     read_sweep,
     run_sweep,
     sweep_markdown,
+    sweep_outputs,
     sweep_settings,
 )
 
@@ -200,20 +201,6 @@ def test_run_sweep_end_to_end_and_deterministic(tiny_dataset, tmp_path):
 
 
 
-def _no_timing(obj):
-    """summary.json / sweep.json without the timings (ms_per_frame), which no run repeats."""
-    if isinstance(obj, dict):
-        return {k: _no_timing(v) for k, v in obj.items() if k != "ms_per_frame"}
-    if isinstance(obj, list):
-        return [_no_timing(v) for v in obj]
-    return obj
-
-
-def _outputs(out):
-    files = [out / "sweep.json", *sorted(out.glob("runs/*/summary.json"))]
-    return {str(f.relative_to(out)): _no_timing(json.loads(f.read_text())) for f in files}
-
-
 def test_same_outputs_from_serial_processes_and_ray(tiny_dataset, tmp_path, ray_local):
     base = EvalConfig(dataset=str(tiny_dataset), scenes=(48,), trackers=("icp",),
                       run=RunConfig(frames="all", max_frames=4))
@@ -224,7 +211,7 @@ def test_same_outputs_from_serial_processes_and_ray(tiny_dataset, tmp_path, ray_
         run_sweep(replace(cfg, executor=parse_executor(label)), tmp_path / label.replace(":", "_"),
                   progress=lambda d, t: calls.append((d, t)))
         assert calls[0] == (0, 3) and calls[-1] == (3, 3)
-        outs[label] = _outputs(tmp_path / label.replace(":", "_"))
+        outs[label] = sweep_outputs(tmp_path / label.replace(":", "_"))
     assert len(outs["serial"]) == 4  # sweep.json + 3 settings
     assert outs["processes:2"] == outs["serial"] and outs["ray"] == outs["serial"]
 
@@ -259,4 +246,4 @@ def test_failed_job_is_reported_others_kept_and_resume_runs_only_it(tiny_dataset
     again = run_sweep(cfg, tmp_path / "s", resume=True)  # everything stored: nothing runs, same rows
     assert ran == [] and [asdict(r) for r in again] == [asdict(r) for r in rows]
     run_sweep(cfg, tmp_path / "fresh")
-    assert _outputs(tmp_path / "fresh") == _outputs(tmp_path / "s")
+    assert sweep_outputs(tmp_path / "fresh") == sweep_outputs(tmp_path / "s")

@@ -32,7 +32,7 @@ from .reinit import parse_reinit_policy
 from .runs import write_json
 
 __all__ = ["SweepError", "SweepParam", "SWEEP_PARAMS", "parse_sweep", "SweepConfig", "SweepRow",
-           "Setting", "sweep_settings", "run_sweep", "read_sweep", "sweep_markdown"]
+           "Setting", "sweep_settings", "run_sweep", "read_sweep", "sweep_markdown", "sweep_outputs"]
 
 log = logging.getLogger("trackagent")
 
@@ -333,6 +333,22 @@ def run_sweep(cfg: SweepConfig, out_dir: str | Path,
     tmp.write_text(sweep_markdown(rows, _config_dict(cfg)))
     tmp.replace(out / SWEEP_MD)
     return rows
+
+
+def sweep_outputs(out_dir: str | Path) -> dict:
+    """``sweep.json`` and every setting's ``summary.json`` of a sweep directory, by relative
+    path, without the timings (``ms_per_frame``): what every executor must reproduce."""
+    out = Path(out_dir)
+    files = [out / SWEEP_JSON, *sorted(out.glob("runs/*/summary.json"))]
+    return {str(f.relative_to(out)): _without_timings(json.loads(f.read_text())) for f in files}
+
+
+def _without_timings(obj):
+    if isinstance(obj, dict):
+        return {k: _without_timings(v) for k, v in obj.items() if k != "ms_per_frame"}
+    if isinstance(obj, list):
+        return [_without_timings(v) for v in obj]
+    return obj
 
 
 def _config_dict(cfg: SweepConfig) -> dict:
