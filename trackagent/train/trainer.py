@@ -478,6 +478,10 @@ def _train(cfg: TrainConfig, out: Path, progress: Callable | None, restart: bool
     if ddp.main:
         (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     net.to(device).train()
+    epochs = [e[0] for e in ddp.gather([float(stats["epoch"])])]
+    if len(set(epochs)) != 1:
+        raise TrainError(f"the ranks resume from different epochs {epochs} (a node does not see {last}): put --out "
+                         "on a file system every node sees")
     ddp.broadcast(net)  # the ranks start from rank 0's weights
     trainer = _Trainer(replace(cfg, device=device), net, out, ddp)
     rng = np.random.default_rng([cfg.seed, stats["epoch"]])
