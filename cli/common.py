@@ -6,6 +6,7 @@ import functools
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 console = Console(stderr=True)
@@ -21,11 +22,13 @@ def known_errors() -> tuple[type[BaseException], ...]:
     from trackagent.sweep import SweepError
 
     from trackagent.agent.checkpoint import CheckpointError
+    from trackagent.executors import ExecutorError
+    from trackagent.jobs import JobsFailed
     from trackagent.train import TrainError
     from trackagent.sources import SourceError
 
     errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError,
-                                         CheckpointError, TrainError, SourceError]
+                                         CheckpointError, TrainError, ExecutorError, JobsFailed, SourceError]
     try:
         from trackagent.render import EGLUnavailableError
 
@@ -41,6 +44,11 @@ def known_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+def print_error(exc: BaseException) -> None:
+    """The one red error line of a known error."""
+    console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+
+
 def friendly(fn):
     """Turn the library's known errors into one red line and exit code 1."""
 
@@ -51,7 +59,7 @@ def friendly(fn):
         except (typer.Exit, KeyboardInterrupt):
             raise  # before known_errors(): its imports (torch) would delay a Ctrl-C by seconds
         except known_errors() as exc:
-            console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            print_error(exc)
             raise typer.Exit(1)
 
     return wrapper
