@@ -1,4 +1,5 @@
-"""Shared CLI pieces: the error console, the known-error wrapper, progress bars."""
+"""Shared CLI pieces: the error console, the known-error wrapper (exit codes), progress bars,
+the thread option."""
 
 from __future__ import annotations
 
@@ -8,7 +9,30 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-console = Console(stderr=True)
+console = Console(stderr=True, emoji=False)
+
+EXIT_ERROR = 1
+"""Bad input: one red line naming the file / option and the fix."""
+EXIT_USAGE = 2
+"""A malformed option value (typer / click usage error)."""
+EXIT_INTERRUPTED = 130
+"""Ctrl-C (128 + SIGINT)."""
+
+
+def threads_option(default: int | None = None):
+    """The ``--threads N`` option (torch CPU threads; see ``trackagent.runtime.DEFAULT_THREADS``)."""
+    from trackagent.runtime import DEFAULT_THREADS
+
+    return typer.Option(default or DEFAULT_THREADS, "--threads", min=1, metavar="N",
+                        help="Torch CPU threads (default 1: as fast idle, and several times faster than 2 "
+                             "when another job shares the cores).")
+
+
+def error_line(message: str) -> None:
+    """Print one red error line (no rich markup or emoji read from the message)."""
+    from rich.markup import escape
+
+    console.print(f"[bold red]error:[/] {escape(str(message))}", highlight=False, soft_wrap=True)
 
 
 def known_errors() -> tuple[type[BaseException], ...]:
@@ -23,8 +47,12 @@ def known_errors() -> tuple[type[BaseException], ...]:
     from trackagent.agent.checkpoint import CheckpointError
     from trackagent.train import TrainError
 
+    from trackagent.rundir import OutputError
+    from trackagent.runtime import ThreadsError
+    from trackagent.viewers.serve import ViewerError
+
     errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError,
-                                         CheckpointError, TrainError]
+                                         CheckpointError, TrainError, OutputError, ThreadsError, ViewerError]
     try:
         from trackagent.render import EGLUnavailableError
 
@@ -41,15 +69,23 @@ def known_errors() -> tuple[type[BaseException], ...]:
 
 
 def friendly(fn):
-    """Turn the library's known errors into one red line and exit code 1."""
+    """Turn the library's known errors into one red line and exit code 1, Ctrl-C into one
+    line and exit code 130."""
+    from trackagent.rundir import RunInterrupted
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except RunInterrupted as exc:
+            console.print(str(exc), highlight=False, soft_wrap=True, markup=False)
+            raise typer.Exit(EXIT_INTERRUPTED)
+        except KeyboardInterrupt:
+            console.print("interrupted", highlight=False)
+            raise typer.Exit(EXIT_INTERRUPTED)
         except known_errors() as exc:
-            console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-            raise typer.Exit(1)
+            error_line(str(exc))
+            raise typer.Exit(EXIT_ERROR)
 
     return wrapper
 

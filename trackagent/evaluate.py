@@ -21,14 +21,15 @@ from .metrics import auc
 from .objects import ObjectModel, ycbv_object
 from .reinit import parse_reinit_policy, parse_reinit_source
 from .runs import RecordRow, rows_from_records, write_json, write_records
-from .tracing import FrameCounter, NullTracer
+from .tracing import FrameCounter, NullTracer, TracerList
 from .tracker import Tracker, TrackerConfig
 
 __all__ = [
     "DATASET_NAMES", "data_root", "resolve_dataset", "parse_scene", "parse_ids",
     "make_updater", "TRACKERS", "AGENT_TRACKERS", "RunConfig", "TrackRun", "SequencePlan", "plan_sequence",
     "run_plan", "track_sequence", "EvalConfig",
-    "evaluate", "summarise", "table_markdown", "EvalError",
+    "evaluate", "summarise", "table_markdown", "EvalError", "plan_config", "tracker_settings",
+    "result_rows", "ms_per_frame", "run_config_from_dict", "eval_config_from_dict",
 ]
 
 log = logging.getLogger("trackagent")
@@ -236,17 +237,35 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
     return SequencePlan(dataset, scene, cfg, ids, obj_ids, tracker)
 
 
-def run_plan(plan: SequencePlan, tracer=None, resume=None) -> TrackRun:
-    """Track a planned sequence; returns records, rows and timing. ``resume``: see
-    ``Tracker.track``."""
+def run_plan(plan: SequencePlan, tracer=None, resume=None, start_index: int = 0) -> TrackRun:
+    """Track a planned sequence; returns records, rows and timing. ``resume`` and
+    ``start_index``: see ``Tracker.track``."""
     frames = (plan.scene.frame(i) for i in plan.frame_ids)
-    records = plan.tracker.track(frames, plan.obj_ids, tracer or NullTracer(), resume=resume)
+    records = plan.tracker.track(frames, plan.obj_ids, tracer or NullTracer(), resume=resume,
+                                 start_index=start_index)
     rows = rows_from_records(records, plan.tracker.models)
     ms = float(np.mean([r.timings_ms["total"] for r in records])) if records else float("nan")
-    config = {**plan.tracker.resolved_config(), "dataset": str(plan.dataset.root.resolve()),
-              "scene_id": plan.scene.scene_id, "frames": plan.cfg.frames,
-              "max_frames": plan.cfg.max_frames, "objects": plan.obj_ids}
-    return TrackRun(plan.scene.scene_id, plan.cfg.tracker, records, rows, config, ms)
+    return TrackRun(plan.scene.scene_id, plan.cfg.tracker, records, rows, plan_config(plan), ms)
+
+
+def tracker_settings(tracker: Tracker) -> dict:
+    """A tracker's resolved settings (points actually sampled, iterations, the checkpoint
+    path and its SHA-256), as recorded in ``config.json``."""
+    from .runtime import file_sha256
+
+    conf = tracker.resolved_config()
+    ckpt = conf.get("updater", {}).get("checkpoint")
+    if ckpt:
+        conf["updater"] = {**conf["updater"], "checkpoint": str(Path(ckpt).resolve()),
+                           "checkpoint_sha256": file_sha256(ckpt)}
+    return conf
+
+
+def plan_config(plan: SequencePlan) -> dict:
+    """The resolved configuration of one planned sequence (``config.json`` of ``track``)."""
+    return {**tracker_settings(plan.tracker), "dataset": str(plan.dataset.root.resolve()),
+            "scene_id": plan.scene.scene_id, "frames": plan.cfg.frames,
+            "max_frames": plan.cfg.max_frames, "objects": plan.obj_ids}
 
 
 def track_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig, tracer=None,
@@ -264,6 +283,18 @@ def save_run(run: TrackRun, out_dir: str | Path) -> Path:
     write_json(out / "config.json", run.config)
     write_results_csv(out / "results.csv", _result_rows(run))
     return out
+
+
+def result_rows(rows: Sequence[RecordRow]) -> list[ResultRow]:
+    """BOP result rows (finite estimates only) of a records table; time = the frame's total."""
+    return [ResultRow(r.scene_id, r.im_id, r.obj_id, 1.0, r.pose, r.total_ms / 1000.0)
+            for r in rows if np.isfinite(r.pose).all()]
+
+
+def ms_per_frame(rows: Sequence[RecordRow]) -> float:
+    """Mean total time per tracked frame of a records table, ms."""
+    frames = {(r.scene_id, r.index): r.total_ms for r in rows}
+    return float(np.mean(list(frames.values()))) if frames else float("nan")
 
 
 def _result_rows(run: TrackRun) -> list[ResultRow]:
@@ -356,43 +387,195 @@ def table_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluate(cfg: EvalConfig, out_dir: str | Path,
-             progress: Callable[[str, int, int], None] | None = None) -> dict:
-    """Run every tracker over every scene; write ``results_<tracker>.csv`` (BOP),
-    ``summary.json``, ``table.md`` and ``config.json`` into ``out_dir``; return the summary.
+def run_config_from_dict(d: dict) -> RunConfig:
+    """The ``RunConfig`` recorded (``asdict``) in a ``config.json``."""
+    d = dict(d)
+    tc = TrackerConfig(**d.pop("tracker_config", {}))
+    if d.get("objects") is not None:
+        d["objects"] = tuple(d["objects"])
+    return RunConfig(**d, tracker_config=tc)
 
-    ``progress(label, done_frames, total_frames)`` is called after every frame.
+
+def eval_config_from_dict(d: dict) -> EvalConfig:
+    """The ``EvalConfig`` recorded under ``"eval"`` in an eval directory's ``config.json``."""
+    return EvalConfig(dataset=d["dataset"], scenes=tuple(d["scenes"]), trackers=tuple(d["trackers"]),
+                      run=run_config_from_dict(d["run"]),
+                      checkpoints=tuple((a, b) for a, b in d.get("checkpoints", ())))
+
+
+PARTS = "parts"
+"""Sub-directory of an eval directory holding one records table per finished tracker x scene."""
+
+
+def _part(out: Path, name: str, scene: int) -> Path:
+    return out / PARTS / f"records_{name}_{scene:06d}.csv"
+
+
+def _check_resumable(prev: dict, conf: dict, out: Path) -> None:
+    keys = [k for k in ("eval", "resolved") if prev.get(k) != conf.get(k)]
+    if keys:
+        raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
+                        "repeat its command, or pass --overwrite to start afresh")
+
+
+def evaluate(cfg: EvalConfig, out_dir: str | Path,
+             progress: Callable[[str, int, int], None] | None = None,
+             resume: dict | None = None, provenance: dict | None = None,
+             before_work: Callable[[], object] | None = None) -> dict:
+    """Run every tracker over every scene; write ``results_<tracker>.csv`` (BOP),
+    ``records_<tracker>.csv``, ``summary.json``, ``table.md`` and ``config.json`` into
+    ``out_dir``; return the summary.
+
+    Everything is checked first (dataset, scenes, every tracker's checkpoint and plan).
+    ``config.json`` says ``status`` running / complete / interrupted / failed; each tracker x
+    scene pair streams its records to ``parts/`` as frames are tracked and is kept once
+    finished. ``resume`` (the earlier ``config.json``, from ``prepare_run_dir``) skips the
+    finished pairs; the summary is always computed from the written tables, so a resumed
+    evaluation gives the same results as one uninterrupted run. Ctrl-C raises
+    ``RunInterrupted``. ``progress(label, done_frames, total_frames)`` after every frame;
+    ``before_work()`` runs once everything is checked, before anything is written (the CLI
+    clears an earlier run there).
     """
+    from .rundir import RecordsStream, RunInterrupted, set_status, write_config
+    from .runs import read_records
+
     dataset = open_dataset(cfg.dataset)
     missing = [s for s in cfg.scenes if s not in dataset.scene_ids()]
     if missing:
         raise EvalError(f"scene(s) {missing} not in {dataset.root} (it has {dataset.scene_ids()})")
-    totals = {s: len(_frame_ids(dataset.scene(s), cfg.run)) for s in cfg.scenes}
-    total = sum(totals.values()) * len(cfg.trackers)
+    ckpts = dict(cfg.checkpoints)
+    updaters = {name: make_updater(name, checkpoint=ckpts.get(name)) for name in cfg.trackers}
+    plans = {(name, s): plan_sequence(dataset, s, replace(cfg.run, tracker=name, checkpoint=ckpts.get(name)),
+                                      updater=updaters[name])
+             for name in cfg.trackers for s in cfg.scenes}
+    total = sum(len(p.frame_ids) for p in plans.values())
     out = Path(out_dir)
+    conf = {"kind": "eval", "dataset": str(dataset.root.resolve()), "scenes": list(cfg.scenes),
+            "trackers": list(cfg.trackers), "run": asdict(cfg.run), "eval": asdict(cfg),
+            "resolved": {name: tracker_settings(plans[name, cfg.scenes[0]].tracker) for name in cfg.trackers},
+            "provenance": provenance or {}}
+    if resume is not None:
+        _check_resumable(resume, conf, out)
+    if before_work is not None:
+        before_work()
     out.mkdir(parents=True, exist_ok=True)
-    rows_by, ms_by = {}, {}
+    write_config(out, conf, "running")
     done = 0
-    for name in cfg.trackers:
-        run_cfg = replace(cfg.run, tracker=name)
-        ckpt = dict(cfg.checkpoints).get(name)
-        run_cfg = replace(run_cfg, checkpoint=ckpt)
-        updater = make_updater(name, checkpoint=ckpt)
-        rows, results, ms = [], [], []
-        for s in cfg.scenes:
+    where = "the start"
+    try:
+        for (name, s), plan in plans.items():
+            part = _part(out, name, s)
+            if resume is not None and part.is_file():
+                done += len(plan.frame_ids)
+                continue
             label = f"{name} scene {s}"
-            tracer = FrameCounter(lambda d, lab=label, base=done: progress and progress(lab, base + d, total))
-            run = track_sequence(dataset, s, run_cfg, tracer=tracer, updater=updater)
-            done += totals[s]
-            rows += run.rows
-            results += _result_rows(run)
-            ms += [r.timings_ms["total"] for r in run.records]
-        write_results_csv(out / f"results_{name}.csv", results)
+            partial = part.with_suffix(".partial")
+            stream = RecordsStream(partial)
+
+            def tick(d, lab=label, base=done, n=len(plan.frame_ids)):
+                nonlocal where
+                where = f"{lab}, frame {d}/{n}"
+                if progress:
+                    progress(lab, base + d, total)
+
+            where = f"{label}, frame 0/{len(plan.frame_ids)}"
+            try:
+                run_plan(plan, TracerList([stream, FrameCounter(tick)]))
+            finally:
+                stream.close()
+            partial.replace(part)
+            done += len(plan.frame_ids)
+    except KeyboardInterrupt:
+        set_status(out, "interrupted", interrupted_at=where)
+        raise RunInterrupted(where, out) from None
+    except BaseException as exc:
+        set_status(out, "failed", error=str(exc))
+        raise
+    rows_by, ms_by = {}, {}
+    for name in cfg.trackers:
+        rows = [r for s in cfg.scenes for r in read_records(_part(out, name, s))]
+        write_results_csv(out / f"results_{name}.csv", result_rows(rows))
         write_records(out / f"records_{name}.csv", rows)
-        rows_by[name], ms_by[name] = rows, float(np.mean(ms)) if ms else float("nan")
+        rows_by[name], ms_by[name] = rows, ms_per_frame(rows)
     summary = summarise(rows_by, ms_by, cfg.dataset, cfg.run)
     write_json(out / "summary.json", summary)
-    write_json(out / "config.json", {"dataset": str(dataset.root), "scenes": list(cfg.scenes),
-                                     "trackers": list(cfg.trackers), "run": asdict(cfg.run)})
-    (out / "table.md").write_text(table_markdown(summary))
+    tmp = out / "table.md.tmp"
+    tmp.write_text(table_markdown(summary))
+    tmp.replace(out / "table.md")
+    write_config(out, conf, "complete")
+    return summary
+
+
+def _resume_state(rows: Sequence[RecordRow], obj_ids: Sequence[int]):
+    """Complete frames of an interrupted run and each object's state after the last one."""
+    from .inspection import since_last_reinit
+
+    by_index: dict[int, list[RecordRow]] = {}
+    for r in rows:
+        by_index.setdefault(r.index, []).append(r)
+    done = [i for i in sorted(by_index) if len(by_index[i]) == len(obj_ids)]
+    done = [i for k, i in enumerate(done) if i == k]  # a prefix of whole frames
+    if not done:
+        return [], None
+    kept = [r for i in done for r in by_index[i]]
+    state = {}
+    for oid in obj_ids:
+        mine = sorted((r for r in kept if r.obj_id == oid), key=lambda r: r.index)
+        state[oid] = (mine[-1].pose, since_last_reinit(mine, done[-1]))
+    return kept, state
+
+
+def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: bool = False,
+                 extra: dict | None = None, provenance: dict | None = None) -> dict:
+    """Track a planned sequence into a run directory: ``records.csv`` (streamed, flushed
+    every frame), then ``results.csv`` (BOP) and ``summary.json``; ``config.json`` holds the
+    resolved settings and ``status`` (running / complete / interrupted / failed).
+
+    ``resume`` continues an interrupted run after its last whole frame, every object from its
+    recorded pose (the frames already tracked are kept as they are). Ctrl-C raises
+    ``RunInterrupted``. Returns the summary (``summarise``), with ``ms_per_frame``.
+    """
+    from .rundir import RecordsStream, RunInterrupted, read_config, set_status, write_config
+    from .runs import read_records
+
+    out = Path(out_dir)
+    conf = {"kind": "track", **plan_config(plan), "run": asdict(plan.cfg), **(extra or {}),
+            "provenance": provenance or {}}
+    state, start = None, 0
+    path = out / "records.csv"
+    if resume:
+        prev = read_config(out) or {}
+        keys = [k for k in ("run", "updater", "dataset", "scene_id", "objects") if prev.get(k) != conf.get(k)]
+        if keys:
+            raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
+                            "repeat its command, or pass --overwrite to start afresh")
+        kept, state = _resume_state(read_records(path) if path.is_file() else [], plan.obj_ids)
+        write_records(path, kept)
+        start = len({r.index for r in kept})
+        plan = replace(plan, frame_ids=plan.frame_ids[start:])
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out, conf, "running")
+    stream = RecordsStream(path, append=start > 0)
+    counter = FrameCounter(lambda n: None)
+    n_total = start + len(plan.frame_ids)
+    try:
+        try:
+            run_plan(plan, TracerList([stream, counter] + ([tracer] if tracer else [])), resume=state,
+                     start_index=start)
+        finally:
+            stream.close()
+    except KeyboardInterrupt:
+        where = f"frame {start + counter.n}/{n_total} of scene {plan.scene.scene_id}"
+        set_status(out, "interrupted", interrupted_at=where)
+        raise RunInterrupted(where, out) from None
+    except BaseException as exc:
+        set_status(out, "failed", error=str(exc))
+        raise
+    rows = read_records(path)
+    write_results_csv(out / "results.csv", result_rows(rows))
+    name = plan.cfg.tracker
+    summary = summarise({name: rows}, {name: ms_per_frame(rows)}, conf.get("dataset_arg", conf["dataset"]),
+                        plan.cfg)
+    write_json(out / "summary.json", summary)
+    write_config(out, conf, "complete")
     return summary

@@ -8,7 +8,7 @@ from typing import Sequence
 
 from .runs import RecordRow
 
-__all__ = ["FailureCase", "failure_cases"]
+__all__ = ["FailureCase", "failure_cases", "since_last_reinit", "replay_window"]
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ def failure_cases(rows: Sequence[RecordRow], add_threshold: float = 0.05) -> lis
     return cases
 
 
-def _since_last_reinit(rows: Sequence[RecordRow], upto: int) -> int:
+def since_last_reinit(rows: Sequence[RecordRow], upto: int) -> int:
     """Frames an object has been tracked since its last (re)init, counted up to ``upto``."""
     n = 0
     for r in rows:
@@ -68,30 +68,58 @@ def _since_last_reinit(rows: Sequence[RecordRow], upto: int) -> int:
     return n
 
 
-def replay_window(run_dir, case: FailureCase, margin: int = 5, tracer=None, trace_iterations=True):
-    """Re-run the tracker of a ``trackagent track`` run over one failure window.
+def replay_spec(conf: dict, tracker: str | None = None) -> dict:
+    """The settings of one tracker of a run's ``config.json`` (``track`` or ``eval``) as a
+    flat dict: tracker, reinit, init, the TrackerConfig fields, updater (with checkpoint),
+    dataset. RunError when ``tracker`` is not in the run."""
+    from .runs import RunError
+
+    if conf.get("kind") == "eval" or "resolved" in conf:
+        resolved = conf.get("resolved", {})
+        if not resolved:
+            raise RunError("this eval directory predates recorded tracker settings; re-run the eval to replay it")
+        name = tracker or (next(iter(resolved)) if len(resolved) == 1 else None)
+        if name not in resolved:
+            raise RunError(f"pass --tracker NAME, one of {', '.join(resolved)}")
+        return {**resolved[name], "dataset": conf["dataset"], "objects": None}
+    if tracker and tracker != conf.get("tracker"):
+        raise RunError(f"this run tracked with {conf.get('tracker')}, not {tracker}")
+    return conf
+
+
+def replay_window(run_dir, case: FailureCase, margin: int = 5, tracer=None, trace_iterations=True,
+                  tracker: str | None = None, plan_only: bool = False):
+    """Re-run the tracker of a ``track`` or ``eval`` run over one failure window.
 
     The window is widened by ``margin`` frames each side; every object resumes from its
     saved estimate of the frame before the window (with its frames-since-reinit count), so
-    the replay sees what the original run saw. Returns the new frame records.
+    the replay sees what the original run saw. Returns the new frame records; with
+    ``plan_only``, a function that runs the (already validated) replay with a tracer, so a
+    caller can check everything before opening a recording.
     """
     import json
     from dataclasses import fields, replace
     from pathlib import Path
 
     from .evaluate import RunConfig, make_updater, open_dataset, plan_sequence, run_plan
-    from .runs import RunError, read_records
+    from .runs import RunError, find_records, read_records
     from .tracker import TrackerConfig
 
     run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.json"
+    base = run_dir.parent if run_dir.is_file() else run_dir
+    cfg_path = base / "config.json"
     if not cfg_path.is_file():
-        raise RunError(f"{cfg_path} is missing: --open replays runs written by `trackagent track --out`")
-    conf = json.loads(cfg_path.read_text())
-    rows = [r for r in read_records(run_dir) if r.scene_id == case.scene_id]
+        raise RunError(f"{cfg_path} is missing: --open replays runs written by `trackagent track --out` "
+                       "or `trackagent eval --out`")
+    try:
+        conf = replay_spec(json.loads(cfg_path.read_text()), tracker)
+    except ValueError as exc:
+        raise RunError(f"{cfg_path} is not valid JSON ({exc})") from None
+    rows = [r for r in read_records(find_records(run_dir, tracker)) if r.scene_id == case.scene_id]
+    objects = tuple(conf["objects"]) if conf.get("objects") else tuple(sorted({r.obj_id for r in rows}))
     tc = TrackerConfig(**{f.name: conf[f.name] for f in fields(TrackerConfig) if f.name in conf})
     run_cfg = RunConfig(tracker=conf["tracker"], reinit=conf["reinit"], init=conf["init"],
-                        frames="all", objects=tuple(conf["objects"]), tracker_config=tc)
+                        frames="all", objects=objects, tracker_config=tc)
     first = max(0, case.start_index - margin)
     last = case.end_index + margin
     by_index = {}
@@ -104,9 +132,13 @@ def replay_window(run_dir, case: FailureCase, margin: int = 5, tracer=None, trac
             mine = sorted((r for r in rows if r.obj_id == oid), key=lambda r: r.index)
             prev = [r for r in mine if r.index == first - 1]
             if prev:
-                resume[oid] = (prev[0].pose, _since_last_reinit(mine, first - 1))
+                resume[oid] = (prev[0].pose, since_last_reinit(mine, first - 1))
+    checkpoint = (conf.get("updater") or {}).get("checkpoint")
     plan = plan_sequence(open_dataset(conf["dataset"]), case.scene_id, run_cfg,
-                         updater=make_updater(conf["tracker"], trace_iterations=trace_iterations))
+                         updater=make_updater(conf["tracker"], trace_iterations=trace_iterations,
+                                              checkpoint=checkpoint))
     have = set(plan.scene.im_ids)
     plan = replace(plan, frame_ids=[i for i in window if i in have])
+    if plan_only:
+        return lambda tr: run_plan(plan, tr, resume=resume).records
     return run_plan(plan, tracer, resume=resume).records

@@ -160,11 +160,17 @@ def ycbv_object(obj_id: int) -> ObjectModel:
                        entry["diameter_mm"] / 1000.0)
 
 
+MODEL_SIZE_RANGE_M = (0.005, 3.0)
+"""Plausible object sizes (largest bounding-box extent, metres): outside it the mesh's
+units are almost certainly wrong (``--model-units``)."""
+
+
 def load_mesh_object(path: str | Path, units: str = "mm", obj_id: int = 1,
-                     name: str | None = None, symmetric: bool = False) -> ObjectModel:
+                     name: str | None = None, symmetric: bool = False, force: bool = False) -> ObjectModel:
     """Load a custom object from a mesh file (PLY, OBJ, STL, ... via trimesh).
 
-    ``units`` is the unit of the file's coordinates: ``"mm"`` or ``"m"``.
+    ``units`` is the unit of the file's coordinates: ``"mm"`` or ``"m"``. An object whose
+    largest extent lies outside ``MODEL_SIZE_RANGE_M`` is refused (wrong units) unless ``force``.
     """
     import trimesh
 
@@ -183,6 +189,13 @@ def load_mesh_object(path: str | Path, units: str = "mm", obj_id: int = 1,
     vertices = np.asarray(mesh.vertices, dtype=np.float64) * scale
     if not np.isfinite(vertices).all():
         raise ObjectLoadError(f"{path} has non-finite vertex coordinates")
+    extent = float((vertices.max(0) - vertices.min(0)).max())
+    lo, hi = MODEL_SIZE_RANGE_M
+    if not force and not lo <= extent <= hi:
+        other = "m" if units == "mm" else "mm"
+        raise ObjectLoadError(
+            f"{path} is {extent:.4g} m across with --model-units {units}, outside {lo * 1000:g} mm .. {hi:g} m: "
+            f"the units are probably wrong (try --model-units {other}); --force accepts it as it is")
     return _make_model(obj_id, name or path.stem, vertices, np.asarray(mesh.faces), symmetric)
 
 

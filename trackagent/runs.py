@@ -20,7 +20,7 @@ from .metrics import add_error, adi_error
 from .tracing import FrameRecord
 
 __all__ = ["RecordRow", "rows_from_records", "write_records", "read_records", "write_json",
-           "RunError", "find_records"]
+           "RunError", "find_records", "record_cells"]
 
 COLUMNS = ["scene_id", "im_id", "index", "obj_id", "reinit", "reinit_reason", "event",
            "visibility", "n_points", "add_mm", "adi_mm", "render_ms", "preprocess_ms",
@@ -98,34 +98,46 @@ def rows_from_records(records: Iterable[FrameRecord], models: dict[int, ObjectMo
     return rows
 
 
+def record_cells(r: RecordRow) -> list:
+    """One records-table row as CSV cells (columns ``COLUMNS + OPTIONAL_COLUMNS``)."""
+    return [r.scene_id, r.im_id, r.index, r.obj_id, int(r.reinit), r.reinit_reason,
+            r.event, f"{r.visibility:.4f}", r.n_points, f"{r.add_mm:.3f}",
+            f"{r.adi_mm:.3f}", f"{r.render_ms:.2f}", f"{r.preprocess_ms:.2f}",
+            f"{r.update_ms:.2f}", f"{r.total_ms:.2f}", _pose_str(r.pose), _pose_str(r.gt),
+            f"{r.step_size:.5g}"]
+
+
 def write_records(path: str | Path, rows: Iterable[RecordRow]) -> None:
-    """Write the records table as CSV."""
+    """Write the records table as CSV (atomically: temp file + rename)."""
     path = Path(path)
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_suffix(path.suffix + ".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS + OPTIONAL_COLUMNS)
         for r in rows:
-            w.writerow([r.scene_id, r.im_id, r.index, r.obj_id, int(r.reinit), r.reinit_reason,
-                        r.event, f"{r.visibility:.4f}", r.n_points, f"{r.add_mm:.3f}",
-                        f"{r.adi_mm:.3f}", f"{r.render_ms:.2f}", f"{r.preprocess_ms:.2f}",
-                        f"{r.update_ms:.2f}", f"{r.total_ms:.2f}", _pose_str(r.pose), _pose_str(r.gt),
-                        f"{r.step_size:.5g}"])
+            w.writerow(record_cells(r))
     tmp.replace(path)
 
 
-def find_records(run_dir: str | Path) -> Path:
-    """The records table of a run (``records.csv``) or an eval directory (its single
-    ``records_<tracker>.csv``); RunError explains what is there otherwise."""
+def find_records(run_dir: str | Path, tracker: str | None = None) -> Path:
+    """The records table of a run (``records.csv``) or an eval directory (its
+    ``records_<tracker>.csv``; ``tracker`` picks one when there are several); RunError
+    explains what is there otherwise."""
     run_dir = Path(run_dir)
     if run_dir.is_file() or (run_dir / "records.csv").is_file():
         return run_dir if run_dir.is_file() else run_dir / "records.csv"
     found = sorted(run_dir.glob("records_*.csv")) if run_dir.is_dir() else []
+    names = [p.stem[len("records_"):] for p in found]
+    if tracker is not None:
+        if tracker in names:
+            return found[names.index(tracker)]
+        raise RunError(f"{run_dir} has no records of tracker {tracker!r}"
+                       + (f": it has {', '.join(names)}" if names else ""))
     if len(found) == 1:
         return found[0]
     if found:
-        raise RunError(f"{run_dir} holds records of several trackers ({', '.join(p.name for p in found)}): "
-                       "pass one of these files")
+        raise RunError(f"{run_dir} holds records of several trackers ({', '.join(names)}): "
+                       "pass --tracker NAME")
     raise RunError(f"no records table in {run_dir}: pass a run directory written by "
                    "`trackagent track --out RUN_DIR` or `trackagent eval --out DIR`")
 

@@ -171,14 +171,20 @@ class Tracker:
 
     def track(self, frames: Iterable[Frame], obj_ids: Sequence[int],
               tracer: Tracer | None = None,
-              resume: dict[int, tuple[np.ndarray, int]] | None = None) -> list[FrameRecord]:
+              resume: dict[int, tuple[np.ndarray, int]] | None = None,
+              start_index: int = 0) -> list[FrameRecord]:
         """Track ``obj_ids`` through ``frames``; returns one FrameRecord per frame.
 
         ``resume`` maps object ids to ``(cam_from_model (4, 4), frames since its last
         reinit)``: those objects continue from a saved state instead of initialising
-        (used to replay a window of an earlier run).
+        (used to replay a window of an earlier run). An updater with a ``reset()`` method is
+        reset first, so a sequence's result does not depend on what it tracked before.
+        ``start_index`` numbers the first frame (a resumed run continues its indices).
         """
         tracer = tracer or NullTracer()
+        reset = getattr(self.updater, "reset", None)
+        if reset is not None:
+            reset()
         states = {oid: _ObjectState() for oid in obj_ids}
         for oid, (pose, since) in (resume or {}).items():
             if oid in states and np.isfinite(pose).all():
@@ -186,7 +192,7 @@ class Tracker:
                 st.pose, st.since_init, st.initialised = np.array(pose, dtype=np.float64), int(since), True
         records: list[FrameRecord] = []
         started = False
-        for index, frame in enumerate(frames):
+        for index, frame in enumerate(frames, start=start_index):
             if not started:
                 h, w = frame.depth.shape
                 tracer.start_sequence(

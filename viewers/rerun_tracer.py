@@ -34,6 +34,8 @@ from trackagent.metrics import add_error, adi_error
 from trackagent.reinit import parse_reinit_policy
 from trackagent.tracing import FrameRecord, SequenceInfo
 
+from .serve import ServeConfig, WebServer
+
 __all__ = ["RerunTracer", "open_viewer", "blueprint", "LEVELS"]
 
 LEVELS = ("frame", "iteration")
@@ -49,11 +51,11 @@ def _color(obj_id: int) -> np.ndarray:
     return _PALETTE[obj_id % len(_PALETTE)]
 
 
-def open_viewer(rec: rr.RecordingStream, web_port: int | None = None,
-                grpc_port: int | None = None) -> str | None:
-    """Spawn the native viewer when a display exists, else serve the web viewer on localhost.
+def open_viewer(rec: rr.RecordingStream, serve: ServeConfig | None = None) -> WebServer | None:
+    """Spawn the native viewer when a display exists, else serve the web viewer (bound to
+    ``serve.bind``, loopback by default) and connect ``rec`` to it.
 
-    Returns the web viewer URL when serving, None when a native viewer was spawned. Ports
+    Returns the web server when serving, None when a native viewer was spawned. Ports
     default to $TRACKAGENT_WEB_PORT / $TRACKAGENT_GRPC_PORT or 9090 / 9876.
     """
     if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
@@ -62,11 +64,9 @@ def open_viewer(rec: rr.RecordingStream, web_port: int | None = None,
             return None
         except Exception:  # no viewer binary: fall back to the web viewer
             pass
-    web_port = web_port or int(os.environ.get("TRACKAGENT_WEB_PORT", 9090))
-    grpc_port = grpc_port or int(os.environ.get("TRACKAGENT_GRPC_PORT", 9876))
-    grpc_url = rr.serve_grpc(grpc_port=grpc_port, recording=rec)
-    rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
-    return f"http://localhost:{web_port}/?url={grpc_url}"
+    server = WebServer(serve or ServeConfig.from_env())
+    rec.connect_grpc(server.cfg.grpc_url)
+    return server
 
 
 def blueprint(obj_ids, level: str = "frame") -> rrb.Blueprint:
@@ -95,17 +95,24 @@ class RerunTracer:
     """
 
     def __init__(self, name: str = "trackagent", save: str | Path | None = None, viz: bool = False,
-                 level: str = "frame", recording: rr.RecordingStream | None = None):
+                 level: str = "frame", recording: rr.RecordingStream | None = None,
+                 serve: ServeConfig | None = None):
         if level not in LEVELS:
             raise ValueError(f"viz level must be one of {LEVELS}, got {level!r}")
         self.level = level
         self.rec = recording or rr.RecordingStream("trackagent", recording_id=name)
         self.url = None
+        self.server: WebServer | None = None
         self.save_path = save
-        if save is not None:
-            self.rec.save(str(save))
         if viz:
-            self.url = open_viewer(self.rec)
+            self.server = open_viewer(self.rec, serve)
+            self.url = self.server.cfg.url if self.server else None
+        if save is not None:
+            if viz:
+                self.rec.set_sinks(rr.GrpcSink(self.server.cfg.grpc_url) if self.server else rr.GrpcSink(),
+                                   rr.FileSink(str(save)))
+            else:
+                self.rec.save(str(save))
         self._models: dict = {}
         self._vis_threshold: float | None = None
         self._step_threshold: float | None = None
@@ -256,20 +263,36 @@ class RerunTracer:
 
     # -- CLI helpers ----------------------------------------------------------------
 
-    def finish(self, console, wait: bool | None = None) -> None:
-        """Tell the user where to look; keep serving until Ctrl+C when interactive."""
+    def finish(self, console, serve: bool | None = None, seconds: float | None = None) -> None:
+        """Tell the user where to look. With a web viewer: keep serving until Ctrl+C when
+        ``serve`` (default: stdin is a terminal), for at most ``seconds`` when given."""
         if self.save_path is not None:
             console.print(f"recording saved to {self.save_path} (open with `rerun {self.save_path}`)")
-        if self.url:
-            console.print(f"Rerun web viewer: [bold]{self.url}[/]")
-            import sys
-            import time
+        try:
+            if self.url:
+                import sys
+                import time
 
-            if wait if wait is not None else sys.stdin.isatty():
-                console.print("serving; press Ctrl+C to stop")
-                try:
-                    while True:
-                        time.sleep(1)
-                except KeyboardInterrupt:
-                    pass
+                keep = serve if serve is not None else sys.stdin.isatty()
+                if keep:
+                    limit = f" for {seconds:g} s" if seconds else ""
+                    console.print(f"serving the web viewer at {self.url}{limit}; press Ctrl+C to stop")
+                    end = time.monotonic() + seconds if seconds else None
+                    try:
+                        while end is None or time.monotonic() < end:
+                            time.sleep(0.2 if end is None else max(0.0, min(0.2, end - time.monotonic())))
+                    except KeyboardInterrupt:
+                        pass
+                else:
+                    console.print("web viewer stopped (no terminal on stdin): pass --serve to keep it up, "
+                                  "or --save FILE.rrd to view later")
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Flush and disconnect the recording, stop the web viewer (if any)."""
+        self.rec.flush()
         self.rec.disconnect()
+        if self.server is not None:
+            self.server.stop()
+            self.server = None

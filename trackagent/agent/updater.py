@@ -41,7 +41,13 @@ class AgentUpdater:
         self.points_per_segment = net.config.source_points
         """The tracker samples this many points per segment: exactly what the network sees."""
         self.bank = ObjectBank(net.config.target_points, net.config.model_grid)
+        self.seed = seed
         self._rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        """Start a new sequence: reseed the point resampling, so every sequence's result is
+        independent of what was tracked before (an eval resumed mid-way matches a full run)."""
+        self._rng = np.random.default_rng(self.seed)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, name: str | None = None, trace_iterations: bool = False,

@@ -1,0 +1,90 @@
+"""Process-wide runtime settings and provenance: CPU threads, package version, git revision,
+checkpoint hashes — what a run directory records so it can be reproduced."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+__all__ = ["DEFAULT_THREADS", "set_threads", "check_parallelism", "package_version", "git_revision",
+           "file_sha256", "provenance", "ThreadsError"]
+
+DEFAULT_THREADS = 1
+"""Torch CPU threads unless ``--threads`` says otherwise. Measured on the 2-core development
+machine (README, "Threads"): with another job running, 2 threads were 8x slower than 1
+(torch's threads spin against the other job); idle, 2 threads saved at most ~6 %."""
+
+
+class ThreadsError(ValueError):
+    """More threads x workers than CPU cores; the message names the fix."""
+
+
+def set_threads(n: int) -> None:
+    """Use ``n`` CPU threads for torch in this process, and for child processes (which read
+    ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` when they import torch)."""
+    if n < 1:
+        raise ThreadsError(f"threads must be at least 1, got {n}")
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(n)
+    import torch
+
+    torch.set_num_threads(n)
+
+
+def check_parallelism(workers: int, threads: int, cores: int | None = None) -> None:
+    """Refuse ``workers * threads`` above the CPU cores (they would only fight each other)."""
+    cores = cores or os.cpu_count() or 1
+    if workers * threads > cores:
+        raise ThreadsError(f"--workers {workers} x --threads {threads} = {workers * threads} exceeds the "
+                           f"{cores} CPU cores of this machine: lower one of them "
+                           f"(e.g. --workers {max(1, cores // threads)} --threads {threads})")
+
+
+def package_version() -> str:
+    """The installed ``trackagent`` version (``unknown`` when not installed)."""
+    try:
+        from importlib.metadata import version
+
+        return version("trackagent")
+    except Exception:  # PackageNotFoundError, or broken metadata
+        return "unknown"
+
+
+def git_revision() -> str:
+    """The source tree's commit, ``+dirty`` when it has uncommitted changes to tracked files
+    (``unknown`` outside a git checkout)."""
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=here,
+                             timeout=5).stdout.strip()
+        if not rev:
+            return "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, cwd=here, timeout=5).stdout.strip()
+        return rev + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def provenance(argv: list[str] | None = None) -> dict:
+    """Who made a run: package version, git revision, command line, Python / torch versions,
+    torch threads."""
+    import platform
+
+    import torch
+
+    return {"version": package_version(), "git_revision": git_revision(),
+            "command": list(sys.argv if argv is None else argv),
+            "python": platform.python_version(), "torch": torch.__version__,
+            "threads": torch.get_num_threads()}
