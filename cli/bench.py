@@ -7,29 +7,38 @@ from typing import Optional
 
 import typer
 
-from .common import console, friendly, progress_bar
+from .common import console, friendly, progress_bar, threads_option
 
 
 @friendly
 def bench_cmd(
-    objects: str = typer.Option("1,2,4,8,12", "--objects", help="Object counts, e.g. 1,2,4,8,12."),
-    json_out: Path = typer.Option(Path("runs/bench.json"), "--json", help="Write the medians here (JSON)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="Also write a stacked-bar plot (PNG)."),
-    tracker: str = typer.Option("trackagent", "--tracker", help="Agent tracker to time."),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Agent checkpoint (default: shipped)."),
-    frames: int = typer.Option(40, "--frames", min=1, help="Timed frames per object count."),
-    warmup: int = typer.Option(5, "--warmup", min=0, help="Untimed frames first."),
-    threads: int = typer.Option(2, "--threads", min=1, help="Torch CPU threads."),
-    device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
+    objects: str = typer.Option("1,2,4,8,12", "--objects", metavar="N,N,...", help="Object counts, e.g. 1,2,4,8,12."),
+    json_out: Path = typer.Option(Path("runs/bench.json"), "--json", metavar="FILE.json",
+                                  help="Write the medians here (JSON)."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also write a stacked-bar plot (PNG)."),
+    tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME", help="Agent tracker to time."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE",
+                                              help="Agent checkpoint (default: shipped)."),
+    frames: int = typer.Option(40, "--frames", min=1, metavar="N", help="Timed frames per object count."),
+    warmup: int = typer.Option(5, "--warmup", min=0, metavar="N", help="Untimed frames first."),
+    threads: int = threads_option(),
+    device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device of the network."),
 ):
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
     from trackagent.bench import BenchConfig, run_bench
     from trackagent.evaluate import make_updater, parse_ids
+    from trackagent.rundir import check_output_file
     from trackagent.runs import write_json
+    from trackagent.runtime import set_threads
 
     counts = tuple(parse_ids(objects))
+    check_output_file(json_out, "--json", ".json")
+    if plot:
+        check_output_file(plot, "--plot", ".png")
+    set_threads(threads)
     cfg = BenchConfig(objects=counts, frames=frames, warmup=warmup, threads=threads, device=device)
-    make = lambda: make_updater(tracker, checkpoint=checkpoint, device=device)  # noqa: E731
+    updater = make_updater(tracker, checkpoint=checkpoint, device=device)  # checked before the first frame
+    make = lambda: updater  # noqa: E731
     with progress_bar() as bar:
         task = bar.add_task("bench frames", total=None)
         result = run_bench(cfg, make, lambda d, t: bar.update(task, completed=d, total=t))

@@ -61,11 +61,11 @@ def generate_default() -> Path:
 @app.command("ycbv-synth")
 @friendly
 def ycbv_synth(
-    out: Optional[Path] = typer.Option(None, "--out", help="Dataset root (default data/ycbv-synth)."),
-    scenes: Optional[str] = typer.Option(None, "--scenes", help="Scene ids (default: 48-59 for test, 1-20 for train)."),
-    split: str = typer.Option("test", "--split", help="test | train"),
-    frames: Optional[int] = typer.Option(None, "--frames", min=2, help="Frames per scene."),
-    seed: int = typer.Option(0, "--seed"),
+    out: Optional[Path] = typer.Option(None, "--out", metavar="DIR", help="Dataset root (default data/ycbv-synth)."),
+    scenes: Optional[str] = typer.Option(None, "--scenes", metavar="IDS", help="Scene ids (default: 48-59 for test, 1-20 for train)."),
+    split: str = typer.Option("test", "--split", metavar="test|train", help="Which split to generate."),
+    frames: Optional[int] = typer.Option(None, "--frames", min=2, metavar="N", help="Frames per scene."),
+    seed: int = typer.Option(0, "--seed", metavar="N", help="Random seed of the scene layouts and sensor noise."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing split."),
 ):
     """Deterministic synthetic YCB-V-like dataset in BOP format."""
@@ -92,12 +92,12 @@ def ycbv_synth(
 @app.command("replica")
 @friendly
 def replica(
-    poses: List[Path] = typer.Option(..., "--poses", help="BOP scene folder(s) with scene_gt.json + scene_camera.json; "
+    poses: List[Path] = typer.Option(..., "--poses", metavar="DIR...", help="BOP scene folder(s) with scene_gt.json + scene_camera.json; "
                                      "several may follow one --poses (e.g. test_gt/0000{48..53})."),
     more_poses: Optional[List[Path]] = typer.Argument(None, hidden=True),
-    out: Path = typer.Option(Path("data/ycbv-replica"), "--out", help="Dataset root to write."),
-    frames: str = typer.Option("keyframes", "--frames", help="keyframes | all"),
-    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1),
+    out: Path = typer.Option(Path("data/ycbv-replica"), "--out", metavar="DIR", help="Dataset root to write."),
+    frames: str = typer.Option("keyframes", "--frames", metavar="keyframes|all", help="Render the official keyframes or every frame."),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N", help="Render at most N frames per scene."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing scenes."),
 ):
     """Render depth + masks for existing BOP pose annotations (the "YCB-V replica")."""
@@ -122,10 +122,10 @@ def replica(
 @app.command("ycbv")
 @friendly
 def ycbv(
-    source: Optional[Path] = typer.Option(None, "--source", help="Local BOP folder or archive (.zip/.tar.gz)."),
-    out: Path = typer.Option(Path("data/ycbv"), "--out", help="Dataset root to write."),
-    url: Optional[str] = typer.Option(None, "--url", help="Download URL (default: the BOP hosting of the YCB-V test split)."),
-    sha256: Optional[str] = typer.Option(None, "--sha256", help="Expected checksum of the archive."),
+    source: Optional[Path] = typer.Option(None, "--source", metavar="DIR|ARCHIVE", help="Local BOP folder or archive (.zip/.tar.gz)."),
+    out: Path = typer.Option(Path("data/ycbv"), "--out", metavar="DIR", help="Dataset root to write."),
+    url: Optional[str] = typer.Option(None, "--url", metavar="URL", help="Download URL (default: the BOP hosting of the YCB-V test split)."),
+    sha256: Optional[str] = typer.Option(None, "--sha256", metavar="HEX", help="Expected checksum of the archive."),
 ):
     """The real YCB-V (BOP test split): import from a local folder/archive, or download."""
     from trackagent import datasets

@@ -7,47 +7,46 @@ from typing import Optional
 
 import typer
 
-from .common import console, friendly, progress_bar
+from .common import console, friendly, progress_bar, threads_option
 
 
 @friendly
 def train_cmd(
-    out: Path = typer.Option(Path("runs/train_hybrid"), "--out", help="Run directory (checkpoints, log, plot)."),
-    fusion: str = typer.Option("hybrid", "--fusion", help="hybrid | reg | ref | early | late."),
-    encoder: str = typer.Option("geo", "--encoder", help="geo (point-to-plane state; the shipped agent) | "
+    out: Path = typer.Option(Path("runs/train_hybrid"), "--out", metavar="DIR", help="Run directory (checkpoints, log, plot)."),
+    fusion: str = typer.Option("hybrid", "--fusion", metavar="NAME", help="hybrid | reg | ref | early | late."),
+    encoder: str = typer.Option("geo", "--encoder", metavar="geo|pointnet", help="geo (point-to-plane state; the shipped agent) | "
                                 "pointnet (the paper's global features)."),
-    gn_iterations: int = typer.Option(3, "--gn-iterations", min=0,
+    gn_iterations: int = typer.Option(3, "--gn-iterations", min=0, metavar="N",
                                       help="geo: Gauss-Newton iterations of the state's point-to-plane solve "
                                            "(0: no solve in the state)."),
-    model_grid: int = typer.Option(96, "--model-grid", min=0,
+    model_grid: int = typer.Option(96, "--model-grid", min=0, metavar="N",
                                    help="geo: O_t as a surface grid of N^3 cells over all model points "
                                         "(0: exact nearest neighbours among --model-points samples)."),
     separate_trunks: bool = typer.Option(True, "--separate-trunks/--shared-trunk",
                                          help="Separate rotation / translation trunks."),
     final_relu: bool = typer.Option(True, "--final-relu/--linear-last-layer",
                                     help="ReLU after the encoders' last layer."),
-    epochs: int = typer.Option(10, "--epochs", min=1, help="Epochs (a resumed run may raise it)."),
-    batches: int = typer.Option(50, "--batches-per-epoch", min=1, help="Trajectory batches per epoch."),
-    batch_size: int = typer.Option(32, "--batch-size", min=1, help="Trajectories per batch."),
-    scenes: int = typer.Option(80, "--scenes", min=1, help="Synthetic training scenes to render."),
-    val_scenes: int = typer.Option(4, "--val-scenes", min=1, help="Held-out validation scenes."),
-    scene_frames: int = typer.Option(60, "--scene-frames", min=10, help="Frames per training scene."),
+    epochs: int = typer.Option(10, "--epochs", min=1, metavar="N", help="Epochs (a resumed run may raise it)."),
+    batches: int = typer.Option(50, "--batches-per-epoch", min=1, metavar="N", help="Trajectory batches per epoch."),
+    batch_size: int = typer.Option(32, "--batch-size", min=1, metavar="N", help="Trajectories per batch."),
+    scenes: int = typer.Option(80, "--scenes", min=1, metavar="N", help="Synthetic training scenes to render."),
+    val_scenes: int = typer.Option(4, "--val-scenes", min=1, metavar="N", help="Held-out validation scenes."),
+    scene_frames: int = typer.Option(60, "--scene-frames", min=10, metavar="N", help="Frames per training scene."),
     widths: str = typer.Option("32,64,128", "--widths", metavar="W1,W2,...",
                                help="Per-point encoder widths (the last is the feature size)."),
-    points: int = typer.Option(128, "--points", min=16, help="Points of P_t and P_{t-1}."),
-    model_points: int = typer.Option(256, "--model-points", min=16, help="Points of O_t."),
+    points: int = typer.Option(128, "--points", min=16, metavar="N", help="Points of P_t and P_{t-1}."),
+    model_points: int = typer.Option(256, "--model-points", min=16, metavar="N", help="Points of O_t."),
     camera_paths: Optional[Path] = typer.Option(
-        None, "--camera-paths", help="Directory of TUM camera paths (e.g. ../shared/data/ycbv/train_camera_paths)."),
-    cache: Optional[Path] = typer.Option(None, "--cache", help="Scene-pool cache (default OUT/cache; shareable)."),
-    snapshot_every: int = typer.Option(0, "--snapshot-every", min=0, help="Keep epoch_NNN.pt every N epochs."),
-    device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
-    threads: int = typer.Option(1, "--threads", min=1, help="Torch CPU threads (1 leaves a core free and was "
-                                "faster than 2 whenever another job ran)."),
-    probe_samples: int = typer.Option(504, "--probe-samples", min=0,
+        None, "--camera-paths", metavar="DIR", help="Directory of TUM camera paths (e.g. ../shared/data/ycbv/train_camera_paths)."),
+    cache: Optional[Path] = typer.Option(None, "--cache", metavar="DIR", help="Scene-pool cache (default OUT/cache; shareable)."),
+    snapshot_every: int = typer.Option(0, "--snapshot-every", min=0, metavar="N", help="Keep epoch_NNN.pt every N epochs."),
+    device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device."),
+    threads: int = threads_option(),
+    probe_samples: int = typer.Option(504, "--probe-samples", min=0, metavar="N",
                                       help="Learning-benchmark samples scored after every epoch (0: none)."),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", metavar="N", help="Random seed (scenes, sampling, initial weights)."),
     restart: bool = typer.Option(False, "--restart", help="Ignore OUT/last.pt and train afresh."),
-    export: Optional[Path] = typer.Option(None, "--export", help="Also copy the final weights here "
+    export: Optional[Path] = typer.Option(None, "--export", metavar="FILE.pt", help="Also copy the final weights here "
                                           "(e.g. data/checkpoints/trackagent_hybrid.pt)."),
 ):
     """Train the agent from scratch on synthetic depth; rerun the same command to resume."""
@@ -70,6 +69,11 @@ def train_cmd(
         cfg.agent_config()
     except ValueError as exc:
         raise typer.BadParameter(str(exc))
+    from trackagent.rundir import check_output_dir, check_output_file
+
+    check_output_dir(out)
+    if export:
+        check_output_file(export, "--export", ".pt")
     if (out / "last.pt").is_file() and not restart:
         console.print(f"[cyan]resuming from {out / 'last.pt'}[/]")
     with progress_bar() as bar:

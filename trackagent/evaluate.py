@@ -411,8 +411,22 @@ def _part(out: Path, name: str, scene: int) -> Path:
     return out / PARTS / f"records_{name}_{scene:06d}.csv"
 
 
+def _as_json(obj):
+    """``obj`` as it reads back from a JSON file (tuples -> lists, NaN -> None ...)."""
+    import json
+
+    from .runs import _finite, _json_default
+
+    return json.loads(json.dumps(_finite(obj), default=_json_default))
+
+
+def _changed(prev: dict, conf: dict, keys: Sequence[str]) -> list[str]:
+    """The ``keys`` whose recorded value in ``prev`` differs from ``conf``'s."""
+    return [k for k in keys if prev.get(k) != _as_json(conf.get(k))]
+
+
 def _check_resumable(prev: dict, conf: dict, out: Path) -> None:
-    keys = [k for k in ("eval", "resolved") if prev.get(k) != conf.get(k)]
+    keys = _changed(prev, conf, ("eval", "resolved"))
     if keys:
         raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
                         "repeat its command, or pass --overwrite to start afresh")
@@ -545,7 +559,7 @@ def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: b
     path = out / "records.csv"
     if resume:
         prev = read_config(out) or {}
-        keys = [k for k in ("run", "updater", "dataset", "scene_id", "objects") if prev.get(k) != conf.get(k)]
+        keys = _changed(prev, conf, ("run", "updater", "dataset", "scene_id", "objects"))
         if keys:
             raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
                             "repeat its command, or pass --overwrite to start afresh")
