@@ -433,5 +433,22 @@ def _replot_sweep(sweep_dir: Path) -> None:
     console.print(f"wrote {path}")
 
 
+def run() -> None:
+    """The console script: ``app()``, but after Ctrl-C (everything written and closed by
+    then) leave at once instead of tearing down torch / EGL / open3d (1-2 s on 2 busy cores)."""
+    from .common import EXIT_INTERRUPTED
+
+    try:
+        app()
+    except SystemExit as exc:
+        if exc.code == EXIT_INTERRUPTED:
+            import sys
+
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(EXIT_INTERRUPTED)
+        raise
+
+
 if __name__ == "__main__":  # pragma: no cover
-    app()
+    run()

@@ -63,9 +63,13 @@ def surface_grid(points: np.ndarray, normals: np.ndarray, resolution: int) -> np
 
     c = (np.arange(resolution) + 0.5) * (2 * GRID_EXTENT / resolution) - GRID_EXTENT
     centres = np.stack(np.meshgrid(c, c, c, indexing="ij"), -1).reshape(-1, 3)
-    # workers=1: scipy runs extra workers as Python threads that outlive a Ctrl-C in the main
-    # thread and crashed the interpreter (SIGSEGV) as the tree was freed; no faster on 2 cores
-    _, idx = cKDTree(points).query(centres, k=1, workers=1)
+    # One worker, in chunks: scipy runs extra workers as Python threads that outlive a Ctrl-C
+    # in the main thread and crashed the interpreter (SIGSEGV) as the tree was freed (and were
+    # no faster on 2 cores); chunks of ~0.1 s let Ctrl-C stop within the 2 s promised.
+    tree = cKDTree(points)
+    step = 1 << 16
+    idx = np.concatenate([tree.query(centres[i:i + step], k=1, workers=1)[1]
+                          for i in range(0, len(centres), step)])
     return np.concatenate([points[idx], normals[idx]], 1).astype(np.float16)
 
 
