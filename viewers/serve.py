@@ -141,13 +141,25 @@ class WebServer:
             time.sleep(0.1)
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
+        """End the server: its whole process group (the ``rerun`` launcher script starts the
+        viewer binary as a child)."""
+        import signal
+
+        def alive() -> bool:
+            self.proc.poll()  # reap the launcher, else it lingers as a zombie of the group
             try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+                os.killpg(self.proc.pid, 0)
+                return True
+            except (ProcessLookupError, PermissionError):
+                return False
+
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            if not alive():
+                return
+            os.killpg(self.proc.pid, sig)
+            deadline = time.monotonic() + 5
+            while alive() and time.monotonic() < deadline:
+                time.sleep(0.05)
 
 
 def _listening(addr: str, port: int) -> bool:
