@@ -253,8 +253,10 @@ def eval_(
     from trackagent.runtime import check_parallelism, provenance, set_threads
 
     check_parallelism(workers if sweep else 1, threads)
+    recorded = None
     if from_config is not None:
-        cfg = eval_config_from_dict(_read_recorded_eval(from_config))
+        recorded = _read_recorded_eval(from_config)
+        cfg = eval_config_from_dict(recorded["eval"])
     else:
         names = tuple(t.strip() for t in trackers.split(",") if t.strip())
         cfg = EvalConfig(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
@@ -276,7 +278,7 @@ def eval_(
             bar.update(task, description=label, completed=done, total=total)
 
         summary = evaluate(cfg, out, progress, resume=previous, provenance=provenance(),
-                           before_work=None if resume else lambda: clear_run_dir(out))
+                           before_work=None if resume else lambda: clear_run_dir(out), expect=recorded)
     from trackagent.evaluate import table_markdown
 
     print(table_markdown(summary))
@@ -284,14 +286,16 @@ def eval_(
 
 
 def _read_recorded_eval(path: Path) -> dict:
-    """The ``eval`` section of an eval directory's config.json (a directory: its config.json)."""
+    """An eval directory's config.json (given the file or the directory)."""
     import json
 
     from trackagent.runs import RunError
 
     path = path / "config.json" if path.is_dir() else path
     try:
-        return json.loads(path.read_text())["eval"]
+        conf = json.loads(path.read_text())
+        conf["eval"]["run"]
+        return conf
     except OSError:
         raise RunError(f"--from {path}: no such file; give an eval directory's config.json") from None
     except (ValueError, KeyError, TypeError):
@@ -343,10 +347,13 @@ def inspect(
         return
     records = find_records(run_dir, tracker)
     base = records.parent
+    plots = base / "plots"
+    if records.name.startswith("records_"):  # an eval directory: one plot folder per tracker
+        plots = plots / records.stem[len("records_"):]
     if save is not None:
         check_output_file(save, "--save", ".rrd")
     if plot:
-        check_output_dir(base / "plots", "--plot into")
+        check_output_dir(plots, "--plot into")
     rows = read_records(records)
     cases = failure_cases(rows, threshold_mm / 1000.0)
     table = Table(title=f"failure cases in {records} (ADD > {threshold_mm:g} mm, events, reinits)")
@@ -368,9 +375,9 @@ def inspect(
         from trackagent.viewers.plots import plot_run
 
         policy = _policy_of(base, tracker)
-        paths = plot_run(rows, base / "plots", vis_threshold=policy and policy.visibility_threshold,
+        paths = plot_run(rows, plots, vis_threshold=policy and policy.visibility_threshold,
                          step_threshold=policy and policy.step_threshold)
-        console.print(f"wrote {len(paths)} plot(s) to {base / 'plots'}")
+        console.print(f"wrote {len(paths)} plot(s) to {plots}")
     if open_case is not None:
         from trackagent.tracing import FrameCounter, TracerList
 

@@ -131,7 +131,10 @@ def test_corrupt_png(broken):
     (scene / "depth" / "000002.png").write_bytes(b"not a png")
     one_error_line(invoke("track", "48", "--dataset", root, "--frames", "all", "--out", root / "r"),
                    "000002.png")
-    assert not (root / "r").exists()  # nothing half-written
+    # the frames before the bad one are kept, and the run says it did not complete
+    conf = json.loads((root / "r" / "config.json").read_text())
+    assert conf["status"] == "failed" and "000002.png" in conf["error"]
+    assert not (root / "r" / "summary.json").exists()
 
 
 def test_wrong_size_depth(broken):
@@ -150,12 +153,19 @@ def test_malformed_json(broken):
 
 
 def test_viz_headless_serves_web_viewer(tiny, tmp_path, monkeypatch):
+    from trackagent.viewers.serve import free_port
+
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    web = free_port("127.0.0.1", 19090)
+    grpc = free_port("127.0.0.1", 19876, avoid=(web,))
+    monkeypatch.setenv("TRACKAGENT_WEB_PORT", str(web))
+    monkeypatch.setenv("TRACKAGENT_GRPC_PORT", str(grpc))
     res = invoke("track", "48", "--dataset", tiny, "--frames", "all", "--max-frames", "2", "--viz",
-                 "--out", tmp_path / "r")
+                 "--serve-seconds", "0.5", "--out", tmp_path / "r")
     assert res.exit_code == 0, res.output
-    assert "http://localhost:" in res.output
+    assert f"http://127.0.0.1:{web}/" in res.output  # loopback by default, and the URL says so
+    assert free_port("127.0.0.1", web) == web and free_port("127.0.0.1", grpc) == grpc  # stopped
 
 
 def test_inspect_replays_a_case_into_a_recording(tracked, tmp_path):

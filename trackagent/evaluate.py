@@ -435,7 +435,7 @@ def _check_resumable(prev: dict, conf: dict, out: Path) -> None:
 def evaluate(cfg: EvalConfig, out_dir: str | Path,
              progress: Callable[[str, int, int], None] | None = None,
              resume: dict | None = None, provenance: dict | None = None,
-             before_work: Callable[[], object] | None = None) -> dict:
+             before_work: Callable[[], object] | None = None, expect: dict | None = None) -> dict:
     """Run every tracker over every scene; write ``results_<tracker>.csv`` (BOP),
     ``records_<tracker>.csv``, ``summary.json``, ``table.md`` and ``config.json`` into
     ``out_dir``; return the summary.
@@ -470,6 +470,11 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path,
             "provenance": provenance or {}}
     if resume is not None:
         _check_resumable(resume, conf, out)
+    if expect is not None:
+        diff = [n for n in cfg.trackers if expect.get("resolved", {}).get(n) != _as_json(conf["resolved"][n])]
+        if diff:
+            raise EvalError(f"the recorded run's settings of {', '.join(diff)} differ from what would run now "
+                            "(a changed checkpoint or default?): compare config.json's \"resolved\" entries")
     if before_work is not None:
         before_work()
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,277 @@
+"""Solid under real use (issue 10): inputs checked before work (one line, exit 1; usage errors
+exit 2), run directories with a status, Ctrl-C (SIGINT, exit 130), --overwrite / --resume,
+runs reproduced from their config.json, the viewer's bind address and ports, help text."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from typer.testing import CliRunner
+
+from trackagent.cli.main import app
+
+runner = CliRunner()
+
+
+def invoke(*args, **env):
+    return runner.invoke(app, [str(a) for a in args], env={k: str(v) for k, v in env.items()} or None)
+
+
+def one_line(res, code, *needles):
+    """Exit ``code``, no traceback, and (for exit 1) exactly one error line holding ``needles``."""
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+    lines = [ln for ln in res.output.splitlines() if ln.strip() and not ln.startswith("warning:")]
+    if code == 1:
+        errors = [ln for ln in lines if ln.startswith("error:")]
+        assert len(errors) == 1, res.output
+        text = " ".join(" ".join(lines[lines.index(errors[0]):]).split())
+        for n in needles:
+            assert n in text, res.output
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, egl_renderer_cls):
+    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI."""
+    root = tmp_path_factory.mktemp("data") / "tiny"
+    res = invoke("load", "ycbv-synth", "--out", root, "--scenes", "48,49", "--frames", "8")
+    assert res.exit_code == 0, res.output
+    return root
+
+
+def _mesh(path: Path, extent_units: float) -> Path:
+    trimesh.creation.box(extents=(extent_units,) * 3).export(path)
+    return path
+
+
+def _summary_without_timing(path: Path) -> dict:
+    s = json.loads(Path(path).read_text())
+    for t in s["trackers"].values():
+        t.pop("ms_per_frame")
+    return s
+
+
+# ----------------------------------------------------------------------------- bad inputs
+
+def test_bad_inputs_one_line_before_work(tiny, tmp_path):
+    """Every bad input of issue 10: one line, exit 1, nothing tracked or written."""
+    a_file = tmp_path / "a_file.txt"
+    a_file.write_text("x")
+    d = ("--dataset", tiny)
+    one_line(invoke("track", "48", *d, "--tracker", "icp", "--out", a_file), 1, "--out", "is a file")
+    one_line(invoke("track", "48", *d, "--save", tmp_path), 1, "--save", "is a directory")
+    one_line(invoke("track", "48", *d, "--save", tmp_path / "x.txt"), 1, ".rrd")
+    one_line(invoke("track", "48", *d, "--out", a_file / "sub"), 1, "is a file")
+    one_line(invoke("bench", "--json", tmp_path), 1, "--json", "is a directory")
+    assert not Path(str(tmp_path) + ".tmp").exists()
+    one_line(invoke("bench", "--json", tmp_path / "b.json", "--plot", tmp_path), 1, "--plot")
+    one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "big.ply", 100_000)),
+             1, "big.ply", "--model-units", "--force")
+    one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "small.ply", 2.0)),
+             1, "small.ply", "--model-units m" if False else "--model-units")
+    one_line(invoke("eval", *d, "--scenes", "48", "--trackers", "icp,reg", "--checkpoint",
+                    f"reg={tmp_path / 'missing.pt'}", "--out", tmp_path / "e"), 1, "missing.pt")
+    assert not (tmp_path / "e").exists()  # the second tracker's checkpoint is checked before the first runs
+    one_line(invoke("eval", *d, "--scenes", "48", "--sweep", "vis_min=0.2:0.8:2", "--workers", "4096",
+                    "--out", tmp_path / "s"), 1, "--workers 4096", "cores")
+    one_line(invoke("eval", "--from", tmp_path / "nope.json", "--out", tmp_path / "f"), 1, "nope.json")
+    one_line(invoke("track", "48", *d, "--overwrite", "--resume", "--out", tmp_path / "o"), 1, "exclude")
+    one_line(invoke("track", "48", *d, "--resume", "--out", tmp_path / "o"), 1, "no run to resume")
+    one_line(invoke("track", "48", *d, "--max-frames", "0"), 2)  # typer usage error
+    one_line(invoke("eval", *d, "--threads", "0"), 2)
+
+
+def test_viewer_port_busy_and_bind(tiny, tmp_path):
+    from trackagent.viewers.serve import free_port
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = s.getsockname()[1]
+        env = {"DISPLAY": "", "WAYLAND_DISPLAY": "", "TRACKAGENT_WEB_PORT": busy,
+               "TRACKAGENT_GRPC_PORT": free_port("127.0.0.1", 20000)}
+        res = invoke("track", "48", "--dataset", tiny, "--viz", "--out", tmp_path / "r", **env)
+        one_line(res, 1, f"port {busy}", "TRACKAGENT_WEB_PORT=")
+    res = invoke("track", "48", "--dataset", tiny, "--viz", "--bind", "192.0.2.1", "--out", tmp_path / "r",
+                 DISPLAY="", WAYLAND_DISPLAY="")
+    one_line(res, 1, "--bind 192.0.2.1")
+    assert "warning:" in res.output and not (tmp_path / "r").exists()
+
+
+def test_existing_out_refused_then_overwrite_clears_stale_files(tiny, tmp_path):
+    out = tmp_path / "e"
+    base = ("eval", "--dataset", tiny, "--scenes", "48", "--frames", "all", "--max-frames", "2")
+    res = invoke(*base, "--trackers", "icp,trackagent", "--out", out)
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / "config.json").read_text())["status"] == "complete"
+    one_line(invoke(*base, "--trackers", "icp", "--out", out), 1, "already holds a run", "--overwrite")
+    (out / "notes.txt").write_text("mine")
+    res = invoke(*base, "--trackers", "icp", "--out", out, "--overwrite")
+    assert res.exit_code == 0, res.output
+    assert not (out / "records_trackagent.csv").exists() and not list((out / "parts").glob("*trackagent*"))
+    assert (out / "notes.txt").read_text() == "mine"  # not a run's file: left alone
+    assert list(json.loads((out / "summary.json").read_text())["trackers"]) == ["icp"]
+
+
+# ----------------------------------------------------------------------------- interruption
+
+def _cli(*args) -> list[str]:
+    return [sys.executable, "-c", "from trackagent.cli.main import run; run()", *map(str, args)]
+
+
+def test_sigint_stops_with_one_line_and_exit_130(tiny, tmp_path):
+    out = tmp_path / "e"
+    proc = subprocess.Popen(_cli("eval", "--dataset", tiny, "--scenes", "48,49", "--trackers", "icp,trackagent",
+                                 "--frames", "all", "--out", out),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"})
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:  # wait for a frame of the second pair
+        partial = sorted((out / "parts").glob("*.partial")) if (out / "parts").is_dir() else []
+        done = list((out / "parts").glob("*.csv")) if (out / "parts").is_dir() else []
+        if done and partial and len(partial[0].read_text().splitlines()) > 1:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()[0]
+    proc.send_signal(signal.SIGINT)
+    output, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, output
+    assert "Traceback" not in output
+    line = [ln for ln in output.splitlines() if ln.startswith("interrupted at")]
+    assert len(line) == 1 and f"partial results in {out}" in " ".join(output.split()), output
+    conf = json.loads((out / "config.json").read_text())
+    assert conf["status"] == "interrupted" and conf["interrupted_at"]
+    assert not (out / "summary.json").exists() and not list(out.glob("records_*.csv"))
+    # resuming finishes the run
+    res = invoke("eval", "--dataset", tiny, "--scenes", "48,49", "--trackers", "icp,trackagent", "--frames", "all",
+                 "--out", out, "--resume")
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / "config.json").read_text())["status"] == "complete"
+
+
+def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
+    """Ctrl-C (simulated at a fixed frame of the third tracker x scene pair), then --resume:
+    the same summary as one uninterrupted run."""
+    from trackagent.evaluate import EvalConfig, RunConfig, evaluate
+    from trackagent.rundir import RunInterrupted, read_config
+
+    cfg = EvalConfig(dataset=str(tiny), scenes=(48, 49), trackers=("icp", "trackagent"),
+                     run=RunConfig(frames="all"))
+    full = evaluate(cfg, tmp_path / "full")
+
+    def stop(label, done, total):
+        if label == "trackagent scene 48" and done == 8 + 8 + 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(RunInterrupted) as exc:
+        evaluate(cfg, tmp_path / "cut", stop)
+    assert "trackagent scene 48, frame 3/8" in str(exc.value)
+    prev = read_config(tmp_path / "cut")
+    assert prev["status"] == "interrupted"
+    resumed = evaluate(cfg, tmp_path / "cut", resume=prev)
+    for s in (full, resumed):
+        for t in s["trackers"].values():
+            t.pop("ms_per_frame")
+    assert resumed == full
+    from trackagent.runs import read_records
+
+    for name in cfg.trackers:  # every row, pose for pose (timings aside)
+        a, b = (read_records(tmp_path / d / f"records_{name}.csv") for d in ("full", "cut"))
+        assert [(r.scene_id, r.index, r.obj_id, r.add_mm) for r in a] == [(r.scene_id, r.index, r.obj_id, r.add_mm) for r in b]
+        assert all(np.array_equal(x.pose, y.pose) for x, y in zip(a, b))
+
+
+def test_track_resume_keeps_every_frame_once(tiny, tmp_path):
+    from trackagent.evaluate import RunConfig, open_dataset, plan_sequence, track_to_dir
+    from trackagent.rundir import RunInterrupted, read_config
+    from trackagent.runs import read_records
+
+    class StopAt:
+        def start_sequence(self, info, models):
+            pass
+
+        def log_frame(self, frame, record):
+            if record.index == 4:
+                raise KeyboardInterrupt
+
+        def end_sequence(self):
+            pass
+
+    cfg = RunConfig(tracker="icp", frames="all")
+    plan = plan_sequence(open_dataset(str(tiny)), 48, cfg)
+    with pytest.raises(RunInterrupted):
+        track_to_dir(plan, tmp_path / "t", StopAt())
+    assert read_config(tmp_path / "t")["status"] == "interrupted"
+    kept = read_records(tmp_path / "t")
+    assert sorted({r.index for r in kept}) == [0, 1, 2, 3, 4]  # flushed as tracked
+    plan = plan_sequence(open_dataset(str(tiny)), 48, cfg)
+    summary = track_to_dir(plan, tmp_path / "t", resume=True)
+    rows = read_records(tmp_path / "t")
+    assert sorted(r.index for r in rows if r.obj_id == rows[0].obj_id) == list(range(8))
+    assert [r.im_id for r in rows if r.obj_id == rows[0].obj_id] == plan.frame_ids
+    assert read_config(tmp_path / "t")["status"] == "complete"
+    assert summary["trackers"]["icp"]["all"]["samples"] == len(rows)
+
+
+# ----------------------------------------------------------------------------- reproducibility
+
+def test_eval_config_records_and_reproduces(tiny, tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp,trackagent", "--frames", "all",
+                 "--max-frames", "3", "--out", a)
+    assert res.exit_code == 0, res.output
+    conf = json.loads((a / "config.json").read_text())
+    agent = conf["resolved"]["trackagent"]
+    assert agent["points_per_segment"] == agent["updater"]["source_points"]  # what the agent really used
+    assert agent["updater"]["iterations"] == 10 and len(agent["updater"]["checkpoint_sha256"]) == 64
+    assert Path(agent["updater"]["checkpoint"]).is_file()
+    assert conf["resolved"]["icp"]["points_per_segment"] == 1024
+    prov = conf["provenance"]
+    assert prov["version"] and prov["git_revision"] and prov["command"]  # sys.argv (pytest here)
+    res = invoke("eval", "--from", a / "config.json", "--out", b)
+    assert res.exit_code == 0, res.output
+    assert _summary_without_timing(b / "summary.json") == _summary_without_timing(a / "summary.json")
+
+
+def test_version():
+    res = invoke("--version")
+    assert res.exit_code == 0 and res.output.startswith("trackagent ") and "git" in res.output
+
+
+# ----------------------------------------------------------------------------- help
+
+def _commands(group, prefix=()):
+    import typer.main
+
+    cmd = typer.main.get_command(group) if not hasattr(group, "commands") else group
+    for name, sub in cmd.commands.items():
+        if hasattr(sub, "commands"):
+            yield from _commands(sub, prefix + (name,))
+        else:
+            yield prefix + (name,), sub
+
+
+def test_help_every_option_documented_no_markup_accidents():
+    commands = list(_commands(app))
+    assert {c[0] for c, _ in commands} >= {"track", "eval", "inspect", "train", "bench", "load"}
+    for path, cmd in commands:
+        for p in cmd.params:
+            if getattr(p, "hidden", False) or p.name == "help":
+                continue
+            if p.param_type_name == "option":
+                assert p.help, f"{' '.join(path)} {p.opts} has no help"
+                if not p.is_flag:
+                    assert p.metavar and not p.metavar.startswith("<"), f"{' '.join(path)} {p.opts}: metavar"
+        res = invoke(*path, "--help")
+        assert res.exit_code == 0 and "<bool>" not in res.output, res.output
+    res = invoke("eval", "--help", COLUMNS=200)
+    assert "vis_min=A:B:N" in res.output
