@@ -15,12 +15,12 @@ app = typer.Typer(no_args_is_help=True, help="Examples that need nothing externa
 @app.command("own-object")
 @friendly
 def own_object(
-    out: Path = typer.Option(Path("runs/own_object"), "--out", help="Where the example's files go."),
-    frames: int = typer.Option(90, "--frames", min=2, help="Frames rendered (30 fps)."),
-    tracker: str = typer.Option("trackagent", "--tracker", help="trackagent | ref | reg | icp ..."),
-    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", help="Agent checkpoint (default: shipped)."),
-    width: int = typer.Option(640, "--width", min=32, help="Image width, pixels."),
-    height: int = typer.Option(480, "--height", min=24, help="Image height, pixels."),
+    out: Path = typer.Option(Path("runs/own_object"), "--out", metavar="DIR", help="Where the example's files go."),
+    frames: int = typer.Option(90, "--frames", min=2, metavar="N", help="Frames rendered (30 fps)."),
+    tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME", help="trackagent | ref | reg | icp ..."),
+    checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent checkpoint (default: shipped)."),
+    width: int = typer.Option(640, "--width", min=32, metavar="PX", help="Image width, pixels."),
+    height: int = typer.Option(480, "--height", min=24, metavar="PX", help="Image height, pixels."),
 ):
     """Render a stand-in "user" mesh (YCB-V's mustard bottle, in clutter, with sensor noise)
     into a depth-PNG folder and a ROS 2 bag, track it from each with --init-pose, and print

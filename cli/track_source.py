@@ -33,21 +33,27 @@ def parse_models(specs: List[str]) -> dict[int, Path]:
     return out
 
 
-def track_source(source: str, *, models: List[str], model_units: str, tracker: str, checkpoint: Optional[Path],
-                 reinit: str, init: Optional[str], init_pose: Optional[Path], on_lost: str,
+def track_source(source: str, *, models: List[str], model_units: str, force: bool, tracker: str,
+                 checkpoint: Optional[Path], reinit: str, init: Optional[str], init_pose: Optional[Path], on_lost: str,
                  intrinsics: Optional[Path], depth_scale: Optional[float], depth_topic: Optional[str],
                  info_topic: Optional[str], max_frames: Optional[int], points: int, viz: bool,
-                 save: Optional[Path], viz_level: str, out: Optional[Path], poses_out: Optional[Path],
-                 jsonl: bool, make_tracer) -> None:
-    """Everything is checked (source, models, poses, checkpoint) before the first frame; the
-    results CSV and the records are written as frames are tracked."""
-    from trackagent.api import Tracker, load_models
+                 save: Optional[Path], viz_level: str, out: Optional[Path], overwrite: bool,
+                 poses_out: Optional[Path], jsonl: bool, threads: int, serve_cfg, serve: Optional[bool],
+                 serve_seconds: Optional[float], make_tracer) -> None:
+    """Everything is checked (outputs, source, models, poses, checkpoint) before the first
+    frame; the records (``records.csv``) and the results CSV are written as frames are tracked,
+    ``config.json`` says ``status`` running / complete / interrupted / failed."""
+    from trackagent.api import Tracker
+    from trackagent.bop import ResultsCsvStream, write_results_csv
+    from trackagent.evaluate import make_updater
+    from trackagent.jobs import result_rows
+    from trackagent.objects import load_mesh_object
     from trackagent.reinit import parse_reinit_policy
-    from trackagent.sources import read_init_poses
-    from trackagent.bop import ResultsCsvStream
-    from trackagent.evaluate import TrackRun, make_updater, save_run
-    from trackagent.runs import rows_from_records, write_json
-    from trackagent.sources import open_source
+    from trackagent.rundir import RecordsStream, check_output_file, check_run_dir, clear_run_dir, write_config
+    from trackagent.runs import read_records
+    from trackagent.runtime import provenance, set_threads
+    from trackagent.sources import open_source, read_init_poses
+    from trackagent.tracing import TracerList
     from trackagent.tracker import TrackerConfig
 
     if not models:
@@ -62,11 +68,16 @@ def track_source(source: str, *, models: List[str], model_units: str, tracker: s
         raise typer.BadParameter("use hold or init-pose", param_hint="--on-lost")
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
-    for opt, p in (("--poses-out", poses_out), ("--save", save)):
-        if p is not None and p.is_dir():
-            raise typer.BadParameter(f"{p} is a folder; give a file path", param_hint=opt)
+    name = Path(source.rstrip("/")).stem.replace(":", "_") or "source"
+    out = out or Path("runs") / f"track_{name}_{tracker}"
+    check_run_dir(out, overwrite)
+    if save is not None:
+        check_output_file(save, "--save", ".rrd")
+    if poses_out is not None:
+        check_output_file(poses_out, "--poses-out", ".csv")
+    set_threads(threads)
     paths = parse_models(models)
-    objects = load_models(paths, model_units)
+    objects = {oid: load_mesh_object(p, model_units, oid, force=force) for oid, p in paths.items()}
     poses = read_init_poses(init_pose, sorted(objects)) if init_pose is not None else None
     try:
         parse_reinit_policy(reinit)
@@ -76,14 +87,19 @@ def track_source(source: str, *, models: List[str], model_units: str, tracker: s
                       info_topic=info_topic)
     updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
                            checkpoint=checkpoint)
-    name = Path(source.rstrip("/")).stem.replace(":", "_") or "source"
-    out = out or Path("runs") / f"track_{name}_{tracker}"
-    tracer = make_tracer(viz, save, f"track_{name}", viz_level)
+    clear_run_dir(out)
+    tracer = make_tracer(viz, save, f"track_{name}", viz_level, serve_cfg)
+    records = RecordsStream(out / "records.csv")
     trk = Tracker(objects, updater, init_pose=poses, init=None if init_pose is not None else init,
-                  reinit=reinit, on_lost=on_lost, config=TrackerConfig(points_per_segment=points), tracer=tracer)
+                  reinit=reinit, on_lost=on_lost, config=TrackerConfig(points_per_segment=points),
+                  tracer=TracerList([records] + ([tracer] if tracer else [])), keep_records=False)
+    config = {"kind": "track", **trk.resolved_config(), "source": src.description,
+              "source_arg": source, "objects": {k: str(Path(v).resolve()) for k, v in paths.items()},
+              "model_units": model_units, "on_lost": on_lost, "provenance": provenance()}
+    write_config(out, config, "running")
     stream = ResultsCsvStream(poses_out) if poses_out is not None else None
     total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
-    interrupted = False
+    status, k = "complete", 0
     t0 = time.perf_counter()
     try:
         with progress_bar(console) as bar:
@@ -101,30 +117,34 @@ def track_source(source: str, *, models: List[str], model_units: str, tracker: s
                     sys.stdout.flush()
                 bar.update(task, completed=k + 1)
     except KeyboardInterrupt:
-        interrupted = True
+        status = "interrupted"
     except BrokenPipeError:  # the program reading --jsonl went away: stop cleanly, keep the run
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         console.print("stdout closed by its reader; stopping")
+    except BaseException as exc:
+        write_config(out, {**config, "error": str(exc)}, "failed")
+        raise
     finally:
         src.close()
         trk.close()
         if stream is not None:
             stream.close()
-    records = trk.records
-    rows = rows_from_records(records, trk.models)
-    ms = 1000 * (time.perf_counter() - t0) / max(len(records), 1)
-    config = {**trk.resolved_config(), "source": src.description, "objects": {k: str(v) for k, v in paths.items()},
-              "model_units": model_units, "on_lost": on_lost, "frames_tracked": len(records),
-              "status": "interrupted" if interrupted else "complete"}
-    save_run(TrackRun(0, tracker, records, rows, config, ms), out)
+    rows = read_records(out / "records.csv")
+    n = len({r.index for r in rows})
+    ms = 1000 * (time.perf_counter() - t0) / max(n, 1)
+    write_results_csv(out / "results.csv", result_rows(rows))
+    extra = {"interrupted_at": f"frame {n} of {src.description}"} if status == "interrupted" else {}
+    write_config(out, {**config, "frames_tracked": n, "ms_per_frame": ms, **extra}, status)
     lost = sum(r.event == "lost" for r in rows)
     dropouts = sum(r.event == "no_depth" for r in rows)
-    console.print(f"{len(records)} frames, {ms:.1f} ms/frame, {lost} lost object-frames, {dropouts} without depth; "
+    console.print(f"{n} frames, {ms:.1f} ms/frame, {lost} lost object-frames, {dropouts} without depth; "
                   f"run directory: {out}" + (f"; poses: {poses_out}" if poses_out else ""))
-    if tracer is not None:
-        tracer.finish(console)
-    if interrupted:
-        console.print(f"interrupted at frame {len(records)}; partial results in {out}")
+    if status == "interrupted":
+        if tracer is not None:
+            tracer.close()
+        console.print(f"interrupted at frame {n}; partial results in {out}")
         raise typer.Exit(130)
+    if tracer is not None:
+        tracer.finish(console, serve=serve, seconds=serve_seconds)

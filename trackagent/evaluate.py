@@ -21,14 +21,15 @@ from .metrics import ADDS_SYMMETRIC_IDS, EVAL_POINTS, add_s_errors, auc, vocap_a
 from .objects import ObjectModel, ycbv_object
 from .reinit import parse_reinit_policy, parse_reinit_source
 from .runs import RecordRow, rows_from_records, write_json, write_records
-from .tracing import NullTracer
+from .tracing import FrameCounter, NullTracer, TracerList
 from .tracker import Tracker, TrackerConfig
 
 __all__ = [
     "DATASET_NAMES", "data_root", "resolve_dataset", "parse_scene", "parse_ids",
     "make_updater", "TRACKERS", "AGENT_TRACKERS", "RunConfig", "TrackRun", "SequencePlan", "plan_sequence",
-    "run_plan", "track_sequence", "save_run", "EvalConfig",
+    "run_plan", "track_sequence", "save_run", "track_to_dir", "EvalConfig",
     "evaluate", "check_evaluation", "write_evaluation", "summarise", "table_markdown", "EvalError",
+    "plan_config", "tracker_settings", "run_config_from_dict", "eval_config_from_dict",
 ]
 
 log = logging.getLogger("trackagent")
@@ -236,17 +237,35 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
     return SequencePlan(dataset, scene, cfg, ids, obj_ids, tracker)
 
 
-def run_plan(plan: SequencePlan, tracer=None, resume=None) -> TrackRun:
-    """Track a planned sequence; returns records, rows and timing. ``resume``: see
-    ``Tracker.track``."""
+def run_plan(plan: SequencePlan, tracer=None, resume=None, start_index: int = 0) -> TrackRun:
+    """Track a planned sequence; returns records, rows and timing. ``resume`` and
+    ``start_index``: see ``Tracker.track``."""
     frames = (plan.scene.frame(i) for i in plan.frame_ids)
-    records = plan.tracker.track(frames, plan.obj_ids, tracer or NullTracer(), resume=resume)
+    records = plan.tracker.track(frames, plan.obj_ids, tracer or NullTracer(), resume=resume,
+                                 start_index=start_index)
     rows = rows_from_records(records, plan.tracker.models)
     ms = float(np.mean([r.timings_ms["total"] for r in records])) if records else float("nan")
-    config = {**plan.tracker.resolved_config(), "dataset": str(plan.dataset.root.resolve()),
-              "scene_id": plan.scene.scene_id, "frames": plan.cfg.frames,
-              "max_frames": plan.cfg.max_frames, "objects": plan.obj_ids}
-    return TrackRun(plan.scene.scene_id, plan.cfg.tracker, records, rows, config, ms)
+    return TrackRun(plan.scene.scene_id, plan.cfg.tracker, records, rows, plan_config(plan), ms)
+
+
+def tracker_settings(tracker: Tracker) -> dict:
+    """A tracker's resolved settings (points actually sampled, iterations, the checkpoint
+    path and its SHA-256), as recorded in ``config.json``."""
+    from .runtime import file_sha256
+
+    conf = tracker.resolved_config()
+    ckpt = conf.get("updater", {}).get("checkpoint")
+    if ckpt:
+        conf["updater"] = {**conf["updater"], "checkpoint": str(Path(ckpt).resolve()),
+                           "checkpoint_sha256": file_sha256(ckpt)}
+    return conf
+
+
+def plan_config(plan: SequencePlan) -> dict:
+    """The resolved configuration of one planned sequence (``config.json`` of ``track``)."""
+    return {**tracker_settings(plan.tracker), "dataset": str(plan.dataset.root.resolve()),
+            "scene_id": plan.scene.scene_id, "frames": plan.cfg.frames,
+            "max_frames": plan.cfg.max_frames, "objects": plan.obj_ids}
 
 
 def track_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig, tracer=None,
@@ -364,27 +383,110 @@ def table_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def run_config_from_dict(d: dict) -> RunConfig:
+    """The ``RunConfig`` recorded (``asdict``) in a ``config.json``."""
+    d = dict(d)
+    tc = TrackerConfig(**d.pop("tracker_config", {}))
+    if d.get("objects") is not None:
+        d["objects"] = tuple(d["objects"])
+    return RunConfig(**d, tracker_config=tc)
+
+
+def eval_config_from_dict(d: dict) -> EvalConfig:
+    """The ``EvalConfig`` recorded under ``"eval"`` in an eval directory's ``config.json``."""
+    return EvalConfig(dataset=d["dataset"], scenes=tuple(d["scenes"]), trackers=tuple(d["trackers"]),
+                      run=run_config_from_dict(d["run"]),
+                      checkpoints=tuple((a, b) for a, b in d.get("checkpoints", ())))
+
+
+def _as_json(obj):
+    """``obj`` as it reads back from a JSON file (tuples -> lists, NaN -> None ...)."""
+    import json
+
+    from .runs import _finite, _json_default
+
+    return json.loads(json.dumps(_finite(obj), default=_json_default))
+
+
+def _changed(prev: dict, conf: dict, keys: Sequence[str]) -> list[str]:
+    """The ``keys`` whose recorded value in ``prev`` differs from ``conf``'s."""
+    return [k for k in keys if prev.get(k) != _as_json(conf.get(k))]
+
+
+def _check_resumable(prev: dict, conf: dict, out: Path) -> None:
+    keys = _changed(prev, conf, ("eval", "resolved"))
+    if keys:
+        raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
+                        "repeat its command, or pass --overwrite to start afresh")
+
+
 def evaluate(cfg: EvalConfig, out_dir: str | Path,
              progress: Callable[[str, int, int], None] | None = None, executor=None,
-             resume: bool = False, worker_data: str = "path") -> dict:
+             resume: dict | None = None, worker_data: str = "path", provenance: dict | None = None,
+             before_work: Callable[[], object] | None = None, expect: dict | None = None) -> dict:
     """Run every tracker over every scene; write ``results_<tracker>.csv`` (BOP),
-    ``summary.json``, ``table.md`` and ``config.json`` into ``out_dir``; return the summary.
+    ``records_<tracker>.csv``, ``summary.json``, ``table.md`` and ``config.json`` into
+    ``out_dir``; return the summary.
 
-    Every (tracker, scene) is one job (``trackagent.jobs``) run by ``executor`` (an
-    ``ExecutorSpec``; default serial) and stored in ``out_dir/jobs``; ``resume`` skips the
-    stored ones; ``worker_data`` is how workers get the dataset (``path`` | ``render``, see
-    ``trackagent.worker_data``). ``progress(label, done_jobs, total_jobs)`` is called after
-    every job. JobsFailed names the jobs that failed twice (the others stay stored).
+    Everything is checked first (executor, dataset, scenes, every tracker's checkpoint and
+    plan). Every (tracker, scene) is one job (``trackagent.jobs``) run by ``executor`` (an
+    ``ExecutorSpec``; default serial) and stored in ``out_dir/jobs`` once finished;
+    ``config.json`` says ``status`` running / complete / interrupted / failed. ``resume`` (the
+    earlier ``config.json``, from ``prepare_run_dir``) skips the stored jobs after checking
+    that the settings are the same; the summary is computed from the stored rows, so a resumed
+    evaluation gives the same results as one uninterrupted run. ``worker_data``: how workers
+    get the dataset (``path`` | ``render``, see ``trackagent.worker_data``). Ctrl-C raises
+    ``RunInterrupted``; JobsFailed names the jobs that failed twice (the others stay stored).
+    ``progress(label, done_jobs, total_jobs)`` after every job; ``before_work()`` runs once
+    everything is checked, before anything is written (the CLI clears an earlier run there);
+    ``expect``: a recorded ``config.json`` whose resolved settings must match (``--from``).
     """
-    from .jobs import plan_jobs, run_eval_jobs
+    from .jobs import load_updater, plan_jobs, run_eval_jobs
+    from .rundir import RunInterrupted, set_status, write_config
 
     dataset = check_evaluation(cfg, executor)
+    ckpts = dict(cfg.checkpoints)
+    resolved = {name: tracker_settings(plan_sequence(
+        dataset, cfg.scenes[0], replace(cfg.run, tracker=name, checkpoint=ckpts.get(name)),
+        updater=load_updater(name, ckpts.get(name))).tracker) for name in cfg.trackers}
+    out = Path(out_dir)
+    conf = {"kind": "eval", "dataset": str(dataset.root.resolve()), "scenes": list(cfg.scenes),
+            "trackers": list(cfg.trackers), "run": asdict(cfg.run), "eval": asdict(cfg),
+            "resolved": resolved, "provenance": provenance or {}}
+    if resume is not None:
+        _check_resumable(resume, conf, out)
+    if expect is not None:
+        diff = [n for n in cfg.trackers if expect.get("resolved", {}).get(n) != _as_json(conf["resolved"][n])]
+        if diff:
+            raise EvalError(f"the recorded run's settings of {', '.join(diff)} differ from what would run now "
+                            "(a changed checkpoint or default?): compare config.json's \"resolved\" entries")
     jobs = plan_jobs(cfg, dataset.root, worker_data)
-    results = run_eval_jobs(jobs, out_dir, executor, resume, progress)
+    if before_work is not None:
+        before_work()
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out, conf, "running")
+    done = [0]
+
+    def tick(label, d, total):
+        done[0] = d
+        if progress:
+            progress(label, d, total)
+
+    try:
+        results = run_eval_jobs(jobs, out, executor, resume is not None, tick)
+    except KeyboardInterrupt:
+        where = f"job {done[0] + 1} of {len(jobs)}"
+        set_status(out, "interrupted", interrupted_at=where)
+        raise RunInterrupted(where, out) from None
+    except BaseException as exc:
+        set_status(out, "failed", error=str(exc))
+        raise
     rows_by: dict[str, list[RecordRow]] = {t: [] for t in cfg.trackers}
     for job, rows in zip(jobs, results):
         rows_by[job.run.tracker] += rows
-    return write_evaluation(cfg, dataset.root, out_dir, rows_by)
+    summary = write_evaluation(cfg, out, rows_by)
+    write_config(out, conf, "complete")
+    return summary
 
 
 def check_evaluation(cfg: EvalConfig, executor=None) -> BopDataset:
@@ -411,9 +513,11 @@ def check_evaluation(cfg: EvalConfig, executor=None) -> BopDataset:
     return dataset
 
 
-def write_evaluation(cfg: EvalConfig, root: str | Path, out_dir: str | Path,
-                     rows_by_tracker: dict[str, list[RecordRow]]) -> dict:
-    """Write the result files of an evaluation from its rows; return the summary."""
+def write_evaluation(cfg: EvalConfig, out_dir: str | Path, rows_by_tracker: dict[str, list[RecordRow]],
+                     root: str | Path | None = None) -> dict:
+    """Write the result files of an evaluation from its rows (``results_`` / ``records_<tracker>.csv``,
+    ``summary.json``, ``table.md``; with ``root``, the dataset root, a ``config.json`` of the
+    protocol too: a sweep's setting directories); return the summary."""
     from .jobs import ms_per_frame, result_rows
 
     out = Path(out_dir)
@@ -425,7 +529,86 @@ def write_evaluation(cfg: EvalConfig, root: str | Path, out_dir: str | Path,
         ms_by[name] = ms_per_frame(rows)
     summary = summarise(rows_by_tracker, ms_by, cfg.dataset, cfg.run)
     write_json(out / "summary.json", summary)
-    write_json(out / "config.json", {"dataset": str(root), "scenes": list(cfg.scenes),
-                                     "trackers": list(cfg.trackers), "run": asdict(cfg.run)})
-    (out / "table.md").write_text(table_markdown(summary))
+    tmp = out / "table.md.tmp"
+    tmp.write_text(table_markdown(summary))
+    tmp.replace(out / "table.md")
+    if root is not None:
+        write_json(out / "config.json", {"dataset": str(root), "scenes": list(cfg.scenes),
+                                         "trackers": list(cfg.trackers), "run": asdict(cfg.run), "status": "complete"})
+    return summary
+
+
+def _resume_state(rows: Sequence[RecordRow], obj_ids: Sequence[int]):
+    """Complete frames of an interrupted run and each object's state after the last one."""
+    from .inspection import since_last_reinit
+
+    by_index: dict[int, list[RecordRow]] = {}
+    for r in rows:
+        by_index.setdefault(r.index, []).append(r)
+    done = [i for i in sorted(by_index) if len(by_index[i]) == len(obj_ids)]
+    done = [i for k, i in enumerate(done) if i == k]  # a prefix of whole frames
+    if not done:
+        return [], None
+    kept = [r for i in done for r in by_index[i]]
+    state = {}
+    for oid in obj_ids:
+        mine = sorted((r for r in kept if r.obj_id == oid), key=lambda r: r.index)
+        state[oid] = (mine[-1].pose, since_last_reinit(mine, done[-1]))
+    return kept, state
+
+
+def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: bool = False,
+                 extra: dict | None = None, provenance: dict | None = None) -> dict:
+    """Track a planned sequence into a run directory: ``records.csv`` (streamed, flushed
+    every frame), then ``results.csv`` (BOP) and ``summary.json``; ``config.json`` holds the
+    resolved settings and ``status`` (running / complete / interrupted / failed).
+
+    ``resume`` continues an interrupted run after its last whole frame, every object from its
+    recorded pose (the frames already tracked are kept as they are). Ctrl-C raises
+    ``RunInterrupted``. Returns the summary (``summarise``), with ``ms_per_frame``.
+    """
+    from .jobs import ms_per_frame, result_rows
+    from .rundir import RecordsStream, RunInterrupted, read_config, set_status, write_config
+    from .runs import read_records
+
+    out = Path(out_dir)
+    conf = {"kind": "track", **plan_config(plan), "run": asdict(plan.cfg), **(extra or {}),
+            "provenance": provenance or {}}
+    state, start = None, 0
+    path = out / "records.csv"
+    if resume:
+        prev = read_config(out) or {}
+        keys = _changed(prev, conf, ("run", "updater", "dataset", "scene_id", "objects"))
+        if keys:
+            raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
+                            "repeat its command, or pass --overwrite to start afresh")
+        kept, state = _resume_state(read_records(path) if path.is_file() else [], plan.obj_ids)
+        write_records(path, kept)
+        start = len({r.index for r in kept})
+        plan = replace(plan, frame_ids=plan.frame_ids[start:])
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out, conf, "running")
+    stream = RecordsStream(path, append=start > 0)
+    counter = FrameCounter(lambda n: None)
+    n_total = start + len(plan.frame_ids)
+    try:
+        try:
+            run_plan(plan, TracerList([stream, counter] + ([tracer] if tracer else [])), resume=state,
+                     start_index=start)
+        finally:
+            stream.close()
+    except KeyboardInterrupt:
+        where = f"frame {start + counter.n}/{n_total} of scene {plan.scene.scene_id}"
+        set_status(out, "interrupted", interrupted_at=where)
+        raise RunInterrupted(where, out) from None
+    except BaseException as exc:
+        set_status(out, "failed", error=str(exc))
+        raise
+    rows = read_records(path)
+    write_results_csv(out / "results.csv", result_rows(rows))
+    name = plan.cfg.tracker
+    summary = summarise({name: rows}, {name: ms_per_frame(rows)}, conf.get("dataset_arg", conf["dataset"]),
+                        plan.cfg)
+    write_json(out / "summary.json", summary)
+    write_config(out, conf, "complete")
     return summary

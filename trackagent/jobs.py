@@ -4,7 +4,7 @@
 (``trackagent.executors``) and stores every finished job's rows in ``OUT/jobs/<key>.json``
 (exact floats), so that ``resume=True`` skips the jobs already done and the summaries are
 the same whichever executor ran which job. A worker keeps one pose updater per (tracker,
-checkpoint) across its jobs, reseeded for every job, so a job's rows depend on the job only.
+checkpoint) across its jobs, reset at every sequence, so a job's rows depend on the job only.
 """
 
 from __future__ import annotations
@@ -74,17 +74,14 @@ _UPDATERS: dict[tuple, object] = {}
 
 
 def load_updater(tracker: str, checkpoint: str | None = None):
-    """This process's pose updater of (tracker, checkpoint), made once, reseeded on every
-    call. EvalError explains an unknown tracker or a missing / wrong checkpoint."""
+    """This process's pose updater of (tracker, checkpoint), made once (reset by the
+    tracker at every sequence). EvalError explains an unknown tracker or a missing / wrong checkpoint."""
     from .evaluate import make_updater
 
     key = (tracker, checkpoint)
     if key not in _UPDATERS:
         _UPDATERS[key] = make_updater(tracker, checkpoint=checkpoint)
-    upd = _UPDATERS[key]
-    if hasattr(upd, "reseed"):
-        upd.reseed(0)
-    return upd
+    return _UPDATERS[key]  # the tracker resets it at every sequence (``Tracker.start``)
 
 
 def plan_jobs(cfg, root: str | Path, worker_data: str = "path", policies: Sequence[str] | None = None

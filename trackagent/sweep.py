@@ -322,8 +322,8 @@ def run_sweep(cfg: SweepConfig, out_dir: str | Path,
     for s in settings:
         if rows_by_policy[s.policy] is not None:
             base = replace(cfg.base, run=replace(cfg.base.run, reinit=s.policy))
-            summaries[s.policy] = write_evaluation(base, dataset.root, out / "runs" / s.slug,
-                                                   {cfg.tracker: rows_by_policy[s.policy]})
+            summaries[s.policy] = write_evaluation(base, out / "runs" / s.slug,
+                                                   {cfg.tracker: rows_by_policy[s.policy]}, dataset.root)
     if failed is not None:
         raise failed
     rows = [_row(s, summaries[s.policy], cfg.tracker) for s in settings]

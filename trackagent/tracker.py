@@ -170,21 +170,29 @@ class Tracker:
         return ""
 
     def start(self, obj_ids: Sequence[int], tracer: Tracer | None = None,
-              resume: dict[int, tuple[np.ndarray, int]] | None = None) -> "TrackingSession":
+              resume: dict[int, tuple[np.ndarray, int]] | None = None, start_index: int = 0) -> "TrackingSession":
         """A session tracking ``obj_ids`` one frame at a time (live sources, the Python API);
-        ``track`` runs one over a whole sequence. ``resume``: see ``track``."""
-        return TrackingSession(self, obj_ids, tracer or NullTracer(), resume)
+        ``track`` runs one over a whole sequence. ``resume``, ``start_index``: see ``track``.
+        An updater with a ``reset()`` method is reset first, so a sequence's result does not
+        depend on what it tracked before."""
+        reset = getattr(self.updater, "reset", None)
+        if reset is not None:
+            reset()
+        return TrackingSession(self, obj_ids, tracer or NullTracer(), resume, start_index)
 
     def track(self, frames: Iterable[Frame], obj_ids: Sequence[int],
               tracer: Tracer | None = None,
-              resume: dict[int, tuple[np.ndarray, int]] | None = None) -> list[FrameRecord]:
+              resume: dict[int, tuple[np.ndarray, int]] | None = None,
+              start_index: int = 0) -> list[FrameRecord]:
         """Track ``obj_ids`` through ``frames``; returns one FrameRecord per frame.
 
         ``resume`` maps object ids to ``(cam_from_model (4, 4), frames since its last
         reinit)``: those objects continue from a saved state instead of initialising
-        (used to replay a window of an earlier run).
+        (used to replay a window of an earlier run). An updater with a ``reset()`` method is
+        reset first, so a sequence's result does not depend on what it tracked before.
+        ``start_index`` numbers the first frame (a resumed run continues its indices).
         """
-        session = self.start(obj_ids, tracer, resume)
+        session = self.start(obj_ids, tracer, resume, start_index)
         records: list[FrameRecord] = []
         try:
             for frame in frames:
@@ -342,7 +350,7 @@ class TrackingSession:
     """One pass of a ``Tracker`` over frames given one at a time (``Tracker.start``)."""
 
     def __init__(self, tracker: Tracker, obj_ids: Sequence[int], tracer: Tracer,
-                 resume: dict[int, tuple[np.ndarray, int]] | None = None):
+                 resume: dict[int, tuple[np.ndarray, int]] | None = None, start_index: int = 0):
         self.tracker = tracker
         self.obj_ids = list(obj_ids)
         self.tracer = tracer
@@ -351,7 +359,7 @@ class TrackingSession:
             if oid in self.states and np.isfinite(pose).all():
                 st = self.states[oid]
                 st.pose, st.since_init, st.initialised = np.array(pose, dtype=np.float64), int(since), True
-        self.index = 0
+        self.index = start_index
         self._started = False
 
     def step(self, frame: Frame) -> FrameRecord:

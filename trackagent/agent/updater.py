@@ -41,18 +41,19 @@ class AgentUpdater:
         self.points_per_segment = net.config.source_points
         """The tracker samples this many points per segment: exactly what the network sees."""
         self.bank = ObjectBank(net.config.target_points, net.config.model_grid)
+        self.seed = seed
         self._rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        """Start a new sequence: reseed the point resampling, so every sequence's result is
+        independent of what was tracked before (an eval resumed mid-way matches a full run)."""
+        self._rng = np.random.default_rng(self.seed)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, name: str | None = None, trace_iterations: bool = False,
                         device: str = "cpu") -> "AgentUpdater":
         net, _ = load_agent(path)
         return cls(net, name, trace_iterations, device, checkpoint=path)
-
-    def reseed(self, seed: int = 0) -> None:
-        """Restart the point-sampling stream, so that a run's result does not depend on the
-        runs this updater made before (eval jobs share one updater per worker)."""
-        self._rng = np.random.default_rng(seed)
 
     def config_dict(self) -> dict:
         return {"checkpoint": self.checkpoint, **self.config.to_dict()}
