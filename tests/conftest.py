@@ -82,3 +82,23 @@ def ray_local():
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def box_sources(moving_box, tmp_path_factory):
+    """The moving box as a user would bring it: ``box.ply`` (mm), a depth folder ``folder/``,
+    a ROS 2 bag ``bag/`` (MCAP), a ROS 1 ``bag.bag`` and the first pose ``init.json``.
+    Returns (root, model, poses, depths)."""
+    import json
+
+    from trackagent.sources.folder import write_depth_folder
+    from trackagent.sources.rosbag import write_depth_bag
+
+    model, poses, depths = moving_box
+    root = tmp_path_factory.mktemp("own")
+    trimesh.Trimesh(model.vertices * 1000, model.faces, process=False).export(root / "box.ply")
+    write_depth_folder(root / "folder", depths, K)
+    write_depth_bag(root / "bag", depths, K, fmt="mcap")
+    write_depth_bag(root / "bag.bag", depths, K, fmt="ros1")
+    (root / "init.json").write_text(json.dumps(poses[0].tolist()))
+    return root, model, poses, depths

@@ -7,29 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import trimesh
 
 import trackagent
 from trackagent.metrics import add_error
-from trackagent.sources.folder import write_depth_folder
-from trackagent.sources.rosbag import write_depth_bag
-
-from conftest import K
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-@pytest.fixture(scope="module")
-def box_files(moving_box, tmp_path_factory):
-    """The moving box as a user would bring it: a mesh in mm, a depth folder, a bag, a pose."""
-    import json
-
-    model, poses, depths = moving_box
-    root = tmp_path_factory.mktemp("own")
-    trimesh.Trimesh(model.vertices * 1000, model.faces, process=False).export(root / "box.ply")
-    write_depth_folder(root / "folder", depths, K)
-    write_depth_bag(root / "bag", depths, K, fmt="mcap")
-    (root / "init.json").write_text(json.dumps(poses[0].tolist()))
+@pytest.fixture
+def box_files(box_sources):
+    root, model, poses, _ = box_sources
     return root, model, poses
 
 

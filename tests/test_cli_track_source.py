@@ -9,18 +9,15 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-import trimesh
 from typer.testing import CliRunner
 
 from trackagent.bop import read_results_csv
 from trackagent.metrics import add_error
 from trackagent.runs import read_records
 from trackagent.sources.folder import write_depth_folder
-from trackagent.sources.rosbag import write_depth_bag
 
 from conftest import K
 
@@ -33,15 +30,9 @@ def cli(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
-@pytest.fixture(scope="module")
-def box(moving_box, tmp_path_factory):
-    model, poses, depths = moving_box
-    root = tmp_path_factory.mktemp("src")
-    trimesh.Trimesh(model.vertices * 1000, model.faces, process=False).export(root / "box.ply")
-    write_depth_folder(root / "folder", depths, K)
-    write_depth_bag(root / "bag.bag", depths, K, fmt="ros1")
-    (root / "init.json").write_text(json.dumps(poses[0].tolist()))
-    return root, model, poses, depths
+@pytest.fixture
+def box(box_sources):
+    return box_sources
 
 
 def _icp(*args):

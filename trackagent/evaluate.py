@@ -442,7 +442,7 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path,
     ``expect``: a recorded ``config.json`` whose resolved settings must match (``--from``).
     """
     from .jobs import load_updater, plan_jobs, run_eval_jobs
-    from .rundir import RunInterrupted, set_status, write_config
+    from .rundir import recording_status, write_config
 
     dataset = check_evaluation(cfg, executor)
     ckpts = dict(cfg.checkpoints)
@@ -472,15 +472,8 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path,
         if progress:
             progress(label, d, total)
 
-    try:
+    with recording_status(out, lambda: f"job {done[0] + 1} of {len(jobs)}"):
         results = run_eval_jobs(jobs, out, executor, resume is not None, tick)
-    except KeyboardInterrupt:
-        where = f"job {done[0] + 1} of {len(jobs)}"
-        set_status(out, "interrupted", interrupted_at=where)
-        raise RunInterrupted(where, out) from None
-    except BaseException as exc:
-        set_status(out, "failed", error=str(exc))
-        raise
     rows_by: dict[str, list[RecordRow]] = {t: [] for t in cfg.trackers}
     for job, rows in zip(jobs, results):
         rows_by[job.run.tracker] += rows
@@ -568,7 +561,7 @@ def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: b
     ``RunInterrupted``. Returns the summary (``summarise``), with ``ms_per_frame``.
     """
     from .jobs import ms_per_frame, result_rows
-    from .rundir import RecordsStream, RunInterrupted, read_config, set_status, write_config
+    from .rundir import RecordsStream, read_config, recording_status, write_config
     from .runs import read_records
 
     out = Path(out_dir)
@@ -591,19 +584,12 @@ def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: b
     stream = RecordsStream(path, append=start > 0)
     counter = FrameCounter(lambda n: None)
     n_total = start + len(plan.frame_ids)
-    try:
+    with recording_status(out, lambda: f"frame {start + counter.n}/{n_total} of scene {plan.scene.scene_id}"):
         try:
             run_plan(plan, TracerList([stream, counter] + ([tracer] if tracer else [])), resume=state,
                      start_index=start)
         finally:
             stream.close()
-    except KeyboardInterrupt:
-        where = f"frame {start + counter.n}/{n_total} of scene {plan.scene.scene_id}"
-        set_status(out, "interrupted", interrupted_at=where)
-        raise RunInterrupted(where, out) from None
-    except BaseException as exc:
-        set_status(out, "failed", error=str(exc))
-        raise
     rows = read_records(path)
     write_results_csv(out / "results.csv", result_rows(rows))
     name = plan.cfg.tracker

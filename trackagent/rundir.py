@@ -5,18 +5,19 @@ streamed to disk as frames are tracked, and no silent mixing with an earlier run
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
 import shutil
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 from .runs import RecordRow, record_cells, rows_from_records, write_json, COLUMNS, OPTIONAL_COLUMNS
 from .tracing import FrameRecord, SequenceInfo
 
 __all__ = ["OutputError", "RunInterrupted", "check_output_file", "check_output_dir", "prepare_run_dir",
-           "check_run_dir", "clear_run_dir", "read_config", "write_config", "set_status", "RecordsStream", "RUN_FILES", "STATUSES"]
+           "check_run_dir", "clear_run_dir", "read_config", "write_config", "set_status", "recording_status", "RecordsStream", "RUN_FILES", "STATUSES"]
 
 STATUSES = ("running", "complete", "interrupted", "failed")
 RUN_FILES = ("config.json", "summary.json", "records.csv", "results.csv", "table.md", "records_*.csv",
@@ -137,6 +138,21 @@ def set_status(out: str | Path, status: str, **extra) -> None:
     """Update the ``status`` (and extra keys) of ``out/config.json``, atomically."""
     conf = read_config(out) or {}
     write_config(out, {**conf, **extra}, status)
+
+
+@contextlib.contextmanager
+def recording_status(out: str | Path, where: Callable[[], str]):
+    """Around a run's work: Ctrl-C sets ``status`` interrupted (with ``where()`` it stopped) and
+    raises ``RunInterrupted``; any other error sets ``failed`` and propagates."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        at = where()
+        set_status(out, "interrupted", interrupted_at=at)
+        raise RunInterrupted(at, out) from None
+    except BaseException as exc:
+        set_status(out, "failed", error=str(exc))
+        raise
 
 
 class RecordsStream:

@@ -200,20 +200,16 @@ def write_depth_bag(path: str | Path, depths_m: Sequence[np.ndarray], K: np.ndar
     if ros1:
         from rosbags.rosbag1 import Writer
 
-        with Writer(path) as w:
-            conns = {}
-            for topic, msgtype, nsec, msg in messages():
-                if topic not in conns:
-                    conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
-                w.write(conns[topic], nsec, ts.serialize_ros1(msg, msgtype))
-        return path
-    from rosbags.rosbag2 import StoragePlugin, Writer
+        writer, serialize = Writer(path), ts.serialize_ros1
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
 
-    plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
-    with Writer(path, version=9, storage_plugin=plugin) as w:
+        plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
+        writer, serialize = Writer(path, version=9, storage_plugin=plugin), ts.serialize_cdr
+    with writer as w:
         conns = {}
         for topic, msgtype, nsec, msg in messages():
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
-            w.write(conns[topic], nsec, ts.serialize_cdr(msg, msgtype))
+            w.write(conns[topic], nsec, serialize(msg, msgtype))
     return path
