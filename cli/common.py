@@ -25,9 +25,10 @@ def known_errors() -> tuple[type[BaseException], ...]:
     from trackagent.executors import ExecutorError
     from trackagent.jobs import JobsFailed
     from trackagent.train import TrainError
+    from trackagent.sources import SourceError
 
     errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError,
-                                         CheckpointError, TrainError, ExecutorError, JobsFailed]
+                                         CheckpointError, TrainError, SourceError, ExecutorError, JobsFailed]
     try:
         from trackagent.render import EGLUnavailableError
 
@@ -55,6 +56,8 @@ def friendly(fn):
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except (typer.Exit, KeyboardInterrupt):
+            raise  # before known_errors(): its imports (torch) would delay a Ctrl-C by seconds
         except known_errors() as exc:
             print_error(exc)
             raise typer.Exit(1)

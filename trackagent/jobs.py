@@ -19,12 +19,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .bop import ResultRow
 from .executors import ExecutorSpec, JobFailure, run_jobs
 from .runs import RecordRow
 from .worker_data import DatasetRef, open_ref
 
-__all__ = ["EvalJob", "JobsFailed", "load_updater", "plan_jobs", "run_eval_job", "run_eval_jobs", "result_rows", "ms_per_frame", "JOBS_DIR"]
+__all__ = ["EvalJob", "JobsFailed", "load_updater", "plan_jobs", "run_eval_job", "run_eval_jobs", "JOBS_DIR"]
 
 log = logging.getLogger("trackagent")
 
@@ -110,18 +109,6 @@ def run_eval_job(job: EvalJob) -> list[RecordRow]:
 
     dataset = open_ref(job.data)
     return track_sequence(dataset, job.scene_id, job.run, updater=load_updater(job.run.tracker, job.run.checkpoint)).rows
-
-
-def result_rows(rows: Sequence[RecordRow]) -> list[ResultRow]:
-    """The BOP results rows of a job's records (finite estimates; the frame's time, s)."""
-    return [ResultRow(r.scene_id, r.im_id, r.obj_id, 1.0, r.pose, r.total_ms / 1000.0)
-            for r in rows if np.isfinite(r.pose).all()]
-
-
-def ms_per_frame(rows: Sequence[RecordRow]) -> float:
-    """Mean total time per tracked frame (every object of a frame shares its time)."""
-    per_frame = {(r.scene_id, r.index): r.total_ms for r in rows}
-    return float(np.mean(list(per_frame.values()))) if per_frame else float("nan")
 
 
 def _row_dict(r: RecordRow) -> dict:
