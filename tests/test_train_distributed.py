@@ -13,8 +13,8 @@ from trackagent.train.distributed import launch
 
 TINY = dict(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=3,
             trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
-            batches_per_epoch=2, batch_size=4, val_trajectories=2, buffer_size=8, buffer_fraction=0.5,
-            threads=1, probe_samples=0)
+            batches_per_epoch=1, batch_size=4, val_trajectories=2, buffer_size=8, buffer_fraction=0.5,
+            threads=1, probe_samples=0, model_grid=0)
 
 
 def _rank_train(cfg: TrainConfig, out, cache) -> None:
@@ -34,7 +34,8 @@ def test_two_processes_same_weights_resume_and_single_process_load(egl_renderer_
     assert line["world_size"] == 2 and len(set(line["rank_weights"])) == 1  # identical after the steps
     assert all(math.isfinite(v) for v in line["rank_bc_loss"]) and math.isfinite(line["seg_loss"])
     assert line["rank_bc_loss"][0] != line["rank_bc_loss"][1]  # each rank its own trajectories
-    assert line["steps"] == 2 * 4 * 3 * 3  # global batches x trajectories x frames x iterations
+    assert line["time_ppo"] > 0  # PPO steps taken together once every rank's buffer was full
+    assert line["steps"] == 1 * 4 * 3 * 3  # global batches x trajectories x frames x iterations
     assert sorted(p.name for p in run.glob("*.pt")) == ["final.pt", "last.pt"]
     net, ckpt = load_agent(run / "final.pt")  # loads in one process
     assert ckpt.stats["world_size"] == 2 and sum(p.numel() for p in net.parameters()) > 0
