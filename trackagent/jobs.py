@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import re
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -54,7 +55,16 @@ class EvalJob:
 
     def spec(self) -> dict:
         return {"dataset": self.data.path, "data_mode": self.data.mode, "scene_id": self.scene_id,
-                "run": asdict(self.run)}
+                "run": asdict(self.run), "checkpoint_stamp": _stamp(self.run.checkpoint)}
+
+
+def _stamp(path: str | None) -> list | None:
+    """Size and mtime of a checkpoint file: a retrained checkpoint is a different job."""
+    try:
+        st = os.stat(path) if path else None
+    except OSError:
+        return None
+    return [st.st_size, st.st_mtime_ns] if st else None
 
 
 class JobsFailed(RuntimeError):
@@ -77,7 +87,7 @@ def load_updater(tracker: str, checkpoint: str | None = None):
     call. EvalError explains an unknown tracker or a missing / wrong checkpoint."""
     from .evaluate import make_updater
 
-    key = (tracker, checkpoint)
+    key = (tracker, checkpoint, tuple(_stamp(checkpoint) or ()))
     if key not in _UPDATERS:
         _UPDATERS[key] = make_updater(tracker, checkpoint=checkpoint)
     upd = _UPDATERS[key]
