@@ -45,8 +45,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     ``config.json`` says ``status`` running / complete / interrupted / failed."""
     from trackagent.api import Tracker
     from trackagent.bop import ResultsCsvStream, write_results_csv
-    from trackagent.evaluate import make_updater
-    from trackagent.jobs import result_rows
+    from trackagent.evaluate import make_updater, result_rows
     from trackagent.objects import load_mesh_object
     from trackagent.reinit import parse_reinit_policy
     from trackagent.rundir import RecordsStream, check_output_file, check_run_dir, clear_run_dir, write_config

@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .bop import BopDataset, BopError, Frame, read_keyframe_file, write_results_csv
+from .bop import BopDataset, BopError, ResultRow, read_keyframe_file, write_results_csv
 from .metrics import ADDS_SYMMETRIC_IDS, EVAL_POINTS, add_s_errors, auc, vocap_auc
 from .objects import ObjectModel, ycbv_object
 from .reinit import parse_reinit_policy, parse_reinit_source
@@ -27,7 +27,7 @@ from .tracker import Tracker, TrackerConfig
 __all__ = [
     "DATASET_NAMES", "data_root", "resolve_dataset", "parse_scene", "parse_ids",
     "make_updater", "TRACKERS", "AGENT_TRACKERS", "RunConfig", "TrackRun", "SequencePlan", "plan_sequence",
-    "run_plan", "track_sequence", "save_run", "track_to_dir", "EvalConfig",
+    "run_plan", "track_sequence", "save_run", "track_to_dir", "result_rows", "ms_per_frame", "EvalConfig",
     "evaluate", "check_evaluation", "write_evaluation", "summarise", "table_markdown", "EvalError",
     "plan_config", "tracker_settings", "run_config_from_dict", "eval_config_from_dict",
 ]
@@ -281,10 +281,22 @@ def save_run(run: TrackRun, out_dir: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     write_records(out / "records.csv", run.rows)
     write_json(out / "config.json", run.config)
-    from .jobs import result_rows
-
-    write_results_csv(out / "results.csv", result_rows(run.rows))
+    write_results_csv(out / "results.csv", result_rows(run))
     return out
+
+
+def result_rows(run: TrackRun | Sequence[RecordRow]) -> list[ResultRow]:
+    """The BOP results rows of a run (or of its records rows): the finite estimates, each
+    with its frame's time in seconds."""
+    rows = run.rows if isinstance(run, TrackRun) else run
+    return [ResultRow(r.scene_id, r.im_id, r.obj_id, 1.0, r.pose, r.total_ms / 1000.0)
+            for r in rows if np.isfinite(r.pose).all()]
+
+
+def ms_per_frame(rows: Sequence[RecordRow]) -> float:
+    """Mean total time per tracked frame (every object of a frame shares its time)."""
+    per_frame = {(r.scene_id, r.index): r.total_ms for r in rows}
+    return float(np.mean(list(per_frame.values()))) if per_frame else float("nan")
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -511,8 +523,6 @@ def write_evaluation(cfg: EvalConfig, out_dir: str | Path, rows_by_tracker: dict
     """Write the result files of an evaluation from its rows (``results_`` / ``records_<tracker>.csv``,
     ``summary.json``, ``table.md``; with ``root``, the dataset root, a ``config.json`` of the
     protocol too: a sweep's setting directories); return the summary."""
-    from .jobs import ms_per_frame, result_rows
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ms_by = {}
@@ -560,7 +570,6 @@ def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: b
     recorded pose (the frames already tracked are kept as they are). Ctrl-C raises
     ``RunInterrupted``. Returns the summary (``summarise``), with ``ms_per_frame``.
     """
-    from .jobs import ms_per_frame, result_rows
     from .rundir import RecordsStream, read_config, recording_status, write_config
     from .runs import read_records
 

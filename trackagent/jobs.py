@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import re
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -19,12 +20,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .bop import ResultRow
 from .executors import ExecutorSpec, JobFailure, run_jobs
 from .runs import RecordRow
 from .worker_data import DatasetRef, open_ref
 
-__all__ = ["EvalJob", "JobsFailed", "load_updater", "plan_jobs", "run_eval_job", "run_eval_jobs", "result_rows", "ms_per_frame", "JOBS_DIR"]
+__all__ = ["EvalJob", "JobsFailed", "load_updater", "plan_jobs", "run_eval_job", "run_eval_jobs", "JOBS_DIR"]
 
 log = logging.getLogger("trackagent")
 
@@ -55,7 +55,16 @@ class EvalJob:
 
     def spec(self) -> dict:
         return {"dataset": self.data.path, "data_mode": self.data.mode, "scene_id": self.scene_id,
-                "run": asdict(self.run)}
+                "run": asdict(self.run), "checkpoint_stamp": _stamp(self.run.checkpoint)}
+
+
+def _stamp(path: str | None) -> list | None:
+    """Size and mtime of a checkpoint file: a retrained checkpoint is a different job."""
+    try:
+        st = os.stat(path) if path else None
+    except OSError:
+        return None
+    return [st.st_size, st.st_mtime_ns] if st else None
 
 
 class JobsFailed(RuntimeError):
@@ -78,7 +87,7 @@ def load_updater(tracker: str, checkpoint: str | None = None):
     tracker at every sequence). EvalError explains an unknown tracker or a missing / wrong checkpoint."""
     from .evaluate import make_updater
 
-    key = (tracker, checkpoint)
+    key = (tracker, checkpoint, tuple(_stamp(checkpoint) or ()))
     if key not in _UPDATERS:
         _UPDATERS[key] = make_updater(tracker, checkpoint=checkpoint)
     return _UPDATERS[key]  # the tracker resets it at every sequence (``Tracker.start``)
@@ -107,18 +116,6 @@ def run_eval_job(job: EvalJob) -> list[RecordRow]:
 
     dataset = open_ref(job.data)
     return track_sequence(dataset, job.scene_id, job.run, updater=load_updater(job.run.tracker, job.run.checkpoint)).rows
-
-
-def result_rows(rows: Sequence[RecordRow]) -> list[ResultRow]:
-    """The BOP results rows of a job's records (finite estimates; the frame's time, s)."""
-    return [ResultRow(r.scene_id, r.im_id, r.obj_id, 1.0, r.pose, r.total_ms / 1000.0)
-            for r in rows if np.isfinite(r.pose).all()]
-
-
-def ms_per_frame(rows: Sequence[RecordRow]) -> float:
-    """Mean total time per tracked frame (every object of a frame shares its time)."""
-    per_frame = {(r.scene_id, r.index): r.total_ms for r in rows}
-    return float(np.mean(list(per_frame.values()))) if per_frame else float("nan")
 
 
 def _row_dict(r: RecordRow) -> dict:
