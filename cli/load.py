@@ -110,8 +110,9 @@ def _resume_command(root: Path, manifest: dict, scene_ids: list[int]) -> str:
     if manifest.get("kind") == "replica":
         poses = " ".join(str(e.get("source", "POSES")) for e in pending)
         return f"trackagent load replica --out {root} --poses {poses}"
-    cfg = manifest.get("config", {})
-    return (f"trackagent load ycbv-synth --out {root} --scenes {','.join(map(str, scene_ids))} "
+    cfg = pending[0].get("config", {})
+    split = " --split train" if cfg.get("split") == "train" else ""
+    return (f"trackagent load ycbv-synth --out {root}{split} --scenes {','.join(map(str, scene_ids))} "
             f"--frames {cfg.get('frames', 90)} --seed {cfg.get('seed', 0)}")
 
 
