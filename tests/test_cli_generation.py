@@ -83,3 +83,28 @@ def test_a_scene_left_by_an_interrupted_generation_is_named_with_the_fix(egl_ren
     res = invoke("track", "49", "--dataset", tmp_path, "--tracker", "icp")
     assert res.exit_code == 1
     assert "interrupted" in res.output and f"trackagent load ycbv-synth --out {tmp_path} --scenes 49" in res.output
+
+
+def test_ctrl_c_in_first_use_generation_then_the_next_track_generates_and_tracks(egl_renderer_cls, tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "TRACKAGENT_DATA": str(tmp_path)}
+    root = tmp_path / "ycbv-synth"
+    made = subprocess.run(cli("load", "ycbv-synth", "--out", root, "--scenes", "48", "--frames", "12"), env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr
+    track = cli("track", "49", "--tracker", "icp", "--frames", "all", "--max-frames", "3", "--out", tmp_path / "run")
+    proc = subprocess.Popen(track, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 240
+    while "000049" not in read_manifest(root / "test")["pending"] and proc.poll() is None:
+        assert time.monotonic() < deadline, "generation of scene 49 did not start in 240 s"
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.stdout.read().decode()
+    proc.send_signal(signal.SIGINT)
+    out = proc.communicate(timeout=30)[0].decode()
+    assert proc.returncode == 130, out
+    assert "interrupted: 0 of 1 scene(s) complete; the next command generates the rest" in out
+    assert hidden(root / "test") == [] and not (root / "test" / "000049").exists()
+    res = subprocess.run(track, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "first use of scene(s) 49" in res.stderr and "All Frames" in res.stdout
+    assert BopDataset(root).scene_ids() == [48, 49] and not read_manifest(root / "test")["pending"]
