@@ -15,6 +15,14 @@ fi
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 # torch is pinned (torch==2.13.0, CPU build); pip prints harmless "Location ... is ignored" lines.
-.venv/bin/pip install -q --disable-pip-version-check -e ".[test]" 2>&1 | grep -v "is ignored" || true
+# --no-compile: byte-compiling every installed file doubled pip's time (107 s of CPU against 52 s,
+# measured); Python compiles what it imports on first use instead. The stamp skips pip when the
+# editable install is already there for this pyproject.toml (a second `make demo`, `make test`).
+stamp=".venv/.installed-$(sha256sum pyproject.toml | cut -c1-16)"
+if [ ! -f "$stamp" ]; then
+  .venv/bin/pip install -q --disable-pip-version-check --no-compile -e ".[test]" 2>&1 | grep -v "is ignored" || true
+  rm -f .venv/.installed-*
+  .venv/bin/python -c "import trackagent" && touch "$stamp"
+fi
 .venv/bin/python -c "import trackagent, open3d, moderngl, rerun, torch" 
 echo "set-up done: .venv/bin/trackagent --help"
