@@ -195,6 +195,9 @@ def replica(
             if (out / "test" / p.name).exists():
                 shutil.rmtree(out / "test" / p.name)
     ids = sorted(status)
+    done = [s for s in ids if status[s] == "done" and not force]
+    if done:
+        console.print(f"scene(s) {', '.join(map(str, done))} already complete: kept", highlight=False)
     with _stoppable(lambda: replica_scene_status(poses, out, cfg), ids, "run the same command again to resume"), \
             progress_bar(console) as bar:
         task = bar.add_task("replica", total=None)

@@ -108,3 +108,14 @@ def test_ctrl_c_in_first_use_generation_then_the_next_track_generates_and_tracks
     assert res.returncode == 0, res.stderr
     assert "first use of scene(s) 49" in res.stderr and "All Frames" in res.stdout
     assert BopDataset(root).scene_ids() == [48, 49] and not read_manifest(root / "test")["pending"]
+
+
+def test_load_replica_again_keeps_the_scene_and_refuses_other_settings(shared_ycbv, egl_renderer_cls, tmp_path):
+    poses = shared_ycbv / "test_gt" / "000048"
+    assert invoke("load", "replica", "--poses", poses, "--out", tmp_path, "--max-frames", "2").exit_code == 0
+    again = invoke("load", "replica", "--poses", poses, "--out", tmp_path, "--max-frames", "2")
+    assert again.exit_code == 0 and "scene(s) 48 already complete: kept" in again.output
+    other = invoke("load", "replica", "--poses", poses, "--out", tmp_path, "--max-frames", "3")
+    assert other.exit_code == 2 and "--force" in other.output
+    forced = invoke("load", "replica", "--poses", poses, "--out", tmp_path, "--max-frames", "3", "--force")
+    assert forced.exit_code == 0 and len(BopDataset(tmp_path).scene(48).im_ids) == 3
