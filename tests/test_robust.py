@@ -275,3 +275,30 @@ def test_help_every_option_documented_no_markup_accidents():
         assert res.exit_code == 0 and "<bool>" not in res.output, res.output
     res = invoke("eval", "--help", COLUMNS=200)
     assert "vis_min=A:B:N" in res.output
+
+
+# ----------------------------------------------------------------------------- inspect on eval folders
+
+def test_inspect_eval_folder_tracker_plot_open(tiny, tmp_path):
+    out = tmp_path / "e"
+    res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp,trackagent", "--frames", "all",
+                 "--max-frames", "4", "--out", out)
+    assert res.exit_code == 0, res.output
+    one_line(invoke("inspect", out), 1, "several trackers", "--tracker")
+    one_line(invoke("inspect", out, "--tracker", "late"), 1, "no records of tracker 'late'")
+    res = invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--plot")
+    assert res.exit_code == 0, res.output
+    assert len(list((out / "plots" / "icp").glob("*.png"))) == 5
+    rrd = tmp_path / "case.rrd"
+    res = invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--open", "0", "--margin", "1",
+                 "--save", rrd)
+    assert res.exit_code == 0, res.output
+    assert rrd.stat().st_size > 0
+    # a replay that cannot run writes nothing
+    conf = json.loads((out / "config.json").read_text())
+    conf["dataset"] = str(tmp_path / "gone")
+    (out / "config.json").write_text(json.dumps(conf))
+    bad = tmp_path / "bad.rrd"
+    one_line(invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--open", "0", "--save", bad),
+             1, "dataset not found")
+    assert not bad.exists()
