@@ -271,14 +271,18 @@ def eval_(
         return
     if previous is not None and previous.get("status") == "complete":
         console.print(f"{out} is complete; recomputing its summary from the finished tables")
-    with progress_bar(console) as bar:
-        task = bar.add_task("eval", total=None)
+    bar = progress_bar(console)
+    task = bar.add_task("eval", total=None)
 
-        def progress(label, done, total):
-            bar.update(task, description=label, completed=done, total=total)
+    def progress(label, done, total):
+        bar.start()  # on the first frame: no bar for a run refused during its checks
+        bar.update(task, description=label, completed=done, total=total)
 
+    try:
         summary = evaluate(cfg, out, progress, resume=previous, provenance=provenance(),
                            before_work=None if resume else lambda: clear_run_dir(out), expect=recorded)
+    finally:
+        bar.stop()
     from trackagent.evaluate import table_markdown
 
     print(table_markdown(summary))

@@ -35,8 +35,8 @@ class BenchConfig:
     """Frames timed per object count (after the warm-up)."""
     warmup: int = 5
     """Frames tracked before timing starts."""
-    threads: int = 2
-    """Torch CPU threads."""
+    threads: int = 1
+    """Torch CPU threads (``trackagent.runtime.DEFAULT_THREADS``)."""
     device: str = "cpu"
     """Torch device of the network."""
     seed: int = 0
