@@ -75,9 +75,11 @@ def test_bad_inputs_one_line_before_work(tiny, tmp_path):
     assert not Path(str(tmp_path) + ".tmp").exists()
     one_line(invoke("bench", "--json", tmp_path / "b.json", "--plot", tmp_path), 1, "--plot")
     one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "big.ply", 100_000)),
-             1, "big.ply", "--model-units", "--force")
-    one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "small.ply", 2.0)),
-             1, "small.ply", "--model-units m" if False else "--model-units")
+             1, "big.ply", "100 m across", "--force")  # a 100 m object
+    one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "cm.ply", 150),
+                    "--model-units", "m"), 1, "cm.ply", "try --model-units mm")  # mm read as metres
+    one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "small.ply", 0.1)),
+             1, "small.ply", "try --model-units m")  # metres read as mm
     one_line(invoke("eval", *d, "--scenes", "48", "--trackers", "icp,reg", "--checkpoint",
                     f"reg={tmp_path / 'missing.pt'}", "--out", tmp_path / "e"), 1, "missing.pt")
     assert not (tmp_path / "e").exists()  # the second tracker's checkpoint is checked before the first runs
@@ -289,6 +291,9 @@ def test_inspect_eval_folder_tracker_plot_open(tiny, tmp_path):
     res = invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--plot")
     assert res.exit_code == 0, res.output
     assert len(list((out / "plots" / "icp").glob("*.png"))) == 5
+    res = invoke("inspect", out / "records_trackagent.csv", "--plot")  # the records file itself
+    assert res.exit_code == 0, res.output
+    assert len(list((out / "plots" / "trackagent").glob("*.png"))) == 5
     rrd = tmp_path / "case.rrd"
     res = invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--open", "0", "--margin", "1",
                  "--save", rrd)
@@ -302,3 +307,17 @@ def test_inspect_eval_folder_tracker_plot_open(tiny, tmp_path):
     one_line(invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--open", "0", "--save", bad),
              1, "dataset not found")
     assert not bad.exists()
+
+
+def test_soak_benchmark_interrupt_and_resume_lose_nothing(tiny, tmp_path):
+    """benchmarks/soak.py on 8 frames: a real SIGINT at frame 4, resumed; every frame once."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "soak.py"
+    report = tmp_path / "soak.json"
+    res = subprocess.run([sys.executable, str(script), "--dataset", str(tiny), "--scene", "48", "--trackers", "icp",
+                          "--every", "2", "--interrupt-at", "4", "--out", str(tmp_path / "soak"), "--json", str(report)],
+                         capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=600)
+    assert res.returncode == 0, res.stderr
+    r = json.loads(report.read_text())["trackers"]["icp"]
+    assert r["interrupted"]["status"] == "interrupted" and r["interrupted"]["frames_on_disk"] == 5
+    assert r["every_frame_once"] and r["status"] == "complete" and r["frames"] == 8
+    assert [s["frame"] for s in r["rss"]] == [0, 2, 4, 6] and all(s["rss_mb"] > 0 for s in r["rss"])

@@ -193,9 +193,12 @@ def load_mesh_object(path: str | Path, units: str = "mm", obj_id: int = 1,
     lo, hi = MODEL_SIZE_RANGE_M
     if not force and not lo <= extent <= hi:
         other = "m" if units == "mm" else "mm"
+        rescaled = extent * (1000.0 if units == "mm" else 1e-3)
+        fix = (f"the units are probably wrong (try --model-units {other})" if lo <= rescaled <= hi
+               else "check the mesh's scale")
         raise ObjectLoadError(
             f"{path} is {extent:.4g} m across with --model-units {units}, outside {lo * 1000:g} mm .. {hi:g} m: "
-            f"the units are probably wrong (try --model-units {other}); --force accepts it as it is")
+            f"{fix}; --force accepts it as it is")
     return _make_model(obj_id, name or path.stem, vertices, np.asarray(mesh.faces), symmetric)
 
 
