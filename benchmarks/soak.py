@@ -124,6 +124,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="runs/soak.json", help="Write the report here.")
     ap.add_argument("--plot", default=None, help="Also plot RSS against frames (PNG).")
     args = ap.parse_args(argv)
+    # a shell's background job starts with SIGINT ignored; the self-sent SIGINT must arrive
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
     from trackagent.runtime import provenance, set_threads
 
