@@ -478,6 +478,8 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path,
     out.mkdir(parents=True, exist_ok=True)
     write_config(out, conf, "running")
     done = [0]
+    if progress:  # everything is checked: the bar can start
+        progress(f"{len(jobs)} jobs", 0, len(jobs))
 
     def tick(label, d, total):
         done[0] = d
