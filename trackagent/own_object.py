@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .metrics import adi_error, add_error, auc
+from .metrics import adi_error, add_error, auc, evaluation_points
 
 __all__ = ["OwnObjectExample", "make_own_object_example", "score_poses", "run_own_object_demo"]
 
@@ -82,7 +82,8 @@ def make_own_object_example(root: str | Path, frames: int = 90, size: tuple[int,
 
 
 def score_poses(points: np.ndarray, estimates: Sequence[np.ndarray], gt: np.ndarray) -> dict:
-    """ADD / ADI of estimated poses against ground truth: AUC on (0, 0.1 m] (%), median mm."""
+    """ADD / ADI of estimated poses against ground truth on ``points`` (the evaluation points,
+    ``metrics.evaluation_points``): AUC on (0, 0.1 m] (%, exact area), median / max mm."""
     add = np.array([add_error(points, T, G) if np.isfinite(T).all() else np.inf for T, G in zip(estimates, gt)])
     adi = np.array([adi_error(points, T, G) if np.isfinite(T).all() else np.inf for T, G in zip(estimates, gt)])
     return {"frames": len(add), "add_auc": auc(add), "adi_auc": auc(adi),
@@ -111,6 +112,6 @@ def run_own_object_demo(example: OwnObjectExample, tracker: str = "trackagent", 
                 lost += p.event == "lost"
                 if progress:
                     progress(name, k + 1, len(gt))
-        out[name] = {**score_poses(trk.models[1].points, estimates, gt), "lost_events": lost,
+        out[name] = {**score_poses(evaluation_points(trk.models[1]), estimates, gt), "lost_events": lost,
                      "source": source.description}
     return out
