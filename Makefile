@@ -6,7 +6,7 @@ setup:
 	bash scripts/setup.sh
 
 demo: setup
-	$(VENV)/trackagent track 48 --save runs/demo_seq48.rrd
+	$(VENV)/trackagent track 48 --save runs/demo_seq48.rrd --overwrite
 
 test: setup
 	$(VENV)/python -m pytest -q
