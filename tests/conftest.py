@@ -102,3 +102,10 @@ def box_sources(moving_box, tmp_path_factory):
     write_depth_bag(root / "bag.bag", depths, K, fmt="ros1")
     (root / "init.json").write_text(json.dumps(poses[0].tolist()))
     return root, model, poses, depths
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cwd(tmp_path_factory, monkeypatch):
+    """Every test runs in an empty working directory: default outputs (``runs/...``) and named
+    datasets (``data/...``) never touch, or depend on, the checkout (e.g. after ``make demo``)."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
