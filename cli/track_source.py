@@ -98,7 +98,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     write_config(out, config, "running")
     stream = ResultsCsvStream(poses_out) if poses_out is not None else None
     total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
-    status, k = "complete", 0
+    status = "complete"
     t0 = time.perf_counter()
     try:
         with progress_bar(console) as bar:

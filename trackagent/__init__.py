@@ -6,9 +6,19 @@ The Python API (see ``trackagent.api``)::
     tracker = trackagent.Tracker.from_checkpoint(models=["mesh.ply"], init_pose="init_pose.json")
     for frame in trackagent.sources.open("recording.mcap"):
         poses = tracker.step(frame)
+
+The names are loaded on first use, so ``import trackagent`` (every CLI command) stays cheap.
 """
 
-from . import sources
-from .api import PoseEstimate, Tracker
+import importlib
 
 __all__ = ["Tracker", "PoseEstimate", "sources"]
+
+_LAZY = {"Tracker": ".api", "PoseEstimate": ".api", "sources": ".sources"}
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'trackagent' has no attribute {name!r}")
+    module = importlib.import_module(_LAZY[name], __name__)
+    return module if name == "sources" else getattr(module, name)

@@ -49,6 +49,7 @@ class PoseEstimate:
     """``""`` or a recorded event: ``lost``, ``no_depth``, ``empty_segment``, ``no_reinit_pose`` ..."""
     reinit: bool
     reinit_reason: str
+    scene_id: int
     im_id: int
     stamp: float | None
 
@@ -56,7 +57,7 @@ class PoseEstimate:
     def of(cls, frame: Frame, rec: ObjectFrameRecord) -> "PoseEstimate":
         step = rec.info.get("step_size")
         return cls(rec.obj_id, rec.cam_from_model, float(rec.visibility), None if step is None else float(step),
-                   rec.event, bool(rec.reinit), rec.reinit_reason, int(frame.im_id), frame.stamp)
+                   rec.event, bool(rec.reinit), rec.reinit_reason, int(frame.scene_id), int(frame.im_id), frame.stamp)
 
     def to_json(self) -> dict:
         """A JSON-ready dict (the CLI's ``--jsonl`` line)."""
@@ -144,13 +145,12 @@ class Tracker:
         rec = self._session.step(frame)
         if self.keep_records:
             self.records.append(_light(rec))
-        self.last_record = rec
         return {o.obj_id: PoseEstimate.of(frame, o) for o in rec.objects}
 
-    def result_rows(self, poses: dict[int, PoseEstimate], seconds: float = -1.0) -> list[ResultRow]:
+    @staticmethod
+    def result_rows(poses: dict[int, PoseEstimate], seconds: float = -1.0) -> list[ResultRow]:
         """BOP results rows of one step's estimates (objects with a pose)."""
-        scene = int(self.last_record.scene_id)
-        return [ResultRow(scene, p.im_id, oid, 1.0, p.cam_from_model, seconds)
+        return [ResultRow(p.scene_id, p.im_id, oid, 1.0, p.cam_from_model, seconds)
                 for oid, p in poses.items() if np.isfinite(p.cam_from_model).all()]
 
     def resolved_config(self) -> dict:

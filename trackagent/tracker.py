@@ -240,7 +240,8 @@ class Tracker:
 
         tau = self.policy.tau if self.policy.uses_visibility else self.config.visibility_tau
         vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
-        has_depth = bool((depth > 0).any())  # a sensor dropout is not a loss: no visibility trigger
+        valid = depth > 0
+        has_depth = bool(valid.any())  # a sensor dropout is not a loss: no visibility trigger
         if self.policy.uses_visibility and has_depth:
             lost = [oid for oid in obj_ids if oid not in reasons and states[oid].pose is not None
                     and not vis[oid][0] >= self.policy.min_fraction]
@@ -256,7 +257,6 @@ class Tracker:
 
         t_p = time.perf_counter()
         requests, req_ids, segments, n_points = [], [], {}, {}
-        valid = depth > 0
         if not has_depth:  # a sensor dropout: every object holds its pose
             for oid in obj_ids:
                 events.setdefault(oid, "no_depth")

@@ -29,8 +29,9 @@ def _depth_files(root: Path) -> list[Path]:
     raise SourceError(f"{root}: no depth images (*.png or *.npy) in it or in {root / 'depth'}")
 
 
-def _header(path: Path) -> tuple[tuple[int, int], str]:
-    """((height, width), kind) of a depth image without decoding it."""
+def _size(path: Path) -> tuple[int, int]:
+    """(height, width) of a depth image without decoding it; SourceError for a foreign,
+    non-2-D or 8-bit one."""
     if path.suffix.lower() == ".npy":
         try:
             arr = np.load(path, mmap_mode="r")
@@ -38,7 +39,7 @@ def _header(path: Path) -> tuple[tuple[int, int], str]:
             raise SourceError(f"{path}: unreadable .npy ({exc}); re-export the depth image") from None
         if arr.ndim != 2:
             raise SourceError(f"{path}: a depth .npy must be 2-D (H, W), got shape {arr.shape}")
-        return arr.shape, "npy"
+        return arr.shape
     try:
         with Image.open(path) as im:
             mode, (w, h) = im.mode, im.size
@@ -48,7 +49,7 @@ def _header(path: Path) -> tuple[tuple[int, int], str]:
         raise SourceError(f"{path}: an {'8-bit' if mode in ('L', 'P', 'RGB', 'RGBA', 'LA') else mode} PNG; "
                           "depth images must be 16-bit single-channel (units of --depth-scale mm): "
                           "re-export them as 16-bit grayscale")
-    return (h, w), "png"
+    return h, w
 
 
 class DepthFolder:
@@ -67,7 +68,7 @@ class DepthFolder:
         self.files = _depth_files(self.root)
         sizes: dict[tuple[int, int], Path] = {}
         for p in self.files:
-            sizes.setdefault(_header(p)[0], p)
+            sizes.setdefault(_size(p), p)
         if len(sizes) > 1:
             (s1, p1), (s2, p2) = list(sizes.items())[:2]
             raise SourceError(f"{self.root}: depth images of different sizes ({p1.name} is {s1[1]}x{s1[0]}, "
