@@ -69,7 +69,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
     name = Path(source.rstrip("/")).stem.replace(":", "_") or "source"
     out = out or Path("runs") / f"track_{name}_{tracker}"
-    check_run_dir(out, overwrite)
+    check_run_dir(out, overwrite, resumable=False)
     if save is not None:
         check_output_file(save, "--save", ".rrd")
     if poses_out is not None:

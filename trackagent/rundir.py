@@ -89,10 +89,11 @@ def read_config(out: str | Path) -> dict | None:
 
 
 def check_run_dir(out: str | Path, overwrite: bool = False, resume: bool = False,
-                  option: str = "--out") -> dict | None:
+                  option: str = "--out", resumable: bool = True) -> dict | None:
     """Check ``out`` before any work. An earlier run there is refused unless ``overwrite``
     (``clear_run_dir`` then removes its files, so no stale tracker's CSV outlives it) or
-    ``resume`` (kept; its config is returned). Files that are not a run's are ignored."""
+    ``resume`` (kept; its config is returned). Files that are not a run's are ignored;
+    ``resumable=False``: the command cannot resume (its message offers no ``--resume``)."""
     out = check_output_dir(out, option)
     if overwrite and resume:
         raise OutputError("--overwrite and --resume exclude each other; pick one")
@@ -104,7 +105,8 @@ def check_run_dir(out: str | Path, overwrite: bool = False, resume: bool = False
     if out.is_dir() and _own_files(out) and not overwrite:
         conf = read_config(out) or {}
         raise OutputError(f"{out} already holds a run (status {conf.get('status', 'unknown')}); pass "
-                          "--overwrite to replace it, --resume to continue it, or another --out")
+                          "--overwrite to replace it, " + ("--resume to continue it, " if resumable else "")
+                          + "or another --out")
     return None
 
 
