@@ -9,4 +9,5 @@ demo: setup
 	$(VENV)/trackagent track 48 --save runs/demo_seq48.rrd --overwrite
 
 test: setup
+	$(VENV)/lint-imports --no-cache
 	$(VENV)/python -m pytest -q

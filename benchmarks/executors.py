@@ -17,9 +17,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from trackagent.evaluate import EvalConfig, RunConfig, parse_ids
-from trackagent.executors import parse_executor, run_jobs
-from trackagent.sweep import SweepConfig, parse_sweep, run_sweep, sweep_outputs
+from trackagent.eval.evaluate import EvalConfig
+from trackagent.run.sequence import RunConfig
+from trackagent.data.catalog import parse_ids
+from trackagent.eval.executors import parse_executor, run_jobs
+from trackagent.eval.sweep import SweepConfig, parse_sweep, run_sweep, sweep_outputs
 
 
 def noop(i: int) -> int:

@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from trackagent.metrics import (EVAL_POINTS, add_error, add_s_errors, adi_error, auc, evaluation_points,
-                                vocap_auc)
-from trackagent.objects import _surface_points, ycbv_object
-from trackagent.runs import read_records
+from trackagent.score.metrics import EVAL_POINTS, add_error, add_s_errors, adi_error, auc, evaluation_points, vocap_auc
+from trackagent.data.objects import _surface_points, ycbv_object
+from trackagent.score.records import read_records
 
 
 def model_points(obj_id: int, n: int) -> np.ndarray:

@@ -55,7 +55,8 @@ class Soak:
 
 
 def _plan(args, tracker: str):
-    from trackagent.evaluate import RunConfig, open_dataset, plan_sequence
+    from trackagent.run.sequence import RunConfig, plan_sequence
+    from trackagent.data.catalog import open_dataset
 
     cfg = RunConfig(tracker=tracker, frames=args.frames, reinit=args.reinit,
                     max_frames=None if args.max_frames in (None, 0) else args.max_frames)
@@ -63,8 +64,8 @@ def _plan(args, tracker: str):
 
 
 def soak_one(args, tracker: str, out: Path) -> dict:
-    from trackagent.rundir import RunInterrupted, clear_run_dir, read_config
-    from trackagent.runs import read_records
+    from trackagent.run.rundir import RunInterrupted, clear_run_dir, read_config
+    from trackagent.score.records import read_records
 
     run_dir = clear_run_dir(out / f"{tracker}_soak")
     plan = _plan(args, tracker)
@@ -102,7 +103,7 @@ def soak_one(args, tracker: str, out: Path) -> dict:
 
 
 def _track(plan, run_dir, tracer, resume=False):
-    from trackagent.evaluate import track_to_dir
+    from trackagent.run.sequence import track_to_dir
     from trackagent.runtime import provenance
 
     return track_to_dir(plan, run_dir, tracer, resume=resume, provenance=provenance())

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from trackagent.evaluate import table_markdown
+from trackagent.score.summary import table_markdown
 
 
 def merged(specs: list[str]) -> dict:

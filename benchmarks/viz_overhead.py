@@ -15,7 +15,9 @@ from pathlib import Path
 
 import torch
 
-from trackagent.evaluate import RunConfig, make_updater, open_dataset, plan_sequence, run_plan
+from trackagent.run.sequence import RunConfig, plan_sequence, run_plan
+from trackagent.run.registry import make_updater
+from trackagent.data.catalog import open_dataset
 from trackagent.viewers.rerun_tracer import RerunTracer
 
 

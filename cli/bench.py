@@ -6,8 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-
-from .common import console, friendly, progress_bar, threads_option
+from trackagent.cli.common import console, friendly, progress_bar, threads_option
 
 
 @friendly
@@ -25,10 +24,11 @@ def bench_cmd(
     device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device of the network."),
 ):
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
-    from trackagent.bench import BenchConfig, run_bench
-    from trackagent.evaluate import make_updater, parse_ids
-    from trackagent.rundir import check_output_file
-    from trackagent.runs import write_json
+    from trackagent.data.catalog import parse_ids
+    from trackagent.eval.bench import BenchConfig, run_bench
+    from trackagent.files import write_json
+    from trackagent.run.registry import make_updater
+    from trackagent.run.rundir import check_output_file
     from trackagent.runtime import set_threads
 
     counts = tuple(parse_ids(objects))

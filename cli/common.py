@@ -7,7 +7,14 @@ import functools
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 console = Console(stderr=True, emoji=False)
 
@@ -37,22 +44,20 @@ def error_line(message: str) -> None:
 
 def known_errors() -> tuple[type[BaseException], ...]:
     """Library errors whose message is already one line naming the file and the fix."""
-    from trackagent.bop import BopError
-    from trackagent.evaluate import EvalError
-    from trackagent.objects import ObjectLoadError
-    from trackagent.runs import RunError
-
-    from trackagent.sweep import SweepError
+    from trackagent.viewers.serve import ViewerError
 
     from trackagent.agent.checkpoint import CheckpointError
-    from trackagent.executors import ExecutorError
-    from trackagent.jobs import JobsFailed
-    from trackagent.train import TrainError
-    from trackagent.sources import SourceError
-
-    from trackagent.rundir import OutputError
+    from trackagent.data.bop import BopError
+    from trackagent.data.objects import ObjectLoadError
+    from trackagent.data.sources import SourceError
+    from trackagent.errors import EvalError
+    from trackagent.eval.executors import ExecutorError
+    from trackagent.eval.jobs import JobsFailed
+    from trackagent.eval.sweep import SweepError
+    from trackagent.run.rundir import OutputError
     from trackagent.runtime import ThreadsError
-    from trackagent.viewers.serve import ViewerError
+    from trackagent.score.records import RunError
+    from trackagent.train import TrainError
 
     errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError,
                                          CheckpointError, TrainError, ExecutorError, JobsFailed, SourceError,
@@ -64,7 +69,7 @@ def known_errors() -> tuple[type[BaseException], ...]:
     except ImportError:
         pass
     try:
-        from trackagent.datasets import DatasetError
+        from trackagent.data.datasets import DatasetError
 
         errors.append(DatasetError)
     except ImportError:
@@ -75,7 +80,7 @@ def known_errors() -> tuple[type[BaseException], ...]:
 def friendly(fn):
     """Turn the library's known errors into one red line and exit code 1, Ctrl-C into one
     line and exit code 130."""
-    from trackagent.rundir import RunInterrupted
+    from trackagent.run.rundir import RunInterrupted
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):

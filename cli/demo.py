@@ -6,8 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-
-from .common import console, friendly, progress_bar
+from trackagent.cli.common import console, friendly, progress_bar
 
 app = typer.Typer(no_args_is_help=True, help="Examples that need nothing external.")
 
@@ -50,7 +49,7 @@ def own_object(
     from rich.console import Console
 
     Console().print(table)
-    from trackagent.runs import write_json
+    from trackagent.files import write_json
 
     write_json(out / "results.json", results)
     console.print(f"files in {out}; the same from the command line:\n"

@@ -12,15 +12,14 @@ from typing import List, Optional
 import typer
 from rich.console import Console
 from rich.table import Table
-
-from .common import console, friendly, progress_bar
+from trackagent.cli.common import console, friendly, progress_bar
 
 app = typer.Typer(no_args_is_help=True, help="Generate, replicate or fetch a dataset.")
 
 
 def print_summary(root: Path, split: Optional[str] = None) -> None:
     """Scenes, objects and frames of a BOP dataset (split) as a table."""
-    from trackagent.bop import BopDataset
+    from trackagent.data.bop import BopDataset
 
     ds = BopDataset(root, split)
     table = Table(title=f"{root} ({ds.split})")
@@ -51,7 +50,7 @@ def _stoppable(status: Callable[[], dict], scene_ids, again: str):
 
 
 def _generate(out: Path, cfg, again: str = "run the same command again to resume") -> None:
-    from trackagent.synth import generate_synth, synth_scene_status
+    from trackagent.data.synth import generate_synth, synth_scene_status
 
     cfg = cfg.resolved()
     with _stoppable(lambda: synth_scene_status(out, cfg), cfg.scenes, again), progress_bar(console) as bar:
@@ -61,8 +60,8 @@ def _generate(out: Path, cfg, again: str = "run the same command again to resume
 
 def generate_default() -> Path:
     """Generate (or finish) the embedded default dataset (``ycbv-synth`` test split, default config)."""
-    from trackagent.evaluate import resolve_dataset
-    from trackagent.synth import SynthConfig
+    from trackagent.data.catalog import resolve_dataset
+    from trackagent.data.synth import SynthConfig
 
     out = resolve_dataset("ycbv-synth")
     _generate(out, SynthConfig())
@@ -74,8 +73,9 @@ def ensure_scenes(name: str, scene_ids: Iterable[int]) -> None:
     embedded ``ycbv-synth`` renders just that scene (with the settings the dataset was made
     with); elsewhere a scene that an interrupted generation left unfinished is named, with the
     command that finishes it."""
-    from trackagent.evaluate import EvalError, resolve_dataset
-    from trackagent.synth import SynthConfig, read_manifest
+    from trackagent.data.catalog import resolve_dataset
+    from trackagent.data.synth import SynthConfig, read_manifest
+    from trackagent.errors import EvalError
 
     root = resolve_dataset(name)
     split_dir = root / "test"
@@ -132,8 +132,8 @@ def ycbv_synth(
     Resumable: scenes already complete with the same settings are kept, so after an
     interruption the same command finishes the rest.
     """
-    from trackagent.evaluate import parse_ids, resolve_dataset
-    from trackagent.synth import MANIFEST_NAME, SynthConfig, synth_scene_status
+    from trackagent.data.catalog import parse_ids, resolve_dataset
+    from trackagent.data.synth import MANIFEST_NAME, SynthConfig, synth_scene_status
 
     if split not in ("test", "train"):
         raise typer.BadParameter("use test or train", param_hint="--split")
@@ -175,7 +175,12 @@ def replica(
 
     Resumable: scenes already made from the same folders and settings are kept.
     """
-    from trackagent.synth import MANIFEST_NAME, ReplicaConfig, make_replica, replica_scene_status
+    from trackagent.data.synth import (
+        MANIFEST_NAME,
+        ReplicaConfig,
+        make_replica,
+        replica_scene_status,
+    )
 
     if frames not in ("keyframes", "all"):
         raise typer.BadParameter("use keyframes or all", param_hint="--frames")
@@ -214,7 +219,7 @@ def ycbv(
     sha256: Optional[str] = typer.Option(None, "--sha256", metavar="HEX", help="Expected checksum of the archive."),
 ):
     """The real YCB-V (BOP test split): import from a local folder/archive, or download."""
-    from trackagent import datasets
+    from trackagent.data import datasets
 
     if source is None:
         url = url or datasets.DEFAULT_YCBV_URL

@@ -11,11 +11,11 @@ from typing import List, Optional
 
 import typer
 from rich.console import Console
-from . import demo as demo_cmds
-from . import load as load_cmds
-from .common import console, friendly, progress_bar, threads_option
-from .bench import bench_cmd
-from .train import train_cmd
+from trackagent.cli import demo as demo_cmds
+from trackagent.cli import load as load_cmds
+from trackagent.cli.bench import bench_cmd
+from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.train import train_cmd
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Depth-only 6D object pose tracking (TrackAgent toolkit).")
@@ -43,8 +43,9 @@ def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logg
 
 def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
                 checkpoint=None):
-    from trackagent.evaluate import RunConfig, parse_ids
-    from trackagent.tracker import TrackerConfig
+    from trackagent.data.catalog import parse_ids
+    from trackagent.run.sequence import RunConfig
+    from trackagent.track.loop import TrackerConfig
 
     deg = mm = 0.0
     if init_noise:
@@ -52,7 +53,7 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
             deg, mm = (float(x) for x in init_noise.split(","))
         except ValueError:
             raise typer.BadParameter("use DEG,MM, e.g. --init-noise 5,10", param_hint="--init-noise")
-    from trackagent.reinit import parse_reinit_policy
+    from trackagent.track.reinit import parse_reinit_policy
 
     try:
         parse_reinit_policy(reinit)
@@ -168,7 +169,7 @@ def track(
 ):
     """Track the objects of one sequence and print its ADD / ADI AUC, or track your own
     objects from a depth source (--source, --model, --init-pose)."""
-    from trackagent.rundir import check_output_file, check_run_dir, clear_run_dir
+    from trackagent.run.rundir import check_output_file, check_run_dir, clear_run_dir
     from trackagent.runtime import provenance, set_threads
 
     if viz_level not in ("frame", "iteration"):
@@ -179,7 +180,7 @@ def track(
         if resume:
             raise typer.BadParameter("--resume continues a dataset sequence; a source is tracked afresh "
                                      "(--overwrite replaces the run)", param_hint="--resume")
-        from .track_source import track_source
+        from trackagent.cli.track_source import track_source
 
         track_source(source, models=model or [], model_units=model_units, force=force, tracker=tracker,
                      checkpoint=checkpoint, reinit=reinit or "auto", init=None if init == "gt" else init,
@@ -195,8 +196,10 @@ def track(
     if init_pose is not None or jsonl:
         raise typer.BadParameter("--init-pose and --jsonl are for --source; on a dataset use --init "
                                  "gt | results:FILE", param_hint="--init-pose" if init_pose else "--jsonl")
-    from trackagent.evaluate import open_dataset, parse_scene, plan_sequence, table_markdown, track_to_dir
-    from trackagent.objects import load_mesh_object
+    from trackagent.data.catalog import open_dataset, parse_scene
+    from trackagent.data.objects import load_mesh_object
+    from trackagent.run.sequence import plan_sequence, track_to_dir
+    from trackagent.score.summary import table_markdown
 
     scene_id = parse_scene(seq)
     cfg = _run_config(tracker, reinit or "every:30", init, frames, max_frames, objects, keyframes, init_noise,
@@ -210,7 +213,7 @@ def track(
     set_threads(threads)
     models = None
     if model:
-        from .track_source import parse_models
+        from trackagent.cli.track_source import parse_models
 
         if len(model) != 1:
             raise typer.BadParameter("on a dataset, give one --model (with one --objects id)", param_hint="--model")
@@ -222,7 +225,7 @@ def track(
         models = {oid: load_mesh_object(p, model_units, oid, force=force) for oid, p in paths.items()}
     serve_cfg = _serve_config(viz, bind)
     _ensure_dataset(dataset, [scene_id])
-    from trackagent.evaluate import make_updater
+    from trackagent.run.registry import make_updater
 
     updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
                            checkpoint=checkpoint)
@@ -235,7 +238,7 @@ def track(
     try:
         with progress_bar(console) as bar:
             task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
-            from trackagent.tracing import FrameCounter, TracerList
+            from trackagent.track.tracing import FrameCounter, TracerList
 
             counter = FrameCounter(lambda n: bar.update(task, completed=n))
             summary = track_to_dir(plan, out, TracerList([counter] + ([tracer] if tracer else [])),
@@ -312,9 +315,10 @@ def eval_(
     With --sweep, evaluate every reinit setting of the grid instead and write the trade-off
     table and the reinits-vs-AUC plot (the paper's Fig. 3 analog).
     """
-    from trackagent.evaluate import EvalConfig, eval_config_from_dict, evaluate, parse_ids
-    from trackagent.executors import check_executor, executor_option
-    from trackagent.rundir import check_run_dir, clear_run_dir
+    from trackagent.data.catalog import parse_ids
+    from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
+    from trackagent.eval.executors import check_executor, executor_option
+    from trackagent.run.rundir import check_run_dir, clear_run_dir
     from trackagent.runtime import check_parallelism, provenance, set_threads
 
     spec = executor_option(executor, workers)
@@ -351,7 +355,7 @@ def eval_(
                            expect=recorded)
     finally:
         bar.stop()
-    from trackagent.evaluate import table_markdown
+    from trackagent.score.summary import table_markdown
 
     print(table_markdown(summary))
     console.print(f"wrote {out}/summary.json, {out}/table.md and results_<tracker>.csv")
@@ -361,7 +365,7 @@ def _read_recorded_eval(path: Path) -> dict:
     """An eval directory's config.json (given the file or the directory)."""
     import json
 
-    from trackagent.runs import RunError
+    from trackagent.score.records import RunError
 
     path = path / "config.json" if path.is_dir() else path
     try:
@@ -375,7 +379,7 @@ def _read_recorded_eval(path: Path) -> dict:
 
 
 def _checkpoints(specs: List[str], trackers) -> tuple:
-    from trackagent.evaluate import AGENT_TRACKERS
+    from trackagent.run.registry import AGENT_TRACKERS
 
     agents = [t for t in trackers if t in AGENT_TRACKERS]
     out = []
@@ -410,9 +414,9 @@ def inspect(
     """List a run's failure cases (error windows, events, reinits); replay or plot them."""
     from rich.table import Table
 
-    from trackagent.inspection import failure_cases, replay_window
-    from trackagent.rundir import check_output_file, check_output_dir
-    from trackagent.runs import find_records, read_records
+    from trackagent.run.inspection import failure_cases, replay_window
+    from trackagent.run.rundir import check_output_dir, check_output_file
+    from trackagent.score.records import find_records, read_records
 
     if (run_dir / "sweep.json").is_file():
         _replot_sweep(run_dir)
@@ -451,7 +455,7 @@ def inspect(
                          step_threshold=policy and policy.step_threshold)
         console.print(f"wrote {len(paths)} plot(s) to {plots}")
     if open_case is not None:
-        from trackagent.tracing import FrameCounter, TracerList
+        from trackagent.track.tracing import FrameCounter, TracerList
 
         tracer = _make_viz_tracer(save is None, save, f"inspect_{case.scene_id}_{open_case}", "iteration", serve_cfg)
         try:
@@ -467,8 +471,14 @@ def inspect(
 
 
 def _sweep(cfg, specs, references, executor, resume, worker_data, out) -> None:
-    from trackagent.sweep import SweepConfig, parse_sweep, run_sweep, sweep_markdown
     from trackagent.viewers.plots import plot_sweep
+
+    from trackagent.eval.sweep import (
+        SweepConfig,
+        parse_sweep,
+        run_sweep,
+        sweep_markdown,
+    )
 
     try:
         refs = tuple(int(x) for x in references.split(",") if x.strip())
@@ -492,7 +502,7 @@ def _policy_of(run_dir: Path, tracker: Optional[str] = None):
     """The reinit policy a run or eval directory was made with (None when unknown)."""
     import json
 
-    from trackagent.reinit import parse_reinit_policy
+    from trackagent.track.reinit import parse_reinit_policy
 
     cfg = run_dir / "config.json"
     try:
@@ -507,8 +517,9 @@ def _policy_of(run_dir: Path, tracker: Optional[str] = None):
 
 
 def _replot_sweep(sweep_dir: Path) -> None:
-    from trackagent.sweep import read_sweep
     from trackagent.viewers.plots import plot_sweep
+
+    from trackagent.eval.sweep import read_sweep
 
     _, rows = read_sweep(sweep_dir)
     path = plot_sweep(rows, sweep_dir / "fig3_reinits_vs_auc.png")
@@ -519,7 +530,7 @@ def _replot_sweep(sweep_dir: Path) -> None:
 def run() -> None:
     """The console script: ``app()``, but after Ctrl-C (everything written and closed by
     then) leave at once instead of tearing down torch / EGL / open3d (1-2 s on 2 busy cores)."""
-    from .common import EXIT_INTERRUPTED
+    from trackagent.cli.common import EXIT_INTERRUPTED
 
     try:
         app()

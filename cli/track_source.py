@@ -10,8 +10,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-
-from .common import console, progress_bar
+from trackagent.cli.common import console, progress_bar
 
 
 def parse_models(specs: List[str]) -> dict[int, Path]:
@@ -44,16 +43,23 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     frame; the records (``records.csv``) and the results CSV are written as frames are tracked,
     ``config.json`` says ``status`` running / complete / interrupted / failed."""
     from trackagent.api import Tracker
-    from trackagent.bop import ResultsCsvStream, write_results_csv
-    from trackagent.evaluate import make_updater, result_rows
-    from trackagent.objects import load_mesh_object
-    from trackagent.reinit import parse_reinit_policy
-    from trackagent.rundir import RecordsStream, check_output_file, check_run_dir, clear_run_dir, write_config
-    from trackagent.runs import read_records
+    from trackagent.data.bop import ResultsCsvStream, write_results_csv
+    from trackagent.data.objects import load_mesh_object
+    from trackagent.data.sources import open_source, read_init_poses
+    from trackagent.run.registry import make_updater
+    from trackagent.run.rundir import (
+        RecordsStream,
+        check_output_file,
+        check_run_dir,
+        clear_run_dir,
+        write_config,
+    )
     from trackagent.runtime import provenance, set_threads
-    from trackagent.sources import open_source, read_init_poses
-    from trackagent.tracing import TracerList
-    from trackagent.tracker import TrackerConfig
+    from trackagent.score.records import read_records
+    from trackagent.score.summary import result_rows
+    from trackagent.track.loop import TrackerConfig
+    from trackagent.track.reinit import parse_reinit_policy
+    from trackagent.track.tracing import TracerList
 
     if not models:
         raise typer.BadParameter("--source needs the object's mesh: --model mesh.ply (repeat for several objects)",

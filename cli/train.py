@@ -6,8 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-
-from .common import console, friendly, progress_bar, threads_option
+from trackagent.cli.common import console, friendly, progress_bar, threads_option
 
 
 @friendly
@@ -71,7 +70,7 @@ def train_cmd(
         cfg.agent_config()
     except ValueError as exc:
         raise typer.BadParameter(str(exc))
-    from trackagent.rundir import check_output_dir, check_output_file
+    from trackagent.run.rundir import check_output_dir, check_output_file
 
     check_output_dir(out)
     if export:
@@ -107,9 +106,9 @@ def _rank_entry(cfg, out, restart, cache, export) -> None:
     """One rank of ``--ddp N`` (a spawned process): known errors as one line from rank 0."""
     import sys
 
-    from trackagent.train.distributed import env_rank
+    from trackagent.cli.common import error_line, known_errors
 
-    from .common import error_line, known_errors
+    from trackagent.train.distributed import env_rank
 
     try:
         _run(cfg, out, restart, cache, export)

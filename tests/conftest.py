@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from trackagent.bop import CameraInfo, Frame, ObjectAnnotation
+from trackagent.data.frame import CameraInfo, Frame, ObjectAnnotation
 from trackagent.geometry import make_transform, rotation_from_axis_angle
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -37,7 +37,7 @@ def egl_renderer_cls():
 
 def box_model(obj_id: int = 1, extents=(0.08, 0.06, 0.1), symmetric: bool = False):
     """A box ObjectModel centred at its origin (metres)."""
-    from trackagent.objects import _make_model
+    from trackagent.data.objects import _make_model
 
     mesh = trimesh.creation.box(extents=extents)
     return _make_model(obj_id, f"box{obj_id}", np.asarray(mesh.vertices), np.asarray(mesh.faces), symmetric)
@@ -91,8 +91,8 @@ def box_sources(moving_box, tmp_path_factory):
     Returns (root, model, poses, depths)."""
     import json
 
-    from trackagent.sources.folder import write_depth_folder
-    from trackagent.sources.rosbag import write_depth_bag
+    from trackagent.data.sources.folder import write_depth_folder
+    from trackagent.data.sources.rosbag import write_depth_bag
 
     model, poses, depths = moving_box
     root = tmp_path_factory.mktemp("own")

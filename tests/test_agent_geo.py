@@ -9,7 +9,7 @@ import torch
 from trackagent.agent.actions import euler_to_matrix
 from trackagent.agent.geo import GEO_FEATURES, gauss_newton_step, knn_normals, plane_terms
 from trackagent.agent.network import FUSIONS, AgentConfig, AgentNet
-from trackagent.objects import model_point_normals
+from trackagent.data.objects import model_point_normals
 
 SMALL = dict(widths=(8, 16, 32), head_width=32, seg_width=8, source_points=24, target_points=40)
 

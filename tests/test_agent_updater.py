@@ -7,8 +7,9 @@ import torch
 
 from trackagent.agent.network import AgentConfig, AgentNet
 from trackagent.agent.updater import AgentUpdater
-from trackagent.reinit import GtSource, parse_reinit_policy
-from trackagent.tracker import Tracker, UpdateRequest
+from trackagent.track.reinit import GtSource, parse_reinit_policy
+from trackagent.track.loop import TrackingLoop
+from trackagent.track.updater import UpdateRequest
 
 from conftest import box_model, frames_of
 
@@ -51,7 +52,7 @@ def test_untraced_updates_match_traced_ones():
 def test_agent_tracks_a_tiny_scene_with_auto_reinit(moving_box):
     model, poses, depths = moving_box
     up = _updater()
-    tracker = Tracker({1: model}, up, parse_reinit_policy("auto:10,0.2,2,0.0001"), GtSource())
+    tracker = TrackingLoop({1: model}, up, parse_reinit_policy("auto:10,0.2,2,0.0001"), GtSource())
     assert tracker.config.points_per_segment == 64  # the updater's input size
     recs = tracker.track(frames_of(poses, depths), [1])
     assert len(recs) == 12

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import trackagent
-from trackagent.metrics import add_error
+from trackagent.score.metrics import add_error
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -7,7 +7,7 @@ import torch
 
 from trackagent.agent.network import AgentConfig, AgentNet
 from trackagent.agent.updater import AgentUpdater
-from trackagent.bench import BenchConfig, run_bench
+from trackagent.eval.bench import BenchConfig, run_bench
 
 
 @pytest.mark.usefixtures("egl_renderer_cls")

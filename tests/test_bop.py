@@ -9,21 +9,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from trackagent.bop import (
-    BopDataset,
-    BopError,
-    BopScene,
-    CameraInfo,
-    ObjectAnnotation,
-    ResultRow,
-    SceneFrame,
-    read_keyframe_file,
-    read_results_csv,
-    write_models_info,
-    write_results_csv,
-    write_scene,
-)
-from trackagent.objects import ObjectModel
+from trackagent.data.bop import BopDataset, BopError, BopScene, ResultRow, SceneFrame, read_keyframe_file, read_results_csv, write_models_info, write_results_csv, write_scene
+from trackagent.data.frame import CameraInfo, ObjectAnnotation
+from trackagent.data.objects import ObjectModel
 
 H, W = 24, 32
 K = np.array([[40.0, 0, 16], [0, 41.0, 12], [0, 0, 1]])

@@ -42,7 +42,7 @@ def test_track_writes_run_directory(tracked):
     for name in ("records.csv", "results.csv", "config.json", "summary.json"):
         assert (run / name).is_file()
     assert rrd.stat().st_size > 0
-    from trackagent.runs import read_records
+    from trackagent.score.records import read_records
 
     rows = read_records(run)
     assert len(rows) == 10 and {r.obj_id for r in rows} == {1, 6}
@@ -74,7 +74,7 @@ def test_eval_summary_shape(tiny, tmp_path):
     assert set(one) == aucs | {"name", "samples", "reinits"}
     assert 50 < icp["all"]["add_auc"] <= 100 and icp["all"]["adi_auc"] >= icp["all"]["add_auc"] - 1e-9
     assert (out / "results_icp.csv").is_file() and (out / "table.md").is_file()
-    from trackagent.bop import BopDataset, read_results_csv
+    from trackagent.data.bop import BopDataset, read_results_csv
 
     n_keys = len(BopDataset(tiny).scene(48).keyframes)
     assert len(read_results_csv(out / "results_icp.csv")) == 5 * n_keys
@@ -83,7 +83,7 @@ def test_eval_summary_shape(tiny, tmp_path):
 def test_track_custom_model(tiny, tmp_path):
     import trimesh
 
-    from trackagent.objects import ycbv_object
+    from trackagent.data.objects import ycbv_object
 
     m = ycbv_object(6)
     path = tmp_path / "tuna.ply"
@@ -212,7 +212,7 @@ def test_load_replica_several_scenes_after_one_option(shared_ycbv, tmp_path, egl
     res = invoke("load", "replica", "--poses", shared_ycbv / "test_gt" / "000048",
                  shared_ycbv / "test_gt" / "000049", "--out", out, "--max-frames", "2")
     assert res.exit_code == 0, res.output
-    from trackagent.bop import BopDataset
+    from trackagent.data.bop import BopDataset
 
     ds = BopDataset(out)
     assert ds.scene_ids() == [48, 49]
@@ -233,8 +233,8 @@ def test_load_ycbv_from_folder(tiny, tmp_path):
 
 
 def test_replay_resumes_from_the_saved_estimate(tracked):
-    from trackagent.inspection import FailureCase, replay_window
-    from trackagent.runs import read_records
+    from trackagent.run.inspection import FailureCase, replay_window
+    from trackagent.score.records import read_records
 
     run, _, _ = tracked
     rows = read_records(run)
@@ -276,7 +276,7 @@ def test_agent_track_eval_and_bench(trained, tiny, tmp_path):
                  "--objects", "1", "--save", rrd, "--viz-level", "iteration", "--out", tmp_path / "t",
                  "--reinit", "auto:10,0.2,2,0.5")
     assert res.exit_code == 0, res.output
-    from trackagent.runs import read_records
+    from trackagent.score.records import read_records
 
     rows = read_records(tmp_path / "t")
     assert len(rows) == 3 and all(np.isfinite(r.step_size) for r in rows)

@@ -49,7 +49,7 @@ def test_ray_not_installed(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory, egl_renderer_cls):
-    from trackagent.synth import SynthConfig, generate_synth
+    from trackagent.data.synth import SynthConfig, generate_synth
 
     root = tmp_path_factory.mktemp("exec_ds")
     generate_synth(root, SynthConfig(split="test", scenes=(48,), frames=4, width=128, height=96), workers=1)

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from trackagent.bop import BopDataset
+from trackagent.data.bop import BopDataset
 from trackagent.cli.main import app
-from trackagent.synth import SynthConfig, generate_synth, read_manifest
+from trackagent.data.synth import SynthConfig, generate_synth, read_manifest
 
 runner = CliRunner()
 

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from trackagent.bop import read_results_csv
-from trackagent.metrics import add_error
-from trackagent.runs import read_records
-from trackagent.sources.folder import write_depth_folder
+from trackagent.data.bop import read_results_csv
+from trackagent.score.metrics import add_error
+from trackagent.score.records import read_records
+from trackagent.data.sources.folder import write_depth_folder
 
 from conftest import K
 
@@ -67,7 +67,7 @@ def test_bag_source_jsonl_and_model_ids(box, tmp_path):
 
 def test_realsense_recording_source(box, tmp_path):
     pytest.importorskip("pyrealsense2")
-    from trackagent.sources.realsense import write_realsense_recording
+    from trackagent.data.sources.realsense import write_realsense_recording
 
     root, model, poses, depths = box
     rec = write_realsense_recording(tmp_path / "rec.db3", depths, K)

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackagent.bop import (BopDataset, BopError, CameraInfo, ObjectAnnotation, SceneFrame, write_models_info,
-                            write_scene)
-from trackagent.datasets import DEFAULT_YCBV_URL, DatasetError, download, import_ycbv
-from trackagent.objects import ObjectModel
+from trackagent.data.bop import BopDataset, BopError, SceneFrame, write_models_info, write_scene
+from trackagent.data.frame import CameraInfo, ObjectAnnotation
+from trackagent.data.datasets import DEFAULT_YCBV_URL, DatasetError, download, import_ycbv
+from trackagent.data.objects import ObjectModel
 
 
 def _frames() -> list[SceneFrame]:

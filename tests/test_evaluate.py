@@ -1,4 +1,4 @@
-"""Pure parts of trackagent.evaluate: id parsing, dataset names, frame selection, summaries."""
+"""Pure parts of the evaluation path (data.catalog, run.sequence, score.summary): id parsing, dataset names, frame selection, summaries."""
 
 from __future__ import annotations
 
@@ -9,20 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackagent.bop import BopDataset, BopError, CameraInfo, ObjectAnnotation, SceneFrame, write_scene
-from trackagent.evaluate import (
-    METRICS_NOTE,
-    EvalError,
-    RunConfig,
-    _frame_ids,
-    open_dataset,
-    parse_ids,
-    parse_scene,
-    resolve_dataset,
-    summarise,
-    table_markdown,
-)
-from trackagent.runs import RecordRow
+from trackagent.data.bop import BopDataset, BopError, SceneFrame, write_scene
+from trackagent.data.frame import CameraInfo, ObjectAnnotation
+from trackagent.score.summary import METRICS_NOTE, summarise, table_markdown
+from trackagent.errors import EvalError
+from trackagent.run.sequence import RunConfig, _frame_ids
+from trackagent.data.catalog import open_dataset, parse_ids, parse_scene, resolve_dataset
+from trackagent.score.records import RecordRow
 
 # ------------------------------------------------------------------------------- parse_scene
 
@@ -300,7 +293,8 @@ def test_table_markdown():
 
 def test_agent_tracker_without_checkpoint_names_the_training_command(monkeypatch, tmp_path):
     import trackagent.agent.updater as upd
-    from trackagent.evaluate import EvalError, make_updater
+    from trackagent.errors import EvalError
+    from trackagent.run.registry import make_updater
 
     monkeypatch.setattr(upd, "default_checkpoint", lambda fusion="hybrid": tmp_path / f"trackagent_{fusion}.pt")
     with pytest.raises(EvalError, match=r"tracker late: no checkpoint .*trackagent train --fusion late"):

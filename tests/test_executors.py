@@ -1,4 +1,4 @@
-"""trackagent.executors: parsing, and the same results, retries and failure reports from
+"""trackagent.eval.executors: parsing, and the same results, retries and failure reports from
 serial, local processes and a local Ray instance (toy jobs)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from trackagent.executors import ExecutorError, ExecutorSpec, check_executor, executor_option, parse_executor, run_jobs
+from trackagent.eval.executors import ExecutorError, ExecutorSpec, check_executor, executor_option, parse_executor, run_jobs
 
 
 def square(x: int) -> int:

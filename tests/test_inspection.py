@@ -8,8 +8,8 @@ import random
 import numpy as np
 import pytest
 
-from trackagent.inspection import FailureCase, failure_cases
-from trackagent.runs import RecordRow
+from trackagent.run.inspection import FailureCase, failure_cases
+from trackagent.score.records import RecordRow
 
 
 def _r(index, obj_id=1, add=0.0, event="", reinit=False, reason="", visibility=0.9,

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from trackagent.geometry import make_transform, rotation_from_axis_angle
-from trackagent.metrics import add_error, adi_error, auc, auc_curve
+from trackagent.score.metrics import add_error, adi_error, auc, auc_curve
 
 
 def test_add_translation_is_exact():
@@ -109,8 +109,8 @@ def _random_poses(rng, n):
 
 @pytest.mark.parametrize("obj_id", [1, 6, 13, 20])
 def test_per_sample_errors_match_bop_toolkit_and_ycb_toolbox(obj_id):
-    from trackagent.metrics import EVAL_POINTS, evaluation_points
-    from trackagent.objects import ycbv_object
+    from trackagent.score.metrics import EVAL_POINTS, evaluation_points
+    from trackagent.data.objects import ycbv_object
 
     pts = evaluation_points(ycbv_object(obj_id))
     assert pts.shape == (EVAL_POINTS, 3)
@@ -124,7 +124,7 @@ def test_per_sample_errors_match_bop_toolkit_and_ycb_toolbox(obj_id):
 
 
 def test_vocap_is_the_toolbox_number():
-    from trackagent.metrics import vocap_auc
+    from trackagent.score.metrics import vocap_auc
 
     rng = np.random.default_rng(7)
     cases = [rng.uniform(0, 0.15, 300), rng.exponential(0.02, 1000), [0.0, 0.05], [0.1, 0.2, np.inf],
@@ -135,7 +135,7 @@ def test_vocap_is_the_toolbox_number():
 
 
 def test_vocap_exceeds_the_exact_area_by_the_largest_error_over_n():
-    from trackagent.metrics import vocap_auc
+    from trackagent.score.metrics import vocap_auc
 
     e = np.random.default_rng(8).uniform(0, 0.15, 400)  # no ties
     d_max = e[e <= 0.1].max()
@@ -143,7 +143,7 @@ def test_vocap_exceeds_the_exact_area_by_the_largest_error_over_n():
 
 
 def test_add_s_uses_adi_for_the_symmetric_objects_only():
-    from trackagent.metrics import ADDS_SYMMETRIC_IDS, add_s_errors
+    from trackagent.score.metrics import ADDS_SYMMETRIC_IDS, add_s_errors
 
     assert ADDS_SYMMETRIC_IDS == {13, 16, 19, 20, 21}
     np.testing.assert_array_equal(add_s_errors([1, 13, 21, 6], [5.0, 5.0, 5.0, 5.0], [1.0, 1.0, 1.0, 1.0]),
@@ -151,8 +151,8 @@ def test_add_s_uses_adi_for_the_symmetric_objects_only():
 
 
 def test_evaluation_points_are_fixed_and_not_the_tracker_points():
-    from trackagent.metrics import evaluation_points
-    from trackagent.objects import MODEL_POINTS, ycbv_object
+    from trackagent.score.metrics import evaluation_points
+    from trackagent.data.objects import MODEL_POINTS, ycbv_object
 
     m = ycbv_object(6)
     a, b = evaluation_points(m), evaluation_points(ycbv_object(6))

@@ -3,7 +3,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from trackagent.objects import MODEL_POINTS, ObjectLoadError, load_mesh_object, ycbv_object, ycbv_table
+from trackagent.data.objects import MODEL_POINTS, ObjectLoadError, load_mesh_object, ycbv_object, ycbv_table
 
 
 def test_table_has_21_objects_with_bop_symmetries():
@@ -55,7 +55,7 @@ def test_custom_mesh_errors(tmp_path):
 
 
 def test_decimated_mesh_keeps_shape():
-    from trackagent.objects import decimated_mesh
+    from trackagent.data.objects import decimated_mesh
 
     m = ycbv_object(2)
     v, f = decimated_mesh(m, 2000)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from trackagent.runs import RecordRow
-from trackagent.sweep import SweepRow
+from trackagent.score.records import RecordRow
+from trackagent.eval.sweep import SweepRow
 from trackagent.viewers.plots import plot_run, plot_sweep, run_plot_name
 
 

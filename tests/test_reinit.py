@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from trackagent.bop import CameraInfo, Frame, ObjectAnnotation
-from trackagent.reinit import GtSource, parse_reinit_policy, parse_reinit_source
+from trackagent.data.frame import CameraInfo, Frame, ObjectAnnotation
+from trackagent.track.reinit import GtSource, parse_reinit_policy, parse_reinit_source
 
 
 @pytest.mark.parametrize("text,kind", [("none", "none"), ("every:30", "every"), ("visibility:15,0.2", "visibility"),
@@ -43,7 +43,7 @@ def test_gt_source_and_bad_source():
 
 
 def test_results_source_takes_best_score(tmp_path):
-    from trackagent.bop import ResultRow, write_results_csv
+    from trackagent.data.bop import ResultRow, write_results_csv
 
     a, b = np.eye(4), np.eye(4)
     a[:3, 3] = [0, 0, 0.5]

@@ -161,8 +161,9 @@ def test_sigint_stops_with_one_line_and_exit_130(tiny, tmp_path):
 def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
     """Ctrl-C (simulated after the second of four tracker x scene jobs), then --resume: the
     same summary as one uninterrupted run."""
-    from trackagent.evaluate import EvalConfig, RunConfig, evaluate
-    from trackagent.rundir import RunInterrupted, read_config
+    from trackagent.eval.evaluate import EvalConfig, evaluate
+    from trackagent.run.sequence import RunConfig
+    from trackagent.run.rundir import RunInterrupted, read_config
 
     cfg = EvalConfig(dataset=str(tiny), scenes=(48, 49), trackers=("icp", "trackagent"),
                      run=RunConfig(frames="all"))
@@ -182,7 +183,7 @@ def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
         for t in s["trackers"].values():
             t.pop("ms_per_frame")
     assert resumed == full
-    from trackagent.runs import read_records
+    from trackagent.score.records import read_records
 
     for name in cfg.trackers:  # every row, pose for pose (timings aside)
         a, b = (read_records(tmp_path / d / f"records_{name}.csv") for d in ("full", "cut"))
@@ -191,9 +192,10 @@ def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
 
 
 def test_track_resume_keeps_every_frame_once(tiny, tmp_path):
-    from trackagent.evaluate import RunConfig, open_dataset, plan_sequence, track_to_dir
-    from trackagent.rundir import RunInterrupted, read_config
-    from trackagent.runs import read_records
+    from trackagent.run.sequence import RunConfig, plan_sequence, track_to_dir
+    from trackagent.data.catalog import open_dataset
+    from trackagent.run.rundir import RunInterrupted, read_config
+    from trackagent.score.records import read_records
 
     class StopAt:
         def start_sequence(self, info, models):

@@ -11,17 +11,10 @@ import pytest
 from conftest import box_model
 from scipy.spatial.transform import Rotation
 
-from trackagent.runs import (
-    COLUMNS,
-    OPTIONAL_COLUMNS,
-    RecordRow,
-    RunError,
-    read_records,
-    rows_from_records,
-    write_json,
-    write_records,
-)
-from trackagent.tracing import FrameRecord, ObjectFrameRecord
+from trackagent.score.records import COLUMNS, OPTIONAL_COLUMNS, RecordRow, RunError, read_records, write_records
+from trackagent.track.tracing import rows_from_records
+from trackagent.files import write_json
+from trackagent.track.tracing import FrameRecord, ObjectFrameRecord
 
 
 def _pose(seed: int) -> np.ndarray:

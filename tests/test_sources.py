@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from trackagent.sources import SourceError, open_source, read_init_poses, read_intrinsics
-from trackagent.sources.folder import write_depth_folder
-from trackagent.sources.rosbag import write_depth_bag
+from trackagent.data.sources import SourceError, open_source, read_init_poses, read_intrinsics
+from trackagent.data.sources.folder import write_depth_folder
+from trackagent.data.sources.rosbag import write_depth_bag
 
 K = np.array([[50.0, 0, 15.5], [0, 52.0, 11.5], [0, 0, 1]])
 
@@ -156,7 +156,7 @@ def test_bag_bad_inputs(tmp_path):
 
 def test_realsense_recording_plays_back(tmp_path):
     pytest.importorskip("pyrealsense2")
-    from trackagent.sources.realsense import write_realsense_recording
+    from trackagent.data.sources.realsense import write_realsense_recording
 
     ds = depths(5, 24, 32)
     path = write_realsense_recording(tmp_path / "rec.db3", ds, K)

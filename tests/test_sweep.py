@@ -1,4 +1,4 @@
-"""trackagent.sweep: spec parsing, the settings grid, and sweeps end to end on a tiny dataset."""
+"""trackagent.eval.sweep: spec parsing, the settings grid, and sweeps end to end on a tiny dataset."""
 
 from __future__ import annotations
 
@@ -8,19 +8,10 @@ from dataclasses import asdict, replace
 
 import pytest
 
-from trackagent.evaluate import EvalConfig, RunConfig
-from trackagent.executors import parse_executor
-from trackagent.sweep import (
-    SweepConfig,
-    SweepError,
-    SweepRow,
-    parse_sweep,
-    read_sweep,
-    run_sweep,
-    sweep_markdown,
-    sweep_outputs,
-    sweep_settings,
-)
+from trackagent.eval.evaluate import EvalConfig
+from trackagent.run.sequence import RunConfig
+from trackagent.eval.executors import parse_executor
+from trackagent.eval.sweep import SweepConfig, SweepError, SweepRow, parse_sweep, read_sweep, run_sweep, sweep_markdown, sweep_outputs, sweep_settings
 
 # -------------------------------------------------------------------------------- parse_sweep
 
@@ -101,7 +92,7 @@ def test_settings_default_references_and_dedup():
 
 def test_policy_of_a_linspace_value_round_trips():
     s = sweep_settings(SweepConfig(sweeps=(parse_sweep("vis_min=0.1:0.2:4"),), references=()))
-    from trackagent.reinit import parse_reinit_policy
+    from trackagent.track.reinit import parse_reinit_policy
 
     for x in s:
         assert parse_reinit_policy(x.policy).min_fraction == x.params["vis_min"]
@@ -162,7 +153,7 @@ def test_read_sweep_errors(tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_dataset(egl_renderer_cls, tmp_path_factory):
-    from trackagent.synth import SynthConfig, generate_synth
+    from trackagent.data.synth import SynthConfig, generate_synth
 
     root = tmp_path_factory.mktemp("sweep_ds")
     generate_synth(root, SynthConfig(split="test", scenes=(48,), frames=8, width=160, height=120))
@@ -217,7 +208,7 @@ def test_same_outputs_from_serial_processes_and_ray(tiny_dataset, tmp_path, ray_
 
 
 def test_failed_job_is_reported_others_kept_and_resume_runs_only_it(tiny_dataset, tmp_path, monkeypatch):
-    import trackagent.jobs as jobs
+    import trackagent.eval.jobs as jobs
 
     base = EvalConfig(dataset=str(tiny_dataset), scenes=(48,), trackers=("icp",),
                       run=RunConfig(frames="all", max_frames=3))

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackagent.bop import BopDataset, remove_stale_staging
-from trackagent.synth import MANIFEST_NAME, SynthConfig, generate_synth, read_manifest, synth_scene_status
+from trackagent.data.bop import BopDataset, remove_stale_staging
+from trackagent.data.synth import MANIFEST_NAME, SynthConfig, generate_synth, read_manifest, synth_scene_status
 
 TINY = SynthConfig(scenes=(48,), frames=3, width=160, height=120)
 
@@ -85,7 +85,7 @@ def test_staging_folders_of_dead_writers_are_removed(tmp_path):
 def test_sigint_stops_process_workers_and_the_rerun_completes(egl_renderer_cls, tmp_path):
     """Ctrl-C with scenes rendering in worker processes: the parent stops them at once; no
     staging folder is left; calling again finishes the rest."""
-    script = ("import sys\nfrom trackagent.synth import SynthConfig, generate_synth\n"
+    script = ("import sys\nfrom trackagent.data.synth import SynthConfig, generate_synth\n"
               "cfg = SynthConfig(scenes=(48, 49, 50, 51), frames=40, width=160, height=120)\n"
               "generate_synth(sys.argv[1], cfg, workers=2)\n")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

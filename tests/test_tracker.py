@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 
 from conftest import frames_of
-from trackagent.baselines import IcpUpdater
+from trackagent.track.icp import IcpUpdater
 from trackagent.geometry import make_transform
-from trackagent.metrics import add_error
-from trackagent.reinit import parse_reinit_policy
-from trackagent.tracker import Tracker, TrackerConfig, UpdateResult
+from trackagent.score.metrics import add_error
+from trackagent.track.reinit import parse_reinit_policy
+from trackagent.track.loop import TrackerConfig, TrackingLoop
+from trackagent.track.updater import UpdateResult
 
 def errors(records, model):
     return [add_error(model.points, r.objects[0].cam_from_model, r.objects[0].cam_from_model_gt) for r in records]
@@ -17,7 +18,7 @@ def errors(records, model):
 def test_icp_converges_from_perturbed_start_and_follows(moving_box):
     model, poses, depths = moving_box
     cfg = TrackerConfig(points_per_segment=400, init_noise_deg=8.0, init_noise_mm=10.0, seed=1)
-    tr = Tracker({1: model}, IcpUpdater(), parse_reinit_policy("none"), config=cfg)
+    tr = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("none"), config=cfg)
     recs = tr.track(frames_of(poses, depths), [1])
     start = add_error(model.points, recs[0].objects[0].cam_from_model_init, poses[0])
     err = errors(recs, model)
@@ -33,7 +34,7 @@ def test_icp_converges_from_perturbed_start_and_follows(moving_box):
 
 def test_every_n_policy_counts(moving_box):
     model, poses, depths = moving_box
-    tr = Tracker({1: model}, IcpUpdater(), parse_reinit_policy("every:5"))
+    tr = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("every:5"))
     recs = tr.track(frames_of(poses, depths), [1])
     reasons = [r.objects[0].reinit_reason for r in recs]
     assert [i for i, x in enumerate(reasons) if x] == [0, 5, 10]
@@ -50,7 +51,7 @@ def test_empty_and_nan_depth_are_recorded_events(moving_box):
             d[::2] = np.nan
         return d
 
-    tr = Tracker({1: model}, IcpUpdater(), parse_reinit_policy("none"))
+    tr = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("none"))
     recs = tr.track(frames_of(poses, depths, edit), [1])
     assert [r.objects[0].event for r in recs[3:5]] == ["no_depth"] * 2  # a frame without any depth
     held = recs[3].objects[0].cam_from_model
@@ -68,7 +69,7 @@ def test_visibility_trigger_reinits_when_occluded(moving_box):
             d[:] = 0.3  # something right in front of the camera
         return d
 
-    tr = Tracker({1: model}, IcpUpdater(), parse_reinit_policy("visibility:10,0.5"))
+    tr = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("visibility:10,0.5"))
     recs = tr.track(frames_of(poses, depths, edit), [1])
     o = recs[5].objects[0]
     assert o.reinit and o.reinit_reason.startswith("visibility")
@@ -86,7 +87,7 @@ def test_object_out_of_view_is_held(moving_box):
         def update(self, requests):
             raise AssertionError("no request expected for an invisible object")
 
-    tr = Tracker({1: model}, Boom(), parse_reinit_policy("none"))
+    tr = TrackingLoop({1: model}, Boom(), parse_reinit_policy("none"))
     recs = tr.track(frames_of(far, depths[:3]), [1])
     assert [r.objects[0].event for r in recs] == ["empty_segment"] * 3
     assert np.isnan(recs[0].objects[0].visibility)
@@ -101,7 +102,7 @@ def test_nan_update_is_rejected(moving_box):
         def update(self, requests):
             return [UpdateResult(np.full((4, 4), np.nan)) for _ in requests]
 
-    tr = Tracker({1: model}, NanUpdater(), parse_reinit_policy("none"))
+    tr = TrackingLoop({1: model}, NanUpdater(), parse_reinit_policy("none"))
     recs = tr.track(frames_of(poses[:3], depths[:3]), [1])
     assert all(r.objects[0].event == "nan_pose" for r in recs)
     assert np.allclose(recs[2].objects[0].cam_from_model, poses[0])

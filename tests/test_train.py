@@ -9,11 +9,10 @@ import pytest
 import torch
 
 from trackagent.geometry import make_transform, rotation_from_axis_angle
-from trackagent.objects import ycbv_object
+from trackagent.data.objects import ycbv_object
 from trackagent.train import TrainConfig, TrainError, train
 from trackagent.train.data import ScenePools, TrajectorySampler, scene_pools
-from trackagent.train.ppo import (REWARD_CLOSER, REWARD_EQUAL, REWARD_FARTHER, ReplayBuffer, Transition, chamfer,
-                                  gae, step_reward)
+from trackagent.train.ppo import REWARD_CLOSER, REWARD_EQUAL, REWARD_FARTHER, ReplayBuffer, Transition, chamfer, gae, step_reward
 from trackagent.train.trainer import _Trainer
 
 TINY = dict(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=3,
@@ -45,7 +44,7 @@ def test_sampler_draws_foreground_and_background():
 
 
 def test_test_scene_ids_are_refused():
-    from trackagent.synth import SynthConfig
+    from trackagent.data.synth import SynthConfig
     from trackagent.train.data import PoolConfig
 
     with pytest.raises(ValueError, match="YCB-V test video"):

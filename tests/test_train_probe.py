@@ -8,7 +8,7 @@ import torch
 
 from trackagent.agent.actions import ZERO_CLASS
 from trackagent.agent.network import AgentConfig, AgentNet
-from trackagent.synth import SynthConfig
+from trackagent.data.synth import SynthConfig
 from trackagent.train.probe import ProbeConfig, ProbeSet, build_probe_set, run_probe
 
 CFG = ProbeConfig(samples=6, scene_frames=2, max_scenes=30)

@@ -5,10 +5,11 @@ import pytest
 import rerun as rr
 
 from conftest import frames_of
-from trackagent.baselines import IcpConfig, IcpUpdater
-from trackagent.reinit import parse_reinit_policy
-from trackagent.tracing import IterationRecord
-from trackagent.tracker import Tracker, UpdateResult
+from trackagent.track.icp import IcpConfig, IcpUpdater
+from trackagent.track.reinit import parse_reinit_policy
+from trackagent.track.tracing import IterationRecord
+from trackagent.track.loop import TrackingLoop
+from trackagent.track.updater import UpdateResult
 from trackagent.viewers.rerun_tracer import RerunTracer
 
 
@@ -32,7 +33,7 @@ def texts(data):
 def record(tmp_path, model, frames, updater, policy="every:4", level="frame"):
     path = tmp_path / "run.rrd"
     tracer = RerunTracer("test", save=path, level=level)
-    Tracker({1: model}, updater, parse_reinit_policy(policy)).track(frames, [1], tracer)
+    TrackingLoop({1: model}, updater, parse_reinit_policy(policy)).track(frames, [1], tracer)
     tracer.rec.disconnect()
     return read_rrd(path)
 

@@ -1,4 +1,4 @@
-"""trackagent.worker_data: a scene rendered on a worker from its recipe equals the one on the
+"""trackagent.eval.worker_data: a scene rendered on a worker from its recipe equals the one on the
 driver's disk (synthetic and replica data); eval results do not depend on the data mode."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import shutil
 
 import pytest
 
-from trackagent.executors import ExecutorSpec, run_jobs
-from trackagent.worker_data import DatasetRef, _from_dict, dataset_ref, scene_digest
+from trackagent.eval.executors import ExecutorSpec, run_jobs
+from trackagent.eval.worker_data import DatasetRef, _from_dict, dataset_ref, scene_digest
 
 
 def _worker_digest(ref, scene_id):
@@ -24,14 +24,14 @@ def _worker_digest(ref, scene_id):
 def test_config_round_trip():
     from dataclasses import asdict
 
-    from trackagent.synth import ReplicaConfig, SynthConfig
+    from trackagent.data.synth import ReplicaConfig, SynthConfig
 
     for cfg in (SynthConfig(scenes=(48,), frames=3, width=80), ReplicaConfig(max_frames=2, width=64, height=48)):
         assert _from_dict(type(cfg), json.loads(json.dumps(asdict(cfg)))) == cfg
 
 
 def test_worker_rendered_synth_scene_equals_local(egl_renderer_cls, tmp_path, monkeypatch):
-    from trackagent.synth import SynthConfig, generate_synth
+    from trackagent.data.synth import SynthConfig, generate_synth
 
     root = tmp_path / "ds"
     generate_synth(root, SynthConfig(split="test", scenes=(48, 49), frames=3, width=96, height=72), workers=1)
@@ -45,7 +45,7 @@ def test_worker_rendered_synth_scene_equals_local(egl_renderer_cls, tmp_path, mo
 
 
 def test_worker_rendered_replica_scene_equals_local(egl_renderer_cls, shared_ycbv, tmp_path, monkeypatch):
-    from trackagent.synth import ReplicaConfig, make_replica
+    from trackagent.data.synth import ReplicaConfig, make_replica
 
     poses = tmp_path / "poses" / "000048"
     shutil.copytree(shared_ycbv / "test_gt" / "000048", poses)

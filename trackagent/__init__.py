@@ -14,7 +14,7 @@ import importlib
 
 __all__ = ["Tracker", "PoseEstimate", "sources"]
 
-_LAZY = {"Tracker": ".api", "PoseEstimate": ".api", "sources": ".sources"}
+_LAZY = {"Tracker": ".api", "PoseEstimate": ".api", "sources": ".data.sources"}
 
 
 def __getattr__(name: str):

@@ -7,7 +7,7 @@
         poses = tracker.step(frame)          # {obj_id: PoseEstimate}
         print(poses[1].cam_from_model)       # (4, 4) camera-from-model, metres
 
-``Tracker`` wraps the tracking loop (``trackagent.tracker.Tracker``) as a stream: the CLI's
+``Tracker`` wraps the tracking loop (``trackagent.track.loop.TrackingLoop``) as a stream: the CLI's
 ``trackagent track --source`` uses exactly this class.
 """
 
@@ -19,12 +19,20 @@ from typing import Iterable, Mapping, Sequence, Union
 
 import numpy as np
 
-from .bop import Frame, ResultRow
-from .objects import ObjectModel, load_mesh_object
-from .reinit import InitPoseSource, ReinitSource, parse_reinit_policy, parse_reinit_source
-from .tracing import FrameRecord, ObjectFrameRecord, Tracer
-from .tracker import Tracker as _Loop
-from .tracker import TrackerConfig, _light
+from trackagent.data.bop import ResultRow
+from trackagent.data.frame import Frame
+from trackagent.data.objects import ObjectModel, load_mesh_object
+from trackagent.data.sources import read_init_poses
+from trackagent.data.sources.poses import check_rigid
+from trackagent.run.registry import make_updater
+from trackagent.track.loop import TrackerConfig, TrackingLoop, _light
+from trackagent.track.reinit import (
+    InitPoseSource,
+    ReinitSource,
+    parse_reinit_policy,
+    parse_reinit_source,
+)
+from trackagent.track.tracing import FrameRecord, ObjectFrameRecord, Tracer
 
 __all__ = ["Tracker", "PoseEstimate", "load_models"]
 
@@ -90,10 +98,8 @@ def _init_source(obj_ids: Sequence[int], init_pose, init: str | None, on_lost: s
     if init_pose is None:
         return InitPoseSource({}, on_lost)
     if isinstance(init_pose, (str, Path)):
-        from .sources import read_init_poses
 
         return InitPoseSource(read_init_poses(init_pose, obj_ids), on_lost, name=f"init-pose:{init_pose}")
-    from .sources.poses import check_rigid
 
     poses = init_pose if isinstance(init_pose, Mapping) else {obj_ids[0]: init_pose}
     return InitPoseSource({int(k): check_rigid(v, f"init pose of object {k}") for k, v in poses.items()}, on_lost)
@@ -105,7 +111,7 @@ class Tracker:
     ``init_pose``: the first frame's poses (a file ``read_init_poses`` reads, a (4, 4) array for
     one object, or ``{obj_id: (4, 4)}``); ``init``: ``results:FILE`` (a BOP results CSV, also
     used for reinits) instead; neither: objects wait for ``set_pose``. ``reinit``: a reinit
-    policy (``trackagent.reinit``); ``on_lost``: ``hold`` (keep tracking from the current pose,
+    policy (``trackagent.track.reinit``); ``on_lost``: ``hold`` (keep tracking from the current pose,
     record ``lost``) or ``init-pose`` (re-read the initial poses) when a trigger fires.
     """
 
@@ -116,7 +122,7 @@ class Tracker:
         self.models = load_models(models, model_units)
         self.obj_ids = sorted(self.models)
         self.source = _init_source(self.obj_ids, init_pose, init, on_lost)
-        self.loop = _Loop(self.models, updater, parse_reinit_policy(reinit), self.source, config)
+        self.loop = TrackingLoop(self.models, updater, parse_reinit_policy(reinit), self.source, config)
         self._session = self.loop.start(self.obj_ids, tracer)
         self.keep_records = keep_records
         self.records: list[FrameRecord] = []
@@ -128,13 +134,11 @@ class Tracker:
                         trace_iterations: bool = False, **kwargs) -> "Tracker":
         """A tracker with an agent checkpoint (default: the shipped one of ``tracker``'s fusion
         variant) or ``tracker="icp"``; other arguments as ``Tracker``."""
-        from .evaluate import make_updater
 
         return cls(models, make_updater(tracker, trace_iterations=trace_iterations, checkpoint=checkpoint), **kwargs)
 
     def set_pose(self, obj_id: int, cam_from_model: np.ndarray) -> None:
         """Reinitialise ``obj_id`` from a pose of your own estimator at the next ``step``."""
-        from .sources.poses import check_rigid
 
         if not isinstance(self.source, InitPoseSource):
             raise ValueError("set_pose needs a tracker made with init_pose (or neither init_pose nor init)")

@@ -13,7 +13,13 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .metrics import adi_error, add_error, auc, evaluation_points
+from trackagent.api import Tracker
+from trackagent.data.objects import ycbv_object
+from trackagent.data.sources import open_source
+from trackagent.data.sources.folder import write_depth_folder
+from trackagent.data.sources.rosbag import write_depth_bag
+from trackagent.data.synth import SynthConfig, synth_scene_frames
+from trackagent.score.metrics import add_error, adi_error, auc, evaluation_points
 
 __all__ = ["OwnObjectExample", "make_own_object_example", "score_poses", "run_own_object_demo"]
 
@@ -50,10 +56,6 @@ def make_own_object_example(root: str | Path, frames: int = 90, size: tuple[int,
     """Render the example into ``root`` (``progress(done, total)`` per rendered frame)."""
     import trimesh
 
-    from .objects import ycbv_object
-    from .sources.folder import write_depth_folder
-    from .sources.rosbag import write_depth_bag
-    from .synth import SynthConfig, synth_scene_frames
 
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
@@ -94,8 +96,6 @@ def run_own_object_demo(example: OwnObjectExample, tracker: str = "trackagent", 
                         reinit: str = "auto", progress: Callable[[str, int, int], None] | None = None) -> dict:
     """Track the example's object from its folder and from its bag (the ``Tracker`` API, as
     ``trackagent track --source`` does) and score each against the generator's poses."""
-    from .api import Tracker
-    from .sources import open_source
 
     gt = np.load(example.gt_poses)
     out = {}

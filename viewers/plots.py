@@ -15,8 +15,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from trackagent.runs import RecordRow
-from trackagent.sweep import SweepRow
+from trackagent.eval.sweep import SweepRow
+from trackagent.score.records import RecordRow
 
 __all__ = ["plot_sweep", "plot_run", "run_plot_name", "plot_training", "plot_learning", "plot_bench"]
 

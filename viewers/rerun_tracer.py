@@ -28,13 +28,12 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from trackagent.viewers.serve import ServeConfig, WebServer
 
 from trackagent.geometry import invert_transform
-from trackagent.metrics import add_error, adi_error
-from trackagent.reinit import parse_reinit_policy
-from trackagent.tracing import FrameRecord, SequenceInfo
-
-from .serve import ServeConfig, WebServer
+from trackagent.score.metrics import add_error, adi_error
+from trackagent.track.reinit import parse_reinit_policy
+from trackagent.track.tracing import FrameRecord, SequenceInfo
 
 __all__ = ["RerunTracer", "open_viewer", "blueprint", "LEVELS"]
 

@@ -15,9 +15,13 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ..objects import ObjectModel, model_point_normals
-from .geo import GridTarget, surface_grid
-from .symmetry import closest_symmetric_pose, symmetry_axis, symmetry_transforms
+from trackagent.agent.geo import GridTarget, surface_grid
+from trackagent.agent.symmetry import (
+    closest_symmetric_pose,
+    symmetry_axis,
+    symmetry_transforms,
+)
+from trackagent.data.objects import ObjectModel, model_point_normals
 
 __all__ = ["norm_from_model", "ObjectBank", "apply_transform", "to_normalised", "refined_pose", "clouds"]
 

@@ -8,16 +8,14 @@ cannot execute code. Every failure is one ``CheckpointError`` line naming the fi
 from __future__ import annotations
 
 import os
-import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
-from .network import AgentConfig, AgentNet
+from trackagent.agent.network import AgentConfig, AgentNet
 
-__all__ = ["CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "load_agent",
-           "git_revision", "FORMAT"]
+__all__ = ["CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "load_agent", "FORMAT"]
 
 FORMAT = "trackagent-checkpoint-v1"
 
@@ -40,14 +38,6 @@ class Checkpoint:
     git_rev: str = "unknown"
 
 
-def git_revision() -> str:
-    """The repository's current commit (``unknown`` outside a git checkout)."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).resolve().parent, timeout=5)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:

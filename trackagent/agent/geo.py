@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .actions import euler_to_matrix, matrix_to_euler
+from trackagent.agent.actions import euler_to_matrix, matrix_to_euler
 
 __all__ = ["GEO_FEATURES", "GN_FEATURES", "GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
            "correspondences", "plane_terms", "gauss_newton_step", "robust_weights", "icp_step", "gn_features"]

@@ -25,8 +25,16 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from .actions import N_CLASSES
-from .geo import GEO_FEATURES, GN_FEATURES, GridTarget, gn_features, icp_step, knn_normals, plane_terms
+from trackagent.agent.actions import N_CLASSES
+from trackagent.agent.geo import (
+    GEO_FEATURES,
+    GN_FEATURES,
+    GridTarget,
+    gn_features,
+    icp_step,
+    knn_normals,
+    plane_terms,
+)
 
 __all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
 

@@ -15,8 +15,8 @@ import functools
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..geometry import make_transform, rotation_angle, rotation_from_axis_angle
-from ..objects import ObjectModel, _surface_points
+from trackagent.data.objects import ObjectModel, _surface_points
+from trackagent.geometry import make_transform, rotation_angle, rotation_from_axis_angle
 
 __all__ = ["symmetry_transforms", "symmetry_axis", "closest_symmetric_pose"]
 

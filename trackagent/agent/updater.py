@@ -9,12 +9,17 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ..tracing import IterationRecord
-from ..tracker import UpdateRequest, UpdateResult
-from .actions import STEP_VALUES, expected_step_size, step_transform, values_of
-from .align import ObjectBank, apply_transform, clouds, refined_pose
-from .checkpoint import load_agent
-from .network import AgentNet
+from trackagent.agent.actions import (
+    STEP_VALUES,
+    expected_step_size,
+    step_transform,
+    values_of,
+)
+from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_pose
+from trackagent.agent.checkpoint import load_agent
+from trackagent.agent.network import AgentNet
+from trackagent.track.tracing import IterationRecord
+from trackagent.track.updater import UpdateRequest, UpdateResult
 
 __all__ = ["AgentUpdater", "DEFAULT_CHECKPOINT", "default_checkpoint"]
 

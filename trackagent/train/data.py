@@ -1,6 +1,6 @@
 """Training data: observed point pools of synthetic scenes, and trajectory batches.
 
-Each training scene (a randomised layout of YCB-V objects from ``trackagent.synth``, along a
+Each training scene (a randomised layout of YCB-V objects from ``trackagent.data.synth``, along a
 synthetic or a real YCB-V training camera path) is rendered once, in memory, with the depth
 sensor model. Per frame and object we keep a pool of foreground points (observed pixels of
 the object's visible mask) and of background points (observed pixels of a dilated box around
@@ -19,8 +19,8 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import ndimage
 
-from ..geometry import depth_to_points
-from ..synth import SynthConfig, read_tum_path, synth_scene_frames
+from trackagent.data.synth import SynthConfig, read_tum_path, synth_scene_frames
+from trackagent.geometry import depth_to_points
 
 __all__ = ["PoolConfig", "ScenePools", "build_pools", "TrajectorySampler", "TEST_SCENES"]
 

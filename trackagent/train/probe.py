@@ -25,16 +25,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..agent.actions import matrix_to_euler
-from ..agent.align import ObjectBank, to_normalised
-from ..agent.network import AgentNet
-from ..agent.updater import AgentUpdater
-from ..geometry import invert_transform, perturb_transform, rotation_angle
-from ..metrics import add_error
-from ..objects import YCBV_IDS, ycbv_object
-from ..synth import SynthConfig, _synth_plan
-from ..tracker import UpdateRequest
-from .data import PoolConfig, ScenePools, scene_pools
+from trackagent.agent.actions import matrix_to_euler
+from trackagent.agent.align import ObjectBank, to_normalised
+from trackagent.agent.network import AgentNet
+from trackagent.agent.updater import AgentUpdater
+from trackagent.data.objects import YCBV_IDS, ycbv_object
+from trackagent.data.synth import SynthConfig, _synth_plan
+from trackagent.geometry import invert_transform, perturb_transform, rotation_angle
+from trackagent.score.metrics import add_error
+from trackagent.track.updater import UpdateRequest
+from trackagent.train.data import PoolConfig, ScenePools, scene_pools
 
 __all__ = ["ProbeConfig", "ProbeSet", "build_probe_set", "run_probe", "PROBE_SCENE_BASE"]
 

@@ -26,20 +26,41 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..agent.actions import N_CLASSES, expert_classes, step_transform
-from ..agent.align import ObjectBank, apply_transform, clouds, refined_pose
-from ..agent.checkpoint import Checkpoint, CheckpointError, build_network, git_revision, load_checkpoint, save_checkpoint
-from ..agent.network import AgentConfig, AgentNet
-from ..agent.updater import AgentUpdater
-from ..geometry import invert_transform, perturb_transform
-from ..metrics import add_error, adi_error, auc
-from ..objects import ycbv_object
-from ..synth import SynthConfig
-from ..tracker import UpdateRequest
-from .data import PoolConfig, TrajectorySampler, build_pools
-from .distributed import SINGLE, Dist, check_batch, from_env, weights_digest
-from .probe import ProbeConfig, build_probe_set, run_probe
-from .ppo import ReplayBuffer, Transition, chamfer, gae, log_prob, ppo_loss, step_reward
+from trackagent.agent.actions import N_CLASSES, expert_classes, step_transform
+from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_pose
+from trackagent.agent.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    build_network,
+    load_checkpoint,
+    save_checkpoint,
+)
+from trackagent.agent.network import AgentConfig, AgentNet
+from trackagent.agent.updater import AgentUpdater
+from trackagent.data.objects import ycbv_object
+from trackagent.data.synth import SynthConfig
+from trackagent.geometry import invert_transform, perturb_transform
+from trackagent.runtime import git_revision
+from trackagent.score.metrics import add_error, adi_error, auc
+from trackagent.track.updater import UpdateRequest
+from trackagent.train.data import PoolConfig, TrajectorySampler, build_pools
+from trackagent.train.distributed import (
+    SINGLE,
+    Dist,
+    check_batch,
+    from_env,
+    weights_digest,
+)
+from trackagent.train.ppo import (
+    ReplayBuffer,
+    Transition,
+    chamfer,
+    gae,
+    log_prob,
+    ppo_loss,
+    step_reward,
+)
+from trackagent.train.probe import ProbeConfig, build_probe_set, run_probe
 
 __all__ = ["TrainConfig", "TrainError", "train", "validate", "export_checkpoint", "LAST", "FINAL", "LOG"]
 

@@ -1,0 +1,113 @@
+"""The layering of DESIGN.md, checked: import-linter contracts, no import cycles, the core never
+imports the CLI or the viewers, and function-local imports of the core only where they say why."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import grimp
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CORE = REPO / "trackagent"
+
+ALLOWED_LOCAL = {
+    # module file -> the trackagent modules it may import inside a function, each for a reason
+    # written beside the import (a start-up cost or an optional dependency)
+    "run/registry.py": {"trackagent.agent.checkpoint", "trackagent.agent.updater"},
+}
+
+
+def test_import_contracts_are_kept():
+    exe = Path(sys.executable).with_name("lint-imports")
+    proc = subprocess.run([str(exe), "--config", str(REPO / ".importlinter"), "--no-cache"], capture_output=True,
+                          text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    assert "2 kept, 0 broken" in proc.stdout
+
+
+def _cycles(graph) -> list[list[str]]:
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.find_modules_directly_imported_by(v):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for m in sorted(graph.modules):
+        if m not in index:
+            visit(m)
+    return out
+
+
+def test_no_import_cycles():
+    assert _cycles(grimp.build_graph("trackagent")) == []
+
+
+def test_cycle_finder_finds_a_cycle():
+    class Toy:
+        modules = {"a", "b", "c"}
+        edges = {"a": {"b"}, "b": {"a"}, "c": {"a"}}
+
+        def find_modules_directly_imported_by(self, m):
+            return self.edges[m]
+
+    assert _cycles(Toy()) == [["a", "b"]]
+
+
+def _imports(path: Path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            yield node, node.module
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                yield node, a.name
+
+
+@pytest.mark.parametrize("path", sorted(CORE.rglob("*.py")), ids=lambda p: str(p.relative_to(CORE)))
+def test_core_never_imports_cli_or_viewers(path):
+    bad = [m for _, m in _imports(path) if m.startswith(("trackagent.cli", "trackagent.viewers"))]
+    assert not bad, f"{path}: {bad}"
+
+
+def test_function_local_imports_only_with_a_reason():
+    found = {}
+    for path in CORE.rglob("*.py"):
+        rel = str(path.relative_to(CORE))
+        tree = ast.parse(path.read_text())
+        lines = path.read_text().splitlines()
+        for fn in ast.walk(tree):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("trackagent"):
+                    found.setdefault(rel, set()).add(node.module)
+                    if rel in ALLOWED_LOCAL:
+                        block = "\n".join(lines[max(0, node.lineno - 4):node.lineno])
+                        assert "# local:" in block, f"{rel}:{node.lineno}: say why the import is local"
+    extra = {f: sorted(m - ALLOWED_LOCAL.get(f, set())) for f, m in found.items() if m - ALLOWED_LOCAL.get(f, set())}
+    assert not extra, f"function-local imports of the core (hoist them, or allow with a reason): {extra}"

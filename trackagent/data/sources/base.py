@@ -1,0 +1,45 @@
+"""The common shape of depth sources and ``open_source``, which picks one from a spec."""
+
+from __future__ import annotations
+
+from typing import Iterator, Protocol
+
+import numpy as np
+
+from trackagent.data.frame import CameraInfo, Frame
+
+__all__ = ["SourceError", "DepthSource", "make_frame"]
+
+SOURCE_SCENE_ID = 0
+"""The ``scene_id`` of every frame of a source that is not a BOP dataset (BOP results CSVs
+written for it use this scene id)."""
+
+
+
+class SourceError(RuntimeError):
+    """Bad source input (missing topic, encoding, intrinsics, image ...); the message names
+    the problem and the fix."""
+
+
+class DepthSource(Protocol):
+    """Frames of one depth stream, in capture order."""
+
+    description: str
+    """One line naming the source (shown in progress bars and saved in ``config.json``)."""
+
+    def __iter__(self) -> Iterator[Frame]: ...
+
+    def close(self) -> None: ...
+
+
+def make_frame(index: int, depth_m: np.ndarray, K: np.ndarray, stamp: float | None = None,
+               color: np.ndarray | None = None, depth_scale_mm: float = 1.0) -> Frame:
+    """A source's frame record: depth (H, W) metres (0 = no depth; non-finite values become
+    0), (3, 3) intrinsics, ``im_id`` = ``index``."""
+    depth = np.nan_to_num(np.asarray(depth_m, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    depth[depth < 0] = 0.0
+    return Frame(scene_id=SOURCE_SCENE_ID, im_id=int(index),
+                 camera=CameraInfo(K=np.asarray(K, dtype=np.float64), depth_scale=float(depth_scale_mm)),
+                 depth=depth, stamp=stamp, color=color)
+
+

@@ -1,0 +1,2 @@
+"""The eval layer: many jobs. Evaluations (trackers x scenes), reinit sweeps, the runtime
+benchmark, the job store and its executors (serial, processes, Ray)."""

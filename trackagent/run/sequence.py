@@ -1,0 +1,274 @@
+"""One sequence of a dataset: the run configuration, a checked plan, tracking it, and
+tracking it into a run directory (streamed records, results, summary; resumable)."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from trackagent.data.bop import (
+    BopDataset,
+    BopError,
+    read_keyframe_file,
+    write_results_csv,
+)
+from trackagent.data.objects import ObjectModel, ycbv_object
+from trackagent.errors import EvalError
+from trackagent.files import _finite, _json_default, write_json
+from trackagent.run.registry import make_updater
+from trackagent.run.rundir import (
+    RecordsStream,
+    read_config,
+    recording_status,
+    write_config,
+)
+from trackagent.runtime import file_sha256
+from trackagent.score.records import (
+    RecordRow,
+    read_records,
+    since_last_reinit,
+    write_records,
+)
+from trackagent.score.summary import ms_per_frame, result_rows, summarise
+from trackagent.track.loop import TrackerConfig, TrackingLoop
+from trackagent.track.reinit import parse_reinit_policy, parse_reinit_source
+from trackagent.track.tracing import (
+    FrameCounter,
+    NullTracer,
+    TracerList,
+    rows_from_records,
+)
+
+log = logging.getLogger("trackagent")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What to track and how (shared by ``track`` and ``eval``)."""
+
+    tracker: str = "trackagent"
+    """Pose updater: trackagent (hybrid agent) | reg | ref | early | late | icp."""
+    checkpoint: str | None = None
+    """Agent checkpoint (None: the shipped one of the tracker's fusion variant)."""
+    reinit: str = "every:30"
+    """Reinit policy: none | every:N | visibility:TAU_MM,MIN_FRACTION |
+    auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX."""
+    init: str = "gt"
+    """Reinit source: gt | results:FILE."""
+    frames: str = "keyframes"
+    """``keyframes`` (headline protocol) or ``all``."""
+    max_frames: int | None = None
+    """Track at most this many frames per sequence."""
+    objects: tuple[int, ...] | None = None
+    """Object ids to track (default: every annotated object of the sequence)."""
+    keyframes_file: str | None = None
+    """A keyframe list (YCB-V toolbox ``keyframe.txt`` or ``keyframes.json``) overriding the
+    dataset's own."""
+    tracker_config: TrackerConfig = field(default_factory=TrackerConfig)
+
+
+@dataclass
+class TrackRun:
+    """The outcome of tracking one sequence."""
+
+    scene_id: int
+    tracker: str
+    records: list
+    rows: list[RecordRow]
+    config: dict
+    ms_per_frame: float
+
+
+def _frame_ids(scene, cfg: RunConfig) -> list[int]:
+    if cfg.frames not in ("keyframes", "all"):
+        raise EvalError(f"bad --frames {cfg.frames!r}: use keyframes or all")
+    ids = scene.im_ids
+    if cfg.frames == "keyframes":
+        keys = None
+        if cfg.keyframes_file:
+            table = read_keyframe_file(cfg.keyframes_file)
+            keys = table.get(scene.scene_id, table.get(-1))
+            if keys is None:
+                raise EvalError(f"{cfg.keyframes_file} lists no keyframes of scene {scene.scene_id}")
+        else:
+            keys = scene.keyframes
+        if keys is None:
+            raise EvalError(f"scene {scene.scene_id} of {scene.path.parent.parent} has no keyframes.json: "
+                            "pass --frames all, or --keyframes FILE (the YCB-V toolbox keyframe list)")
+        have = set(ids)
+        ids = [i for i in keys if i in have]
+        if not ids:
+            raise EvalError(f"none of the keyframes of scene {scene.scene_id} exist in {scene.path}")
+    if cfg.max_frames:
+        ids = ids[: cfg.max_frames]
+    return ids
+
+
+def _models(obj_ids: Sequence[int], extra: dict[int, ObjectModel] | None) -> dict[int, ObjectModel]:
+    extra = extra or {}
+    return {oid: extra[oid] if oid in extra else ycbv_object(oid) for oid in obj_ids}
+
+
+@dataclass
+class SequencePlan:
+    """A validated tracking job: everything checked before the first frame is loaded."""
+
+    dataset: BopDataset
+    scene: object
+    cfg: RunConfig
+    frame_ids: list[int]
+    obj_ids: list[int]
+    tracker: TrackingLoop
+
+
+def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
+                  models: dict[int, ObjectModel] | None = None, updater=None,
+                  renderer=None) -> SequencePlan:
+    """Check the sequence, frames, objects and policies of a run; EvalError explains."""
+    try:
+        scene = dataset.scene(scene_id)
+    except BopError as exc:
+        raise EvalError(str(exc)) from None
+    ids = _frame_ids(scene, cfg)
+    annotated = scene.obj_ids()
+    obj_ids = list(cfg.objects) if cfg.objects else annotated
+    unknown = [o for o in obj_ids if o not in annotated and not (models and o in models)]
+    if unknown:
+        raise EvalError(f"object id(s) {unknown} are not in scene {scene_id}; its objects are {annotated}")
+    try:
+        policy = parse_reinit_policy(cfg.reinit)
+        source = parse_reinit_source(cfg.init)
+    except (ValueError, BopError) as exc:
+        raise EvalError(str(exc)) from None
+    models = _models(obj_ids, models)
+    tracker = TrackingLoop(models, updater or make_updater(cfg.tracker, checkpoint=cfg.checkpoint), policy, source,
+                      cfg.tracker_config, renderer=renderer)
+    return SequencePlan(dataset, scene, cfg, ids, obj_ids, tracker)
+
+
+def run_plan(plan: SequencePlan, tracer=None, resume=None, start_index: int = 0) -> TrackRun:
+    """Track a planned sequence; returns records, rows and timing. ``resume`` and
+    ``start_index``: see ``TrackingLoop.track``."""
+    frames = (plan.scene.frame(i) for i in plan.frame_ids)
+    records = plan.tracker.track(frames, plan.obj_ids, tracer or NullTracer(), resume=resume,
+                                 start_index=start_index)
+    rows = rows_from_records(records, plan.tracker.models)
+    ms = float(np.mean([r.timings_ms["total"] for r in records])) if records else float("nan")
+    return TrackRun(plan.scene.scene_id, plan.cfg.tracker, records, rows, plan_config(plan), ms)
+
+
+def tracker_settings(tracker: TrackingLoop) -> dict:
+    """A tracker's resolved settings (points actually sampled, iterations, the checkpoint
+    path and its SHA-256), as recorded in ``config.json``."""
+
+    conf = tracker.resolved_config()
+    ckpt = conf.get("updater", {}).get("checkpoint")
+    if ckpt:
+        conf["updater"] = {**conf["updater"], "checkpoint": str(Path(ckpt).resolve()),
+                           "checkpoint_sha256": file_sha256(ckpt)}
+    return conf
+
+
+def plan_config(plan: SequencePlan) -> dict:
+    """The resolved configuration of one planned sequence (``config.json`` of ``track``)."""
+    return {**tracker_settings(plan.tracker), "dataset": str(plan.dataset.root.resolve()),
+            "scene_id": plan.scene.scene_id, "frames": plan.cfg.frames,
+            "max_frames": plan.cfg.max_frames, "objects": plan.obj_ids}
+
+
+def track_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig, tracer=None,
+                   models: dict[int, ObjectModel] | None = None, updater=None,
+                   renderer=None) -> TrackRun:
+    """Plan and track one sequence of a dataset with ``cfg``."""
+    return run_plan(plan_sequence(dataset, scene_id, cfg, models, updater, renderer), tracer)
+
+
+def run_config_from_dict(d: dict) -> RunConfig:
+    """The ``RunConfig`` recorded (``asdict``) in a ``config.json``."""
+    d = dict(d)
+    tc = TrackerConfig(**d.pop("tracker_config", {}))
+    if d.get("objects") is not None:
+        d["objects"] = tuple(d["objects"])
+    return RunConfig(**d, tracker_config=tc)
+
+
+def _as_json(obj):
+    """``obj`` as it reads back from a JSON file (tuples -> lists, NaN -> None ...)."""
+    import json
+
+
+    return json.loads(json.dumps(_finite(obj), default=_json_default))
+
+
+def _changed(prev: dict, conf: dict, keys: Sequence[str]) -> list[str]:
+    """The ``keys`` whose recorded value in ``prev`` differs from ``conf``'s."""
+    return [k for k in keys if prev.get(k) != _as_json(conf.get(k))]
+
+
+def _resume_state(rows: Sequence[RecordRow], obj_ids: Sequence[int]):
+    """Complete frames of an interrupted run and each object's state after the last one."""
+
+    by_index: dict[int, list[RecordRow]] = {}
+    for r in rows:
+        by_index.setdefault(r.index, []).append(r)
+    done = [i for i in sorted(by_index) if len(by_index[i]) == len(obj_ids)]
+    done = [i for k, i in enumerate(done) if i == k]  # a prefix of whole frames
+    if not done:
+        return [], None
+    kept = [r for i in done for r in by_index[i]]
+    state = {}
+    for oid in obj_ids:
+        mine = sorted((r for r in kept if r.obj_id == oid), key=lambda r: r.index)
+        state[oid] = (mine[-1].pose, since_last_reinit(mine, done[-1]))
+    return kept, state
+
+
+def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: bool = False,
+                 extra: dict | None = None, provenance: dict | None = None) -> dict:
+    """Track a planned sequence into a run directory: ``records.csv`` (streamed, flushed
+    every frame), then ``results.csv`` (BOP) and ``summary.json``; ``config.json`` holds the
+    resolved settings and ``status`` (running / complete / interrupted / failed).
+
+    ``resume`` continues an interrupted run after its last whole frame, every object from its
+    recorded pose (the frames already tracked are kept as they are). Ctrl-C raises
+    ``RunInterrupted``. Returns the summary (``summarise``), with ``ms_per_frame``.
+    """
+
+    out = Path(out_dir)
+    conf = {"kind": "track", **plan_config(plan), "run": asdict(plan.cfg), **(extra or {}),
+            "provenance": provenance or {}}
+    state, start = None, 0
+    path = out / "records.csv"
+    if resume:
+        prev = read_config(out) or {}
+        keys = _changed(prev, conf, ("run", "updater", "dataset", "scene_id", "objects"))
+        if keys:
+            raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
+                            "repeat its command, or pass --overwrite to start afresh")
+        kept, state = _resume_state(read_records(path) if path.is_file() else [], plan.obj_ids)
+        write_records(path, kept)
+        start = len({r.index for r in kept})
+        plan = replace(plan, frame_ids=plan.frame_ids[start:])
+    out.mkdir(parents=True, exist_ok=True)
+    write_config(out, conf, "running")
+    stream = RecordsStream(path, append=start > 0)
+    counter = FrameCounter(lambda n: None)
+    n_total = start + len(plan.frame_ids)
+    with recording_status(out, lambda: f"frame {start + counter.n}/{n_total} of scene {plan.scene.scene_id}"):
+        try:
+            run_plan(plan, TracerList([stream, counter] + ([tracer] if tracer else [])), resume=state,
+                     start_index=start)
+        finally:
+            stream.close()
+    rows = read_records(path)
+    write_results_csv(out / "results.csv", result_rows(rows))
+    name = plan.cfg.tracker
+    summary = summarise({name: rows}, {name: ms_per_frame(rows)}, conf.get("dataset_arg", conf["dataset"]),
+                        plan.cfg)
+    write_json(out / "summary.json", summary)
+    write_config(out, conf, "complete")
+    return summary

@@ -1,0 +1,165 @@
+"""Run directories: the per-frame records table (``records.csv``) and the resolved config.
+
+One row per (frame, object); poses as 12 space-separated numbers (R row-major, then t in
+metres). ``trackagent inspect`` reads these back.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from itertools import groupby
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+__all__ = ["RecordRow", "write_records", "read_records",
+           "RunError", "find_records", "record_cells"]
+
+COLUMNS = ["scene_id", "im_id", "index", "obj_id", "reinit", "reinit_reason", "event",
+           "visibility", "n_points", "add_mm", "adi_mm", "render_ms", "preprocess_ms",
+           "update_ms", "total_ms", "pose", "gt"]
+OPTIONAL_COLUMNS = ["step_size"]
+"""Written always, read when present (tables of earlier versions lack them)."""
+
+
+class RunError(RuntimeError):
+    """A run directory is missing or unreadable."""
+
+
+@dataclass(frozen=True)
+class RecordRow:
+    """One (frame, object) row of a run's records table."""
+
+    scene_id: int
+    im_id: int
+    index: int
+    obj_id: int
+    reinit: bool
+    reinit_reason: str
+    event: str
+    visibility: float
+    n_points: int
+    add_mm: float
+    """NaN when there is no GT."""
+    adi_mm: float
+    render_ms: float
+    preprocess_ms: float
+    update_ms: float
+    total_ms: float
+    pose: np.ndarray
+    """(4, 4) estimate, metres."""
+    gt: np.ndarray | None
+    step_size: float = math.nan
+    """The agent's final step size averaged over the reinit policy's window (NaN: no agent)."""
+
+
+def _pose_str(T: np.ndarray | None) -> str:
+    if T is None:
+        return ""
+    return " ".join(f"{v:.7g}" for v in np.concatenate([T[:3, :3].reshape(-1), T[:3, 3]]))
+
+
+def _pose_parse(text: str) -> np.ndarray | None:
+    if not text:
+        return None
+    v = np.array([float(x) for x in text.split()])
+    T = np.eye(4)
+    T[:3, :3] = v[:9].reshape(3, 3)
+    T[:3, 3] = v[9:12]
+    return T
+
+
+
+
+def record_cells(r: RecordRow) -> list:
+    """One records-table row as CSV cells (columns ``COLUMNS + OPTIONAL_COLUMNS``)."""
+    return [r.scene_id, r.im_id, r.index, r.obj_id, int(r.reinit), r.reinit_reason,
+            r.event, f"{r.visibility:.4f}", r.n_points, f"{r.add_mm:.3f}",
+            f"{r.adi_mm:.3f}", f"{r.render_ms:.2f}", f"{r.preprocess_ms:.2f}",
+            f"{r.update_ms:.2f}", f"{r.total_ms:.2f}", _pose_str(r.pose), _pose_str(r.gt),
+            f"{r.step_size:.5g}"]
+
+
+def write_records(path: str | Path, rows: Iterable[RecordRow]) -> None:
+    """Write the records table as CSV (atomically: temp file + rename)."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS + OPTIONAL_COLUMNS)
+        for r in rows:
+            w.writerow(record_cells(r))
+    tmp.replace(path)
+
+
+def find_records(run_dir: str | Path, tracker: str | None = None) -> Path:
+    """The records table of a run (``records.csv``) or an eval directory (its
+    ``records_<tracker>.csv``; ``tracker`` picks one when there are several); RunError
+    explains what is there otherwise."""
+    run_dir = Path(run_dir)
+    if run_dir.is_file() or (run_dir / "records.csv").is_file():
+        return run_dir if run_dir.is_file() else run_dir / "records.csv"
+    found = sorted(run_dir.glob("records_*.csv")) if run_dir.is_dir() else []
+    names = [p.stem[len("records_"):] for p in found]
+    if tracker is not None:
+        if tracker in names:
+            return found[names.index(tracker)]
+        raise RunError(f"{run_dir} has no records of tracker {tracker!r}"
+                       + (f": it has {', '.join(names)}" if names else ""))
+    if len(found) == 1:
+        return found[0]
+    if found:
+        raise RunError(f"{run_dir} holds records of several trackers ({', '.join(names)}): "
+                       "pass --tracker NAME")
+    raise RunError(f"no records table in {run_dir}: pass a run directory written by "
+                   "`trackagent track --out RUN_DIR` or `trackagent eval --out DIR`")
+
+
+def read_records(path: str | Path) -> list[RecordRow]:
+    """Read a records table written by ``write_records``; RunError names the file on failure."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "records.csv"
+    if not path.is_file():
+        raise RunError(f"no records table at {path}: pass a run directory written by "
+                       "`trackagent track --out RUN_DIR`")
+    rows = []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames is None or set(COLUMNS) - set(reader.fieldnames):
+            raise RunError(f"{path} is not a trackagent records table (columns differ)")
+        for d in reader:
+            try:
+                rows.append(RecordRow(
+                    int(d["scene_id"]), int(d["im_id"]), int(d["index"]), int(d["obj_id"]),
+                    d["reinit"] == "1", d["reinit_reason"], d["event"], float(d["visibility"]),
+                    int(d["n_points"]), float(d["add_mm"]), float(d["adi_mm"]),
+                    float(d["render_ms"]), float(d["preprocess_ms"]), float(d["update_ms"]),
+                    float(d["total_ms"]), _pose_parse(d["pose"]), _pose_parse(d["gt"]),
+                    float(d.get("step_size") or "nan")))
+            except (ValueError, TypeError, KeyError) as exc:
+                raise RunError(f"{path}:{reader.line_num}: malformed row ({exc})") from exc
+    return rows
+
+
+
+
+def since_last_reinit(rows: Sequence[RecordRow], upto: int) -> int:
+    """Frames an object has been tracked since its last (re)init, counted up to ``upto``."""
+    n = 0
+    for r in rows:
+        if r.index > upto:
+            break
+        n = 1 if r.reinit else n + 1
+    return n
+
+
+def _windows(rows: Sequence[RecordRow], pred):
+    """Maximal runs of consecutive rows (by index) for which ``pred`` holds."""
+    for flag, grp in groupby(rows, key=pred):
+        grp = list(grp)
+        if flag:
+            yield grp

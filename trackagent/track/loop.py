@@ -1,0 +1,362 @@
+"""The per-frame tracking loop, independent of the pose-update method.
+
+Per frame: decide reinits, render every tracked object under its start pose (one pass, so
+occlusion between tracked objects is respected), select each object's observed pixels with
+its rendered mask (mask propagation), back-project and sample them, score visibility, then
+let the pose updater refine all objects of the frame in one batch. The loop returns its
+history as ``FrameRecord`` s and streams them to a ``Tracer``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from trackagent.data.frame import Frame
+from trackagent.data.objects import ObjectModel, decimated_mesh
+from trackagent.geometry import depth_to_points, perturb_transform, sample_points
+from trackagent.render import Renderer
+from trackagent.track.reinit import GtSource, ReinitPolicy, ReinitSource
+from trackagent.track.tracing import (
+    FrameRecord,
+    NullTracer,
+    ObjectFrameRecord,
+    SequenceInfo,
+    Tracer,
+)
+from trackagent.track.updater import PoseUpdater, UpdateRequest
+
+__all__ = ["TrackerConfig", "TrackingLoop"]
+
+log = logging.getLogger("trackagent")
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Configuration of the tracking loop."""
+
+    points_per_segment: int = 1024
+    """Observed points sampled per object and frame (with replacement if fewer). A pose
+    updater with a fixed input size (``points_per_segment`` attribute: the agent) overrides
+    it, so the recorded segment is exactly what the updater saw."""
+    min_segment_points: int = 30
+    """Fewer observed points than this is an ``empty_segment`` event: the pose is held."""
+    visibility_tau: float = 0.01
+    """Metres; a rendered pixel counts as visible if it lies at most this far behind the
+    observed depth (used for the visibility score; the ``visibility`` policy sets its own)."""
+    init_noise_deg: float = 0.0
+    """Rotation perturbation of every (re)initialisation, degrees (robustness studies)."""
+    init_noise_mm: float = 0.0
+    """Translation perturbation of every (re)initialisation, millimetres."""
+    seed: int = 0
+    """Seed for segment sampling and init noise."""
+    render_faces: int | None = 4000
+    """Triangles per object mesh for mask rendering (quadric-decimated copy, ~1 % of the
+    silhouette pixels differ); None renders the full mesh."""
+    history_arrays: bool = False
+    """Keep segments and images in the returned history too (the tracer always sees them);
+    off keeps a long sequence's history small."""
+
+
+
+
+
+
+
+
+def _light(rec: FrameRecord) -> FrameRecord:
+    """The record without its arrays (segments, images)."""
+    objs = tuple(replace(o, segment=None, segment_inliers=None, prev_segment=None) for o in rec.objects)
+    return replace(rec, objects=objs, rendered_ids=None, visible_ids=None)
+
+
+class _ObjectState:
+    __slots__ = ("pose", "prev_segment", "since_init", "initialised", "steps")
+
+    def __init__(self):
+        self.pose: np.ndarray | None = None
+        self.prev_segment: np.ndarray | None = None
+        self.since_init = 0
+        self.initialised = False
+        self.steps: list[float] = []
+        """The updater's final step sizes since the last reinit (the ``auto`` window)."""
+
+
+class TrackingLoop:
+    """Tracks a set of objects through a sequence of frames with one pose updater."""
+
+    def __init__(self, models: dict[int, ObjectModel], updater: PoseUpdater,
+                 policy: ReinitPolicy, source: ReinitSource | None = None,
+                 config: TrackerConfig | None = None, renderer=None):
+        self.models = models
+        self.updater = updater
+        self.policy = policy
+        self.source = source or GtSource()
+        self.config = config or TrackerConfig()
+        fixed = getattr(updater, "points_per_segment", None)
+        if fixed:
+            self.config = replace(self.config, points_per_segment=int(fixed))
+        self._renderer = renderer
+        self._rng = np.random.default_rng(self.config.seed)
+
+    def resolved_config(self) -> dict:
+        """Everything that determines a run, for saving beside results."""
+        return {"tracker": self.updater.name, "reinit": str(self.policy),
+                "init": self.source.name, **asdict(self.config),
+                "updater": getattr(self.updater, "config_dict", lambda: {})()}
+
+    def _get_renderer(self, width: int, height: int):
+
+        r = self._renderer
+        if r is None or (r.width, r.height) != (width, height):
+            r = Renderer(width, height)
+            faces = self.config.render_faces
+            for oid, m in self.models.items():
+                r.add_mesh(oid, *(decimated_mesh(m, faces) if faces else (m.vertices, m.faces)))
+            self._renderer = r
+        return r
+
+    def _init_pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
+        pose = self.source.pose(frame, obj_id)
+        if pose is None:
+            return None
+        c = self.config
+        if c.init_noise_deg > 0 or c.init_noise_mm > 0:
+            pose = perturb_transform(pose, c.init_noise_deg, c.init_noise_mm / 1000.0, self._rng)
+        return pose
+
+    def _step_average(self, st: _ObjectState) -> float | None:
+        """Mean of the last ``step_window`` final step sizes (None until the window is full)."""
+        n = self.policy.step_window or 1
+        if len(st.steps) < n:
+            return None
+        return float(np.mean(st.steps[-n:]))
+
+    def _scheduled_reinit(self, st: _ObjectState) -> str:
+        if not st.initialised:
+            return "init"
+        p = self.policy
+        if p.kind == "every" and st.since_init >= p.interval:
+            return f"every:{p.interval}"
+        if p.kind == "auto":
+            avg = self._step_average(st)
+            if avg is not None and avg > p.step_max:
+                return f"step {avg:.3g}>{p.step_max:g}"
+        return ""
+
+    def start(self, obj_ids: Sequence[int], tracer: Tracer | None = None,
+              resume: dict[int, tuple[np.ndarray, int]] | None = None, start_index: int = 0) -> "TrackingSession":
+        """A session tracking ``obj_ids`` one frame at a time (live sources, the Python API);
+        ``track`` runs one over a whole sequence. ``resume``, ``start_index``: see ``track``.
+        An updater with a ``reset()`` method is reset first, so a sequence's result does not
+        depend on what it tracked before."""
+        reset = getattr(self.updater, "reset", None)
+        if reset is not None:
+            reset()
+        return TrackingSession(self, obj_ids, tracer or NullTracer(), resume, start_index)
+
+    def track(self, frames: Iterable[Frame], obj_ids: Sequence[int],
+              tracer: Tracer | None = None,
+              resume: dict[int, tuple[np.ndarray, int]] | None = None,
+              start_index: int = 0) -> list[FrameRecord]:
+        """Track ``obj_ids`` through ``frames``; returns one FrameRecord per frame.
+
+        ``resume`` maps object ids to ``(cam_from_model (4, 4), frames since its last
+        reinit)``: those objects continue from a saved state instead of initialising
+        (used to replay a window of an earlier run). An updater with a ``reset()`` method is
+        reset first, so a sequence's result does not depend on what it tracked before.
+        ``start_index`` numbers the first frame (a resumed run continues its indices).
+        """
+        session = self.start(obj_ids, tracer, resume, start_index)
+        records: list[FrameRecord] = []
+        try:
+            for frame in frames:
+                rec = session.step(frame)
+                records.append(rec if self.config.history_arrays else _light(rec))
+        finally:
+            session.close()
+        return records
+
+    def _render(self, frame: Frame, obj_ids, states):
+        """Render all posed objects in one pass; returns the output and each object's
+        rendered (propagated) mask, (H, W) bool, for the objects that have a pose."""
+        h, w = frame.depth.shape
+        renderer = self._get_renderer(w, h)
+        keyed = [(oid, states[oid].pose) for oid in obj_ids if states[oid].pose is not None]
+        out = renderer.render(frame.K, keyed)
+        return out, {oid: out.instance == k for k, (oid, _) in enumerate(keyed)}
+
+    def _visibility(self, out, mask: np.ndarray | None, observed: np.ndarray, tau: float):
+        """Visibility score and mask of one object: rendered pixels lying at most ``tau``
+        behind the observed depth, over all rendered pixels of the object."""
+        if mask is None:
+            return float("nan"), None
+        n = int(mask.sum())
+        if n == 0:
+            return float("nan"), mask
+        ok = mask & (observed > 0) & (out.depth <= observed + tau)
+        return float(ok.sum()) / n, ok
+
+    def _track_frame(self, frame: Frame, index: int, obj_ids, states) -> FrameRecord:
+        t0 = time.perf_counter()
+        depth = np.nan_to_num(frame.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        reasons: dict[int, str] = {}
+        events: dict[int, str] = {}
+        held: dict[int, str] = {}  # triggers that fired without a pose to reinit from (pose held)
+        for oid in obj_ids:
+            st = states[oid]
+            reason = self._scheduled_reinit(st) or ("external" if self.source.requested(oid) else "")
+            if reason:
+                self._apply_reinit(frame, oid, st, reason, reasons, events, held)
+
+        t_r = time.perf_counter()
+        out, masks = self._render(frame, obj_ids, states)
+        render_ms = (time.perf_counter() - t_r) * 1000
+
+        tau = self.policy.tau if self.policy.uses_visibility else self.config.visibility_tau
+        vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
+        valid = depth > 0
+        has_depth = bool(valid.any())  # a sensor dropout is not a loss: no visibility trigger
+        if self.policy.uses_visibility and has_depth:
+            lost = [oid for oid in obj_ids if oid not in reasons and states[oid].pose is not None
+                    and not vis[oid][0] >= self.policy.min_fraction]
+            for oid in lost:
+                self._apply_reinit(frame, oid, states[oid],
+                                   f"visibility {vis[oid][0]:.2f}<{self.policy.min_fraction:g}",
+                                   reasons, events, held)
+            if lost:
+                t_r = time.perf_counter()
+                out, masks = self._render(frame, obj_ids, states)
+                render_ms += (time.perf_counter() - t_r) * 1000
+                vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
+
+        t_p = time.perf_counter()
+        requests, req_ids, segments, n_points = [], [], {}, {}
+        if not has_depth:  # a sensor dropout: every object holds its pose
+            for oid in obj_ids:
+                events.setdefault(oid, "no_depth")
+        for oid in obj_ids:
+            st = states[oid]
+            mask = masks.get(oid)
+            if st.pose is None or mask is None:
+                n_points[oid] = 0
+                events.setdefault(oid, "empty_segment")
+                continue
+            pts = depth_to_points(depth, frame.K, mask & valid)
+            n_points[oid] = len(pts)
+            if len(pts) < self.config.min_segment_points:
+                events.setdefault(oid, "empty_segment")
+                st.prev_segment = None
+                continue
+            seg = sample_points(pts, self.config.points_per_segment, self._rng)
+            segments[oid] = seg
+            requests.append(UpdateRequest(self.models[oid], seg, st.prev_segment, st.pose.copy(),
+                                          oid in reasons))
+            req_ids.append(oid)
+        preprocess_ms = (time.perf_counter() - t_p) * 1000
+
+        t_u = time.perf_counter()
+        results = self.updater.update(requests) if requests else []
+        update_ms = (time.perf_counter() - t_u) * 1000
+
+        start_poses = {oid: (states[oid].pose.copy() if states[oid].pose is not None else None)
+                       for oid in obj_ids}
+        by_id = dict(zip(req_ids, results))
+        prev_segments = {r_id: req.prev_segment for r_id, req in zip(req_ids, requests)}
+        obj_records = []
+        gt = {a.obj_id: a.cam_from_model for a in reversed(frame.gt)}
+        for oid in obj_ids:
+            st = states[oid]
+            res = by_id.get(oid)
+            info = res.info if res is not None else {}
+            if res is not None:
+                if "step_size" in res.info:
+                    st.steps.append(float(res.info["step_size"]))
+                    avg = self._step_average(st)
+                    info = {**res.info, "step_size_avg": avg if avg is not None else float(np.mean(st.steps))}
+                if np.isfinite(res.cam_from_model).all():
+                    st.pose = res.cam_from_model
+                else:
+                    events[oid] = "nan_pose"
+                    log.warning("scene %d image %d object %d: updater returned a non-finite pose; held",
+                                frame.scene_id, frame.im_id, oid)
+                st.prev_segment = segments[oid]
+            if st.pose is not None:
+                st.since_init += 1
+            pose = st.pose if st.pose is not None else np.full((4, 4), np.nan)
+            start = start_poses[oid] if start_poses[oid] is not None else pose
+            obj_records.append(ObjectFrameRecord(
+                obj_id=oid, cam_from_model=pose.copy(), cam_from_model_init=start,
+                cam_from_model_gt=gt.get(oid), visibility=vis[oid][0], n_points=n_points[oid],
+                reinit=oid in reasons, reinit_reason=reasons.get(oid, held.get(oid, "")), event=events.get(oid, ""),
+                segment=segments.get(oid), prev_segment=prev_segments.get(oid),
+                segment_inliers=res.inliers if res is not None else None,
+                iterations=res.iterations if res is not None else (),
+                info=info))
+
+        rendered_ids = np.zeros(depth.shape, dtype=np.int16)
+        visible_ids = np.zeros(depth.shape, dtype=np.int16)
+        for oid, mask in masks.items():
+            rendered_ids[mask] = oid
+            if vis[oid][1] is not None:
+                visible_ids[vis[oid][1]] = oid
+        total_ms = (time.perf_counter() - t0) * 1000
+        return FrameRecord(
+            scene_id=frame.scene_id, im_id=frame.im_id, index=index, objects=tuple(obj_records),
+            timings_ms={"render": render_ms, "preprocess": preprocess_ms, "update": update_ms,
+                        "total": total_ms},
+            rendered_ids=rendered_ids, visible_ids=visible_ids)
+
+    def _apply_reinit(self, frame, oid, st: _ObjectState, reason: str, reasons, events, held) -> None:
+        pose = self._init_pose(frame, oid)
+        if pose is None:
+            events[oid] = self.source.missing_event if st.initialised else "no_reinit_pose"
+            held[oid] = reason
+            return
+        st.pose = pose
+        st.prev_segment = None
+        st.since_init = 0
+        st.initialised = True
+        st.steps = []
+        reasons[oid] = reason
+
+
+class TrackingSession:
+    """One pass of a ``TrackingLoop`` over frames given one at a time (``TrackingLoop.start``)."""
+
+    def __init__(self, tracker: TrackingLoop, obj_ids: Sequence[int], tracer: Tracer,
+                 resume: dict[int, tuple[np.ndarray, int]] | None = None, start_index: int = 0):
+        self.tracker = tracker
+        self.obj_ids = list(obj_ids)
+        self.tracer = tracer
+        self.states = {oid: _ObjectState() for oid in self.obj_ids}
+        for oid, (pose, since) in (resume or {}).items():
+            if oid in self.states and np.isfinite(pose).all():
+                st = self.states[oid]
+                st.pose, st.since_init, st.initialised = np.array(pose, dtype=np.float64), int(since), True
+        self.index = start_index
+        self._started = False
+
+    def step(self, frame: Frame) -> FrameRecord:
+        """Track one frame; returns its full record (arrays included) and streams it to the tracer."""
+        t = self.tracker
+        if not self._started:
+            h, w = frame.depth.shape
+            self.tracer.start_sequence(
+                SequenceInfo(frame.scene_id, t.updater.name, tuple(self.obj_ids), w, h, t.resolved_config()),
+                {oid: t.models[oid] for oid in self.obj_ids})
+            self._started = True
+        rec = t._track_frame(frame, self.index, self.obj_ids, self.states)
+        self.tracer.log_frame(frame, rec)
+        self.index += 1
+        return rec
+
+    def close(self) -> None:
+        """End the sequence (the tracer's ``end_sequence``); safe to call twice."""
+        if self._started:
+            self.tracer.end_sequence()
+            self._started = False

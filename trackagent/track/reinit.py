@@ -1,0 +1,200 @@
+"""Reinitialisation policies (when to reinit) and sources (which pose to reinit from).
+
+Policies: ``none`` (initialise once), ``every:N`` (fixed interval, the paper's baseline),
+``visibility:TAU_MM,MIN_FRACTION`` (reinit when fewer than MIN_FRACTION of the rendered
+object pixels are consistent with the observed depth within TAU_MM), and
+``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` (TrackAgent's combination: the visibility
+trigger, or the agent's final-iteration step size averaged over the last WINDOW frames
+above STEP_MAX; needs a pose updater that reports ``step_size``).
+Sources: ``gt`` (benchmarks) and ``results:FILE`` (a BOP results CSV of any pose estimator).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from trackagent.data.bop import read_results_csv
+from trackagent.data.frame import Frame
+
+DEFAULT_VISIBILITY = "visibility:5,0.5"
+"""What plain ``visibility`` means: chosen by the sweep on the YCB-V replica of 48-53 (README,
+"Tuning the visibility trigger"): of the settings tried, the one with the fewest reinits whose
+ADD AUC reaches that of ``every:30``."""
+
+DEFAULT_AUTO = "auto:10,0.3,5,0.06"
+"""What plain ``auto`` means: the step threshold lies between the geo agent's final step size
+on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and on lost ones
+(median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
+"The agent: ..."); the visibility part as before."""
+
+__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource", "InitPoseSource",
+           "parse_reinit_source"]
+
+
+@dataclass(frozen=True)
+class ReinitPolicy:
+    """A parsed reinit policy."""
+
+    kind: str
+    """``none`` | ``every`` | ``visibility`` | ``auto``."""
+    interval: int = 0
+    """Frames between reinits for ``every`` (counted in tracked frames)."""
+    tau: float = 0.01
+    """Visibility tolerance, metres: a rendered pixel is visible if it lies at most tau
+    behind the observed depth."""
+    min_fraction: float = 0.0
+    """Reinit when the visibility score drops below this fraction."""
+    step_window: int = 0
+    """``auto``: frames over which the agent's final step size is averaged."""
+    step_max: float = float("inf")
+    """``auto``: reinit when that average exceeds this (radians + normalised units, summed
+    over the six axes: ``trackagent.agent.actions.expected_step_size``)."""
+
+    @property
+    def uses_visibility(self) -> bool:
+        return self.kind in ("visibility", "auto")
+
+    @property
+    def visibility_threshold(self) -> float | None:
+        """The visible fraction below which this policy reinits (None: it never looks)."""
+        return self.min_fraction if self.uses_visibility else None
+
+    @property
+    def step_threshold(self) -> float | None:
+        """The averaged step size above which this policy reinits (None: it never looks)."""
+        return self.step_max if self.kind == "auto" else None
+
+    def __str__(self) -> str:
+        if self.kind == "every":
+            return f"every:{self.interval}"
+        if self.kind == "visibility":
+            return f"visibility:{self.tau * 1000:g},{self.min_fraction:g}"
+        if self.kind == "auto":
+            return f"auto:{self.tau * 1000:g},{self.min_fraction:g},{self.step_window},{self.step_max:g}"
+        return self.kind
+
+
+def parse_reinit_policy(text: str) -> ReinitPolicy:
+    """Parse ``none`` | ``every:N`` | ``visibility:TAU_MM,MIN_FRACTION`` | ``visibility`` |
+    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto``; ValueError explains."""
+    text = text.strip().lower()
+    usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
+             f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
+             f"or auto (= {DEFAULT_AUTO})")
+    if text == "none":
+        return ReinitPolicy("none")
+    if text == "visibility":
+        text = DEFAULT_VISIBILITY
+    if text == "auto":
+        text = DEFAULT_AUTO
+    kind, _, arg = text.partition(":")
+    try:
+        if kind == "every":
+            n = int(arg)
+            if n < 1:
+                raise ValueError
+            return ReinitPolicy("every", interval=n)
+        if kind == "visibility":
+            tau_mm, frac = (float(x) for x in arg.split(","))
+            if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1:
+                raise ValueError
+            return ReinitPolicy("visibility", tau=tau_mm / 1000.0, min_fraction=frac)
+        if kind == "auto":
+            tau_mm, frac, window, step = arg.split(",")
+            tau_mm, frac, step, n = float(tau_mm), float(frac), float(step), int(window)
+            if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1 or n < 1 or not step > 0:
+                raise ValueError
+            return ReinitPolicy("auto", tau=tau_mm / 1000.0, min_fraction=frac, step_window=n, step_max=step)
+    except ValueError:
+        pass
+    raise ValueError(f"bad reinit policy {text!r}: {usage}")
+
+
+class ReinitSource:
+    """Gives the pose to (re)initialise an object from, or None when it has none."""
+
+    name = "source"
+    missing_event = "no_reinit_pose"
+    """The event recorded when a trigger fires and ``pose`` has nothing (the pose is held)."""
+
+    def pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
+        raise NotImplementedError
+
+    def requested(self, obj_id: int) -> bool:
+        """True when the source has a new pose for the object that should be applied now
+        (an external estimator's; see ``InitPoseSource.set_pose``)."""
+        return False
+
+
+class GtSource(ReinitSource):
+    """Ground truth of the frame (benchmarks)."""
+
+    name = "gt"
+
+    def pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
+        for ann in frame.gt:
+            if ann.obj_id == obj_id:
+                return ann.cam_from_model
+        return None
+
+
+class ResultsSource(ReinitSource):
+    """Poses of a BOP results CSV (highest score per scene, image and object)."""
+
+    def __init__(self, path: str | Path):
+        self.name = f"results:{path}"
+        best: dict[tuple[int, int, int], tuple[float, np.ndarray]] = {}
+        for row in read_results_csv(path):
+            key = (row.scene_id, row.im_id, row.obj_id)
+            if key not in best or row.score > best[key][0]:
+                best[key] = (row.score, row.cam_from_model)
+        self._poses = {k: v[1] for k, v in best.items()}
+
+    def pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
+        return self._poses.get((frame.scene_id, frame.im_id, obj_id))
+
+
+class InitPoseSource(ReinitSource):
+    """Poses given by the user (``--init-pose``, the Python API's ``set_pose``) for sources
+    without ground truth. The first frame initialises from them; a later trigger either
+    re-reads them (``on_lost="init-pose"``) or holds the current pose and records ``lost``
+    (``on_lost="hold"``, the default: the object has moved since the first frame)."""
+
+    missing_event = "lost"
+
+    def __init__(self, poses: dict[int, np.ndarray], on_lost: str = "hold", name: str = "init-pose"):
+        if on_lost not in ("hold", "init-pose"):
+            raise ValueError(f"on_lost must be 'hold' or 'init-pose', got {on_lost!r}")
+        self.name = name
+        self.on_lost = on_lost
+        self._poses = {int(k): np.asarray(v, dtype=np.float64) for k, v in poses.items()}
+        self._used: set[int] = set()
+        self._pending: set[int] = set()
+
+    def set_pose(self, obj_id: int, cam_from_model: np.ndarray) -> None:
+        """Reinitialise ``obj_id`` from this pose at the next frame."""
+        self._poses[int(obj_id)] = np.asarray(cam_from_model, dtype=np.float64)
+        self._pending.add(int(obj_id))
+        self._used.discard(int(obj_id))
+
+    def requested(self, obj_id: int) -> bool:
+        return obj_id in self._pending
+
+    def pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
+        self._pending.discard(obj_id)
+        if obj_id not in self._poses or (obj_id in self._used and self.on_lost == "hold"):
+            return None
+        self._used.add(obj_id)
+        return self._poses[obj_id].copy()
+
+
+def parse_reinit_source(text: str) -> ReinitSource:
+    """``gt`` or ``results:FILE``."""
+    if text == "gt":
+        return GtSource()
+    if text.startswith("results:"):
+        return ResultsSource(text.partition(":")[2])
+    raise ValueError(f"bad reinit source {text!r}: use gt or results:FILE (a BOP results CSV)")

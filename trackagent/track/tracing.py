@@ -1,0 +1,193 @@
+"""Tracing: the typed records the tracker returns, and the ``Tracer`` protocol.
+
+The core never draws anything. It emits these records to a ``Tracer``; adapters in
+``trackagent.viewers`` (Rerun) and the run-directory writer consume them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Protocol, runtime_checkable
+
+import numpy as np
+
+from trackagent.data.objects import ObjectModel
+from trackagent.score.metrics import add_error, adi_error, evaluation_points
+from trackagent.score.records import RecordRow
+
+__all__ = [
+    "IterationRecord",
+    "ObjectFrameRecord",
+    "FrameRecord",
+    "SequenceInfo",
+    "Tracer",
+    "NullTracer",
+    "TracerList",
+    "FrameCounter",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class IterationRecord:
+    """One alignment iteration of one object (pose updaters that iterate report these)."""
+
+    iteration: int
+    cam_from_model: np.ndarray = field(repr=False)
+    """(4, 4) estimate after this iteration, metres."""
+    info: dict = field(default_factory=dict)
+    """Updater-specific values (action, distributions, step size, ...)."""
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectFrameRecord:
+    """What the tracker did for one object in one frame."""
+
+    obj_id: int
+    cam_from_model: np.ndarray = field(repr=False)
+    """(4, 4) final estimate of this frame, metres."""
+    cam_from_model_init: np.ndarray = field(repr=False)
+    """(4, 4) pose the frame started from (previous estimate, or the reinit pose)."""
+    cam_from_model_gt: np.ndarray | None = field(repr=False)
+    """(4, 4) ground truth when the dataset has it."""
+    visibility: float
+    """Fraction of rendered object pixels whose observed depth is not more than tau in front
+    of the rendered depth (NaN when the object renders to no pixel)."""
+    n_points: int
+    """Observed segment size before sampling."""
+    reinit: bool
+    reinit_reason: str = ""
+    """``init``, ``every:N``, ``visibility`` ... empty when no reinit."""
+    event: str = ""
+    """Recorded anomaly: ``empty_segment`` (pose held), ``no_depth`` (the frame had no valid
+    depth at all; pose held), ``nan_pose`` (update rejected), ``no_reinit_pose`` (source had
+    no pose; held), ``lost`` (a reinit trigger fired on a source without ground truth and
+    there was no pose to reinit from: the pose is held and tracking goes on from it;
+    ``reinit_reason`` names the trigger)."""
+    segment: np.ndarray | None = field(default=None, repr=False)
+    """(N, 3) sampled observed points in the camera frame, metres."""
+    segment_inliers: np.ndarray | None = field(default=None, repr=False)
+    """(N,) bool, the points of ``segment`` the updater used (ICP correspondences, the
+    agent's segmentation branch); None when the updater does not say."""
+    prev_segment: np.ndarray | None = field(default=None, repr=False)
+    """(M, 3) the previous frame's segment P_{t-1} (None after a (re)init)."""
+    iterations: tuple[IterationRecord, ...] = ()
+    info: dict = field(default_factory=dict)
+    """Updater summary (e.g. ICP fitness and RMSE)."""
+
+
+@dataclass(frozen=True, eq=False)
+class FrameRecord:
+    """One tracked frame: all objects plus stage timings (milliseconds)."""
+
+    scene_id: int
+    im_id: int
+    index: int
+    """Position in the tracked frame sequence (0-based)."""
+    objects: tuple[ObjectFrameRecord, ...]
+    timings_ms: dict[str, float]
+    """``render``, ``preprocess``, ``update``, ``total``."""
+    rendered_ids: np.ndarray | None = field(default=None, repr=False)
+    """(H, W) int16 object id rendered at each pixel under the start poses, 0 = none
+    (the propagated masks)."""
+    visible_ids: np.ndarray | None = field(default=None, repr=False)
+    """(H, W) int16 object id where the rendered pixel counts as visible, 0 elsewhere."""
+
+
+@dataclass(frozen=True)
+class SequenceInfo:
+    """Static facts about a tracked sequence, sent once before its first frame."""
+
+    scene_id: int
+    tracker: str
+    obj_ids: tuple[int, ...]
+    width: int
+    height: int
+    config: dict
+    """The resolved tracker configuration."""
+
+
+@runtime_checkable
+class Tracer(Protocol):
+    """Receives the tracker's records as they are produced."""
+
+    def start_sequence(self, info: SequenceInfo, models: dict) -> None: ...
+
+    def log_frame(self, frame, record: FrameRecord) -> None: ...
+
+    def end_sequence(self) -> None: ...
+
+
+class NullTracer:
+    """A tracer that ignores everything (the default)."""
+
+    def start_sequence(self, info: SequenceInfo, models: dict) -> None:
+        pass
+
+    def log_frame(self, frame, record: FrameRecord) -> None:
+        pass
+
+    def end_sequence(self) -> None:
+        pass
+
+
+class TracerList:
+    """Fan records out to several tracers."""
+
+    def __init__(self, tracers):
+        self.tracers = list(tracers)
+
+    def start_sequence(self, info: SequenceInfo, models: dict) -> None:
+        for t in self.tracers:
+            t.start_sequence(info, models)
+
+    def log_frame(self, frame, record: FrameRecord) -> None:
+        for t in self.tracers:
+            t.log_frame(frame, record)
+
+    def end_sequence(self) -> None:
+        for t in self.tracers:
+            t.end_sequence()
+
+
+class FrameCounter:
+    """Calls ``callback(frames_so_far)`` after every frame (progress bars); ignores the records."""
+
+    def __init__(self, callback):
+        self.callback = callback
+        self.n = 0
+
+    def start_sequence(self, info: SequenceInfo, models: dict) -> None:
+        pass
+
+    def log_frame(self, frame, record: FrameRecord) -> None:
+        self.n += 1
+        self.callback(self.n)
+
+    def end_sequence(self) -> None:
+        pass
+
+
+
+
+def rows_from_records(records: Iterable[FrameRecord], models: dict[int, ObjectModel]) -> list[RecordRow]:
+    """Flatten frame records into rows, with ADD / ADI errors (mm) against GT when known
+    (on the ``metrics.evaluation_points`` of each model)."""
+    rows = []
+    for fr in records:
+        t = fr.timings_ms
+        for o in fr.objects:
+            add = adi = math.nan
+            if o.cam_from_model_gt is not None:
+                if np.isfinite(o.cam_from_model).all():
+                    pts = evaluation_points(models[o.obj_id])
+                    add = 1000 * add_error(pts, o.cam_from_model, o.cam_from_model_gt)
+                    adi = 1000 * adi_error(pts, o.cam_from_model, o.cam_from_model_gt)
+                else:
+                    add = adi = math.inf
+            rows.append(RecordRow(fr.scene_id, fr.im_id, fr.index, o.obj_id, o.reinit,
+                                  o.reinit_reason, o.event, o.visibility, o.n_points, add, adi,
+                                  t["render"], t["preprocess"], t["update"], t["total"],
+                                  o.cam_from_model, o.cam_from_model_gt,
+                                  float(o.info.get("step_size_avg", math.nan))))
+    return rows
