@@ -56,12 +56,12 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
     from trackagent.track.reinit import parse_reinit_policy
 
     try:
-        parse_reinit_policy(reinit)
+        policy = parse_reinit_policy(reinit)  # parsed once, here at the edge; RunConfig keeps the object
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
     tc = TrackerConfig(points_per_segment=points, init_noise_deg=deg, init_noise_mm=mm)
     return RunConfig(tracker=tracker, checkpoint=str(checkpoint) if checkpoint else None,
-                     reinit=reinit, init=init, frames=frames,
+                     reinit=policy, init=init, frames=frames,
                      max_frames=max_frames, objects=tuple(parse_ids(objects)) if objects else None,
                      keyframes_file=str(keyframes) if keyframes else None, tracker_config=tc)
 

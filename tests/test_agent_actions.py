@@ -5,14 +5,27 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import box_model
 
-from trackagent.agent.actions import N_CLASSES, STEP_VALUES, ZERO_CLASS, euler_to_matrix, expected_step_size, expert_classes, matrix_to_euler, step_transform
-from trackagent.agent.align import ObjectBank, apply_transform, refined_pose, to_normalised
+from trackagent.agent.actions import (
+    N_CLASSES,
+    STEP_VALUES,
+    ZERO_CLASS,
+    euler_to_matrix,
+    expected_step_size,
+    expert_classes,
+    matrix_to_euler,
+    step_transform,
+)
+from trackagent.agent.align import (
+    ObjectBank,
+    apply_transform,
+    refined_pose,
+    to_normalised,
+)
 from trackagent.agent.symmetry import closest_symmetric_pose, symmetry_transforms
 from trackagent.geometry import invert_transform, make_transform, perturb_transform
 from trackagent.score.metrics import add_error
-
-from conftest import box_model
 
 
 def test_action_table_is_symmetric_with_zero_in_the_middle():

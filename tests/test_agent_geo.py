@@ -7,7 +7,12 @@ import pytest
 import torch
 
 from trackagent.agent.actions import euler_to_matrix
-from trackagent.agent.geo import GEO_FEATURES, gauss_newton_step, knn_normals, plane_terms
+from trackagent.agent.geo import (
+    GEO_FEATURES,
+    gauss_newton_step,
+    knn_normals,
+    plane_terms,
+)
 from trackagent.agent.network import FUSIONS, AgentConfig, AgentNet
 from trackagent.data.objects import model_point_normals
 
@@ -119,7 +124,12 @@ def test_surface_grid_lookup_matches_exact_nearest_neighbours():
     """The grid's answer is the exact nearest surface point of the cell centre: for points on
     and near a box's surface it is within a cell of the true nearest point."""
     from tests.conftest import box_model
-    from trackagent.agent.geo import GRID_EXTENT, GridTarget, correspondences, surface_grid
+    from trackagent.agent.geo import (
+        GRID_EXTENT,
+        GridTarget,
+        correspondences,
+        surface_grid,
+    )
 
     m = box_model(1)
     pts = (m.points - m.center) / (m.diameter / 2)

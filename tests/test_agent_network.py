@@ -5,7 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from trackagent.agent.checkpoint import Checkpoint, CheckpointError, load_agent, load_checkpoint, save_checkpoint
+from trackagent.agent.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    load_agent,
+    load_checkpoint,
+    save_checkpoint,
+)
 from trackagent.agent.network import FUSIONS, AgentConfig, AgentNet
 
 SMALL = dict(widths=(8, 16, 32), head_width=32, seg_width=8, source_points=24, target_points=20)

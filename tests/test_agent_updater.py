@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from conftest import box_model, frames_of
 
 from trackagent.agent.network import AgentConfig, AgentNet
 from trackagent.agent.updater import AgentUpdater
-from trackagent.track.reinit import GtSource, parse_reinit_policy
 from trackagent.track.loop import TrackingLoop
+from trackagent.track.reinit import GtSource, parse_reinit_policy
 from trackagent.track.updater import UpdateRequest
-
-from conftest import box_model, frames_of
 
 CFG = AgentConfig(widths=(8, 16, 32), head_width=32, seg_width=8, source_points=64, target_points=64,
                   iterations=4)
@@ -37,7 +36,7 @@ def test_batch_of_objects_with_iteration_records():
         it = r.iterations[-1].info
         assert it["rotation_probs"].shape == (3, 11) and len(it["action"]) == 6
         assert np.allclose(it["rotation_probs"].sum(-1), 1, atol=1e-5)
-        assert r.info["step_size"] >= 0 and np.isclose(it["step_size"], r.info["step_size"])
+        assert r.step_size > 0 and np.isclose(r.iterations[-1].step_size, r.step_size)  # untrained: never sure
         assert np.allclose(r.iterations[-1].cam_from_model, r.cam_from_model)
 
 
@@ -58,7 +57,7 @@ def test_agent_tracks_a_tiny_scene_with_auto_reinit(moving_box):
     assert len(recs) == 12
     objs = [r.objects[0] for r in recs]
     assert all(np.isfinite(o.cam_from_model).all() and o.event == "" for o in objs)
-    assert all("step_size" in o.info and "step_size_avg" in o.info for o in objs)
+    assert all(o.step_size is not None and o.step_size_avg is not None for o in objs)
     # an untrained agent always proposes steps: the uncertainty trigger fires as soon as its
     # window (2 frames after the init) is full, then the window restarts
     assert objs[0].reinit_reason == "init" and not objs[1].reinit

@@ -9,7 +9,18 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from trackagent.data.bop import BopDataset, BopError, BopScene, ResultRow, SceneFrame, read_keyframe_file, read_results_csv, write_models_info, write_results_csv, write_scene
+from trackagent.data.bop import (
+    BopDataset,
+    BopError,
+    BopScene,
+    ResultRow,
+    SceneFrame,
+    read_keyframe_file,
+    read_results_csv,
+    write_models_info,
+    write_results_csv,
+    write_scene,
+)
 from trackagent.data.frame import CameraInfo, ObjectAnnotation
 from trackagent.data.objects import ObjectModel
 

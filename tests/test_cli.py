@@ -5,9 +5,8 @@ import shutil
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
-
 from trackagent.cli.main import app
+from typer.testing import CliRunner
 
 runner = CliRunner()
 

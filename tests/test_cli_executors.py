@@ -7,9 +7,8 @@ import json
 import sys
 
 import pytest
-from typer.testing import CliRunner
-
 from trackagent.cli.main import app
+from typer.testing import CliRunner
 
 runner = CliRunner()
 

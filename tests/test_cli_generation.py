@@ -8,10 +8,10 @@ import time
 from pathlib import Path
 
 import pytest
+from trackagent.cli.main import app
 from typer.testing import CliRunner
 
 from trackagent.data.bop import BopDataset
-from trackagent.cli.main import app
 from trackagent.data.synth import SynthConfig, generate_synth, read_manifest
 
 runner = CliRunner()

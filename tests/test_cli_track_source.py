@@ -12,14 +12,13 @@ import time
 
 import numpy as np
 import pytest
+from conftest import K
 from typer.testing import CliRunner
 
 from trackagent.data.bop import read_results_csv
+from trackagent.data.sources.folder import write_depth_folder
 from trackagent.score.metrics import add_error
 from trackagent.score.records import read_records
-from trackagent.data.sources.folder import write_depth_folder
-
-from conftest import K
 
 runner = CliRunner()
 

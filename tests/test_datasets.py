@@ -14,9 +14,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackagent.data.bop import BopDataset, BopError, SceneFrame, write_models_info, write_scene
+from trackagent.data.bop import (
+    BopDataset,
+    BopError,
+    SceneFrame,
+    write_models_info,
+    write_scene,
+)
+from trackagent.data.datasets import (
+    DEFAULT_YCBV_URL,
+    DatasetError,
+    download,
+    import_ycbv,
+)
 from trackagent.data.frame import CameraInfo, ObjectAnnotation
-from trackagent.data.datasets import DEFAULT_YCBV_URL, DatasetError, download, import_ycbv
 from trackagent.data.objects import ObjectModel
 
 
@@ -206,9 +217,8 @@ def test_download_network_errors(server, tmp_path: Path) -> None:
 def test_cli_load_ycbv_downloads_verifies_and_imports(server, source: Path, tmp_path: Path) -> None:
     import hashlib
 
-    from typer.testing import CliRunner
-
     from trackagent.cli.main import app
+    from typer.testing import CliRunner
 
     server.payload = _zip(source, tmp_path / "served.zip").read_bytes()
     digest = hashlib.sha256(server.payload).hexdigest()

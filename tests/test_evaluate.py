@@ -10,12 +10,17 @@ import numpy as np
 import pytest
 
 from trackagent.data.bop import BopDataset, BopError, SceneFrame, write_scene
+from trackagent.data.catalog import (
+    open_dataset,
+    parse_ids,
+    parse_scene,
+    resolve_dataset,
+)
 from trackagent.data.frame import CameraInfo, ObjectAnnotation
-from trackagent.score.summary import METRICS_NOTE, summarise, table_markdown
 from trackagent.errors import EvalError
 from trackagent.run.sequence import RunConfig, _frame_ids
-from trackagent.data.catalog import open_dataset, parse_ids, parse_scene, resolve_dataset
 from trackagent.score.records import RecordRow
+from trackagent.score.summary import METRICS_NOTE, summarise, table_markdown
 
 # ------------------------------------------------------------------------------- parse_scene
 

@@ -9,7 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from trackagent.eval.executors import ExecutorError, ExecutorSpec, check_executor, executor_option, parse_executor, run_jobs
+from trackagent.eval.executors import (
+    ExecutorError,
+    ExecutorSpec,
+    check_executor,
+    executor_option,
+    parse_executor,
+    run_jobs,
+)
 
 
 def square(x: int) -> int:

@@ -6,7 +6,6 @@ import math
 import random
 
 import numpy as np
-import pytest
 
 from trackagent.run.inspection import FailureCase, failure_cases
 from trackagent.score.records import RecordRow

@@ -109,8 +109,8 @@ def _random_poses(rng, n):
 
 @pytest.mark.parametrize("obj_id", [1, 6, 13, 20])
 def test_per_sample_errors_match_bop_toolkit_and_ycb_toolbox(obj_id):
-    from trackagent.score.metrics import EVAL_POINTS, evaluation_points
     from trackagent.data.objects import ycbv_object
+    from trackagent.score.metrics import EVAL_POINTS, evaluation_points
 
     pts = evaluation_points(ycbv_object(obj_id))
     assert pts.shape == (EVAL_POINTS, 3)
@@ -151,8 +151,8 @@ def test_add_s_uses_adi_for_the_symmetric_objects_only():
 
 
 def test_evaluation_points_are_fixed_and_not_the_tracker_points():
-    from trackagent.score.metrics import evaluation_points
     from trackagent.data.objects import MODEL_POINTS, ycbv_object
+    from trackagent.score.metrics import evaluation_points
 
     m = ycbv_object(6)
     a, b = evaluation_points(m), evaluation_points(ycbv_object(6))

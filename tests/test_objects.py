@@ -3,7 +3,13 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from trackagent.data.objects import MODEL_POINTS, ObjectLoadError, load_mesh_object, ycbv_object, ycbv_table
+from trackagent.data.objects import (
+    MODEL_POINTS,
+    ObjectLoadError,
+    load_mesh_object,
+    ycbv_object,
+    ycbv_table,
+)
 
 
 def test_table_has_21_objects_with_bop_symmetries():

@@ -6,7 +6,11 @@ import json
 
 import numpy as np
 
-from trackagent.own_object import make_own_object_example, run_own_object_demo, score_poses
+from trackagent.own_object import (
+    make_own_object_example,
+    run_own_object_demo,
+    score_poses,
+)
 
 
 def test_example_tracks_from_folder_and_bag(tmp_path, egl_renderer_cls):

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 from PIL import Image
-
-from trackagent.score.records import RecordRow
-from trackagent.eval.sweep import SweepRow
 from trackagent.viewers.plots import plot_run, plot_sweep, run_plot_name
+
+from trackagent.eval.sweep import SweepRow
+from trackagent.score.records import RecordRow
 
 
 def _png_ok(path, min_bytes=10_000):

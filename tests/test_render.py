@@ -5,7 +5,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from trackagent.geometry import make_transform, project_points, rotation_from_axis_angle, transform_points
+from trackagent.geometry import (
+    make_transform,
+    project_points,
+    rotation_from_axis_angle,
+    transform_points,
+)
 
 QUAD_V = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]])
 QUAD_F = np.array([[0, 1, 2], [0, 2, 3]])

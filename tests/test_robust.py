@@ -14,9 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from typer.testing import CliRunner
-
 from trackagent.cli.main import app
+from typer.testing import CliRunner
 
 runner = CliRunner()
 
@@ -162,8 +161,8 @@ def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
     """Ctrl-C (simulated after the second of four tracker x scene jobs), then --resume: the
     same summary as one uninterrupted run."""
     from trackagent.eval.evaluate import EvalConfig, evaluate
-    from trackagent.run.sequence import RunConfig
     from trackagent.run.rundir import RunInterrupted, read_config
+    from trackagent.run.sequence import RunConfig
 
     cfg = EvalConfig(dataset=str(tiny), scenes=(48, 49), trackers=("icp", "trackagent"),
                      run=RunConfig(frames="all"))
@@ -192,9 +191,9 @@ def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
 
 
 def test_track_resume_keeps_every_frame_once(tiny, tmp_path):
-    from trackagent.run.sequence import RunConfig, plan_sequence, track_to_dir
     from trackagent.data.catalog import open_dataset
     from trackagent.run.rundir import RunInterrupted, read_config
+    from trackagent.run.sequence import RunConfig, plan_sequence, track_to_dir
     from trackagent.score.records import read_records
 
     class StopAt:

@@ -11,10 +11,17 @@ import pytest
 from conftest import box_model
 from scipy.spatial.transform import Rotation
 
-from trackagent.score.records import COLUMNS, OPTIONAL_COLUMNS, RecordRow, RunError, read_records, write_records
-from trackagent.track.tracing import rows_from_records
 from trackagent.files import write_json
-from trackagent.track.tracing import FrameRecord, ObjectFrameRecord
+from trackagent.score.metrics import pose_errors_mm
+from trackagent.score.records import (
+    COLUMNS,
+    OPTIONAL_COLUMNS,
+    RecordRow,
+    RunError,
+    read_records,
+    write_records,
+)
+from trackagent.track.tracing import FrameRecord, ObjectFrameRecord, rows_from_records
 
 
 def _pose(seed: int) -> np.ndarray:
@@ -42,7 +49,9 @@ def _frame(index, objects) -> FrameRecord:
                        timings_ms=dict(_TIMINGS))
 
 
-def _obj(obj_id, pose, gt, **kw) -> ObjectFrameRecord:
+def _obj(obj_id, pose, gt, model=None, **kw) -> ObjectFrameRecord:
+    if model is not None:  # the errors as the tracking loop computes them
+        kw["add_mm"], kw["adi_mm"] = pose_errors_mm(model, pose, gt)
     return ObjectFrameRecord(obj_id=obj_id, cam_from_model=pose, cam_from_model_init=pose,
                              cam_from_model_gt=gt, visibility=kw.pop("visibility", 0.5),
                              n_points=kw.pop("n_points", 100), reinit=kw.pop("reinit", False), **kw)
@@ -50,19 +59,19 @@ def _obj(obj_id, pose, gt, **kw) -> ObjectFrameRecord:
 
 # ------------------------------------------------------------------------ rows_from_records
 
-def test_rows_from_records_errors_nan_without_gt_inf_for_nan_pose():
+def test_loop_errors_nan_without_gt_inf_for_nan_pose_carried_into_rows():
     model = box_model(3)
     gt = _pose(1)
     est = gt.copy()
     est[:3, 3] += [0.01, 0.0, 0.0]  # pure 10 mm translation: ADD is exactly 10 mm
     records = [
-        _frame(0, [_obj(3, gt.copy(), gt, reinit=True, reinit_reason="init")]),
-        _frame(1, [_obj(3, est, gt, event="")]),
-        _frame(2, [_obj(3, np.full((4, 4), np.nan), gt, event="empty_segment")]),
-        _frame(3, [_obj(3, est, None)]),
-        _frame(4, [_obj(3, np.full((4, 4), np.nan), None)]),
+        _frame(0, [_obj(3, gt.copy(), gt, model=model, reinit=True, reinit_reason="init")]),
+        _frame(1, [_obj(3, est, gt, model=model, event="")]),
+        _frame(2, [_obj(3, np.full((4, 4), np.nan), gt, model=model, event="empty_segment")]),
+        _frame(3, [_obj(3, est, None, model=model)]),
+        _frame(4, [_obj(3, np.full((4, 4), np.nan), None, model=model)]),
     ]
-    rows = rows_from_records(records, {3: model})
+    rows = rows_from_records(records)
     assert [(r.index, r.im_id, r.obj_id) for r in rows] == [(i, 10 + i, 3) for i in range(5)]
     assert rows[0].add_mm == pytest.approx(0.0, abs=1e-9) and rows[0].adi_mm == pytest.approx(0.0, abs=1e-9)
     assert rows[0].reinit and rows[0].reinit_reason == "init"
@@ -77,10 +86,9 @@ def test_rows_from_records_errors_nan_without_gt_inf_for_nan_pose():
 
 
 def test_rows_from_records_one_row_per_frame_and_object_in_order():
-    a, b = box_model(1), box_model(2)
     T = _pose(5)
     records = [_frame(i, [_obj(2, T, T), _obj(1, T, T)]) for i in range(3)]
-    rows = rows_from_records(records, {1: a, 2: b})
+    rows = rows_from_records(records)
     assert [(r.index, r.obj_id) for r in rows] == [(0, 2), (0, 1), (1, 2), (1, 1), (2, 2), (2, 1)]
 
 

@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from trackagent.data.sources import SourceError, open_source, read_init_poses, read_intrinsics
+from trackagent.data.sources import (
+    SourceError,
+    open_source,
+    read_init_poses,
+    read_intrinsics,
+)
 from trackagent.data.sources.folder import write_depth_folder
 from trackagent.data.sources.rosbag import write_depth_bag
 

@@ -9,9 +9,19 @@ from dataclasses import asdict, replace
 import pytest
 
 from trackagent.eval.evaluate import EvalConfig
-from trackagent.run.sequence import RunConfig
 from trackagent.eval.executors import parse_executor
-from trackagent.eval.sweep import SweepConfig, SweepError, SweepRow, parse_sweep, read_sweep, run_sweep, sweep_markdown, sweep_outputs, sweep_settings
+from trackagent.eval.sweep import (
+    SweepConfig,
+    SweepError,
+    SweepRow,
+    parse_sweep,
+    read_sweep,
+    run_sweep,
+    sweep_markdown,
+    sweep_outputs,
+    sweep_settings,
+)
+from trackagent.run.sequence import RunConfig
 
 # -------------------------------------------------------------------------------- parse_sweep
 

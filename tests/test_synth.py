@@ -10,9 +10,24 @@ from scipy import ndimage
 from scipy.spatial import Delaunay
 
 from trackagent.data.bop import BopDataset, BopScene
-from trackagent.geometry import invert_transform, make_transform, rotation_from_axis_angle, transform_points
 from trackagent.data.objects import ycbv_object, ycbv_test_scenes
-from trackagent.data.synth import MANIFEST_NAME, NoiseConfig, ReplicaConfig, SynthConfig, apply_depth_noise, fit_support_plane, generate_synth, make_replica, scale_intrinsics
+from trackagent.data.synth import (
+    MANIFEST_NAME,
+    NoiseConfig,
+    ReplicaConfig,
+    SynthConfig,
+    apply_depth_noise,
+    fit_support_plane,
+    generate_synth,
+    make_replica,
+    scale_intrinsics,
+)
+from trackagent.geometry import (
+    invert_transform,
+    make_transform,
+    rotation_from_axis_angle,
+    transform_points,
+)
 
 SHARED_48 = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycbv" / "test_gt" / "000048"
 TINY = SynthConfig(scenes=(48,), frames=3, width=160, height=120)

@@ -13,7 +13,13 @@ import numpy as np
 import pytest
 
 from trackagent.data.bop import BopDataset, remove_stale_staging
-from trackagent.data.synth import MANIFEST_NAME, SynthConfig, generate_synth, read_manifest, synth_scene_status
+from trackagent.data.synth import (
+    MANIFEST_NAME,
+    SynthConfig,
+    generate_synth,
+    read_manifest,
+    synth_scene_status,
+)
 
 TINY = SynthConfig(scenes=(48,), frames=3, width=160, height=120)
 

@@ -1,15 +1,15 @@
 """Tracking loop on a tiny rendered scene: a box in front of a wall, moving."""
 
 import numpy as np
-import pytest
-
 from conftest import frames_of
-from trackagent.track.icp import IcpUpdater
+
 from trackagent.geometry import make_transform
 from trackagent.score.metrics import add_error
-from trackagent.track.reinit import parse_reinit_policy
+from trackagent.track.icp import IcpUpdater
 from trackagent.track.loop import TrackerConfig, TrackingLoop
-from trackagent.track.updater import UpdateResult
+from trackagent.track.reinit import parse_reinit_policy
+from trackagent.track.updater import PoseUpdater, UpdateResult
+
 
 def errors(records, model):
     return [add_error(model.points, r.objects[0].cam_from_model, r.objects[0].cam_from_model_gt) for r in records]
@@ -81,7 +81,7 @@ def test_object_out_of_view_is_held(moving_box):
     model, poses, depths = moving_box
     far = [make_transform(np.eye(3), [5.0, 0, 0.7])] * 3  # GT init outside the image
 
-    class Boom:
+    class Boom(PoseUpdater):
         name = "boom"
 
         def update(self, requests):
@@ -96,7 +96,7 @@ def test_object_out_of_view_is_held(moving_box):
 def test_nan_update_is_rejected(moving_box):
     model, poses, depths = moving_box
 
-    class NanUpdater:
+    class NanUpdater(PoseUpdater):
         name = "nan"
 
         def update(self, requests):

@@ -8,11 +8,20 @@ import numpy as np
 import pytest
 import torch
 
-from trackagent.geometry import make_transform, rotation_from_axis_angle
 from trackagent.data.objects import ycbv_object
+from trackagent.geometry import make_transform, rotation_from_axis_angle
 from trackagent.train import TrainConfig, TrainError, train
 from trackagent.train.data import ScenePools, TrajectorySampler, scene_pools
-from trackagent.train.ppo import REWARD_CLOSER, REWARD_EQUAL, REWARD_FARTHER, ReplayBuffer, Transition, chamfer, gae, step_reward
+from trackagent.train.ppo import (
+    REWARD_CLOSER,
+    REWARD_EQUAL,
+    REWARD_FARTHER,
+    ReplayBuffer,
+    Transition,
+    chamfer,
+    gae,
+    step_reward,
+)
 from trackagent.train.trainer import _Trainer
 
 TINY = dict(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=3,

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 import rerun as rr
-
 from conftest import frames_of
+from trackagent.viewers.rerun_tracer import RerunTracer
+
 from trackagent.track.icp import IcpConfig, IcpUpdater
+from trackagent.track.loop import TrackingLoop
 from trackagent.track.reinit import parse_reinit_policy
 from trackagent.track.tracing import IterationRecord
-from trackagent.track.loop import TrackingLoop
-from trackagent.track.updater import UpdateResult
-from trackagent.viewers.rerun_tracer import RerunTracer
+from trackagent.track.updater import PoseUpdater, UpdateResult
 
 
 def read_rrd(path):
@@ -89,7 +89,7 @@ def test_visibility_threshold_series_and_reinit_text(moving_box, tmp_path):
     assert any("reinit (visibility 0.00<0.5)" in x for x in texts(data))
 
 
-class FakeAgent:
+class FakeAgent(PoseUpdater):
     """An updater that reports per-iteration action distributions like the agent will."""
 
     name = "fake"
@@ -102,9 +102,9 @@ class FakeAgent:
                 p = np.zeros((3, 11))
                 p[:, k] = 1.0
                 its.append(IterationRecord(k, r.cam_from_model, {
-                    "rotation_probs": p, "translation_probs": p[::-1], "step_size": 0.01 * k,
-                    "action": [k, 0, 0, 0, 0, 0]}))
-            out.append(UpdateResult(r.cam_from_model, tuple(its), {"step_size_avg": 0.5}))
+                    "rotation_probs": p, "translation_probs": p[::-1],
+                    "action": [k, 0, 0, 0, 0, 0]}, step_size=0.01 * k))
+            out.append(UpdateResult(r.cam_from_model, tuple(its), step_size=0.5))
         return out
 
 

@@ -9,7 +9,12 @@ import shutil
 import pytest
 
 from trackagent.eval.executors import ExecutorSpec, run_jobs
-from trackagent.eval.worker_data import DatasetRef, _from_dict, dataset_ref, scene_digest
+from trackagent.eval.worker_data import (
+    DatasetRef,
+    _from_dict,
+    dataset_ref,
+    scene_digest,
+)
 
 
 def _worker_digest(ref, scene_id):

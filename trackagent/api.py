@@ -63,7 +63,7 @@ class PoseEstimate:
 
     @classmethod
     def of(cls, frame: Frame, rec: ObjectFrameRecord) -> "PoseEstimate":
-        step = rec.info.get("step_size")
+        step = rec.step_size
         return cls(rec.obj_id, rec.cam_from_model, float(rec.visibility), None if step is None else float(step),
                    rec.event, bool(rec.reinit), rec.reinit_reason, int(frame.scene_id), int(frame.im_id), frame.stamp)
 

@@ -31,8 +31,6 @@ import rerun.blueprint as rrb
 from trackagent.viewers.serve import ServeConfig, WebServer
 
 from trackagent.geometry import invert_transform
-from trackagent.score.metrics import add_error, adi_error
-from trackagent.track.reinit import parse_reinit_policy
 from trackagent.track.tracing import FrameRecord, SequenceInfo
 
 __all__ = ["RerunTracer", "open_viewer", "blueprint", "LEVELS"]
@@ -124,12 +122,9 @@ class RerunTracer:
         rec = self.rec
         self._models = models
         self.rec.send_blueprint(blueprint(info.obj_ids, self.level))
-        try:
-            policy = parse_reinit_policy(str(info.config.get("reinit", "none")))
-            self._vis_threshold = policy.visibility_threshold
-            self._step_threshold = policy.step_threshold
-        except ValueError:
-            self._vis_threshold = self._step_threshold = None
+        policy = info.policy
+        self._vis_threshold = policy.visibility_threshold if policy is not None else None
+        self._step_threshold = policy.step_threshold if policy is not None else None
         rec.log("world", rr.ViewCoordinates.RDF, static=True)
         rec.log("world/camera/image/rendered", rr.AnnotationContext(
             [(oid, f"{oid}: {getattr(m, 'name', oid)}", tuple(int(c) for c in _color(oid)))
@@ -217,13 +212,12 @@ class RerunTracer:
         if o.cam_from_model_gt is not None:
             g = o.cam_from_model_gt
             rec.log(f"{base}/gt", rr.Transform3D(translation=g[:3, 3], mat3x3=g[:3, :3]))
-            if finite:
-                pts = self._models[oid].points
-                rec.log(f"plots/error/add_mm/{oid}", rr.Scalars([1000 * add_error(pts, o.cam_from_model, g)]))
-                rec.log(f"plots/error/adi_mm/{oid}", rr.Scalars([1000 * adi_error(pts, o.cam_from_model, g)]))
+            if finite:  # the errors the loop computed: the same numbers as records.csv and summary.json
+                rec.log(f"plots/error/add_mm/{oid}", rr.Scalars([o.add_mm]))
+                rec.log(f"plots/error/adi_mm/{oid}", rr.Scalars([o.adi_mm]))
         if np.isfinite(o.visibility):
             rec.log(f"plots/visibility/{oid}", rr.Scalars([o.visibility]))
-        step = o.info.get("step_size_avg")
+        step = o.step_size_avg
         if step is not None:
             rec.log(f"plots/step_size/{oid}", rr.Scalars([float(step)]))
         if o.reinit:
@@ -254,8 +248,8 @@ class RerunTracer:
                     for ax, p in zip(AXES, np.asarray(probs)):
                         rec.log(f"actions/{oid}/{kind}/{ax}", rr.BarChart(
                             p, abscissa=it.info.get(f"{kind}_steps")))
-            if "step_size" in it.info:
-                rec.log(f"plots/iteration_step/{oid}", rr.Scalars([float(it.info["step_size"])]))
+            if it.step_size is not None:
+                rec.log(f"plots/iteration_step/{oid}", rr.Scalars([float(it.step_size)]))
             if "action" in it.info:
                 rec.log("events", rr.TextLog(f"frame {record.index} object {oid} step {it.iteration}: "
                                              f"action {it.info['action']}", level="DEBUG"))

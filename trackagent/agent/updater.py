@@ -99,9 +99,8 @@ class AgentUpdater:
         results = []
         for b, r in enumerate(requests):
             pose = refined_pose(r.cam_from_model, norms[b], A_np[b])
-            results.append(UpdateResult(pose, tuple(traces[b]),
-                                        {"step_size": float(step[b]), "inlier_fraction": float(inliers[b].mean())},
-                                        inliers[b]))
+            results.append(UpdateResult(pose, tuple(traces[b]), {"inlier_fraction": float(inliers[b].mean())},
+                                        inliers[b], step_size=float(step[b])))
         return results
 
     def _trace(self, traces, k, requests, norms, A, out, rot, trans) -> None:
@@ -114,4 +113,4 @@ class AgentUpdater:
                 "action": [round(float(a), 5) for a in action[b]],
                 "rotation_probs": rp[b], "translation_probs": tp[b],
                 "rotation_steps": STEP_VALUES, "translation_steps": STEP_VALUES,
-                "step_size": float(step[b]), "value": float(out.value[b])}))
+                "value": float(out.value[b])}, step_size=float(step[b])))

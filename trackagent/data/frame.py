@@ -42,7 +42,9 @@ class Frame:
     im_id: int
     camera: CameraInfo
     depth: np.ndarray = field(repr=False)
-    """(H, W) float32 metres, 0 where the sensor gave no depth."""
+    """(H, W) float32 metres, 0 where the sensor gave no depth. Validated once, here: any
+    real array is converted to float32 and its NaN, infinite and negative values become 0
+    (no depth), so nothing downstream cleans it again."""
     gt: tuple[ObjectAnnotation, ...] = ()
     """Ground truth, in ``scene_gt.json`` order (empty when unknown)."""
     stamp: float | None = None
@@ -50,6 +52,25 @@ class Frame:
     color: np.ndarray | None = field(default=None, repr=False)
     """(H, W, 3) uint8 colour image beside the depth, shown by viewers, never used to track."""
 
+    def __post_init__(self):
+        object.__setattr__(self, "depth", clean_depth(self.depth))
+
     @property
     def K(self) -> np.ndarray:
         return self.camera.K
+
+
+def clean_depth(depth) -> np.ndarray:
+    """(H, W) depth as float32 metres with every invalid value (NaN, +-inf, negative) set to 0;
+    the input array itself is returned when it is already clean float32. ValueError for an
+    array that is not 2-D."""
+    d = np.asarray(depth)
+    if d.ndim != 2:
+        raise ValueError(f"depth must be an (H, W) image, got shape {d.shape}")
+    if d.dtype != np.float32:
+        d = d.astype(np.float32)
+    bad = ~(d >= 0) | np.isinf(d)  # NaN compares False
+    if bad.any():
+        d = d.copy() if d is depth else d
+        d[bad] = 0.0
+    return d

@@ -80,7 +80,7 @@ def run_bench(cfg: BenchConfig, make_updater, progress=None) -> dict:
     done = 0
     for n in cfg.objects:
         obj_ids, frames = _scene(n, cfg.frames + cfg.warmup, cfg.seed)
-        tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy("none"), GtSource())
+        tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy(), GtSource())
         times = {"total": [], "preprocess": [], "render": [], "update": []}
         tracked = []
         base = done

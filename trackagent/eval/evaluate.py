@@ -36,7 +36,7 @@ from trackagent.score.summary import (
     summarise,
     table_markdown,
 )
-from trackagent.track.reinit import parse_reinit_policy, parse_reinit_source
+from trackagent.track.reinit import parse_reinit_source
 
 __all__ = [ "EvalConfig",
     "evaluate", "check_evaluation", "write_evaluation", "eval_config_from_dict",
@@ -209,7 +209,6 @@ def check_evaluation(cfg: EvalConfig, executor=None) -> BopDataset:
     for s in cfg.scenes:
         _frame_ids(dataset.scene(s), cfg.run)
     try:
-        parse_reinit_policy(cfg.run.reinit)
         parse_reinit_source(cfg.run.init)
     except (ValueError, BopError) as exc:
         raise EvalError(str(exc)) from None

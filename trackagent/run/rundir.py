@@ -180,7 +180,7 @@ class RecordsStream:
             self._f.flush()
 
     def log_frame(self, frame, record: FrameRecord) -> None:
-        self.write_rows(rows_from_records([record], self._models))
+        self.write_rows(rows_from_records([record]))
         self.frames += 1
 
     def write_rows(self, rows: Iterable[RecordRow]) -> None:

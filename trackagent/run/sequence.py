@@ -35,7 +35,11 @@ from trackagent.score.records import (
 )
 from trackagent.score.summary import ms_per_frame, result_rows, summarise
 from trackagent.track.loop import TrackerConfig, TrackingLoop
-from trackagent.track.reinit import parse_reinit_policy, parse_reinit_source
+from trackagent.track.reinit import (
+    ReinitPolicy,
+    parse_reinit_policy,
+    parse_reinit_source,
+)
 from trackagent.track.tracing import (
     FrameCounter,
     NullTracer,
@@ -56,7 +60,9 @@ class RunConfig:
     """Agent checkpoint (None: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"
     """Reinit policy: none | every:N | visibility:TAU_MM,MIN_FRACTION |
-    auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX."""
+    auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX (or a parsed ``ReinitPolicy``, kept as its
+    text). Parsed once, when the config is made: ``policy`` is the object; ValueError
+    explains a bad one."""
     init: str = "gt"
     """Reinit source: gt | results:FILE."""
     frames: str = "keyframes"
@@ -69,6 +75,17 @@ class RunConfig:
     """A keyframe list (YCB-V toolbox ``keyframe.txt`` or ``keyframes.json``) overriding the
     dataset's own."""
     tracker_config: TrackerConfig = field(default_factory=TrackerConfig)
+
+    def __post_init__(self):
+        policy = parse_reinit_policy(self.reinit)
+        if not isinstance(self.reinit, str):
+            object.__setattr__(self, "reinit", str(policy))
+        object.__setattr__(self, "_policy", policy)
+
+    @property
+    def policy(self) -> ReinitPolicy:
+        """The parsed reinit policy."""
+        return self._policy
 
 
 @dataclass
@@ -140,7 +157,7 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
     if unknown:
         raise EvalError(f"object id(s) {unknown} are not in scene {scene_id}; its objects are {annotated}")
     try:
-        policy = parse_reinit_policy(cfg.reinit)
+        policy = cfg.policy
         source = parse_reinit_source(cfg.init)
     except (ValueError, BopError) as exc:
         raise EvalError(str(exc)) from None
@@ -156,7 +173,7 @@ def run_plan(plan: SequencePlan, tracer=None, resume=None, start_index: int = 0)
     frames = (plan.scene.frame(i) for i in plan.frame_ids)
     records = plan.tracker.track(frames, plan.obj_ids, tracer or NullTracer(), resume=resume,
                                  start_index=start_index)
-    rows = rows_from_records(records, plan.tracker.models)
+    rows = rows_from_records(records)
     ms = float(np.mean([r.timings_ms["total"] for r in records])) if records else float("nan")
     return TrackRun(plan.scene.scene_id, plan.cfg.tracker, records, rows, plan_config(plan), ms)
 

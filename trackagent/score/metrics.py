@@ -24,6 +24,7 @@
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,7 +32,7 @@ from scipy.spatial import cKDTree
 from trackagent.data.objects import _surface_points
 from trackagent.geometry import transform_points
 
-__all__ = ["add_error", "adi_error", "add_s_errors", "auc", "vocap_auc", "auc_curve", "evaluation_points",
+__all__ = ["add_error", "adi_error", "pose_errors_mm", "add_s_errors", "auc", "vocap_auc", "auc_curve", "evaluation_points",
            "AUC_MAX_THRESHOLD", "EVAL_POINTS", "ADDS_SYMMETRIC_IDS"]
 
 AUC_MAX_THRESHOLD = 0.1
@@ -85,6 +86,18 @@ def evaluation_points(model) -> np.ndarray:
     pts = _surface_points(model.vertices, model.faces, EVAL_POINTS, seed=10_000 + int(model.obj_id))
     pts.setflags(write=False)
     return pts
+
+
+def pose_errors_mm(model, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray | None) -> tuple[float, float]:
+    """(ADD, ADI) of one estimate in millimetres on the model's ``evaluation_points``: NaN
+    without ground truth, inf for a non-finite estimate (a lost track counts as a miss)."""
+    if cam_from_model_gt is None:
+        return math.nan, math.nan
+    if not np.isfinite(cam_from_model_est).all():
+        return math.inf, math.inf
+    pts = evaluation_points(model)
+    return (1000 * add_error(pts, cam_from_model_est, cam_from_model_gt),
+            1000 * adi_error(pts, cam_from_model_est, cam_from_model_gt))
 
 
 def _errors(errors) -> np.ndarray:

@@ -1,7 +1,10 @@
-"""Run directories: the per-frame records table (``records.csv``) and the resolved config.
+"""The records table of a run (``records.csv``; an eval's ``records_<tracker>.csv``): one
+row per (frame, object), with the errors the tracking loop computed.
 
-One row per (frame, object); poses as 12 space-separated numbers (R row-major, then t in
-metres). ``trackagent inspect`` reads these back.
+Poses as 12 space-separated numbers (R row-major, then t in metres). Every float is written
+exactly (shortest round-trip text), so summaries computed from the table equal those
+computed from the records in memory or from the eval job store. ``trackagent inspect``
+reads these back.
 """
 
 from __future__ import annotations
@@ -59,7 +62,13 @@ class RecordRow:
 def _pose_str(T: np.ndarray | None) -> str:
     if T is None:
         return ""
-    return " ".join(f"{v:.7g}" for v in np.concatenate([T[:3, :3].reshape(-1), T[:3, 3]]))
+    return " ".join(_num(v) for v in np.concatenate([T[:3, :3].reshape(-1), T[:3, 3]]))
+
+
+def _num(v) -> str:
+    """A float as the shortest text that reads back to the same float (``nan``, ``inf`` too):
+    the table is exact, so a summary from ``records.csv`` equals one from the job store."""
+    return repr(float(v))
 
 
 def _pose_parse(text: str) -> np.ndarray | None:
@@ -77,10 +86,10 @@ def _pose_parse(text: str) -> np.ndarray | None:
 def record_cells(r: RecordRow) -> list:
     """One records-table row as CSV cells (columns ``COLUMNS + OPTIONAL_COLUMNS``)."""
     return [r.scene_id, r.im_id, r.index, r.obj_id, int(r.reinit), r.reinit_reason,
-            r.event, f"{r.visibility:.4f}", r.n_points, f"{r.add_mm:.3f}",
-            f"{r.adi_mm:.3f}", f"{r.render_ms:.2f}", f"{r.preprocess_ms:.2f}",
-            f"{r.update_ms:.2f}", f"{r.total_ms:.2f}", _pose_str(r.pose), _pose_str(r.gt),
-            f"{r.step_size:.5g}"]
+            r.event, _num(r.visibility), r.n_points, _num(r.add_mm),
+            _num(r.adi_mm), _num(r.render_ms), _num(r.preprocess_ms),
+            _num(r.update_ms), _num(r.total_ms), _pose_str(r.pose), _pose_str(r.gt),
+            _num(r.step_size)]
 
 
 def write_records(path: str | Path, rows: Iterable[RecordRow]) -> None:

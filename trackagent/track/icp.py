@@ -44,6 +44,7 @@ class IcpUpdater:
     """Frame-to-model ICP: aligns each segment to its model, objects handled one by one."""
 
     name = "icp"
+    points_per_segment = None  # ICP takes the loop's TrackerConfig.points_per_segment
 
     def __init__(self, config: IcpConfig | None = None):
         import open3d as o3d
@@ -54,6 +55,9 @@ class IcpUpdater:
 
     def config_dict(self) -> dict:
         return asdict(self.config)
+
+    def reset(self) -> None:
+        """Nothing depends on the sequence (the model targets are per object)."""
 
     def _target(self, model: ObjectModel):
         import open3d as o3d

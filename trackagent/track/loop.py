@@ -20,6 +20,7 @@ from trackagent.data.frame import Frame
 from trackagent.data.objects import ObjectModel, decimated_mesh
 from trackagent.geometry import depth_to_points, perturb_transform, sample_points
 from trackagent.render import Renderer
+from trackagent.score.metrics import pose_errors_mm
 from trackagent.track.reinit import GtSource, ReinitPolicy, ReinitSource
 from trackagent.track.tracing import (
     FrameRecord,
@@ -97,7 +98,7 @@ class TrackingLoop:
         self.policy = policy
         self.source = source or GtSource()
         self.config = config or TrackerConfig()
-        fixed = getattr(updater, "points_per_segment", None)
+        fixed = updater.points_per_segment
         if fixed:
             self.config = replace(self.config, points_per_segment=int(fixed))
         self._renderer = renderer
@@ -107,7 +108,7 @@ class TrackingLoop:
         """Everything that determines a run, for saving beside results."""
         return {"tracker": self.updater.name, "reinit": str(self.policy),
                 "init": self.source.name, **asdict(self.config),
-                "updater": getattr(self.updater, "config_dict", lambda: {})()}
+                "updater": self.updater.config_dict()}
 
     def _get_renderer(self, width: int, height: int):
 
@@ -139,24 +140,15 @@ class TrackingLoop:
     def _scheduled_reinit(self, st: _ObjectState) -> str:
         if not st.initialised:
             return "init"
-        p = self.policy
-        if p.kind == "every" and st.since_init >= p.interval:
-            return f"every:{p.interval}"
-        if p.kind == "auto":
-            avg = self._step_average(st)
-            if avg is not None and avg > p.step_max:
-                return f"step {avg:.3g}>{p.step_max:g}"
-        return ""
+        return self.policy.scheduled(st.since_init, self._step_average(st))
 
     def start(self, obj_ids: Sequence[int], tracer: Tracer | None = None,
               resume: dict[int, tuple[np.ndarray, int]] | None = None, start_index: int = 0) -> "TrackingSession":
         """A session tracking ``obj_ids`` one frame at a time (live sources, the Python API);
         ``track`` runs one over a whole sequence. ``resume``, ``start_index``: see ``track``.
-        An updater with a ``reset()`` method is reset first, so a sequence's result does not
-        depend on what it tracked before."""
-        reset = getattr(self.updater, "reset", None)
-        if reset is not None:
-            reset()
+        The updater is reset first, so a sequence's result does not depend on what it
+        tracked before."""
+        self.updater.reset()
         return TrackingSession(self, obj_ids, tracer or NullTracer(), resume, start_index)
 
     def track(self, frames: Iterable[Frame], obj_ids: Sequence[int],
@@ -167,8 +159,8 @@ class TrackingLoop:
 
         ``resume`` maps object ids to ``(cam_from_model (4, 4), frames since its last
         reinit)``: those objects continue from a saved state instead of initialising
-        (used to replay a window of an earlier run). An updater with a ``reset()`` method is
-        reset first, so a sequence's result does not depend on what it tracked before.
+        (used to replay a window of an earlier run). The updater is reset first, so a
+        sequence's result does not depend on what it tracked before.
         ``start_index`` numbers the first frame (a resumed run continues its indices).
         """
         session = self.start(obj_ids, tracer, resume, start_index)
@@ -203,7 +195,7 @@ class TrackingLoop:
 
     def _track_frame(self, frame: Frame, index: int, obj_ids, states) -> FrameRecord:
         t0 = time.perf_counter()
-        depth = np.nan_to_num(frame.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        depth = frame.depth  # float32 metres, 0 = no depth (``Frame`` validated it)
         reasons: dict[int, str] = {}
         events: dict[int, str] = {}
         held: dict[int, str] = {}  # triggers that fired without a pose to reinit from (pose held)
@@ -217,17 +209,15 @@ class TrackingLoop:
         out, masks = self._render(frame, obj_ids, states)
         render_ms = (time.perf_counter() - t_r) * 1000
 
-        tau = self.policy.tau if self.policy.uses_visibility else self.config.visibility_tau
+        tau = self.policy.visibility_tau if self.policy.uses_visibility else self.config.visibility_tau
         vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
         valid = depth > 0
         has_depth = bool(valid.any())  # a sensor dropout is not a loss: no visibility trigger
         if self.policy.uses_visibility and has_depth:
-            lost = [oid for oid in obj_ids if oid not in reasons and states[oid].pose is not None
-                    and not vis[oid][0] >= self.policy.min_fraction]
-            for oid in lost:
-                self._apply_reinit(frame, oid, states[oid],
-                                   f"visibility {vis[oid][0]:.2f}<{self.policy.min_fraction:g}",
-                                   reasons, events, held)
+            lost = {oid: why for oid in obj_ids if oid not in reasons and states[oid].pose is not None
+                    and (why := self.policy.lost(vis[oid][0]))}
+            for oid, why in lost.items():
+                self._apply_reinit(frame, oid, states[oid], why, reasons, events, held)
             if lost:
                 t_r = time.perf_counter()
                 out, masks = self._render(frame, obj_ids, states)
@@ -272,12 +262,12 @@ class TrackingLoop:
         for oid in obj_ids:
             st = states[oid]
             res = by_id.get(oid)
-            info = res.info if res is not None else {}
+            step_avg = None
             if res is not None:
-                if "step_size" in res.info:
-                    st.steps.append(float(res.info["step_size"]))
+                if res.step_size is not None:
+                    st.steps.append(float(res.step_size))
                     avg = self._step_average(st)
-                    info = {**res.info, "step_size_avg": avg if avg is not None else float(np.mean(st.steps))}
+                    step_avg = avg if avg is not None else float(np.mean(st.steps))
                 if np.isfinite(res.cam_from_model).all():
                     st.pose = res.cam_from_model
                 else:
@@ -289,6 +279,7 @@ class TrackingLoop:
                 st.since_init += 1
             pose = st.pose if st.pose is not None else np.full((4, 4), np.nan)
             start = start_poses[oid] if start_poses[oid] is not None else pose
+            add_mm, adi_mm = pose_errors_mm(self.models[oid], pose, gt.get(oid))
             obj_records.append(ObjectFrameRecord(
                 obj_id=oid, cam_from_model=pose.copy(), cam_from_model_init=start,
                 cam_from_model_gt=gt.get(oid), visibility=vis[oid][0], n_points=n_points[oid],
@@ -296,7 +287,9 @@ class TrackingLoop:
                 segment=segments.get(oid), prev_segment=prev_segments.get(oid),
                 segment_inliers=res.inliers if res is not None else None,
                 iterations=res.iterations if res is not None else (),
-                info=info))
+                info=res.info if res is not None else {},
+                step_size=res.step_size if res is not None else None, step_size_avg=step_avg,
+                add_mm=add_mm, adi_mm=adi_mm))
 
         rendered_ids = np.zeros(depth.shape, dtype=np.int16)
         visible_ids = np.zeros(depth.shape, dtype=np.int16)
@@ -347,7 +340,8 @@ class TrackingSession:
         if not self._started:
             h, w = frame.depth.shape
             self.tracer.start_sequence(
-                SequenceInfo(frame.scene_id, t.updater.name, tuple(self.obj_ids), w, h, t.resolved_config()),
+                SequenceInfo(frame.scene_id, t.updater.name, tuple(self.obj_ids), w, h, t.resolved_config(),
+                             t.policy),
                 {oid: t.models[oid] for oid in self.obj_ids})
             self._started = True
         rec = t._track_frame(frame, self.index, self.obj_ids, self.states)

@@ -12,9 +12,8 @@ from typing import Iterable, Protocol, runtime_checkable
 
 import numpy as np
 
-from trackagent.data.objects import ObjectModel
-from trackagent.score.metrics import add_error, adi_error, evaluation_points
 from trackagent.score.records import RecordRow
+from trackagent.track.reinit import ReinitPolicy
 
 __all__ = [
     "IterationRecord",
@@ -36,7 +35,9 @@ class IterationRecord:
     cam_from_model: np.ndarray = field(repr=False)
     """(4, 4) estimate after this iteration, metres."""
     info: dict = field(default_factory=dict)
-    """Updater-specific values (action, distributions, step size, ...)."""
+    """Updater-specific values (action, distributions, value ...)."""
+    step_size: float | None = None
+    """The updater's predicted step size after this iteration (None: it has none)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,6 +75,17 @@ class ObjectFrameRecord:
     iterations: tuple[IterationRecord, ...] = ()
     info: dict = field(default_factory=dict)
     """Updater summary (e.g. ICP fitness and RMSE)."""
+    step_size: float | None = None
+    """The updater's final step size of this frame (``UpdateResult.step_size``)."""
+    step_size_avg: float | None = None
+    """Its mean over the reinit policy's window (over the frames since the last reinit until
+    the window is full): what the ``auto`` policy compares with its threshold."""
+    add_mm: float = math.nan
+    """ADD error against the GT, mm, on ``score.metrics.evaluation_points`` of the model (NaN
+    without GT, inf for a non-finite estimate): computed once here, read by the records
+    table, the summaries and the viewer."""
+    adi_mm: float = math.nan
+    """ADI (ADD-S) error, mm, likewise."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +117,8 @@ class SequenceInfo:
     height: int
     config: dict
     """The resolved tracker configuration."""
+    policy: ReinitPolicy | None = None
+    """The reinit policy (viewers draw its thresholds)."""
 
 
 @runtime_checkable
@@ -170,24 +184,15 @@ class FrameCounter:
 
 
 
-def rows_from_records(records: Iterable[FrameRecord], models: dict[int, ObjectModel]) -> list[RecordRow]:
-    """Flatten frame records into rows, with ADD / ADI errors (mm) against GT when known
-    (on the ``metrics.evaluation_points`` of each model)."""
+def rows_from_records(records: Iterable[FrameRecord]) -> list[RecordRow]:
+    """Flatten frame records into records-table rows (errors as the loop computed them)."""
     rows = []
     for fr in records:
         t = fr.timings_ms
         for o in fr.objects:
-            add = adi = math.nan
-            if o.cam_from_model_gt is not None:
-                if np.isfinite(o.cam_from_model).all():
-                    pts = evaluation_points(models[o.obj_id])
-                    add = 1000 * add_error(pts, o.cam_from_model, o.cam_from_model_gt)
-                    adi = 1000 * adi_error(pts, o.cam_from_model, o.cam_from_model_gt)
-                else:
-                    add = adi = math.inf
             rows.append(RecordRow(fr.scene_id, fr.im_id, fr.index, o.obj_id, o.reinit,
-                                  o.reinit_reason, o.event, o.visibility, o.n_points, add, adi,
+                                  o.reinit_reason, o.event, o.visibility, o.n_points, o.add_mm, o.adi_mm,
                                   t["render"], t["preprocess"], t["update"], t["total"],
                                   o.cam_from_model, o.cam_from_model_gt,
-                                  float(o.info.get("step_size_avg", math.nan))))
+                                  math.nan if o.step_size_avg is None else float(o.step_size_avg)))
     return rows

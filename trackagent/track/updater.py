@@ -35,15 +35,41 @@ class UpdateResult:
     """A pose updater's output for one object."""
 
     cam_from_model: np.ndarray
+    """(4, 4) the refined pose, metres."""
     iterations: tuple[IterationRecord, ...] = ()
+    """Per-iteration records (only when the updater traces iterations)."""
     info: dict = field(default_factory=dict)
+    """Updater-specific diagnostics (ICP fitness, the agent's inlier fraction ...): shown by
+    viewers and saved, never read by the loop."""
     inliers: np.ndarray | None = None
     """(N,) bool over the request's segment: the points the updater relied on."""
+    step_size: float | None = None
+    """The step the updater would still take after its last iteration (the agent: expected
+    step size of its final action distributions, radians + normalised units summed over the
+    six axes, ``trackagent.agent.actions.expected_step_size``); None when it has no such
+    estimate (ICP). The ``auto`` reinit policy averages it: large means lost."""
 
 
 class PoseUpdater(Protocol):
-    """Refines the poses of all objects of a frame together."""
+    """Refines the poses of all objects of a frame together. Everything the loop uses of an
+    updater is declared here; a class may subclass this protocol explicitly to inherit the
+    defaults below (no fixed input size, nothing to reset, no settings)."""
 
     name: str
+    """The tracker name recorded with every result (``trackagent``, ``icp`` ...)."""
+    points_per_segment: int | None = None
+    """Observed points the updater takes per object (the agent's fixed input size): the loop
+    samples exactly this many; None leaves it to ``TrackerConfig.points_per_segment``."""
 
-    def update(self, requests: Sequence[UpdateRequest]) -> list[UpdateResult]: ...
+    def update(self, requests: Sequence[UpdateRequest]) -> list[UpdateResult]:
+        """One result per request, in order."""
+        ...
+
+    def reset(self) -> None:
+        """Forget per-sequence state (random streams, caches that depend on the sequence),
+        so that a sequence's result does not depend on what was tracked before."""
+        return None
+
+    def config_dict(self) -> dict:
+        """The updater's resolved settings, saved in ``config.json`` beside every result."""
+        return {}

@@ -34,12 +34,10 @@ class DepthSource(Protocol):
 
 def make_frame(index: int, depth_m: np.ndarray, K: np.ndarray, stamp: float | None = None,
                color: np.ndarray | None = None, depth_scale_mm: float = 1.0) -> Frame:
-    """A source's frame record: depth (H, W) metres (0 = no depth; non-finite values become
-    0), (3, 3) intrinsics, ``im_id`` = ``index``."""
-    depth = np.nan_to_num(np.asarray(depth_m, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-    depth[depth < 0] = 0.0
+    """A source's frame record: depth (H, W) metres (0 = no depth; ``Frame`` turns invalid
+    values into 0), (3, 3) intrinsics, ``im_id`` = ``index``."""
     return Frame(scene_id=SOURCE_SCENE_ID, im_id=int(index),
                  camera=CameraInfo(K=np.asarray(K, dtype=np.float64), depth_scale=float(depth_scale_mm)),
-                 depth=depth, stamp=stamp, color=color)
+                 depth=depth_m, stamp=stamp, color=color)
 
 
