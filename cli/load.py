@@ -58,16 +58,6 @@ def _generate(out: Path, cfg, again: str = "run the same command again to resume
         generate_synth(out, cfg, progress=lambda d, t: bar.update(task, completed=d, total=t))
 
 
-def generate_default() -> Path:
-    """Generate (or finish) the embedded default dataset (``ycbv-synth`` test split, default config)."""
-    from trackagent.data.catalog import resolve_dataset
-    from trackagent.data.synth import SynthConfig
-
-    out = resolve_dataset("ycbv-synth")
-    _generate(out, SynthConfig())
-    return out
-
-
 def ensure_scenes(name: str, scene_ids: Iterable[int]) -> None:
     """Before a command reads ``scene_ids`` of dataset ``name``: the first use of a scene of the
     embedded ``ycbv-synth`` renders just that scene (with the settings the dataset was made

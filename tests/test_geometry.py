@@ -35,11 +35,9 @@ def test_depth_to_points_projects_back():
     assert len(g.depth_to_points(depth, K, mask)) == 10
 
 
-def test_chamfer_and_sampling():
+def test_sampling():
     rng = np.random.default_rng(2)
     a = rng.normal(size=(100, 3))
-    assert g.chamfer_distance(a, a) == 0.0
-    assert np.isclose(g.chamfer_distance(a, a + [0.0, 0.0, 1e-4]), 1e-4, rtol=1e-6)
     assert g.sample_points(a, 250, rng).shape == (250, 3)
     assert len(np.unique(g.sample_points(a, 60, rng), axis=0)) == 60
     assert g.sample_points(np.zeros((0, 3)), 5, rng).shape == (0, 3)

@@ -2,19 +2,48 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
+__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json"]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` (same folder, same extension, so numpy and matplotlib
+    keep the name) to write to; on success it is renamed over ``path`` in one step, on an
+    error it is removed. Readers see the old file or the new one, never half of one."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write UTF-8 text atomically (``atomic_path``)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """Write bytes atomically (``atomic_path``)."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
 
 def write_json(path: str | Path, obj) -> None:
-    """Write JSON atomically (temp file + rename)."""
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_finite(obj), indent=2, default=_json_default, allow_nan=False))
-    tmp.replace(path)
+    """Write strict JSON atomically (NaN / inf become null)."""
+    write_text_atomic(path, json.dumps(_finite(obj), indent=2, default=_json_default, allow_nan=False))
 
 
 def _finite(o):

@@ -1,4 +1,4 @@
-"""SE(3) helpers, back-projection and point-set distances.
+"""SE(3) helpers, back-projection, projection and point sampling.
 
 Conventions (DESIGN.md): metres, radians, OpenCV camera (x right, y down, z forward),
 4x4 homogeneous transforms named ``target_from_source``.
@@ -7,7 +7,6 @@ Conventions (DESIGN.md): metres, radians, OpenCV camera (x right, y down, z forw
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 __all__ = [
@@ -20,7 +19,6 @@ __all__ = [
     "random_rotation",
     "depth_to_points",
     "project_points",
-    "chamfer_distance",
     "sample_points",
 ]
 
@@ -103,13 +101,6 @@ def project_points(pts_in_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     z = pts_in_cam[:, 2:3]
     uv = pts_in_cam[:, :2] / np.where(np.abs(z) < 1e-12, 1e-12, z)
     return uv * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
-
-
-def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric mean nearest-neighbour distance between (N, 3) and (M, 3) point sets."""
-    da, _ = cKDTree(b).query(a, k=1)
-    db, _ = cKDTree(a).query(b, k=1)
-    return float(0.5 * (da.mean() + db.mean()))
 
 
 def sample_points(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

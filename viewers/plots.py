@@ -16,6 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from trackagent.eval.sweep import SweepRow
+from trackagent.files import atomic_path
 from trackagent.score.records import RecordRow
 
 __all__ = ["plot_sweep", "plot_run", "run_plot_name", "plot_training", "plot_learning", "plot_bench"]
@@ -33,9 +34,8 @@ def _save(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=dpi)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
     return path
 
 
@@ -288,7 +288,8 @@ def plot_learning(runs: dict[str, list[dict]], out_png: str | Path) -> Path:
 
 def plot_bench(result: dict, out_png: str | Path) -> Path:
     """Stacked per-stage medians (preprocess, render, network) against objects tracked, with
-    the issue's targets (33 ms for one object, 100 ms for five) as dashed lines."""
+    the runtime targets (33 ms for one object, 100 ms for five: a 30 Hz depth sensor) as
+    dashed lines."""
     ns = sorted(result["objects"], key=int)
     x = np.arange(len(ns))
     fig = Figure(figsize=(6.5, 4))

@@ -7,13 +7,13 @@ cannot execute code. Every failure is one ``CheckpointError`` line naming the fi
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
 from trackagent.agent.network import AgentConfig, AgentNet
+from trackagent.files import atomic_path
 
 __all__ = ["CheckpointError", "Checkpoint", "save_checkpoint", "load_checkpoint", "load_agent", "FORMAT"]
 
@@ -50,9 +50,8 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
         blob["optimizer"] = ckpt.optimizer
     if ckpt.rng is not None:
         blob["rng"] = ckpt.rng
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(blob, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
     return path
 
 

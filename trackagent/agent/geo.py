@@ -1,8 +1,8 @@
 """The geometry-aware state of the agent: per-point point-to-plane terms against the target.
 
 Global max-pooled PointNet features of the raw clouds learn the *rotation* of a residual
-misalignment very slowly (issue 8's supervised probes: rotation-sign accuracy at chance after
-1,500 steps; the learning benchmark ``trackagent.train.probe``: 0.51 after 64,000 agent steps). What the alignment needs is local: for every
+misalignment very slowly (supervised probes: rotation-sign accuracy at chance after 1,500
+steps; the learning benchmark ``trackagent.train.probe``: 0.51 after 64,000 agent steps). What the alignment needs is local: for every
 source point p its nearest target point q and the target's normal n there. With p centred at
 the source centroid, the point-to-plane residual r = (q - p)·n and the Jacobian row
 J = [p × n, n] are the terms of the linearised alignment problem of point-to-plane ICP

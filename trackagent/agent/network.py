@@ -70,8 +70,9 @@ class AgentConfig:
     encoder: str = "pointnet"
     """pointnet (each cloud embedded on its own, global max-pool; the paper's design) | geo
     (P_t embedded against each target through per-point point-to-plane terms; learns rotation
-    at CPU scale, see ``trackagent.agent.geo``). The default is the old network's, so older
-    checkpoints load unchanged; ``trackagent train`` defaults to geo."""
+    at CPU scale, see ``trackagent.agent.geo``). The default is pointnet so that checkpoints
+    whose config does not name an encoder load as the pointnet networks they are;
+    ``trackagent train`` defaults to geo."""
     gn_state: bool = False
     """geo only: add the robust point-to-plane solve of the inliers (``icp_step``) to the state."""
     gn_iterations: int = 3

@@ -28,6 +28,7 @@ import numpy as np
 from PIL import Image
 
 from trackagent.data.frame import CameraInfo, Frame, ObjectAnnotation
+from trackagent.files import atomic_path, write_bytes_atomic, write_text_atomic
 
 __all__ = [
     "BopError",
@@ -557,9 +558,8 @@ def write_models_info(models_dir: str | Path, objects: Iterable, merge: bool = F
         ply = models_dir / f"obj_{int(obj.obj_id):06d}.ply"
         mesh = trimesh.Trimesh(vertices=v_mm, faces=np.asarray(obj.faces), process=False)
         _write_atomic(ply, mesh.export(file_type="ply"))
-    tmp = models_dir / "models_info.json.tmp"
-    _write_json_table(tmp, dict(sorted(info.items())))
-    os.replace(tmp, models_dir / "models_info.json")
+    with atomic_path(models_dir / "models_info.json") as tmp:
+        _write_json_table(tmp, dict(sorted(info.items())))
 
 
 def models_info_entries(models_dir: str | Path) -> dict[int, dict]:
@@ -572,12 +572,10 @@ def models_info_entries(models_dir: str | Path) -> dict[int, dict]:
 
 
 def _write_atomic(path: Path, data: str | bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
     if isinstance(data, str):
-        tmp.write_text(data, encoding="utf-8")
+        write_text_atomic(path, data)
     else:
-        tmp.write_bytes(data)
-    os.replace(tmp, path)
+        write_bytes_atomic(path, data)
 
 
 # ---------------------------------------------------------------------------------------------

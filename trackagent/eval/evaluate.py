@@ -1,4 +1,4 @@
-"""Run trackers over datasets: sequence selection, tracking runs, result files and tables.
+"""Evaluations: trackers x scenes under one protocol, run as jobs, into result files and tables.
 
 Protocol (DESIGN.md, after PoseCNN / ICG on YCB-V): ADD and ADI AUC on (0, 0.1 m] for every
 object; "All frames" pools every (frame, object) sample; (re)initialised from GT unless
@@ -17,7 +17,7 @@ from trackagent.data.catalog import open_dataset
 from trackagent.errors import EvalError
 from trackagent.eval.executors import check_executor
 from trackagent.eval.jobs import plan_jobs, run_eval_jobs
-from trackagent.files import write_json
+from trackagent.files import write_json, write_text_atomic
 from trackagent.run.registry import load_updater
 from trackagent.run.rundir import recording_status, write_config
 from trackagent.run.sequence import (
@@ -231,9 +231,7 @@ def write_evaluation(cfg: EvalConfig, out_dir: str | Path, rows_by_tracker: dict
         ms_by[name] = ms_per_frame(rows)
     summary = summarise(rows_by_tracker, ms_by, cfg.dataset, cfg.run)
     write_json(out / "summary.json", summary)
-    tmp = out / "table.md.tmp"
-    tmp.write_text(table_markdown(summary))
-    tmp.replace(out / "table.md")
+    write_text_atomic(out / "table.md", table_markdown(summary))
     if root is not None:
         write_json(out / "config.json", {"dataset": str(root), "scenes": list(cfg.scenes),
                                          "trackers": list(cfg.trackers), "run": asdict(cfg.run), "status": "complete"})

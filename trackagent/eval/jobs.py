@@ -22,6 +22,7 @@ import numpy as np
 from trackagent.errors import EvalError
 from trackagent.eval.executors import ExecutorSpec, JobFailure, run_jobs
 from trackagent.eval.worker_data import DatasetRef, dataset_ref, open_ref
+from trackagent.files import write_text_atomic
 from trackagent.run.registry import _stamp, load_updater
 from trackagent.run.sequence import track_sequence
 from trackagent.score.records import RecordRow
@@ -115,10 +116,8 @@ def _row_of(d: dict) -> RecordRow:
 
 
 def _store(path: Path, job: EvalJob, rows: list[RecordRow]) -> None:
-    tmp = path.with_suffix(".tmp")
     # Python's JSON keeps NaN / inf and round-trips floats exactly: a resumed summary is identical.
-    tmp.write_text(json.dumps({"job": job.spec(), "rows": [_row_dict(r) for r in rows]}, default=str))
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps({"job": job.spec(), "rows": [_row_dict(r) for r in rows]}, default=str))
 
 
 def _load(path: Path, job: EvalJob) -> list[RecordRow] | None:

@@ -29,7 +29,7 @@ import numpy as np
 from trackagent.eval.evaluate import EvalConfig, check_evaluation, write_evaluation
 from trackagent.eval.executors import ExecutorSpec
 from trackagent.eval.jobs import JobsFailed, plan_jobs, run_eval_jobs
-from trackagent.files import write_json
+from trackagent.files import write_json, write_text_atomic
 from trackagent.run.registry import AGENT_TRACKERS
 from trackagent.track.reinit import parse_reinit_policy
 
@@ -330,9 +330,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str | Path,
     rows = [_row(s, summaries[s.policy], cfg.tracker) for s in settings]
     write_json(out / SWEEP_JSON, {"config": _config_dict(cfg),
                                   "rows": [asdict(r) for r in rows]})
-    tmp = out / (SWEEP_MD + ".tmp")
-    tmp.write_text(sweep_markdown(rows, _config_dict(cfg)))
-    tmp.replace(out / SWEEP_MD)
+    write_text_atomic(out / SWEEP_MD, sweep_markdown(rows, _config_dict(cfg)))
     return rows
 
 

@@ -18,6 +18,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from trackagent.files import atomic_path
+
 __all__ = ["RecordRow", "write_records", "read_records",
            "RunError", "find_records", "record_cells"]
 
@@ -94,14 +96,11 @@ def record_cells(r: RecordRow) -> list:
 
 def write_records(path: str | Path, rows: Iterable[RecordRow]) -> None:
     """Write the records table as CSV (atomically: temp file + rename)."""
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS + OPTIONAL_COLUMNS)
         for r in rows:
             w.writerow(record_cells(r))
-    tmp.replace(path)
 
 
 def find_records(run_dir: str | Path, tracker: str | None = None) -> Path:

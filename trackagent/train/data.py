@@ -20,6 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from trackagent.data.synth import SynthConfig, read_tum_path, synth_scene_frames
+from trackagent.files import atomic_path
 from trackagent.geometry import depth_to_points
 
 __all__ = ["PoolConfig", "ScenePools", "build_pools", "TrajectorySampler", "TEST_SCENES"]
@@ -65,10 +66,9 @@ class ScenePools:
     """(T, O) valid background rows."""
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, scene_id=self.scene_id, obj_ids=self.obj_ids, gt=self.gt, fg=self.fg.astype(np.float32),
-                 bg=self.bg.astype(np.float32), n_fg=self.n_fg, n_bg=self.n_bg)
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, scene_id=self.scene_id, obj_ids=self.obj_ids, gt=self.gt, fg=self.fg.astype(np.float32),
+                     bg=self.bg.astype(np.float32), n_fg=self.n_fg, n_bg=self.n_bg)
 
     @classmethod
     def load(cls, path: Path) -> "ScenePools":

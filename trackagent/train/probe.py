@@ -31,6 +31,7 @@ from trackagent.agent.network import AgentNet
 from trackagent.agent.updater import AgentUpdater
 from trackagent.data.objects import YCBV_IDS, ycbv_object
 from trackagent.data.synth import SynthConfig, _synth_plan
+from trackagent.files import atomic_path
 from trackagent.geometry import invert_transform, perturb_transform, rotation_angle
 from trackagent.score.metrics import add_error
 from trackagent.track.updater import UpdateRequest
@@ -84,9 +85,8 @@ class ProbeSet:
     """(S, N, 3) observed segments (foreground first, then background)."""
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, obj_ids=self.obj_ids, gt=self.gt, start=self.start, segments=self.segments)
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, obj_ids=self.obj_ids, gt=self.gt, start=self.start, segments=self.segments)
 
     @classmethod
     def load(cls, path: Path) -> "ProbeSet":

@@ -1,4 +1,4 @@
-"""The common shape of depth sources and ``open_source``, which picks one from a spec."""
+"""The common shape of depth sources (``DepthSource``), their frames (``make_frame``) and errors."""
 
 from __future__ import annotations
 

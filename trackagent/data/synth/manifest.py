@@ -12,6 +12,8 @@ import json
 import logging
 from pathlib import Path
 
+from trackagent.files import write_text_atomic
+
 __all__ = ["MANIFEST_NAME", "read_manifest", "scene_status", "SCENE_STATES"]
 
 log = logging.getLogger("trackagent")
@@ -95,6 +97,4 @@ def _write_manifest(split_dir: Path, kind: str, config: dict, scenes: dict[int, 
     else:
         del data["pending"]
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(data, indent=1) + "\n")
