@@ -1,9 +1,12 @@
 """Shared CLI pieces: the error console, the known-error wrapper (exit codes), progress bars,
-the thread option."""
+the thread option, the test interrupt hook."""
 
 from __future__ import annotations
 
 import functools
+import os
+import sys
+from collections.abc import Callable
 
 import typer
 from rich.console import Console
@@ -99,6 +102,49 @@ def friendly(fn):
             raise typer.Exit(EXIT_ERROR)
 
     return wrapper
+
+
+INTERRUPT_ENV = "TRACKAGENT_INTERRUPT_AT"
+"""Tests only: ``KIND:N`` stops a command exactly as a Ctrl-C would once N units of KIND are
+done, so a test knows where the run stopped. KIND is ``frame`` (tracked frames of ``track``),
+``job`` (finished jobs of ``eval``) or ``render`` (rendered frames of a dataset generation).
+``KIND:N:wait`` instead prints ``waiting for a signal after KIND N`` on stderr and waits (at
+most 10 minutes) for a real signal, which then lands at that known point."""
+
+INTERRUPT_KINDS = ("frame", "job", "render")
+
+
+def interrupt_hook(kind: str) -> Callable[[int], None]:
+    """``check(done)``, called by a command after each unit of ``kind``: raises
+    KeyboardInterrupt (or waits for a signal) at the point ``TRACKAGENT_INTERRUPT_AT`` names;
+    does nothing when the variable is unset or names another kind."""
+    spec = os.environ.get(INTERRUPT_ENV, "")
+    parts = spec.split(":")
+    if len(parts) not in (2, 3) or parts[0] not in INTERRUPT_KINDS or not parts[1].isdigit() \
+            or parts[2:] not in ([], ["wait"]):
+        if spec:
+            raise typer.BadParameter(f"{INTERRUPT_ENV}={spec!r}: use KIND:N or KIND:N:wait, KIND one of "
+                                     f"{', '.join(INTERRUPT_KINDS)}")
+        return lambda done: None
+    if parts[0] != kind:
+        return lambda done: None
+    at, wait = int(parts[1]), parts[2:] == ["wait"]
+    fired = []
+
+    def check(done: int) -> None:
+        if done < at or fired:
+            return
+        fired.append(done)
+        if not wait:
+            raise KeyboardInterrupt
+        import time
+
+        sys.stderr.write(f"waiting for a signal after {kind} {at}\n")
+        sys.stderr.flush()
+        time.sleep(600)  # a handled signal ends the sleep (SIGINT: with KeyboardInterrupt)
+        raise RuntimeError(f"{INTERRUPT_ENV}={spec}: no signal came in 600 s")
+
+    return check
 
 
 def progress_bar(con: Console | None = None) -> Progress:

@@ -12,7 +12,7 @@ from typing import List, Optional
 import typer
 from rich.console import Console
 from rich.table import Table
-from trackagent.cli.common import console, friendly, progress_bar
+from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar
 
 app = typer.Typer(no_args_is_help=True, help="Generate, replicate or fetch a dataset.")
 
@@ -55,7 +55,13 @@ def _generate(out: Path, cfg, again: str = "run the same command again to resume
     cfg = cfg.resolved()
     with _stoppable(lambda: synth_scene_status(out, cfg), cfg.scenes, again), progress_bar(console) as bar:
         task = bar.add_task(f"ycbv-synth {cfg.split}", total=None)
-        generate_synth(out, cfg, progress=lambda d, t: bar.update(task, completed=d, total=t))
+        stop = interrupt_hook("render")
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+            stop(done)
+
+        generate_synth(out, cfg, progress=progress)
 
 
 def generate_default() -> Path:

@@ -14,7 +14,7 @@ from rich.console import Console
 from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
-from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar, threads_option
 from trackagent.cli.train import train_cmd
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -240,7 +240,13 @@ def track(
             task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
             from trackagent.track.tracing import FrameCounter, TracerList
 
-            counter = FrameCounter(lambda n: bar.update(task, completed=n))
+            stop = interrupt_hook("frame")
+
+            def frame_done(n: int) -> None:
+                bar.update(task, completed=n)
+                stop(n)
+
+            counter = FrameCounter(frame_done)
             summary = track_to_dir(plan, out, TracerList([counter] + ([tracer] if tracer else [])),
                                    resume=resume, extra=extra, provenance=provenance())
     except BaseException:
@@ -344,10 +350,12 @@ def eval_(
         console.print(f"{out} is complete; recomputing its summary from the finished tables")
     bar = progress_bar(console)
     task = bar.add_task(f"eval jobs on {spec.label}", total=None)
+    stop = interrupt_hook("job")
 
     def progress(label, done, total):
         bar.start()  # on the first frame: no bar for a run refused during its checks
         bar.update(task, description=label, completed=done, total=total)
+        stop(done)
 
     try:
         summary = evaluate(cfg, out, progress, executor=spec, resume=previous, worker_data=worker_data,

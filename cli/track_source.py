@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from trackagent.cli.common import console, progress_bar
+from trackagent.cli.common import console, interrupt_hook, progress_bar
 
 
 def parse_models(specs: List[str]) -> dict[int, Path]:
@@ -106,6 +106,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
     status = "complete"
     t0 = time.perf_counter()
+    stop = interrupt_hook("frame")
     try:
         with progress_bar(console) as bar:
             task = bar.add_task(f"{tracker} {name}", total=total)
@@ -121,6 +122,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
                         sys.stdout.write(json.dumps(p.to_json()) + "\n")
                     sys.stdout.flush()
                 bar.update(task, completed=k + 1)
+                stop(k + 1)
     except KeyboardInterrupt:
         status = "interrupted"
     except BrokenPipeError:  # the program reading --jsonl went away: stop cleanly, keep the run

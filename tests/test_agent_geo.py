@@ -57,10 +57,12 @@ def test_gauss_newton_step_recovers_a_small_motion(axis):
     t = lambda a: torch.as_tensor(a[None], dtype=torch.float32)  # noqa: E731
     _, J, r, _ = plane_terms(t(src), t(np.c_[tgt, tgt]))  # unit sphere: normal = point
     step = gauss_newton_step(J, r, torch.ones(1, len(src)))[0].numpy()
-    # rotations of a sphere about its centre are unobservable: only translations are checked there
-    if axis >= 3:
+    if axis >= 3:  # a translation: undone along its axis, nothing much elsewhere
         assert np.sign(step[axis]) == -1 and abs(step[axis] + 0.02) < 0.006
         assert np.abs(np.delete(step[3:], axis - 3)).max() < 0.004
+    else:  # a rotation of a sphere about its centre is unobservable (the residuals are only the
+        # sampling's ~1 mm): the step must not invent a motion (measured: at most 0.0018)
+        assert np.abs(step).max() < 0.004
 
 
 def test_gauss_newton_step_sees_the_rotation_of_a_box():

@@ -37,7 +37,11 @@ def test_batch_of_objects_with_iteration_records():
         it = r.iterations[-1].info
         assert it["rotation_probs"].shape == (3, 11) and len(it["action"]) == 6
         assert np.allclose(it["rotation_probs"].sum(-1), 1, atol=1e-5)
-        assert r.info["step_size"] >= 0 and np.isclose(it["step_size"], r.info["step_size"])
+        # the step size is the expected |step| of the last iteration's distributions, six axes
+        mags = np.abs(np.asarray(it["rotation_steps"]))
+        expected = (it["rotation_probs"] * mags).sum() + (it["translation_probs"] * np.abs(it["translation_steps"])).sum()
+        assert np.isclose(r.info["step_size"], expected, rtol=1e-5) and np.isclose(it["step_size"], expected, rtol=1e-5)
+        assert 0 < r.info["step_size"] < 6 * mags.max()
         assert np.allclose(r.iterations[-1].cam_from_model, r.cam_from_model)
 
 

@@ -4,7 +4,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -30,16 +29,22 @@ def cli(*args) -> list[str]:
 
 
 def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path):
+    """A real SIGINT while scene 49 renders: the interrupt hook (cli/common.py) holds the
+    generation after rendered frame 18 of 24 (scene 48 complete) and says so on stderr; the
+    signal is sent on that line."""
     cmd = cli("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48,49", "--frames", "12")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    proc = subprocess.Popen(cmd, env={**env, "TRACKAGENT_INTERRUPT_AT": "render:18:wait"},
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     split = tmp_path / "test"
-    deadline = time.monotonic() + 240
-    while "000048" not in read_manifest(split)["scenes"] and proc.poll() is None:
-        assert time.monotonic() < deadline, "scene 48 not finished in 240 s"
-        time.sleep(0.1)
-    assert proc.poll() is None, proc.stdout.read().decode()
+    seen = []
+    for line in proc.stdout:  # blocks until the hook's line (or the end of a failed run)
+        seen.append(line.decode())
+        if b"waiting for a signal after render 18" in line:
+            break
+    assert proc.poll() is None, "".join(seen)
+    assert list(read_manifest(split)["scenes"]) == ["000048"]
     proc.send_signal(signal.SIGINT)  # while scene 49 renders
     out = proc.communicate(timeout=30)[0].decode()
     assert proc.returncode == 130, out
@@ -92,15 +97,10 @@ def test_ctrl_c_in_first_use_generation_then_the_next_track_generates_and_tracks
                           capture_output=True, text=True, timeout=300)
     assert made.returncode == 0, made.stderr
     track = cli("track", "49", "--tracker", "icp", "--frames", "all", "--max-frames", "3", "--out", tmp_path / "run")
-    proc = subprocess.Popen(track, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    deadline = time.monotonic() + 240
-    while "000049" not in read_manifest(root / "test")["pending"] and proc.poll() is None:
-        assert time.monotonic() < deadline, "generation of scene 49 did not start in 240 s"
-        time.sleep(0.05)
-    assert proc.poll() is None, proc.stdout.read().decode()
-    proc.send_signal(signal.SIGINT)
-    out = proc.communicate(timeout=30)[0].decode()
+    # Ctrl-C after the first rendered frame of scene 49 (the interrupt hook, cli/common.py)
+    proc = subprocess.run(track, env={**env, "TRACKAGENT_INTERRUPT_AT": "render:1"}, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, timeout=300)
+    out = proc.stdout.decode()
     assert proc.returncode == 130, out
     assert "interrupted: 0 of 1 scene(s) complete; the next command generates the rest" in out
     assert hidden(root / "test") == [] and not (root / "test" / "000049").exists()

@@ -8,7 +8,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -119,25 +118,29 @@ def test_bad_inputs_one_line_nothing_written(box, tmp_path, case, match):
 
 
 def test_sigint_keeps_partial_results(box, tmp_path):
-    """Ctrl-C on a (slow) source: exit 130, one line, the poses so far on disk."""
+    """A real SIGINT on a (long) source: exit 130, one line, the poses so far on disk. The
+    interrupt hook (TRACKAGENT_INTERRUPT_AT=frame:5:wait, cli/common.py) holds the run after
+    frame 5 and says so on stderr; the signal is sent on that line, so it lands there."""
     root, _, poses, depths = box
     many = [d for _ in range(40) for d in depths]  # 480 frames
     write_depth_folder(tmp_path / "long", many, K)
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "TRACKAGENT_INTERRUPT_AT": "frame:5:wait"}
     proc = subprocess.Popen([sys.executable, "-m", "trackagent.cli.main", "track", "--tracker", "icp",
                              "--source", str(tmp_path / "long"), "--intrinsics", str(tmp_path / "long" / "intrinsics.json"),
                              "--model", str(root / "box.ply"), "--init-pose", str(root / "init.json"),
                              "--poses-out", str(tmp_path / "p.csv"), "--out", str(tmp_path / "run")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    deadline = time.time() + 120
-    while time.time() < deadline and (not (tmp_path / "p.csv").exists()
-                                      or len((tmp_path / "p.csv").read_text().splitlines()) < 6):
-        time.sleep(0.2)
+    seen = []
+    for line in proc.stderr:  # blocks until the hook's line (or the end of a failed run)
+        seen.append(line)
+        if "waiting for a signal after frame 5" in line:
+            break
+    assert proc.poll() is None, "".join(seen)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert "interrupted at frame" in err and "Traceback" not in err
-    n = len(read_records(tmp_path / "run"))
-    assert 5 <= n < len(many)
-    assert len(read_results_csv(tmp_path / "p.csv")) >= n - 1
-    assert json.loads((tmp_path / "run" / "config.json").read_text())["status"] == "interrupted"
+    assert "interrupted at frame 5;" in err and "Traceback" not in err
+    assert sorted({r.index for r in read_records(tmp_path / "run")}) == [0, 1, 2, 3, 4]
+    assert len(read_results_csv(tmp_path / "p.csv")) == 5
+    conf = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert conf["status"] == "interrupted" and conf["frames_tracked"] == 5

@@ -101,10 +101,25 @@ def test_plot_run_step_panel_hook(tmp_path):
 
 
 def test_learning_plot_draws_runs_against_steps_and_time(tmp_path):
-    from trackagent.viewers.plots import plot_learning
+    from trackagent.viewers.plots import LEARNING_PANELS, learning_figure, plot_learning
 
     rows = [{"epoch": e, "steps": 160_000 * e, "seconds": 500.0 * e, "probe_rot_sign_acc": 0.5 + 0.1 * e,
              "probe_trans_sign_acc": 0.9, "probe_after_add_mm": 5.0 / e, "probe_exact_after_add_mm": 3.0 / e}
             for e in (1, 2, 3)]
     no_probe = [{"epoch": 1, "steps": 1000, "seconds": 10.0}]  # runs without the benchmark are skipped
-    _png_ok(plot_learning({"a": rows, "b": rows[:1], "c": no_probe}, tmp_path / "l.png"))
+    runs = {"a": rows, "b": rows[:1], "c": no_probe}
+    _png_ok(plot_learning(runs, tmp_path / "l.png"))
+    fig = learning_figure(runs)
+    axes = np.array(fig.axes).reshape(2, len(LEARNING_PANELS))
+    for col, (title, key) in enumerate(LEARNING_PANELS):
+        top, bottom = axes[:, col]
+        assert top.get_title() == title
+        assert top.get_xlabel() == "agent steps seen (M)" and bottom.get_xlabel() == "training wall time (min)"
+        for ax, xs in ((top, [0.16, 0.32, 0.48]), (bottom, [500 / 60, 1000 / 60, 1500 / 60])):
+            lines = [ln for ln in ax.get_lines() if ln.get_linestyle() != "--"]  # the runs, not the targets
+            assert len(lines) == 2  # run c has no probe figures
+            a, b = lines
+            assert np.allclose(a.get_xdata(), xs) and np.allclose(a.get_ydata(), [r[key] for r in rows])
+            assert np.allclose(b.get_xdata(), xs[:1]) and np.allclose(b.get_ydata(), [rows[0][key]])
+        assert top.get_yscale() == ("linear" if "sign" in key else "log")
+    assert [t.get_text() for t in axes[0, 0].get_legend().get_texts()] == ["a", "b"]

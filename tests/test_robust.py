@@ -8,7 +8,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -130,26 +129,25 @@ def _cli(*args) -> list[str]:
     return [sys.executable, "-c", "from trackagent.cli.main import run; run()", *map(str, args)]
 
 
-def test_sigint_stops_with_one_line_and_exit_130(tiny, tmp_path):
+def test_ctrl_c_stops_with_one_line_and_exit_130(tiny, tmp_path):
+    """Ctrl-C after the first of four eval jobs (TRACKAGENT_INTERRUPT_AT, cli/common.py, raises
+    the same KeyboardInterrupt a Ctrl-C does, at a known point): exit 130, one line, the
+    finished job kept; --resume finishes the run."""
     out = tmp_path / "e"
-    proc = subprocess.Popen(_cli("eval", "--dataset", tiny, "--scenes", "48,49", "--trackers", "icp,trackagent",
-                                 "--frames", "all", "--out", out),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200"})
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and proc.poll() is None:  # wait for the first finished job
-        if (out / "jobs").is_dir() and list((out / "jobs").glob("*.json")):
-            break
-        time.sleep(0.05)
-    assert proc.poll() is None, proc.communicate()[0]
-    proc.send_signal(signal.SIGINT)
-    output, _ = proc.communicate(timeout=60)
+    proc = subprocess.run(_cli("eval", "--dataset", tiny, "--scenes", "48,49", "--trackers", "icp,trackagent",
+                               "--frames", "all", "--out", out),
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600,
+                          env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200",
+                               "TRACKAGENT_INTERRUPT_AT": "job:1"})
+    output = proc.stdout
     assert proc.returncode == 130, output
     assert "Traceback" not in output
     line = [ln for ln in output.splitlines() if ln.startswith("interrupted at")]
     assert len(line) == 1 and f"partial results in {out}" in " ".join(output.split()), output
+    assert line[0].startswith("interrupted at job 2 of 4"), line
+    assert len(list((out / "jobs").glob("*.json"))) == 1  # the finished job, and only it
     conf = json.loads((out / "config.json").read_text())
-    assert conf["status"] == "interrupted" and conf["interrupted_at"]
+    assert conf["status"] == "interrupted" and conf["interrupted_at"].startswith("job 2 of 4")
     assert not (out / "summary.json").exists() and not list(out.glob("records_*.csv"))
     # resuming finishes the run
     res = invoke("eval", "--dataset", tiny, "--scenes", "48,49", "--trackers", "icp,trackagent", "--frames", "all",

@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -85,19 +84,27 @@ def test_staging_folders_of_dead_writers_are_removed(tmp_path):
 def test_sigint_stops_process_workers_and_the_rerun_completes(egl_renderer_cls, tmp_path):
     """Ctrl-C with scenes rendering in worker processes: the parent stops them at once; no
     staging folder is left; calling again finishes the rest."""
-    script = ("import sys\nfrom trackagent.data.synth import SynthConfig, generate_synth\n"
+    # the parent prints a line as soon as a first scene is in the manifest; the test sends a
+    # real SIGINT on that line (scenes of 40 frames each are still rendering then)
+    script = ("import sys\nfrom pathlib import Path\n"
+              "from trackagent.data.synth import SynthConfig, generate_synth, read_manifest\n"
               "cfg = SynthConfig(scenes=(48, 49, 50, 51), frames=40, width=160, height=120)\n"
-              "generate_synth(sys.argv[1], cfg, workers=2)\n")
+              "said = []\n"
+              "def progress(done, total):\n"
+              "    if not said and read_manifest(Path(sys.argv[1]) / 'test')['scenes']:\n"
+              "        said.append(print('first scene recorded', flush=True))\n"
+              "generate_synth(sys.argv[1], cfg, workers=2, progress=progress)\n")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     split = tmp_path / "test"
-    deadline = time.monotonic() + 240
-    while not read_manifest(split)["scenes"] and proc.poll() is None:  # a first scene recorded
-        assert time.monotonic() < deadline, "no scene finished in 240 s"
-        time.sleep(0.1)
-    assert proc.poll() is None, proc.stdout.read().decode()
+    seen = []
+    for line in proc.stdout:  # blocks until the script's line (or the end of a failed run)
+        seen.append(line.decode())
+        if b"first scene recorded" in line:
+            break
+    assert proc.poll() is None, "".join(seen)
     proc.send_signal(signal.SIGINT)
     out = proc.communicate(timeout=20)[0].decode()
     assert proc.returncode != 0 and "KeyboardInterrupt" in out

@@ -18,7 +18,8 @@ from matplotlib.figure import Figure
 from trackagent.eval.sweep import SweepRow
 from trackagent.score.records import RecordRow
 
-__all__ = ["plot_sweep", "plot_run", "run_plot_name", "plot_training", "plot_learning", "plot_bench"]
+__all__ = ["plot_sweep", "plot_run", "run_plot_name", "plot_training", "plot_learning", "learning_figure",
+           "plot_bench", "bench_figure"]
 
 _VIS_COLOR = "tab:blue"
 _REF_COLORS = ("tab:red", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
@@ -254,9 +255,14 @@ LEARNING_PANELS = (("rotation-sign accuracy (≥ 1°)", "probe_rot_sign_acc"),
 
 
 def plot_learning(runs: dict[str, list[dict]], out_png: str | Path) -> Path:
+    """Write ``learning_figure(runs)`` as a PNG; returns its path."""
+    return _save(learning_figure(runs), out_png)
+
+
+def learning_figure(runs: dict[str, list[dict]]) -> Figure:
     """The learning benchmark of training runs: each panel a probe figure against agent steps
-    seen (top row) and training wall time (bottom row); ``runs`` maps a label to its
-    per-epoch log rows (``log.jsonl``)."""
+    seen (top row, millions) and training wall time (bottom row, minutes); ``runs`` maps a
+    label to its per-epoch log rows (``log.jsonl``); runs without the probe are left out."""
     fig = Figure(figsize=(16, 7))
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, len(LEARNING_PANELS))
@@ -281,12 +287,15 @@ def plot_learning(runs: dict[str, list[dict]], out_png: str | Path) -> Path:
                     ax.axhline(2.0, color="k", ls="--", lw=0.8)
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    out_png = Path(out_png)
-    fig.savefig(out_png, dpi=110)
-    return out_png
+    return fig
 
 
 def plot_bench(result: dict, out_png: str | Path) -> Path:
+    """Write ``bench_figure(result)`` as a PNG; returns its path."""
+    return _save(bench_figure(result), out_png)
+
+
+def bench_figure(result: dict) -> Figure:
     """Stacked per-stage medians (preprocess, render, network) against objects tracked, with
     the issue's targets (33 ms for one object, 100 ms for five) as dashed lines."""
     ns = sorted(result["objects"], key=int)
@@ -309,7 +318,4 @@ def plot_bench(result: dict, out_png: str | Path) -> Path:
     ax.legend(fontsize=7)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    return out_png
+    return fig
