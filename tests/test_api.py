@@ -59,6 +59,15 @@ def test_readme_example_runs(tmp_path, monkeypatch, capsys):
     section = text[text.index("## Your own object"):]
     code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
     monkeypatch.chdir(tmp_path)
-    make_own_object_example(tmp_path / "runs" / "own_object", frames=4, size=(320, 240))
-    exec(compile(code, "README.md", "exec"), {})
-    assert "frames" in capsys.readouterr().out
+    ex = make_own_object_example(tmp_path / "runs" / "own_object", frames=4, size=(320, 240))
+    env: dict = {}
+    exec(compile(code, "README.md", "exec"), env)
+    out = capsys.readouterr().out
+    # the line it prints: "4 frames tracked; last translation (m): [x y z]", every number right
+    m = re.fullmatch(r"(\d+) frames tracked; last translation \(m\): \[([^\]]*)\]\n", out)
+    assert m, out
+    assert int(m.group(1)) == 4 == len(env["tracker"].records)
+    printed = np.array(m.group(2).split(), dtype=float)
+    assert np.array_equal(printed, env["p"].cam_from_model[:3, 3].round(3))
+    gt = np.load(ex.gt_poses)[-1]
+    assert np.abs(printed - gt[:3, 3]).max() < 0.005  # the shipped agent followed the bottle (to 5 mm)
