@@ -156,6 +156,45 @@ def test_ctrl_c_stops_with_one_line_and_exit_130(tiny, tmp_path):
     assert json.loads((out / "config.json").read_text())["status"] == "complete"
 
 
+def test_ctrl_c_in_track_stops_after_the_frame_it_names(tiny, tmp_path, monkeypatch):
+    out = tmp_path / "t"
+    args = ("track", "48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--out", out)
+    monkeypatch.setenv("TRACKAGENT_INTERRUPT_AT", "frame:3")
+    res = invoke(*args)
+    assert res.exit_code == 130, res.output
+    assert "interrupted at frame 3/8 of scene 48" in res.output and "Traceback" not in res.output
+    from trackagent.score.records import read_records
+
+    assert sorted({r.index for r in read_records(out)}) == [0, 1, 2]
+    assert json.loads((out / "config.json").read_text())["status"] == "interrupted"
+    monkeypatch.delenv("TRACKAGENT_INTERRUPT_AT")
+    res = invoke(*args, "--resume")
+    assert res.exit_code == 0, res.output
+    rows = read_records(out)
+    assert sorted({r.index for r in rows}) == list(range(8))
+    assert len(rows) == len({(r.index, r.obj_id) for r in rows})  # every frame and object once
+
+
+def test_interrupt_hook_fires_once_at_its_point(monkeypatch):
+    import typer
+
+    from trackagent.cli.common import interrupt_hook
+
+    monkeypatch.setenv("TRACKAGENT_INTERRUPT_AT", "job:2")
+    check = interrupt_hook("job")
+    check(1)
+    with pytest.raises(KeyboardInterrupt):
+        check(2)
+    check(3)  # once only
+    interrupt_hook("frame")(5)  # another kind: nothing
+    for bad in ("job", "job:x", "jobs:2", "job:2:later"):
+        monkeypatch.setenv("TRACKAGENT_INTERRUPT_AT", bad)
+        with pytest.raises(typer.BadParameter, match="TRACKAGENT_INTERRUPT_AT"):
+            interrupt_hook("job")
+    monkeypatch.delenv("TRACKAGENT_INTERRUPT_AT")
+    interrupt_hook("job")(10**6)
+
+
 def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
     """Ctrl-C (simulated after the second of four tracker x scene jobs), then --resume: the
     same summary as one uninterrupted run."""
