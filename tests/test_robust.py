@@ -4,7 +4,6 @@ runs reproduced from their config.json, the viewer's bind address and ports, hel
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
