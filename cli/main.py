@@ -210,6 +210,7 @@ def track(
         check_output_file(save, "--save", ".rrd")
     if poses_out is not None:
         check_output_file(poses_out, "--poses-out", ".csv")
+    stop = interrupt_hook("frame")
     set_threads(threads)
     models = None
     if model:
@@ -239,8 +240,6 @@ def track(
         with progress_bar(console) as bar:
             task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
             from trackagent.track.tracing import FrameCounter, TracerList
-
-            stop = interrupt_hook("frame")
 
             def frame_done(n: int) -> None:
                 bar.update(task, completed=n)

@@ -80,6 +80,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         check_output_file(save, "--save", ".rrd")
     if poses_out is not None:
         check_output_file(poses_out, "--poses-out", ".csv")
+    stop = interrupt_hook("frame")
     set_threads(threads)
     paths = parse_models(models)
     objects = {oid: load_mesh_object(p, model_units, oid, force=force) for oid, p in paths.items()}
@@ -106,7 +107,6 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
     status = "complete"
     t0 = time.perf_counter()
-    stop = interrupt_hook("frame")
     try:
         with progress_bar(console) as bar:
             task = bar.add_task(f"{tracker} {name}", total=total)
