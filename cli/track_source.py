@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from trackagent.cli.common import console, progress_bar
+from trackagent.cli.common import console, interrupt_hook, progress_bar
 
 
 def parse_models(specs: List[str]) -> dict[int, Path]:
@@ -80,6 +80,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         check_output_file(save, "--save", ".rrd")
     if poses_out is not None:
         check_output_file(poses_out, "--poses-out", ".csv")
+    stop = interrupt_hook("frame")
     set_threads(threads)
     paths = parse_models(models)
     objects = {oid: load_mesh_object(p, model_units, oid, force=force) for oid, p in paths.items()}
@@ -121,6 +122,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
                         sys.stdout.write(json.dumps(p.to_json()) + "\n")
                     sys.stdout.flush()
                 bar.update(task, completed=k + 1)
+                stop(k + 1)
     except KeyboardInterrupt:
         status = "interrupted"
     except BrokenPipeError:  # the program reading --jsonl went away: stop cleanly, keep the run
