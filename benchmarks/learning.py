@@ -22,24 +22,31 @@ from pathlib import Path
 
 import torch
 
-from trackagent.agent.actions import N_CLASSES, _largest_step_classes
+from trackagent.agent.actions import N_CLASSES, largest_step_classes
 from trackagent.agent.checkpoint import load_agent
-from trackagent.agent.geo import icp_step
+from trackagent.agent.gn import GnConfig, gn_motion
 from trackagent.agent.network import AgentConfig, AgentNet, PolicyOutput
 from trackagent.train.probe import ProbeConfig, build_probe_set, run_probe
 from trackagent.viewers.plots import plot_learning
 
 
 class GNPolicy(AgentNet):
-    """No learning: each step is the largest action not exceeding the state's robust
-    point-to-plane solve against O_t (all segment points, no segmentation)."""
+    """No learning: the solve of ``--tracker gn`` (``trackagent.agent.gn``) as the probe's
+    network: each step is the largest action not exceeding the state's robust point-to-plane
+    solve against O_t (all segment points, no segmentation), as a (near) one-hot policy."""
 
     def forward(self, source, targets):
-        weights = torch.ones(source.shape[:2])
-        x = icp_step(source, targets[-1], weights, self.config.gn_iterations)
+        x = gn_motion(source, targets[-1], self.config.gn_iterations)
         onehot = lambda c: torch.log_softmax(20.0 * torch.nn.functional.one_hot(c, N_CLASSES).float(), -1)  # noqa: E731
-        return PolicyOutput(onehot(_largest_step_classes(x[:, :3])), onehot(_largest_step_classes(x[:, 3:])),
+        return PolicyOutput(onehot(largest_step_classes(x[:, :3])), onehot(largest_step_classes(x[:, 3:])),
                             torch.zeros(len(source)), torch.ones(source.shape[:2]))
+
+
+def gn_policy(gn: GnConfig = GnConfig()) -> GNPolicy:
+    """The probe's stand-in for ``--tracker gn`` with the same points, grid and iterations."""
+    return GNPolicy(AgentConfig(encoder="geo", fusion="ref", source_points=gn.source_points,
+                                target_points=gn.target_points, iterations=gn.iterations, gn_state=True,
+                                gn_iterations=gn.gn_iterations, model_grid=gn.model_grid))
 
 
 def _pair(text: str) -> tuple[str, Path]:
@@ -54,7 +61,8 @@ def main() -> None:
     ap.add_argument("--run", action="append", default=[], type=_pair, metavar="NAME=DIR",
                     help="a training run whose per-epoch probe figures (log.jsonl) are plotted (repeatable)")
     ap.add_argument("--gn-policy", action="store_true",
-                    help="also probe the quantised Gauss-Newton policy (no network; grid 96, 3 iterations)")
+                    help="also probe the quantised Gauss-Newton policy of --tracker gn (no network; grid 96, "
+                    "3 Gauss-Newton iterations per step)")
     ap.add_argument("--samples", type=int, default=ProbeConfig.samples)
     ap.add_argument("--cache", type=Path, default=Path("runs/probe_cache"), help="probe-set cache")
     ap.add_argument("--threads", type=int, default=1)
@@ -69,8 +77,7 @@ def main() -> None:
            "checkpoints": {}, "runs": {}}
     nets = [(name, *load_agent(path)) for name, path in a.checkpoint]
     if a.gn_policy:
-        nets.append(("gn-policy", GNPolicy(AgentConfig(encoder="geo", fusion="ref", source_points=128,
-                                                       gn_state=True, model_grid=96)), None))
+        nets.append(("gn-policy", gn_policy(), None))
     for name, net, ckpt in nets:
         ps = build_probe_set(cfg, net.config.source_points, a.cache)
         t0 = time.perf_counter()

@@ -17,7 +17,7 @@ CORE = REPO / "trackagent"
 ALLOWED_LOCAL = {
     # module file -> the trackagent modules it may import inside a function, each for a reason
     # written beside the import (a start-up cost or an optional dependency)
-    "run/registry.py": {"trackagent.agent.checkpoint", "trackagent.agent.updater"},
+    "run/registry.py": {"trackagent.agent.checkpoint", "trackagent.agent.updater", "trackagent.agent.gn"},
 }
 
 

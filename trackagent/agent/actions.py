@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 __all__ = ["STEPS", "STEP_VALUES", "N_CLASSES", "ZERO_CLASS", "values_of", "euler_to_matrix",
-           "matrix_to_euler", "step_transform", "expert_classes", "expected_step_size"]
+           "matrix_to_euler", "step_transform", "motion_transform", "largest_step_classes", "expert_classes", "expected_step_size"]
 
 STEPS = (0.00066, 0.002, 0.006, 0.018, 0.054)
 """Step sizes of ReAgent / TrackAgent (radians or normalised units)."""
@@ -50,19 +50,27 @@ def matrix_to_euler(R: torch.Tensor) -> torch.Tensor:
 def step_transform(rot_classes: torch.Tensor, trans_classes: torch.Tensor,
                    centroid: torch.Tensor) -> torch.Tensor:
     """(B, 4, 4) transform of one step: rotate about ``centroid`` (B, 3), then translate."""
-    R = euler_to_matrix(values_of(rot_classes))
-    t = values_of(trans_classes)
+    return motion_transform(values_of(rot_classes), values_of(trans_classes), centroid)
+
+
+def motion_transform(angles: torch.Tensor, t: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) transform of a step given by its values, not classes: (B, 3) Euler angles
+    (rad) about ``centroid`` (B, 3), then the (B, 3) translation (normalised units)."""
+    R = euler_to_matrix(angles)
     S = torch.eye(4, dtype=R.dtype, device=R.device).repeat(len(R), 1, 1)
     S[:, :3, :3] = R
     S[:, :3, 3] = centroid - (R @ centroid.unsqueeze(-1)).squeeze(-1) + t
     return S
 
 
-def _largest_step_classes(v: torch.Tensor) -> torch.Tensor:
+def largest_step_classes(v: torch.Tensor) -> torch.Tensor:
     """(B, 3) residuals -> (B, 3) classes of the largest step not exceeding |v|, signed."""
     steps = torch.as_tensor(STEPS, dtype=v.dtype, device=v.device)
     k = (v.abs().unsqueeze(-1) >= steps).sum(-1)  # 0 = no step fits
     return torch.where(v >= 0, ZERO_CLASS + k, ZERO_CLASS - k)
+
+
+_largest_step_classes = largest_step_classes  # the name older callers import
 
 
 def expert_classes(residual: torch.Tensor, centroid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -73,7 +81,7 @@ def expert_classes(residual: torch.Tensor, centroid: torch.Tensor) -> tuple[torc
     t = residual[:, :3, 3]
     rot = matrix_to_euler(R)
     trans = (R @ centroid.unsqueeze(-1)).squeeze(-1) + t - centroid
-    return _largest_step_classes(rot), _largest_step_classes(trans)
+    return largest_step_classes(rot), largest_step_classes(trans)
 
 
 def expected_step_size(rot_probs: torch.Tensor, trans_probs: torch.Tensor) -> torch.Tensor:

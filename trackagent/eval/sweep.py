@@ -30,7 +30,7 @@ from trackagent.eval.evaluate import EvalConfig, check_evaluation, write_evaluat
 from trackagent.eval.executors import ExecutorSpec
 from trackagent.eval.jobs import JobsFailed, plan_jobs, run_eval_jobs
 from trackagent.files import write_json
-from trackagent.run.registry import AGENT_TRACKERS
+from trackagent.run.registry import STEP_SIZE_TRACKERS
 from trackagent.track.reinit import parse_reinit_policy
 
 __all__ = ["SweepError", "SweepParam", "SWEEP_PARAMS", "parse_sweep", "SweepConfig", "SweepRow",
@@ -237,9 +237,9 @@ def _check_trackers(cfg: SweepConfig) -> None:
     """Refuse parameters the swept tracker does not have."""
     for name, _ in cfg.sweeps:
         need = SWEEP_PARAMS[name].needs_tracker
-        if need == "agent" and cfg.tracker not in AGENT_TRACKERS:
-            raise SweepError(f"{name} needs an agent tracker (--trackers trackagent, or one of "
-                             f"{', '.join(AGENT_TRACKERS)}); {cfg.tracker} reports no step size")
+        if need == "agent" and cfg.tracker not in STEP_SIZE_TRACKERS:
+            raise SweepError(f"{name} needs an agent tracker or gn (--trackers trackagent, or one of "
+                             f"{', '.join(STEP_SIZE_TRACKERS)}); {cfg.tracker} reports no step size")
 
 
 def _grid_policy(params: dict[str, float]) -> str:

@@ -1,5 +1,5 @@
 """The updater registry: tracker names (``trackagent``, ``reg``, ``ref``, ``early``, ``late``,
-``icp``) and the pose updater each builds, with its checkpoint."""
+``gn``, ``gn-unquantised``, ``icp``) and the pose updater each builds, with its checkpoint."""
 
 from __future__ import annotations
 
@@ -14,16 +14,37 @@ log = logging.getLogger("trackagent")
 
 AGENT_TRACKERS = {"trackagent": "hybrid", "reg": "reg", "ref": "ref", "early": "early", "late": "late"}
 """Agent trackers and their fusion variant (``trackagent`` is the paper's hybrid)."""
-TRACKERS = (*AGENT_TRACKERS, "icp")
+GN_TRACKERS = {"gn": True, "gn-unquantised": False}
+"""The agent's Gauss-Newton solve without a network (``trackagent.agent.gn``), and whether its
+steps are quantised to the agent's actions."""
+TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS, "icp")
+STEP_SIZE_TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS)
+"""Trackers that report a final step size (what the ``auto`` reinit policy's uncertainty
+part and its sweep parameters need)."""
 
 
 def make_updater(name: str, trace_iterations: bool = False, checkpoint: str | Path | None = None,
                  device: str = "cpu"):
     """The pose updater called ``name`` (see ``TRACKERS``); ``trace_iterations`` makes it
     record every alignment iteration (for the viewer's iteration level). Agent trackers load
-    ``checkpoint`` (default: the shipped ``data/checkpoints/trackagent_<fusion>.pt``)."""
+    ``checkpoint`` (default: the shipped ``data/checkpoints/trackagent_<fusion>.pt``); the gn
+    trackers need none and take their points, grid and iterations from ``checkpoint``'s config
+    when one is given (default: ``GnConfig``'s, the shipped agent's)."""
     if name == "icp":
         return IcpUpdater(IcpConfig(trace_iterations=trace_iterations))
+    if name in GN_TRACKERS:
+        # local: the solve imports torch (~1 s), which ICP-only commands never need
+        from trackagent.agent.checkpoint import CheckpointError
+        from trackagent.agent.gn import GnConfig, GnUpdater
+
+        if checkpoint is None:
+            return GnUpdater(GnConfig(quantise=GN_TRACKERS[name]), name=name, trace_iterations=trace_iterations,
+                             device=device)
+        try:
+            return GnUpdater.from_checkpoint(checkpoint, GN_TRACKERS[name], name=name,
+                                             trace_iterations=trace_iterations, device=device)
+        except CheckpointError as exc:
+            raise EvalError(str(exc)) from None
     if name in AGENT_TRACKERS:
         # local: the agent imports torch (~1 s), which ICP-only commands never need
         from trackagent.agent.checkpoint import CheckpointError
