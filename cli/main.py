@@ -75,7 +75,8 @@ _OPT_DATASET = typer.Option("ycbv-synth", "--dataset", metavar="NAME|DIR",
                             help="Dataset name (ycbv-synth, ycbv-replica, ycbv) or BOP root path.")
 _OPT_MAX_FRAMES = typer.Option(None, "--max-frames", min=1, metavar="N", help="Track at most N frames per sequence.")
 _OPT_TRACKER = typer.Option("trackagent", "--tracker", metavar="NAME",
-                            help="Pose updater: trackagent (shipped checkpoint) | reg | ref | early | late | icp.")
+                            help="Pose updater: trackagent (shipped checkpoint) | reg | ref | early | late | gn | "
+                            "gn-unquantised (the agent's Gauss-Newton solve, no network) | icp.")
 _OPT_CHECKPOINT = typer.Option(None, "--checkpoint", metavar="FILE",
                                help="Agent checkpoint (default: the shipped one).")
 _OPT_REINIT = typer.Option("every:30", "--reinit", metavar="POLICY",
@@ -277,7 +278,8 @@ def eval_(
     dataset: str = _OPT_DATASET,
     scenes: str = typer.Option("48-59", "--scenes", metavar="IDS", help="Scene ids, e.g. 48-59 or 48,50."),
     trackers: str = typer.Option("trackagent", "--trackers", metavar="NAMES",
-                                 help="Comma-separated trackers: trackagent, reg, ref, early, late, icp."),
+                                 help="Comma-separated trackers: trackagent, reg, ref, early, late, gn, "
+                                 "gn-unquantised, icp."),
     checkpoint: Optional[List[str]] = typer.Option(
         None, "--checkpoint", metavar="[TRACKER=]FILE",
         help="TRACKER=FILE (repeatable), or FILE for the single agent tracker."),

@@ -182,7 +182,31 @@ def _tiny_bop(moving_box, root):
     from trackagent.data.frame import CameraInfo, ObjectAnnotation
 
     model, poses, depths = moving_box
-    write_scene(root / "test" / "000001", [SceneFrame(i, CameraInfo(K, 0.1), np.nan_to_num(d), (ObjectAnnotation(1, T),))
-                                            for i, (T, d) in enumerate(zip(poses, depths), start=1)])
+    write_scene(root / "test" / "000001", [SceneFrame(i, CameraInfo(K, 0.1), np.nan_to_num(d),
+                                                      (ObjectAnnotation(1, T),))
+                                           for i, (T, d) in enumerate(zip(poses, depths), start=1)])
     trimesh.Trimesh(model.vertices * 1000, model.faces, process=False).export(root / "box.ply")
     return root
+
+
+def test_sweeps_accept_gn_for_the_step_size_parameters():
+    from trackagent.eval.evaluate import EvalConfig
+    from trackagent.eval.sweep import SweepConfig, SweepError, _check_trackers, parse_sweep
+
+    sweep = (parse_sweep("step_max=0.01:0.05:3"),)
+    for name in ("gn", "gn-unquantised"):
+        _check_trackers(SweepConfig(base=EvalConfig(trackers=(name,)), sweeps=sweep, references=()))
+    with pytest.raises(SweepError, match="icp reports no step size"):
+        _check_trackers(SweepConfig(base=EvalConfig(trackers=("icp",)), sweeps=sweep, references=()))
+
+
+def test_python_api_tracker_gn(moving_box):
+    import trackagent
+
+    model, poses, depths = moving_box
+    tracker = trackagent.Tracker.from_checkpoint(models=[model], tracker="gn", init_pose=poses[0])
+    with tracker:
+        for frame in frames_of(poses[:4], depths[:4]):
+            p = tracker.step(frame)[1]
+    assert tracker.resolved_config()["tracker"] == "gn" and np.isfinite(p.step_size)
+    assert np.linalg.norm(p.cam_from_model[:3, 3] - poses[3][:3, 3]) < 0.01
