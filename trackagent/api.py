@@ -133,7 +133,7 @@ class Tracker:
                         checkpoint: str | Path | None = None, *, tracker: str = "trackagent",
                         trace_iterations: bool = False, **kwargs) -> "Tracker":
         """A tracker with an agent checkpoint (default: the shipped one of ``tracker``'s fusion
-        variant) or ``tracker="icp"``; other arguments as ``Tracker``."""
+        variant), ``tracker="gn"`` (no checkpoint needed) or ``tracker="icp"``; other arguments as ``Tracker``."""
 
         return cls(models, make_updater(tracker, trace_iterations=trace_iterations, checkpoint=checkpoint), **kwargs)
 

@@ -51,7 +51,7 @@ class RunConfig:
     """What to track and how (shared by ``track`` and ``eval``)."""
 
     tracker: str = "trackagent"
-    """Pose updater: trackagent (hybrid agent) | reg | ref | early | late | icp."""
+    """Pose updater: trackagent (hybrid agent) | reg | ref | early | late | gn | gn-unquantised | icp."""
     checkpoint: str | None = None
     """Agent checkpoint (None: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"
