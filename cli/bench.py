@@ -7,21 +7,25 @@ from typing import Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.options import deprecated_option, renamed
 
 
 @friendly
 def bench_cmd(
-    objects: str = typer.Option("1,2,4,8,12", "--objects", metavar="N,N,...", help="Object counts, e.g. 1,2,4,8,12."),
+    n_objects: str = typer.Option("1,2,4,8,12", "--n-objects", metavar="N,N,...",
+                                  help="Numbers of objects tracked together, e.g. 1,2,4,8,12."),
     json_out: Path = typer.Option(Path("runs/bench.json"), "--json", metavar="FILE.json",
                                   help="Write the medians here (JSON)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also write a stacked-bar plot (PNG)."),
     tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME", help="Agent tracker to time."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE",
                                               help="Agent checkpoint (default: shipped)."),
-    frames: int = typer.Option(40, "--frames", min=1, metavar="N", help="Timed frames per object count."),
+    n_frames: int = typer.Option(40, "--n-frames", min=1, metavar="N", help="Timed frames per object count."),
     warmup: int = typer.Option(5, "--warmup", min=0, metavar="N", help="Untimed frames first."),
     threads: int = threads_option(),
     device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device of the network."),
+    old_objects: Optional[str] = deprecated_option("--objects", "--n-objects", metavar="N,N,..."),
+    old_frames: Optional[int] = deprecated_option("--frames", "--n-frames", min=1, metavar="N"),
 ):
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
     from trackagent.data.catalog import parse_ids
@@ -31,12 +35,12 @@ def bench_cmd(
     from trackagent.run.rundir import check_output_file
     from trackagent.runtime import set_threads
 
-    counts = tuple(parse_ids(objects))
+    counts = tuple(parse_ids(renamed(n_objects, old_objects)))
     check_output_file(json_out, "--json", ".json")
     if plot:
         check_output_file(plot, "--plot", ".png")
     set_threads(threads)
-    cfg = BenchConfig(objects=counts, frames=frames, warmup=warmup, threads=threads, device=device)
+    cfg = BenchConfig(objects=counts, frames=renamed(n_frames, old_frames), warmup=warmup, threads=threads, device=device)
     updater = make_updater(tracker, checkpoint=checkpoint, device=device)  # checked before the first frame
     make = lambda: updater  # noqa: E731
     with progress_bar() as bar:

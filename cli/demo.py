@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar
+from trackagent.cli.options import deprecated_option, renamed
 
 app = typer.Typer(no_args_is_help=True, help="Examples that need nothing external.")
 
@@ -15,16 +16,19 @@ app = typer.Typer(no_args_is_help=True, help="Examples that need nothing externa
 @friendly
 def own_object(
     out: Path = typer.Option(Path("runs/own_object"), "--out", metavar="DIR", help="Where the example's files go."),
-    frames: int = typer.Option(90, "--frames", min=2, metavar="N", help="Frames rendered (30 fps)."),
+    n_frames: int = typer.Option(90, "--n-frames", min=2, metavar="N", help="Frames rendered (30 fps)."),
     tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME", help="trackagent | ref | reg | icp ..."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent checkpoint (default: shipped)."),
     width: int = typer.Option(640, "--width", min=32, metavar="PX", help="Image width, pixels."),
     height: int = typer.Option(480, "--height", min=24, metavar="PX", help="Image height, pixels."),
+    old_frames: Optional[int] = deprecated_option("--frames", "--n-frames", min=2, metavar="N"),
 ):
     """Render a stand-in "user" mesh (YCB-V's mustard bottle, in clutter, with sensor noise)
     into a depth-PNG folder and a ROS 2 bag, track it from each with --init-pose, and print
     the ADD it reached against the generator's poses."""
     from rich.table import Table
+
+    frames = renamed(n_frames, old_frames)
 
     from trackagent.own_object import make_own_object_example, run_own_object_demo
 

@@ -13,6 +13,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 from trackagent.cli.common import console, friendly, progress_bar
+from trackagent.cli.options import deprecated_option, renamed
 
 app = typer.Typer(no_args_is_help=True, help="Generate, replicate or fetch a dataset.")
 
@@ -113,7 +114,7 @@ def _resume_command(root: Path, manifest: dict, scene_ids: list[int]) -> str:
     cfg = pending[0].get("config", {})
     split = " --split train" if cfg.get("split") == "train" else ""
     return (f"trackagent load ycbv-synth --out {root}{split} --scenes {','.join(map(str, scene_ids))} "
-            f"--frames {cfg.get('frames', 90)} --seed {cfg.get('seed', 0)}")
+            f"--scene-frames {cfg.get('frames', 90)} --seed {cfg.get('seed', 0)}")
 
 
 @app.command("ycbv-synth")
@@ -122,10 +123,12 @@ def ycbv_synth(
     out: Optional[Path] = typer.Option(None, "--out", metavar="DIR", help="Dataset root (default data/ycbv-synth)."),
     scenes: Optional[str] = typer.Option(None, "--scenes", metavar="IDS", help="Scene ids (default: 48-59 for test, 1-20 for train)."),
     split: str = typer.Option("test", "--split", metavar="test|train", help="Which split to generate."),
-    frames: Optional[int] = typer.Option(None, "--frames", min=2, metavar="N", help="Frames per scene."),
+    scene_frames: Optional[int] = typer.Option(None, "--scene-frames", min=2, metavar="N",
+                                               help="Frames per scene (default 90)."),
     seed: int = typer.Option(0, "--seed", metavar="N", help="Random seed of the scene layouts and sensor noise."),
     force: bool = typer.Option(False, "--force", help="Delete the split and generate it anew (needed when it "
                                "holds scenes made with other settings)."),
+    old_frames: Optional[int] = deprecated_option("--frames", "--scene-frames", min=2, metavar="N"),
 ):
     """Deterministic synthetic YCB-V-like dataset in BOP format.
 
@@ -143,6 +146,7 @@ def ycbv_synth(
         cfg = replace(cfg, scenes=tuple(parse_ids(scenes)))
     elif split == "train":
         cfg = replace(cfg, scenes=tuple(range(1, 21)))
+    frames = renamed(scene_frames, old_frames)
     if frames:
         cfg = replace(cfg, frames=frames)
     if force and (out / split).exists():

@@ -15,7 +15,9 @@ from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
 from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.options import config_help, config_option
 from trackagent.cli.train import train_cmd
+from trackagent.run.sequence import RunConfig
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Depth-only 6D object pose tracking (TrackAgent toolkit).")
@@ -44,7 +46,6 @@ def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logg
 def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
                 checkpoint=None):
     from trackagent.data.catalog import parse_ids
-    from trackagent.run.sequence import RunConfig
     from trackagent.track.loop import TrackerConfig
 
     deg = mm = 0.0
@@ -73,20 +74,21 @@ def _ensure_dataset(name: str, scenes) -> None:
 
 _OPT_DATASET = typer.Option("ycbv-synth", "--dataset", metavar="NAME|DIR",
                             help="Dataset name (ycbv-synth, ycbv-replica, ycbv) or BOP root path.")
-_OPT_MAX_FRAMES = typer.Option(None, "--max-frames", min=1, metavar="N", help="Track at most N frames per sequence.")
-_OPT_TRACKER = typer.Option("trackagent", "--tracker", metavar="NAME",
-                            help="Pose updater: trackagent (shipped checkpoint) | reg | ref | early | late | icp.")
-_OPT_CHECKPOINT = typer.Option(None, "--checkpoint", metavar="FILE",
-                               help="Agent checkpoint (default: the shipped one).")
-_OPT_REINIT = typer.Option("every:30", "--reinit", metavar="POLICY",
-                           help="none | every:N | visibility[:TAU_MM,MIN_FRACTION] | auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX]")
-_OPT_INIT = typer.Option("gt", "--init", metavar="SOURCE", help="Reinit source: gt | results:FILE (BOP results CSV).")
-_OPT_FRAMES = typer.Option("keyframes", "--frames", metavar="keyframes|all",
-                           help="Track the official keyframes (headline protocol) or every frame.")
-_OPT_KEYS = typer.Option(None, "--keyframes", metavar="FILE", help="Keyframe list (YCB-V toolbox keyframe.txt).")
-_OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM", help="Perturb every (re)init by DEG,MM.")
-_OPT_POINTS = typer.Option(1024, "--points", metavar="N", help="Observed points sampled per object (ICP; the agent "
-                           "uses its checkpoint's size, recorded in config.json).")
+# The tracking options of track and eval: defaults and help are RunConfig's (and its
+# TrackerConfig's), the configs they fill in.
+_RUN = RunConfig()
+_OPT_MAX_FRAMES = config_option(_RUN, "max_frames", "--max-frames", min=1, metavar="N")
+_OPT_TRACKER = config_option(_RUN, "tracker", "--tracker", metavar="NAME")
+_OPT_CHECKPOINT = config_option(_RUN, "checkpoint", "--checkpoint", metavar="FILE")
+_OPT_REINIT = config_option(_RUN, "reinit", "--reinit", metavar="POLICY")
+_OPT_INIT = config_option(_RUN, "init", "--init", metavar="SOURCE")
+_OPT_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all")
+_OPT_KEYS = config_option(_RUN, "keyframes_file", "--keyframes", metavar="FILE")
+_OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
+                          help=f"Perturb every (re)init by DEG,MM: {config_help(_RUN, 'tracker_config.init_noise_deg')} "
+                               f"{config_help(_RUN, 'tracker_config.init_noise_mm')}")
+_OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", metavar="N",
+                            help="(The agent's size is recorded in config.json.)")
 _OPT_OVERWRITE = typer.Option(False, "--overwrite", help="Replace an earlier run in --out (its files are removed).")
 _OPT_BIND = typer.Option("127.0.0.1", "--bind", metavar="ADDR",
                          help="Address the web viewer listens on (0.0.0.0 exposes it to the network).")
@@ -120,11 +122,11 @@ _OPT_SOURCE_HELP = ("Track from your own depth source instead of a dataset seque
 def track(
     seq: Optional[str] = typer.Argument(None, metavar="[SEQ]", help="Sequence: 48, seq48 or 000048 (omit with --source)."),
     dataset: str = _OPT_DATASET,
-    objects: Optional[str] = typer.Option(None, "--objects", metavar="IDS", help="Object ids, e.g. 1,6,14."),
+    objects: Optional[str] = config_option(_RUN, "objects", "--objects", metavar="IDS", help="E.g. 1,6,14."),
     tracker: str = _OPT_TRACKER,
     checkpoint: Optional[Path] = _OPT_CHECKPOINT,
-    reinit: Optional[str] = typer.Option(None, "--reinit", metavar="POLICY", help=_OPT_REINIT.help + " Default: "
-                                         "every:30 on a dataset, auto with --source."),
+    reinit: Optional[str] = config_option(_RUN, "reinit", "--reinit", metavar="POLICY", default=None,
+                                          help=f"Default: {_RUN.reinit} on a dataset, auto with --source."),
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
     max_frames: Optional[int] = _OPT_MAX_FRAMES,
@@ -202,7 +204,7 @@ def track(
     from trackagent.score.summary import table_markdown
 
     scene_id = parse_scene(seq)
-    cfg = _run_config(tracker, reinit or "every:30", init, frames, max_frames, objects, keyframes, init_noise,
+    cfg = _run_config(tracker, reinit or _RUN.reinit, init, frames, max_frames, objects, keyframes, init_noise,
                       points, checkpoint)
     out = out or Path("runs") / f"track_{scene_id:06d}_{tracker}"
     check_run_dir(out, overwrite, resume)

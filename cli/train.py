@@ -2,74 +2,107 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.options import config_option, deprecated_option, renamed
+from trackagent.train.config import TrainConfig
+
+_C = TrainConfig()
+"""The defaults of every option below (``TrainConfig``; the network: ``TrainConfig.agent``)."""
+
+
+def _opt(path: str, *flags: str, **kwargs):
+    return config_option(_C, path, *flags, **kwargs)
 
 
 @friendly
 def train_cmd(
     out: Path = typer.Option(Path("runs/train_hybrid"), "--out", metavar="DIR", help="Run directory (checkpoints, log, plot)."),
-    fusion: str = typer.Option("hybrid", "--fusion", metavar="NAME", help="hybrid | reg | ref | early | late."),
-    encoder: str = typer.Option("geo", "--encoder", metavar="geo|pointnet", help="geo (point-to-plane state; the shipped agent) | "
-                                "pointnet (the paper's global features)."),
-    gn_iterations: int = typer.Option(3, "--gn-iterations", min=0, metavar="N",
-                                      help="geo: Gauss-Newton iterations of the state's point-to-plane solve "
-                                           "(0: no solve in the state)."),
-    model_grid: int = typer.Option(96, "--model-grid", min=0, metavar="N",
-                                   help="geo: O_t as a surface grid of N^3 cells over all model points "
-                                        "(0: exact nearest neighbours among --model-points samples)."),
-    separate_trunks: bool = typer.Option(True, "--separate-trunks/--shared-trunk",
-                                         help="Separate rotation / translation trunks."),
-    final_relu: bool = typer.Option(True, "--final-relu/--linear-last-layer",
-                                    help="ReLU after the encoders' last layer."),
-    epochs: int = typer.Option(10, "--epochs", min=1, metavar="N", help="Epochs (a resumed run may raise it)."),
-    batches: int = typer.Option(50, "--batches-per-epoch", min=1, metavar="N", help="Trajectory batches per epoch."),
-    batch_size: int = typer.Option(32, "--batch-size", min=1, metavar="N", help="Trajectories per batch."),
-    scenes: int = typer.Option(80, "--scenes", min=1, metavar="N", help="Synthetic training scenes to render."),
-    val_scenes: int = typer.Option(4, "--val-scenes", min=1, metavar="N", help="Held-out validation scenes."),
-    scene_frames: int = typer.Option(60, "--scene-frames", min=10, metavar="N", help="Frames per training scene."),
-    widths: str = typer.Option("32,64,128", "--widths", metavar="W1,W2,...",
-                               help="Per-point encoder widths (the last is the feature size)."),
-    points: int = typer.Option(128, "--points", min=16, metavar="N", help="Points of P_t and P_{t-1}."),
-    model_points: int = typer.Option(256, "--model-points", min=16, metavar="N", help="Points of O_t."),
-    camera_paths: Optional[Path] = typer.Option(
-        None, "--camera-paths", metavar="DIR", help="Directory of TUM camera paths (e.g. ../shared/data/ycbv/train_camera_paths)."),
+    fusion: str = _opt("agent.fusion", "--fusion", metavar="NAME"),
+    encoder: str = _opt("agent.encoder", "--encoder", metavar="geo|pointnet"),
+    gn_iterations: int = _opt("agent.gn_iterations", "--gn-iterations", min=0, metavar="N"),
+    model_grid: int = _opt("agent.model_grid", "--model-grid", min=0, metavar="N"),
+    separate_trunks: bool = _opt("agent.separate_trunks", "--separate-trunks/--shared-trunk"),
+    final_relu: bool = _opt("agent.final_relu", "--final-relu/--linear-last-layer"),
+    widths: str = _opt("agent.widths", "--widths", metavar="W1,W2,...", default=",".join(map(str, _C.agent.widths))),
+    segment_points: int = _opt("agent.source_points", "--segment-points", min=16, metavar="N"),
+    model_points: int = _opt("agent.target_points", "--model-points", min=16, metavar="N"),
+    iterations: int = _opt("agent.iterations", "--iterations", min=1, metavar="N"),
+    epochs: int = _opt("epochs", "--epochs", min=1, metavar="N", help="(A resumed run may raise it.)"),
+    batches: int = _opt("batches_per_epoch", "--batches-per-epoch", min=1, metavar="N"),
+    batch_size: int = _opt("batch_size", "--batch-size", min=1, metavar="N"),
+    n_scenes: int = _opt("scenes", "--n-scenes", min=1, metavar="N"),
+    n_val_scenes: int = _opt("val_scenes", "--n-val-scenes", min=1, metavar="N"),
+    scene_frames: int = _opt("scene_frames", "--scene-frames", min=10, metavar="N"),
+    camera_paths: Optional[Path] = _opt("camera_paths", "--camera-paths", metavar="DIR",
+                                        help="(e.g. ../shared/data/ycbv/train_camera_paths)"),
+    lr: float = _opt("lr", "--lr", min=0.0, metavar="LR"),
+    lr_drop_epoch: int = _opt("lr_drop_epoch", "--lr-drop-epoch", min=0, metavar="N"),
+    bc_coef: float = _opt("bc_coef", "--bc-coef", min=0.0, metavar="W"),
+    seg_coef: float = _opt("seg_coef", "--seg-coef", min=0.0, metavar="W"),
+    expert_mix: float = _opt("expert_mix", "--expert-mix", min=0.0, max=1.0, metavar="P"),
+    expert_mix_final: float = _opt("expert_mix_final", "--expert-mix-final", min=0.0, max=1.0, metavar="P"),
+    expert_mix_epochs: int = _opt("expert_mix_epochs", "--expert-mix-epochs", min=0, metavar="N"),
+    rollout: str = _opt("rollout", "--rollout", metavar="sample|greedy"),
+    ppo: bool = _opt("ppo", "--ppo/--no-ppo"),
+    ppo_clip: float = _opt("ppo_clip", "--ppo-clip", min=0.0, metavar="EPS"),
+    value_coef: float = _opt("value_coef", "--value-coef", min=0.0, metavar="W"),
+    entropy_coef: float = _opt("entropy_coef", "--entropy-coef", min=0.0, metavar="W"),
+    buffer_fraction: float = _opt("buffer_fraction", "--buffer-fraction", min=0.0, max=1.0, metavar="F"),
     cache: Optional[Path] = typer.Option(None, "--cache", metavar="DIR", help="Scene-pool cache (default OUT/cache; shareable)."),
-    snapshot_every: int = typer.Option(0, "--snapshot-every", min=0, metavar="N", help="Keep epoch_NNN.pt every N epochs."),
-    device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device."),
-    threads: int = threads_option(),
-    probe_samples: int = typer.Option(504, "--probe-samples", min=0, metavar="N",
-                                      help="Learning-benchmark samples scored after every epoch (0: none)."),
-    seed: int = typer.Option(0, "--seed", metavar="N", help="Random seed (scenes, sampling, initial weights)."),
+    snapshot_every: int = _opt("snapshot_every", "--snapshot-every", min=0, metavar="N"),
+    device: str = _opt("device", "--device", metavar="cpu|cuda"),
+    threads: int = threads_option(_C.threads),
+    probe_samples: int = _opt("probe_samples", "--probe-samples", min=0, metavar="N"),
+    seed: int = _opt("seed", "--seed", metavar="N"),
     restart: bool = typer.Option(False, "--restart", help="Ignore OUT/last.pt and train afresh."),
     export: Optional[Path] = typer.Option(None, "--export", metavar="FILE.pt", help="Also copy the final weights here "
                                           "(e.g. data/checkpoints/trackagent_hybrid.pt)."),
     ddp: int = typer.Option(1, "--ddp", min=1, metavar="N", help="Train data-parallel on N local processes (as torchrun "
                             "--nproc-per-node N; gloo on CPU, nccl on GPUs; --batch-size is split over them)."),
+    old_points: Optional[int] = deprecated_option("--points", "--segment-points", min=16, metavar="N"),
+    old_scenes: Optional[int] = deprecated_option("--scenes", "--n-scenes", min=1, metavar="N"),
+    old_val_scenes: Optional[int] = deprecated_option("--val-scenes", "--n-val-scenes", min=1, metavar="N"),
 ):
-    """Train the agent from scratch on synthetic depth; rerun the same command to resume."""
-    from trackagent.train import TrainConfig
+    """Train the agent from scratch on synthetic depth; rerun the same command to resume.
 
+    Every option's default is TrainConfig's (the network: TrainConfig.agent); the run's
+    resolved config is saved as OUT/config.json and inside every checkpoint."""
     try:
         try:
             width_tuple = tuple(int(w) for w in widths.split(","))
         except ValueError:
             raise typer.BadParameter(f"--widths {widths!r}: give comma-separated integers, e.g. 32,64,128")
-        cfg = TrainConfig(fusion=fusion, encoder=encoder, gn_state=encoder == "geo" and gn_iterations > 0,
-                          gn_iterations=max(gn_iterations, 1), separate_trunks=separate_trunks,
-                          model_grid=model_grid if encoder == "geo" else 0,
-                          final_relu=final_relu, epochs=epochs, batches_per_epoch=batches, batch_size=batch_size,
-                          scenes=scenes, val_scenes=val_scenes, scene_frames=scene_frames,
-                          widths=width_tuple, source_points=points, target_points=model_points,
-                          probe_samples=probe_samples,
-                          camera_paths=str(camera_paths) if camera_paths else None,
-                          snapshot_every=snapshot_every, device=device, threads=threads, seed=seed)
-        cfg.agent_config()
+        if rollout not in ("sample", "greedy"):
+            raise typer.BadParameter(f"--rollout {rollout!r}: use sample or greedy")
+        geo = encoder == "geo"
+        # --gn-iterations 0: no solve in the state (gn_state off), stored as 0 iterations;
+        # --model-grid is a geo setting (stored as 0 for pointnet)
+        agent = replace(_C.agent, fusion=fusion, encoder=encoder, gn_state=geo and gn_iterations > 0,
+                        gn_iterations=gn_iterations, model_grid=model_grid if geo else 0,
+                        separate_trunks=separate_trunks, final_relu=final_relu, widths=width_tuple,
+                        source_points=renamed(segment_points, old_points), target_points=model_points,
+                        iterations=iterations)
+        cfg = replace(_C, agent=agent, epochs=epochs, batches_per_epoch=batches, batch_size=batch_size,
+                      scenes=renamed(n_scenes, old_scenes), val_scenes=renamed(n_val_scenes, old_val_scenes),
+                      scene_frames=scene_frames, camera_paths=str(camera_paths) if camera_paths else None,
+                      lr=lr, lr_drop_epoch=lr_drop_epoch, bc_coef=bc_coef, seg_coef=seg_coef,
+                      expert_mix=expert_mix, expert_mix_final=expert_mix_final, expert_mix_epochs=expert_mix_epochs,
+                      rollout=rollout, ppo=ppo, ppo_clip=ppo_clip, value_coef=value_coef, entropy_coef=entropy_coef,
+                      buffer_fraction=buffer_fraction, snapshot_every=snapshot_every, device=device,
+                      threads=threads, probe_samples=probe_samples, seed=seed)
     except ValueError as exc:
         raise typer.BadParameter(str(exc))
+    _start(cfg, out, restart, cache, export, ddp)
+
+
+def _start(cfg: TrainConfig, out: Path, restart: bool, cache: Optional[Path], export: Optional[Path],
+           ddp: int) -> None:
+    """Check the outputs, then train here or in ``ddp`` local processes (a test may replace it)."""
     from trackagent.run.rundir import check_output_dir, check_output_file
 
     check_output_dir(out)

@@ -20,7 +20,7 @@ def invoke(*args):
 def tiny(tmp_path_factory, egl_renderer_cls):
     """A synthetic dataset made by the CLI itself: scene 48, 8 frames."""
     root = tmp_path_factory.mktemp("data") / "tiny"
-    res = invoke("load", "ycbv-synth", "--out", root, "--scenes", "48", "--frames", "8")
+    res = invoke("load", "ycbv-synth", "--out", root, "--scenes", "48", "--scene-frames", "8")
     assert res.exit_code == 0, res.output
     assert "000048" in res.output
     return root
@@ -251,9 +251,9 @@ def test_replay_resumes_from_the_saved_estimate(tracked):
 def trained(tmp_path_factory, egl_renderer_cls):
     """A tiny agent trained by the CLI (1 epoch, 1 batch)."""
     out = tmp_path_factory.mktemp("train") / "run"
-    res = invoke("train", "--out", out, "--scenes", "1", "--val-scenes", "1", "--scene-frames", "12",
+    res = invoke("train", "--out", out, "--n-scenes", "1", "--n-val-scenes", "1", "--scene-frames", "12",
                  "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--widths", "8,16",
-                 "--points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0",
+                 "--segment-points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0",
                  "--export", out / "shipped.pt")
     assert res.exit_code == 0, res.output
     assert "epoch 1/1: 100 agent steps" in res.output  # one summary line per epoch
@@ -263,9 +263,9 @@ def trained(tmp_path_factory, egl_renderer_cls):
 def test_train_cli_writes_checkpoint_log_and_plot(trained):
     for name in ("final.pt", "last.pt", "log.jsonl", "training.png", "config.json", "shipped.pt"):
         assert (trained / name).is_file(), name
-    res = invoke("train", "--out", trained, "--scenes", "1", "--val-scenes", "1", "--scene-frames", "12",
+    res = invoke("train", "--out", trained, "--n-scenes", "1", "--n-val-scenes", "1", "--scene-frames", "12",
                  "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--widths", "8,32",
-                 "--points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0")
+                 "--segment-points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0")
     one_error_line(res, "other settings (widths)", "--restart")
 
 
@@ -287,7 +287,7 @@ def test_agent_track_eval_and_bench(trained, tiny, tmp_path):
                  ckpt, "--frames", "all", "--max-frames", "2", "--out", tmp_path / "e")
     assert res.exit_code == 0, res.output
     assert "trackagent ADD" in res.output and "icp ADD" in res.output
-    res = invoke("bench", "--checkpoint", ckpt, "--objects", "1,2", "--frames", "2", "--warmup", "1",
+    res = invoke("bench", "--checkpoint", ckpt, "--n-objects", "1,2", "--n-frames", "2", "--warmup", "1",
                  "--json", tmp_path / "b.json", "--plot", tmp_path / "b.png")
     assert res.exit_code == 0, res.output
     assert set(json.loads((tmp_path / "b.json").read_text())["objects"]) == {"1", "2"}

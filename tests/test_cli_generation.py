@@ -30,7 +30,7 @@ def cli(*args) -> list[str]:
 
 
 def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path):
-    cmd = cli("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48,49", "--frames", "12")
+    cmd = cli("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48,49", "--scene-frames", "12")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
@@ -54,14 +54,14 @@ def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path
 
 def test_load_refuses_a_split_made_with_other_settings(egl_renderer_cls, tmp_path):
     generate_synth(tmp_path, SynthConfig(scenes=(48,), frames=3, width=160, height=120))
-    res = invoke("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48", "--frames", "3")
+    res = invoke("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48", "--scene-frames", "3")
     assert res.exit_code == 2 and "other settings" in res.output and "--force" in res.output
 
 
 def test_first_use_of_a_scene_generates_just_that_scene(egl_renderer_cls, tmp_path, monkeypatch):
     monkeypatch.setenv("TRACKAGENT_DATA", str(tmp_path))
     root = tmp_path / "ycbv-synth"
-    assert invoke("load", "ycbv-synth", "--out", root, "--scenes", "48", "--frames", "3").exit_code == 0
+    assert invoke("load", "ycbv-synth", "--out", root, "--scenes", "48", "--scene-frames", "3").exit_code == 0
     res = invoke("track", "49", "--tracker", "icp", "--frames", "all", "--out", tmp_path / "run")
     assert res.exit_code == 0, res.output
     assert "first use of scene(s) 49" in res.output
@@ -82,13 +82,13 @@ def test_a_scene_left_by_an_interrupted_generation_is_named_with_the_fix(egl_ren
                        progress=stop_in_scene_49, workers=1)
     res = invoke("track", "49", "--dataset", tmp_path, "--tracker", "icp")
     assert res.exit_code == 1
-    assert "interrupted" in res.output and f"trackagent load ycbv-synth --out {tmp_path} --scenes 49" in res.output
+    assert "interrupted" in res.output and f"trackagent load ycbv-synth --out {tmp_path} --scenes 49 --scene-frames 3" in res.output
 
 
 def test_ctrl_c_in_first_use_generation_then_the_next_track_generates_and_tracks(egl_renderer_cls, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "TRACKAGENT_DATA": str(tmp_path)}
     root = tmp_path / "ycbv-synth"
-    made = subprocess.run(cli("load", "ycbv-synth", "--out", root, "--scenes", "48", "--frames", "12"), env=env,
+    made = subprocess.run(cli("load", "ycbv-synth", "--out", root, "--scenes", "48", "--scene-frames", "12"), env=env,
                           capture_output=True, text=True, timeout=300)
     assert made.returncode == 0, made.stderr
     track = cli("track", "49", "--tracker", "icp", "--frames", "all", "--max-frames", "3", "--out", tmp_path / "run")

@@ -43,7 +43,7 @@ def one_line(res, code, *needles):
 def tiny(tmp_path_factory, egl_renderer_cls):
     """Synthetic scenes 48 and 49, 8 frames each, made by the CLI."""
     root = tmp_path_factory.mktemp("data") / "tiny"
-    res = invoke("load", "ycbv-synth", "--out", root, "--scenes", "48,49", "--frames", "8")
+    res = invoke("load", "ycbv-synth", "--out", root, "--scenes", "48,49", "--scene-frames", "8")
     assert res.exit_code == 0, res.output
     return root
 

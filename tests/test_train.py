@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,12 +13,16 @@ import torch
 from trackagent.geometry import make_transform, rotation_from_axis_angle
 from trackagent.data.objects import ycbv_object
 from trackagent.train import TrainConfig, TrainError, train
+from trackagent.train.config import TRAIN_AGENT
 from trackagent.train.data import ScenePools, TrajectorySampler, scene_pools
 from trackagent.train.ppo import REWARD_CLOSER, REWARD_EQUAL, REWARD_FARTHER, ReplayBuffer, Transition, chamfer, gae, step_reward
 from trackagent.train.trainer import _Trainer
 
-TINY = dict(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=3,
-            trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
+REPO = Path(__file__).resolve().parents[1]
+
+TINY_AGENT = replace(TRAIN_AGENT, widths=(8, 16, 32), head_width=32, source_points=32, target_points=32,
+                     iterations=3)
+TINY = dict(agent=TINY_AGENT, trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
             batches_per_epoch=2, batch_size=2, val_trajectories=2, buffer_size=8, threads=1, probe_samples=3)
 
 
@@ -57,7 +63,7 @@ def test_a_training_step_reduces_the_bc_loss():
                          "frame_trans_m": 0.0})
     from trackagent.agent.network import AgentNet
 
-    trainer = _Trainer(cfg, AgentNet(cfg.agent_config()), None)
+    trainer = _Trainer(cfg, AgentNet(cfg.agent), None)
     batch = TrajectorySampler([_pools()], 3, 32, max_stride=1).sample(np.random.default_rng(0), 2)
     losses = []
     for _ in range(25):
@@ -94,11 +100,16 @@ def test_train_runs_a_tiny_epoch_and_resumes(tmp_path):
     # the learning benchmark, the agent steps seen and the throughput are logged every epoch
     assert 0 <= lines[0]["probe_rot_sign_acc"] <= 1 and lines[0]["probe_samples"] == 3
     assert lines[0]["steps"] == 2 * 2 * 3 * 3 and lines[0]["steps_per_s"] > 0
-    from trackagent.agent.checkpoint import load_checkpoint
+    from trackagent.agent.checkpoint import load_checkpoint, save_checkpoint
 
     ck = load_checkpoint(final)
     assert ck.optimizer is None and ck.stats["epoch"] == 1 and TrainConfig.from_dict(ck.train_config) == cfg
-    # resume: one more epoch, the scene cache is reused
+    assert ck.train_config["agent"] == ck.agent.to_dict()  # one tree: the network inside the run's config
+    # resume from a last.pt in the flat config form of older versions: one more epoch, the
+    # scene cache is reused
+    last = load_checkpoint(tmp_path / "last.pt")
+    flat = {k: v for k, v in cfg.settings().items() if k not in ("seg_width", "input_scale")}
+    save_checkpoint(tmp_path / "last.pt", replace(last, train_config=flat))
     cache = sorted((tmp_path / "cache").iterdir())
     mtimes = [p.stat().st_mtime for p in cache]
     train(TrainConfig(**{**TINY, "epochs": 2}), tmp_path)
@@ -107,7 +118,7 @@ def test_train_runs_a_tiny_epoch_and_resumes(tmp_path):
     assert [p.stat().st_mtime for p in cache] == mtimes
     assert load_checkpoint(tmp_path / "last.pt").stats["epoch"] == 2
     with pytest.raises(TrainError, match=r"other settings \(fusion\)"):
-        train(TrainConfig(**{**TINY, "epochs": 3, "fusion": "reg"}), tmp_path)
+        train(TrainConfig(**{**TINY, "epochs": 3, "agent": replace(TINY_AGENT, fusion="reg")}), tmp_path)
 
 
 def test_ppo_loss_stays_bounded_for_stale_log_probs():
@@ -122,3 +133,44 @@ def test_ppo_loss_stays_bounded_for_stale_log_probs():
                        torch.zeros(4), z[:, 0])
     loss, info = ppo_loss(out, batch, clip=0.2, value_coef=0.3, entropy_coef=0.0)
     assert torch.isfinite(loss) and abs(info["ppo_policy"]) < 5
+
+
+SHIPPED = ["trackagent_hybrid.pt", "trackagent_early.pt"]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_old_flat_checkpoint_configs_load_and_resume_check(name):
+    """The shipped checkpoints hold the flat train_config of older versions (the hybrid's with
+    all 12 network fields beside the others, the early one's without encoder & co.)."""
+    from trackagent.agent.checkpoint import load_checkpoint
+    from trackagent.train.trainer import _check_resume
+
+    path = REPO / "data" / "checkpoints" / name
+    ck = load_checkpoint(path)
+    assert "agent" not in ck.train_config and "fusion" in ck.train_config  # flat
+    cfg = TrainConfig.from_dict(ck.train_config, agent=ck.agent)
+    assert cfg.agent == ck.agent and cfg.epochs == ck.train_config["epochs"]
+    assert cfg.lr == ck.train_config["lr"] and cfg.scenes == ck.train_config["scenes"]
+    if name == "trackagent_hybrid.pt":  # every network field in the dict: the same network without the checkpoint's
+        assert TrainConfig.from_dict(ck.train_config).agent == ck.agent
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # and round-trips in the nested form
+    _check_resume(ck, replace(cfg, epochs=cfg.epochs + 5, threads=2), path)  # more epochs: resumable
+    with pytest.raises(TrainError, match=r"other settings \(lr\)"):
+        _check_resume(ck, replace(cfg, lr=cfg.lr / 2), path)
+    with pytest.raises(TrainError, match=r"other settings \(source_points\)"):
+        _check_resume(ck, replace(cfg, agent=replace(cfg.agent, source_points=64)), path)
+
+
+def test_train_config_nests_the_agent_config():
+    from dataclasses import fields
+
+    from trackagent.agent.config import AgentConfig
+
+    names = {f.name for f in fields(TrainConfig)}
+    assert not names & {f.name for f in fields(AgentConfig)}  # declared once, in AgentConfig
+    cfg = TrainConfig()
+    assert cfg.agent == TRAIN_AGENT and cfg.agent.encoder == "geo" and cfg.agent.seg_width == AgentConfig.seg_width
+    assert set(cfg.settings()) == names - {"agent"} | {f.name for f in fields(AgentConfig)}
+    with pytest.raises(ValueError, match="gn_iterations 0"):
+        replace(cfg.agent, gn_iterations=0)  # with gn_state on
+    assert replace(cfg.agent, gn_state=False, gn_iterations=0).gn_iterations == 0  # no solve, stored as such

@@ -5,16 +5,19 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import pytest
 
 from trackagent.train import TrainConfig, TrainError, train
+from trackagent.train.config import TRAIN_AGENT
 from trackagent.train.distributed import launch
 
-TINY = dict(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=3,
-            trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
+TINY_AGENT = replace(TRAIN_AGENT, widths=(8, 16, 32), head_width=32, source_points=32, target_points=32,
+                     iterations=3, model_grid=0)
+TINY = dict(agent=TINY_AGENT, trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
             batches_per_epoch=1, batch_size=4, val_trajectories=2, buffer_size=8, buffer_fraction=0.5,
-            threads=1, probe_samples=0, model_grid=0)
+            threads=1, probe_samples=0)
 
 
 def _rank_train(cfg: TrainConfig, out, cache) -> None:

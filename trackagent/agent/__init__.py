@@ -1,8 +1,19 @@
-"""The TrackAgent agent: actions and expert, network, checkpoints, the tracking updater."""
+"""The TrackAgent agent: actions and expert, network, checkpoints, the tracking updater.
 
-from trackagent.agent.checkpoint import CheckpointError, load_agent, load_checkpoint, save_checkpoint
-from trackagent.agent.network import FUSIONS, AgentConfig, AgentNet
-from trackagent.agent.updater import AgentUpdater, default_checkpoint
+The names load on first use, so ``trackagent.agent.config`` (read by the CLI at start-up)
+does not import torch."""
+
+import importlib
 
 __all__ = ["AgentConfig", "AgentNet", "FUSIONS", "AgentUpdater", "default_checkpoint", "CheckpointError",
            "load_agent", "load_checkpoint", "save_checkpoint"]
+
+_LAZY = {"AgentConfig": "config", "FUSIONS": "config", "AgentNet": "network", "AgentUpdater": "updater",
+         "default_checkpoint": "updater", "CheckpointError": "checkpoint", "load_agent": "checkpoint",
+         "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint"}
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'trackagent.agent' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)

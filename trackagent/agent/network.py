@@ -20,12 +20,13 @@ normals, P_{t-1} with normals from its own neighbourhoods.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from trackagent.agent.actions import N_CLASSES
+from trackagent.agent.config import FUSIONS, AgentConfig
 from trackagent.agent.geo import (
     GEO_FEATURES,
     GN_FEATURES,
@@ -37,75 +38,6 @@ from trackagent.agent.geo import (
 )
 
 __all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
-
-FUSIONS = ("hybrid", "reg", "ref", "early", "late")
-ENCODERS = ("pointnet", "geo")
-
-
-@dataclass(frozen=True)
-class AgentConfig:
-    """Network and inference settings of the agent (saved inside every checkpoint)."""
-
-    fusion: str = "hybrid"
-    """hybrid (registration + refinement features) | reg | ref | early (merged target
-    cloud, one encoder) | late (two policies, distributions averaged)."""
-    widths: tuple[int, ...] = (64, 128, 256)
-    """Per-point MLP widths of each encoder; the last is the global feature size."""
-    head_width: int = 256
-    """Hidden width of the policy / value trunk."""
-    seg_width: int = 32
-    """Hidden width of the segmentation branch."""
-    source_points: int = 256
-    """Points of P_t fed to the network per object."""
-    target_points: int = 256
-    """Points of P_{t-1} and of O_t."""
-    iterations: int = 10
-    """Alignment iterations per frame."""
-    input_scale: float = 10.0
-    """Point coordinates (normalised model frame) are multiplied by this before the encoders:
-    tracking residuals are ~0.01-0.1 units, and a larger input scale made the encoders
-    sensitive to them much sooner (measured: translation-direction accuracy 0.74 vs 0.51 after
-    200 supervised steps with x20)."""
-
-    encoder: str = "pointnet"
-    """pointnet (each cloud embedded on its own, global max-pool; the paper's design) | geo
-    (P_t embedded against each target through per-point point-to-plane terms; learns rotation
-    at CPU scale, see ``trackagent.agent.geo``). The default is the old network's, so older
-    checkpoints load unchanged; ``trackagent train`` defaults to geo."""
-    gn_state: bool = False
-    """geo only: add the robust point-to-plane solve of the inliers (``icp_step``) to the state."""
-    gn_iterations: int = 3
-    """Gauss-Newton iterations of that solve (correspondences re-found each time)."""
-    model_grid: int = 0
-    """geo: O_t for the refinement encoder as a surface grid of this many cells per axis over
-    all the model's surface points (``trackagent.agent.geo.surface_grid``); 0: exact nearest
-    neighbours among ``target_points`` samples."""
-    separate_trunks: bool = False
-    """Separate rotation and translation trunks (state -> head_width -> head_width/2 each, value
-    on both outputs), as in ReAgent / SporeAgent; False: one shared trunk."""
-    final_relu: bool = True
-    """ReLU after the encoder's last layer (False: linear last layer before the max-pool, as in
-    ReAgent / SporeAgent)."""
-
-    def __post_init__(self):
-        if self.fusion not in FUSIONS:
-            raise ValueError(f"unknown fusion {self.fusion!r}: use one of {', '.join(FUSIONS)}")
-        if self.encoder not in ENCODERS:
-            raise ValueError(f"unknown encoder {self.encoder!r}: use one of {', '.join(ENCODERS)}")
-        if self.gn_state and self.encoder != "geo":
-            raise ValueError("gn_state needs encoder='geo'")
-        if self.model_grid and self.encoder != "geo":
-            raise ValueError("model_grid needs encoder='geo'")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "AgentConfig":
-        d = dict(d)
-        d["widths"] = tuple(d.get("widths", cls.widths))
-        return cls(**d)
-
 
 class PointEncoder(nn.Module):
     """Shared per-point MLP (ReLU), returning (first-layer features, last-layer features)."""

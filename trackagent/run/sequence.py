@@ -51,16 +51,17 @@ class RunConfig:
     """What to track and how (shared by ``track`` and ``eval``)."""
 
     tracker: str = "trackagent"
-    """Pose updater: trackagent (hybrid agent) | reg | ref | early | late | icp."""
+    """Pose updater: trackagent (the shipped hybrid agent) | reg | ref | early | late | icp."""
     checkpoint: str | None = None
-    """Agent checkpoint (None: the shipped one of the tracker's fusion variant)."""
+    """Agent checkpoint (default: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"
-    """Reinit policy: none | every:N | visibility:TAU_MM,MIN_FRACTION |
-    auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX."""
+    """Reinit policy: none | every:N | visibility[:TAU_MM,MIN_FRACTION] |
+    auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX]."""
     init: str = "gt"
-    """Reinit source: gt | results:FILE."""
+    """Reinit source: gt | results:FILE (a BOP results CSV)."""
     frames: str = "keyframes"
-    """``keyframes`` (headline protocol) or ``all``."""
+    """Track the official keyframes (``keyframes``, the headline protocol) or every frame
+    (``all``)."""
     max_frames: int | None = None
     """Track at most this many frames per sequence."""
     objects: tuple[int, ...] | None = None
@@ -69,7 +70,7 @@ class RunConfig:
     """A keyframe list (YCB-V toolbox ``keyframe.txt`` or ``keyframes.json``) overriding the
     dataset's own."""
     tracker_config: TrackerConfig = field(default_factory=TrackerConfig)
-
+    """The tracking loop's settings (observed points per object, init noise, ...)."""
 
 @dataclass
 class TrackRun:

@@ -1,13 +1,15 @@
 """Training of the agent from scratch on synthetic depth: Behavioural Cloning + PPO.
 
-Per batch: B trajectories of ``trajectory_frames`` consecutive frames (stride 1..4, so the
-motion covers the keyframe gaps of the benchmark too), each frame aligned in
-``iterations`` steps, starting at the ground truth of the first frame; later frames start
-from the previous frame's final estimate, as in tracking. At every step the network is
-trained to imitate the expert (cross-entropy per axis) and to segment the foreground (BCE);
-the actions taken are sampled from the policy (with probability ``expert_mix`` replaced by
-the expert's, decayed to 0), rewarded by the Chamfer step reward, and stored in two replay
-buffers (in-frame steps; final steps across frames) from which PPO updates are made.
+Per batch: B trajectories of ``trajectory_frames`` consecutive frames (a random stride of
+1..``max_stride``, so the motion covers the keyframe gaps of the benchmark too), each frame
+aligned in ``agent.iterations`` steps, starting near the ground truth of the first frame;
+later frames start from the previous frame's final estimate, as in tracking. At every step
+the network is trained to imitate the expert (cross-entropy per axis) and to segment the
+foreground (BCE); the actions taken are the policy's (sampled, or argmax with ``rollout``
+greedy), each replaced by the expert's with probability ``expert_mix`` (moving linearly to
+``expert_mix_final`` over ``expert_mix_epochs``; by default a constant 0.2), rewarded by the
+Chamfer step reward, and stored in two replay buffers (in-frame steps; final steps across
+frames) from which PPO updates are made (``ppo``; off: behavioural cloning only).
 Every epoch: validation ADD/ADI AUC on held-out synthetic scenes, a JSONL log line and an
 atomic checkpoint that ``train`` resumes from.
 """
@@ -18,7 +20,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -35,7 +37,7 @@ from trackagent.agent.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from trackagent.agent.network import AgentConfig, AgentNet
+from trackagent.agent.network import AgentNet
 from trackagent.agent.updater import AgentUpdater
 from trackagent.data.objects import ycbv_object
 from trackagent.data.synth import SynthConfig
@@ -43,6 +45,7 @@ from trackagent.geometry import invert_transform, perturb_transform
 from trackagent.runtime import git_revision
 from trackagent.score.metrics import add_error, adi_error, auc
 from trackagent.track.updater import UpdateRequest
+from trackagent.train.config import TrainConfig
 from trackagent.train.data import PoolConfig, TrajectorySampler, build_pools
 from trackagent.train.distributed import (
     SINGLE,
@@ -73,132 +76,6 @@ TRAIN_SCENE_BASE, VAL_SCENE_BASE = 1000, 2000
 
 class TrainError(RuntimeError):
     """Training cannot start or resume (message names the fix)."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything that determines a training run (saved in every checkpoint)."""
-
-    fusion: str = "hybrid"
-    """Network variant: hybrid | reg | ref | early | late."""
-    encoder: str = "geo"
-    """pointnet (the paper's global-feature encoders) | geo (point-to-plane terms; see
-    ``trackagent.agent.geo``)."""
-    gn_state: bool = True
-    """geo: the inliers' robust point-to-plane solve is part of the state."""
-    gn_iterations: int = 3
-    """Gauss-Newton iterations of that solve."""
-    model_grid: int = 96
-    """geo: O_t of the refinement encoder as a surface grid of this many cells per axis over
-    all model points (0: exact nearest neighbours among ``target_points``)."""
-    separate_trunks: bool = True
-    """Separate rotation / translation trunks (ReAgent / SporeAgent)."""
-    final_relu: bool = True
-    """ReLU after the encoders' last layer (False as in ReAgent / SporeAgent)."""
-    widths: tuple[int, ...] = (32, 64, 128)
-    """Encoder widths (last = global feature size)."""
-    head_width: int = 256
-    """Policy trunk width."""
-    source_points: int = 128
-    """Points of P_t (and P_{t-1}) per object."""
-    target_points: int = 256
-    """Points of O_t per object."""
-    iterations: int = 10
-    """Alignment steps per frame."""
-    trajectory_frames: int = 10
-    """Consecutive frames per trajectory."""
-    init_rot_deg: float = 10.0
-    """Each trajectory starts from its first frame's GT perturbed by up to this rotation
-    (uniform angle, random axis), degrees: the expert's labels then span all step sizes."""
-    init_trans_m: float = 0.02
-    """... and up to this translation (uniform length, random direction), metres."""
-    frame_rot_deg: float = 5.0
-    """Every later frame's start pose (the previous final estimate) is perturbed by up to this
-    rotation too, degrees, so that the expert's labels stay informative along the trajectory
-    (without it most steps are 'stay' once the first frame has converged)."""
-    frame_trans_m: float = 0.01
-    """... and up to this translation, metres."""
-    max_stride: int = 6
-    """Trajectories step through a scene with a random stride of 1..max_stride frames."""
-    scenes: int = 80
-    """Training scenes rendered (ids 1001..)."""
-    val_scenes: int = 4
-    """Held-out validation scenes (ids 2001..)."""
-    scene_frames: int = 60
-    """Frames per rendered scene."""
-    camera_paths: str | None = None
-    """Directory of TUM camera paths (YCB-V training videos): scenes follow their motion."""
-    epochs: int = 10
-    """Epochs to train."""
-    batches_per_epoch: int = 50
-    """Trajectory batches per epoch."""
-    batch_size: int = 32
-    """Trajectories per batch: their objects go through the network together (one optimizer
-    step per frame of the batch)."""
-    val_trajectories: int = 32
-    """Validation trajectories (fixed)."""
-    lr: float = 1e-3
-    """Adam learning rate."""
-    lr_drop_epoch: int = 8
-    """From this epoch on the learning rate is 0.3 x lr (absolute epochs, so a longer run
-    shares its first epochs with a shorter one)."""
-    bc_coef: float = 1.0
-    """Weight of the behavioural-cloning loss."""
-    seg_coef: float = 1.0
-    """Weight of the segmentation loss."""
-    expert_mix: float = 0.2
-    """Initial probability of taking the expert's action instead of a sampled one."""
-    expert_mix_epochs: int = 10
-    """Epochs over which expert_mix decays linearly to ``expert_mix_final``."""
-    expert_mix_final: float = 0.2
-    """Expert share after the decay."""
-    rollout: str = "sample"
-    """Non-expert actions: ``sample`` (from the policy, on-policy for PPO) or ``greedy``
-    (argmax, DAgger-style: the states the tracker will visit)."""
-    ppo: bool = True
-    """Make PPO updates from the replay buffers (False: behavioural cloning only)."""
-    ppo_clip: float = 0.2
-    """PPO ratio clip."""
-    gamma: float = 0.99
-    """Discount."""
-    gae_lambda: float = 0.95
-    """GAE lambda."""
-    value_coef: float = 0.3
-    """Value-loss weight."""
-    entropy_coef: float = 1e-3
-    """Entropy bonus weight."""
-    buffer_size: int = 128
-    """Capacity of each replay buffer (in-frame steps, cross-frame final steps)."""
-    buffer_fraction: float = 0.1
-    """Fraction of the in-frame steps stored for PPO (bounds the PPO share of the compute)."""
-    snapshot_every: int = 0
-    """Also keep ``epoch_NNN.pt`` every this many epochs (0: only last.pt)."""
-    seed: int = 0
-    """Seed of scene rendering, sampling and initialisation."""
-    device: str = "cpu"
-    """Torch device (cpu | cuda)."""
-    threads: int = 1
-    """Torch CPU threads."""
-    probe_samples: int = 504
-    """Samples of the learning benchmark (``trackagent.train.probe``) run after every epoch
-    (0: none)."""
-
-    def agent_config(self) -> AgentConfig:
-        return AgentConfig(fusion=self.fusion, widths=tuple(self.widths), head_width=self.head_width,
-                           source_points=self.source_points, target_points=self.target_points,
-                           iterations=self.iterations, encoder=self.encoder, gn_state=self.gn_state,
-                           separate_trunks=self.separate_trunks, final_relu=self.final_relu,
-                           gn_iterations=self.gn_iterations, model_grid=self.model_grid)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "TrainConfig":
-        known = {f.name for f in fields(cls)}
-        d = {k: v for k, v in d.items() if k in known}
-        d["widths"] = tuple(d.get("widths", cls.widths))
-        return cls(**d)
 
 
 # Settings that may change when a run resumes (more epochs; another device or thread count).
@@ -271,7 +148,7 @@ class _Trainer:
         self.cfg, self.net, self.out, self.ddp = cfg, net, out, ddp
         self.device = torch.device(cfg.device)
         self.opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-        self.bank = ObjectBank(cfg.target_points, cfg.model_grid)
+        self.bank = ObjectBank(cfg.agent.target_points, cfg.agent.model_grid)
         self.roll = _Rollout(self.bank, self.device)
         self.in_frame = ReplayBuffer(cfg.buffer_size // ddp.world)  # the ranks' buffers make up one PPO batch
         self.cross = ReplayBuffer(cfg.buffer_size // ddp.world)
@@ -300,7 +177,7 @@ class _Trainer:
     def _ppo(self, buf: ReplayBuffer, acc: dict) -> None:
         t_ppo = time.perf_counter()
         batch = buf.drain()
-        grid = self.bank.grid_of_slots(batch.slots) if self.cfg.model_grid else None
+        grid = self.bank.grid_of_slots(batch.slots) if self.cfg.agent.model_grid else None
         targets = self.net.embed_targets(batch.prev, batch.model, grid)
         out = self.net(batch.source, targets)
         loss, info = ppo_loss(out, batch, self.cfg.ppo_clip, self.cfg.value_coef, self.cfg.entropy_coef)
@@ -336,7 +213,7 @@ class _Trainer:
             bc = seg_loss = 0.0
             agree = []
             rewards, values, steps = [], [], []
-            for k in range(cfg.iterations):
+            for k in range(cfg.agent.iterations):
                 src = apply_transform(A, src0)
                 out = self.net(src, targets)
                 centroid = src.mean(1)
@@ -361,19 +238,19 @@ class _Trainer:
                     values.append(out.value.detach())
                     steps.append((src.detach(), ar, at, logp, ~use_expert))
                     err = new_err
-            loss = (cfg.bc_coef * bc + cfg.seg_coef * seg_loss) / cfg.iterations
+            loss = (cfg.bc_coef * bc + cfg.seg_coef * seg_loss) / cfg.agent.iterations
             _tick(acc, "time_forward", t_roll)
             t_back = time.perf_counter()
             self.step(loss)
             _tick(acc, "time_backward", t_back)
-            acc.setdefault("bc_loss", []).append(float(bc.detach()) / cfg.iterations)
-            acc.setdefault("seg_loss", []).append(float(seg_loss.detach()) / cfg.iterations)
+            acc.setdefault("bc_loss", []).append(float(bc.detach()) / cfg.agent.iterations)
+            acc.setdefault("seg_loss", []).append(float(seg_loss.detach()) / cfg.agent.iterations)
             acc.setdefault("expert_agreement", []).append(float(np.mean(agree)))
             # in-frame PPO buffer: GAE over the frame's steps
             rw, vl = torch.stack(rewards, 1), torch.stack(values, 1)
             adv, ret = gae(rw, vl, cfg.gamma, cfg.gae_lambda)
             acc.setdefault("reward_in_frame", []).append(float(rw.mean()))
-            keep = torch.rand(B, cfg.iterations, generator=self.gen) < (cfg.buffer_fraction if cfg.ppo else 0.0)
+            keep = torch.rand(B, cfg.agent.iterations, generator=self.gen) < (cfg.buffer_fraction if cfg.ppo else 0.0)
             for k, (s, ar, at, lp, own) in enumerate(steps):
                 sel = (keep[:, k] & own).to(dev)  # PPO learns from the policy's own actions only
                 if sel.any():
@@ -431,9 +308,11 @@ def validate(net: AgentNet, sampler: TrajectorySampler, n: int, seed: int, devic
 
 
 def _check_resume(ckpt: Checkpoint, cfg: TrainConfig, path: Path) -> None:
-    old = TrainConfig.from_dict(ckpt.train_config)
-    diff = [f.name for f in fields(TrainConfig) if f.name not in _RESUMABLE
-            and getattr(old, f.name) != getattr(cfg, f.name)]
+    """TrainError unless ``cfg`` continues the run of ``ckpt`` (nested or older flat config;
+    the network it holds is ``ckpt.agent``)."""
+    old = TrainConfig.from_dict(ckpt.train_config, agent=ckpt.agent).settings()
+    new = cfg.settings()
+    diff = [k for k in new if k not in _RESUMABLE and old[k] != new[k]]
     if diff:
         raise TrainError(f"{path} was trained with other settings ({', '.join(diff)}); resume with the same "
                          "settings, or use another --out (or --restart) to start afresh")
@@ -483,7 +362,7 @@ def _train(cfg: TrainConfig, out: Path, progress: Callable | None, restart: bool
     device = f"cuda:{ddp.local_rank}" if cfg.device.startswith("cuda") and ddp.world > 1 else cfg.device
     last = out / LAST
     stats = {"epoch": 0, "batches": 0, "seconds": 0.0}
-    net = AgentNet(cfg.agent_config())
+    net = AgentNet(cfg.agent)
     ckpt = None
     if last.is_file() and not restart:
         try:
@@ -516,14 +395,14 @@ def _train(cfg: TrainConfig, out: Path, progress: Callable | None, restart: bool
     cache = Path(cache_dir) if cache_dir else out / "cache"
     train_pools, val_pools = _rank0_first(ddp, lambda: _pools(
         cfg, cache, (lambda s, d, n: progress(s, d, n, {})) if progress else None))
-    sampler = TrajectorySampler(train_pools, cfg.trajectory_frames, cfg.source_points, max_stride=cfg.max_stride)
-    val_sampler = TrajectorySampler(val_pools, cfg.trajectory_frames, cfg.source_points, max_stride=cfg.max_stride)
+    sampler = TrajectorySampler(train_pools, cfg.trajectory_frames, cfg.agent.source_points, max_stride=cfg.max_stride)
+    val_sampler = TrajectorySampler(val_pools, cfg.trajectory_frames, cfg.agent.source_points, max_stride=cfg.max_stride)
     if ckpt is None:
         stats["data_seconds"] = time.perf_counter() - t_data
     probe_cfg = ProbeConfig(samples=cfg.probe_samples)
-    probe_set = build_probe_set(probe_cfg, cfg.source_points, cache) if cfg.probe_samples and ddp.main else None
+    probe_set = build_probe_set(probe_cfg, cfg.agent.source_points, cache) if cfg.probe_samples and ddp.main else None
     total = cfg.epochs * cfg.batches_per_epoch
-    steps_per_batch = cfg.batch_size * cfg.trajectory_frames * cfg.iterations
+    steps_per_batch = cfg.batch_size * cfg.trajectory_frames * cfg.agent.iterations
     for epoch in range(stats["epoch"], cfg.epochs):
         t0 = time.perf_counter()
         if ddp.world > 1:  # every rank its own streams, restarted per epoch: a resumed run repeats them
@@ -569,7 +448,7 @@ def _train(cfg: TrainConfig, out: Path, progress: Callable | None, restart: bool
             f.write(json.dumps(line) + "\n")
         log.info("epoch %d: %s", epoch + 1, line)
         save_checkpoint(last, Checkpoint(
-            cfg.agent_config(), {k: v.detach().cpu() for k, v in net.state_dict().items()}, cfg.to_dict(),
+            cfg.agent, {k: v.detach().cpu() for k, v in net.state_dict().items()}, cfg.to_dict(),
             dict(stats), trainer.opt.state_dict(),
             {"torch": trainer.gen.get_state(), "numpy": json.dumps(rng.bit_generator.state)}, git_revision()))
         if cfg.snapshot_every and (epoch + 1) % cfg.snapshot_every == 0:

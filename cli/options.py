@@ -1,0 +1,86 @@
+"""Options read from the configs: a typer option whose default is a config field's default
+and whose help is that field's docstring (one place for both), and the hidden old spelling of
+a renamed option (kept for one release, with a one-line deprecation message on stderr)."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import functools
+import inspect
+import textwrap
+from typing import Any
+
+import typer
+
+from trackagent.cli.common import console
+
+
+@functools.lru_cache(maxsize=None)
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings of a dataclass (the string literal under each field), by
+    field name, whitespace collapsed."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _resolve(config: Any, path: str) -> tuple[Any, str]:
+    """(the object holding the field, its name) for a dotted ``path`` into ``config``."""
+    *parents, name = path.split(".")
+    obj = config
+    for p in parents:
+        obj = getattr(obj, p)
+    if name not in {f.name for f in dataclasses.fields(obj)}:
+        raise AttributeError(f"{type(obj).__name__} has no field {name!r}")
+    return obj, name
+
+
+def config_default(config: Any, path: str) -> Any:
+    """The value of ``path`` (e.g. ``agent.fusion``) in the config instance ``config``."""
+    obj, name = _resolve(config, path)
+    return getattr(obj, name)
+
+
+def config_help(config: Any, path: str) -> str:
+    """The docstring of the field at ``path`` (double backticks dropped), for ``--help``."""
+    obj, name = _resolve(config, path)
+    return field_docs(type(obj))[name].replace("``", "")
+
+
+def config_option(config: Any, path: str, *flags: str, help: str | None = None, default: Any = ...,
+                  **kwargs) -> Any:
+    """A typer option for the field at ``path`` of ``config`` (a default instance): its
+    default (``default`` overrides it where the option's type differs, e.g. a tuple given as
+    "32,64,128"), and its docstring as help (``help`` is appended to it)."""
+    value = config_default(config, path) if default is ... else default
+    text = config_help(config, path)
+    return typer.Option(value, *flags, help=f"{text} {help}" if help else text, **kwargs)
+
+
+def deprecation_line(old: str, new: str) -> str:
+    return f"warning: {old} is deprecated: use {new} (the old spelling goes in the next release)"
+
+
+def deprecated_option(old: str, new: str, **kwargs) -> Any:
+    """The hidden old spelling ``old`` of the option now called ``new``: given, it prints one
+    deprecation line on stderr; the command takes its value with ``renamed``."""
+
+    def warn(value):
+        if value is not None:
+            console.print(deprecation_line(old, new), highlight=False, markup=False, soft_wrap=True)
+        return value
+
+    return typer.Option(None, old, hidden=True, callback=warn, **kwargs)
+
+
+def renamed(new_value: Any, old_value: Any) -> Any:
+    """The value of a renamed option: the old spelling's when it was given."""
+    return new_value if old_value is None else old_value
+

@@ -1,0 +1,151 @@
+"""The CLI reads its defaults and help from the configs (one place); renamed count flags keep
+their old spelling for one release, with a one-line deprecation message on stderr."""
+
+from __future__ import annotations
+
+import click
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from trackagent.cli import train as train_cli
+from trackagent.cli.main import app
+from trackagent.cli.options import config_default, config_help
+from trackagent.run.sequence import RunConfig
+from trackagent.train.config import TrainConfig
+
+runner = CliRunner()
+
+TRAIN_FLAGS = {
+    "--fusion": "agent.fusion", "--encoder": "agent.encoder", "--gn-iterations": "agent.gn_iterations",
+    "--model-grid": "agent.model_grid", "--separate-trunks": "agent.separate_trunks",
+    "--final-relu": "agent.final_relu", "--widths": "agent.widths", "--segment-points": "agent.source_points",
+    "--model-points": "agent.target_points", "--iterations": "agent.iterations", "--epochs": "epochs",
+    "--batches-per-epoch": "batches_per_epoch", "--batch-size": "batch_size", "--n-scenes": "scenes",
+    "--n-val-scenes": "val_scenes", "--scene-frames": "scene_frames", "--camera-paths": "camera_paths",
+    "--lr": "lr", "--lr-drop-epoch": "lr_drop_epoch", "--bc-coef": "bc_coef", "--seg-coef": "seg_coef",
+    "--expert-mix": "expert_mix", "--expert-mix-final": "expert_mix_final",
+    "--expert-mix-epochs": "expert_mix_epochs", "--rollout": "rollout", "--ppo": "ppo", "--ppo-clip": "ppo_clip",
+    "--value-coef": "value_coef", "--entropy-coef": "entropy_coef", "--buffer-fraction": "buffer_fraction",
+    "--snapshot-every": "snapshot_every", "--device": "device", "--threads": "threads",
+    "--probe-samples": "probe_samples", "--seed": "seed",
+}
+RUN_FLAGS = {"--tracker": "tracker", "--checkpoint": "checkpoint", "--init": "init", "--frames": "frames",
+             "--max-frames": "max_frames", "--keyframes": "keyframes_file",
+             "--points": "tracker_config.points_per_segment"}
+
+
+def _command(name: str) -> tuple[click.Command, dict[str, click.Parameter]]:
+    cmd = typer.main.get_command(app).commands[name]
+    return cmd, {opt: p for p in cmd.params for opt in p.opts}
+
+
+def _shown_default(value) -> str:
+    if isinstance(value, tuple):
+        return ",".join(map(str, value))
+    return str(value)
+
+
+def test_train_help_shows_the_train_config_defaults_and_docstrings():
+    cmd, params = _command("train")
+    ctx = click.Context(cmd, info_name="train")
+    for flag, path in TRAIN_FLAGS.items():
+        p = params[flag]
+        value = config_default(TrainConfig(), path)
+        _, text = p.get_help_record(ctx)
+        if flag != "--threads":  # the shared --threads help, with TrainConfig's default
+            assert text.startswith(config_help(TrainConfig(), path)), flag
+        if isinstance(value, bool):
+            assert p.default is value and f"[default: {(p.opts if value else p.secondary_opts)[0][2:]}]" in text
+        elif value is None:
+            assert p.default is None and "[default:" not in text, flag
+        else:
+            assert f"[default: {_shown_default(value)}" in text, (flag, text)
+    assert set(TRAIN_FLAGS) | {"--out", "--cache", "--restart", "--export", "--ddp"} == set(params) - {
+        "--points", "--scenes", "--val-scenes"}  # every option accounted for (and the hidden old spellings)
+
+
+@pytest.mark.parametrize("name", ["track", "eval"])
+def test_tracking_options_of_track_and_eval_show_the_run_config(name):
+    cmd, params = _command(name)
+    ctx = click.Context(cmd, info_name=name)
+    for flag, path in RUN_FLAGS.items():
+        if name == "eval" and flag in ("--tracker", "--checkpoint"):
+            continue  # eval: --trackers NAMES, --checkpoint TRACKER=FILE
+        value = config_default(RunConfig(), path)
+        assert params[flag].default == value, flag
+        assert params[flag].get_help_record(ctx)[1].startswith(config_help(RunConfig(), path)), flag
+    reinit = params["--reinit"]
+    assert reinit.default == (RunConfig().reinit if name == "eval" else None)  # track: auto with --source
+
+
+@pytest.fixture()
+def train_config(monkeypatch):
+    """``trackagent train ...`` parsed into its TrainConfig (nothing trained)."""
+    got = {}
+    monkeypatch.setattr(train_cli, "_start", lambda cfg, *rest: got.setdefault("cfg", cfg))
+
+    def parse(*args):
+        res = runner.invoke(app, ["train", *map(str, args)], catch_exceptions=False)
+        return res, got.pop("cfg", None)
+
+    return parse
+
+
+def test_train_without_options_is_the_train_config(train_config):
+    res, cfg = train_config()
+    assert res.exit_code == 0, res.output
+    assert cfg == TrainConfig() and res.stderr == ""
+
+
+def test_ppo_bc_and_learning_rate_flags_reach_the_train_config(train_config):
+    res, cfg = train_config("--no-ppo", "--lr", "0.01", "--lr-drop-epoch", "3", "--bc-coef", "0.5", "--seg-coef",
+                            "0.25", "--entropy-coef", "0", "--value-coef", "0.1", "--ppo-clip", "0.3", "--expert-mix",
+                            "0.5", "--expert-mix-final", "0", "--expert-mix-epochs", "4", "--rollout", "greedy",
+                            "--buffer-fraction", "0.2", "--iterations", "5")
+    assert res.exit_code == 0, res.output
+    assert cfg.ppo is False and TrainConfig().ppo is True
+    assert (cfg.lr, cfg.lr_drop_epoch, cfg.bc_coef, cfg.seg_coef, cfg.entropy_coef, cfg.value_coef, cfg.ppo_clip) == \
+        (0.01, 3, 0.5, 0.25, 0.0, 0.1, 0.3)
+    assert (cfg.expert_mix, cfg.expert_mix_final, cfg.expert_mix_epochs, cfg.rollout, cfg.buffer_fraction) == \
+        (0.5, 0.0, 4, "greedy", 0.2)
+    assert cfg.agent.iterations == 5
+    res, _ = train_config("--rollout", "beam")
+    assert res.exit_code == 2 and "--rollout 'beam': use sample or greedy" in res.output
+
+
+def test_gn_iterations_zero_is_no_solve_in_the_state_stored_as_zero(train_config):
+    res, cfg = train_config("--gn-iterations", "0")
+    assert res.exit_code == 0, res.output
+    assert cfg.agent.gn_state is False and cfg.agent.gn_iterations == 0 and cfg.agent.encoder == "geo"
+    _, cfg = train_config("--gn-iterations", "2")
+    assert cfg.agent.gn_state is True and cfg.agent.gn_iterations == 2
+    _, cfg = train_config("--encoder", "pointnet")  # geo settings are off for pointnet
+    assert cfg.agent.gn_state is False and cfg.agent.model_grid == 0
+
+
+def test_deprecated_train_flags_still_work_and_name_the_new_spelling(train_config):
+    res, cfg = train_config("--scenes", "3", "--val-scenes", "2", "--points", "64")
+    assert res.exit_code == 0, res.output
+    assert (cfg.scenes, cfg.val_scenes, cfg.agent.source_points) == (3, 2, 64)
+    lines = res.stderr.splitlines()
+    assert len(lines) == 3 and all(ln.startswith("warning: ") for ln in lines)
+    assert "warning: --scenes is deprecated: use --n-scenes (the old spelling goes in the next release)" in lines
+    assert any("--points is deprecated: use --segment-points" in ln for ln in lines)
+    assert any("--val-scenes is deprecated: use --n-val-scenes" in ln for ln in lines)
+    res, cfg = train_config("--n-scenes", "3", "--segment-points", "64")
+    assert (cfg.scenes, cfg.agent.source_points) == (3, 64) and res.stderr == ""
+
+
+def test_deprecated_bench_flags_are_accepted_with_the_message(tmp_path):
+    res = runner.invoke(app, ["bench", "--objects", "1,2", "--frames", "2", "--json", str(tmp_path / "b.txt")])
+    assert res.exit_code == 1  # the bad --json suffix, after the options were parsed
+    assert "warning: --objects is deprecated: use --n-objects" in res.stderr
+    assert "warning: --frames is deprecated: use --n-frames" in res.stderr
+
+
+def test_count_flags_are_renamed_in_help():
+    for name, gone, new in [("bench", "--frames", "--n-frames"), ("bench", "--objects", "--n-objects"),
+                            ("train", "--scenes", "--n-scenes"), ("train", "--points", "--segment-points")]:
+        out = runner.invoke(app, [name, "--help"]).output
+        assert new in out and f"{gone} " not in out, (name, gone)
