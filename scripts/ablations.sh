@@ -9,9 +9,9 @@ T=".venv/bin/trackagent train --camera-paths ../shared/data/ycbv/train_camera_pa
    --epochs 1 --batches-per-epoch 20 --threads 1"
 what=${1:-all}
 if [ "$what" = learning ] || [ "$what" = all ]; then
-  $T --out runs/abl_pointnet --encoder pointnet --widths 64,128,256 --points 256 --model-points 256 --shared-trunk
+  $T --out runs/abl_pointnet --encoder pointnet --widths 64,128,256 --segment-points 256 --model-points 256 --shared-trunk
   if [ -n "${ANCHOR:-}" ]; then  # ReAgent's 5-layer encoder: > 25 min for the 20 batches on one core
-    $T --out runs/abl_pointnet_anchor --encoder pointnet --widths 64,128,256,512,1024 --points 256 --model-points 256 \
+    $T --out runs/abl_pointnet_anchor --encoder pointnet --widths 64,128,256,512,1024 --segment-points 256 --model-points 256 \
        --separate-trunks --linear-last-layer
   fi
   $T --out runs/abl_geo_nogn --gn-iterations 0 --model-grid 0

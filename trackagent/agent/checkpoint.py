@@ -31,6 +31,8 @@ class Checkpoint:
     agent: AgentConfig
     state_dict: dict
     train_config: dict = field(default_factory=dict)
+    """The training run's ``TrainConfig.to_dict()`` (nested; older checkpoints hold a flat dict:
+    ``TrainConfig.from_dict`` reads both)."""
     stats: dict = field(default_factory=dict)
     """Training progress: epoch, steps, seconds, last validation, ..."""
     optimizer: dict | None = None
