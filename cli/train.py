@@ -77,8 +77,6 @@ def train_cmd(
             width_tuple = tuple(int(w) for w in widths.split(","))
         except ValueError:
             raise typer.BadParameter(f"--widths {widths!r}: give comma-separated integers, e.g. 32,64,128")
-        if rollout not in ("sample", "greedy"):
-            raise typer.BadParameter(f"--rollout {rollout!r}: use sample or greedy")
         geo = encoder == "geo"
         # --gn-iterations 0: no solve in the state (gn_state off), stored as 0 iterations;
         # --model-grid is a geo setting (stored as 0 for pointnet)

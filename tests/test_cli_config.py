@@ -3,6 +3,9 @@ their old spelling for one release, with a one-line deprecation message on stder
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import click
 import pytest
 import typer
@@ -111,7 +114,7 @@ def test_ppo_bc_and_learning_rate_flags_reach_the_train_config(train_config):
         (0.5, 0.0, 4, "greedy", 0.2)
     assert cfg.agent.iterations == 5
     res, _ = train_config("--rollout", "beam")
-    assert res.exit_code == 2 and "--rollout 'beam': use sample or greedy" in res.output
+    assert res.exit_code == 2 and "rollout 'beam': use sample or greedy" in res.output
 
 
 def test_gn_iterations_zero_is_no_solve_in_the_state_stored_as_zero(train_config):
@@ -149,3 +152,10 @@ def test_count_flags_are_renamed_in_help():
                             ("train", "--scenes", "--n-scenes"), ("train", "--points", "--segment-points")]:
         out = runner.invoke(app, [name, "--help"]).output
         assert new in out and f"{gone} " not in out, (name, gone)
+
+
+def test_the_configs_the_cli_reads_at_start_up_import_no_torch():
+    code = ("import sys, trackagent.cli.main, trackagent.train.config, trackagent.agent.config; "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr[-2000:]

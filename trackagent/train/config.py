@@ -9,7 +9,9 @@ from dataclasses import asdict, dataclass, fields, replace
 
 from trackagent.agent.config import AgentConfig
 
-__all__ = ["TrainConfig", "TRAIN_AGENT", "AGENT_FIELDS"]
+__all__ = ["TrainConfig", "TRAIN_AGENT", "AGENT_FIELDS", "ROLLOUTS"]
+
+ROLLOUTS = ("sample", "greedy")
 
 TRAIN_AGENT = AgentConfig(widths=(32, 64, 128), source_points=128, encoder="geo", gn_state=True,
                           model_grid=96, separate_trunks=True)
@@ -106,6 +108,10 @@ class TrainConfig:
     probe_samples: int = 504
     """Samples of the learning benchmark (``trackagent.train.probe``) run after every epoch
     (0: none)."""
+
+    def __post_init__(self):
+        if self.rollout not in ROLLOUTS:
+            raise ValueError(f"rollout {self.rollout!r}: use {' or '.join(ROLLOUTS)}")
 
     def to_dict(self) -> dict:
         """Nested: ``{"agent": {...}, "epochs": ..., ...}``."""
