@@ -159,3 +159,10 @@ def test_the_configs_the_cli_reads_at_start_up_import_no_torch():
             "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr[-2000:]
+
+
+def test_deprecated_load_frames_is_accepted_with_the_message():
+    res = runner.invoke(app, ["load", "ycbv-synth", "--frames", "3", "--split", "bogus"])
+    assert res.exit_code == 2 and "use test or train" in res.output  # refused after the options were parsed
+    assert res.stderr.splitlines()[0] == ("warning: --frames is deprecated: use --scene-frames (the old spelling "
+                                          "goes in the next release)")
