@@ -28,9 +28,9 @@ def own_object(
     the ADD it reached against the generator's poses."""
     from rich.table import Table
 
-    frames = renamed(n_frames, old_frames)
-
     from trackagent.own_object import make_own_object_example, run_own_object_demo
+
+    frames = renamed(n_frames, old_frames)
 
     with progress_bar(console) as bar:
         task = bar.add_task("render example", total=frames)
