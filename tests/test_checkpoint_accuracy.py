@@ -45,7 +45,7 @@ def _add_auc(updater, frames) -> float:
     torch.set_num_threads(1)
     models = {o: ycbv_object(o) for o in OBJECTS}
     loop = TrackingLoop(models, updater, parse_reinit_policy("none"), GtSource(), INIT_NOISE)
-    rows = rows_from_records(loop.track(frames, list(OBJECTS)), models)
+    rows = rows_from_records(loop.track(frames, list(OBJECTS)))
     assert len(rows) == FRAMES * len(OBJECTS) and sum(r.reinit for r in rows) == len(OBJECTS)
     return auc(np.array([r.add_mm for r in rows]) / 1000.0)
 

@@ -55,18 +55,18 @@ class RunConfig:
     """What to track and how (shared by ``track`` and ``eval``)."""
 
     tracker: str = "trackagent"
-    """Pose updater: trackagent (hybrid agent) | reg | ref | early | late | gn | gn-unquantised | icp."""
+    """Pose updater: trackagent (the shipped hybrid agent) | reg | ref | early | late | gn |
+    gn-unquantised (the agent's Gauss-Newton solve, no network) | icp."""
     checkpoint: str | None = None
-    """Agent checkpoint (None: the shipped one of the tracker's fusion variant)."""
+    """Agent checkpoint (default: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"
-    """Reinit policy: none | every:N | visibility:TAU_MM,MIN_FRACTION |
-    auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX (or a parsed ``ReinitPolicy``, kept as its
-    text). Parsed once, when the config is made: ``policy`` is the object; ValueError
-    explains a bad one."""
+    """Reinit policy: none | every:N | visibility[:TAU_MM,MIN_FRACTION] |
+    auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX]."""
     init: str = "gt"
-    """Reinit source: gt | results:FILE."""
+    """Reinit source: gt | results:FILE (a BOP results CSV)."""
     frames: str = "keyframes"
-    """``keyframes`` (headline protocol) or ``all``."""
+    """Track the official keyframes (``keyframes``, the headline protocol) or every frame
+    (``all``)."""
     max_frames: int | None = None
     """Track at most this many frames per sequence."""
     objects: tuple[int, ...] | None = None
@@ -75,8 +75,11 @@ class RunConfig:
     """A keyframe list (YCB-V toolbox ``keyframe.txt`` or ``keyframes.json``) overriding the
     dataset's own."""
     tracker_config: TrackerConfig = field(default_factory=TrackerConfig)
+    """The tracking loop's settings (observed points per object, init noise, ...)."""
 
     def __post_init__(self):
+        """The reinit text is parsed once, here (ValueError explains a bad one; a parsed
+        ``ReinitPolicy`` is kept as its text): ``policy`` is the object."""
         policy = parse_reinit_policy(self.reinit)
         if not isinstance(self.reinit, str):
             object.__setattr__(self, "reinit", str(policy))
