@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option
 from trackagent.cli.options import config_option, deprecated_option, renamed
+
 from trackagent.train.config import TrainConfig
 
 _C = TrainConfig()
@@ -58,6 +59,8 @@ def train_cmd(
     device: str = _opt("device", "--device", metavar="cpu|cuda"),
     threads: int = threads_option(_C.threads),
     probe_samples: int = _opt("probe_samples", "--probe-samples", min=0, metavar="N"),
+    real_depth: Optional[Path] = _opt("real_depth", "--real-depth", metavar="DIR"),
+    real_depth_frames: Optional[int] = _opt("real_depth_frames", "--real-depth-frames", min=1, metavar="N"),
     seed: int = _opt("seed", "--seed", metavar="N"),
     restart: bool = typer.Option(False, "--restart", help="Ignore OUT/last.pt and train afresh."),
     export: Optional[Path] = typer.Option(None, "--export", metavar="FILE.pt", help="Also copy the final weights here "
@@ -92,7 +95,8 @@ def train_cmd(
                       expert_mix=expert_mix, expert_mix_final=expert_mix_final, expert_mix_epochs=expert_mix_epochs,
                       rollout=rollout, ppo=ppo, ppo_clip=ppo_clip, value_coef=value_coef, entropy_coef=entropy_coef,
                       buffer_fraction=buffer_fraction, snapshot_every=snapshot_every, device=device,
-                      threads=threads, probe_samples=probe_samples, seed=seed)
+                      threads=threads, probe_samples=probe_samples, seed=seed,
+                      real_depth=str(real_depth) if real_depth else None, real_depth_frames=real_depth_frames)
     except ValueError as exc:
         raise typer.BadParameter(str(exc))
     _start(cfg, out, restart, cache, export, ddp)
@@ -171,8 +175,10 @@ def _run(cfg, out: Path, restart: bool, cache: Optional[Path], export: Optional[
                 if "probe_rot_sign_acc" in info:
                     probe = (f", sign accuracy rotation {info['probe_rot_sign_acc']:.3f} / translation "
                              f"{info['probe_trans_sign_acc']:.3f}, exact start -> {info['probe_exact_after_add_mm']:.2f} mm ADD")
+                real = (f", real depth ADD / ADI AUC {info['real_add_auc']:.1f} / {info['real_adi_auc']:.1f}"
+                        if "real_add_auc" in info else "")
                 bar.console.print(f"epoch {done}/{total}: {info['steps']:,} agent steps, {info['steps_per_s']:.0f} steps/s"
-                                  f"{probe}, validation ADD AUC {info['val_add_auc']:.1f}")
+                                  f"{probe}, validation ADD AUC {info['val_add_auc']:.1f}{real}")
                 return
             if stage not in tasks:
                 tasks[stage] = bar.add_task("rendering scenes" if stage == "scenes" else "training batches",

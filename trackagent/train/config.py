@@ -108,6 +108,12 @@ class TrainConfig:
     probe_samples: int = 504
     """Samples of the learning benchmark (``trackagent.train.probe``) run after every epoch
     (0: none)."""
+    real_depth: str | None = None
+    """A BOP dataset of real depth tracked after every epoch, to measure the sim-to-real gap
+    (never trained on; e.g. ../shared/data/ycbv/real_dev): all frames, no reinit, from GT
+    perturbed by 5 deg / 20 mm; logged as real_add_auc / real_adi_auc (None: not tracked)."""
+    real_depth_frames: int | None = None
+    """Frames per scene of that dataset to track (None: all)."""
 
     def __post_init__(self):
         if self.rollout not in ROLLOUTS:

@@ -39,6 +39,7 @@ from trackagent.agent.checkpoint import (
 )
 from trackagent.agent.network import AgentNet
 from trackagent.agent.updater import AgentUpdater
+from trackagent.data.bop import BopDataset, BopError
 from trackagent.data.objects import ycbv_object
 from trackagent.data.synth import SynthConfig
 from trackagent.geometry import invert_transform, perturb_transform
@@ -64,6 +65,7 @@ from trackagent.train.ppo import (
     step_reward,
 )
 from trackagent.train.probe import ProbeConfig, build_probe_set, run_probe
+from trackagent.train.real_depth import track_real_depth
 
 __all__ = ["TrainConfig", "TrainError", "train", "validate", "export_checkpoint", "LAST", "FINAL", "LOG"]
 
@@ -79,7 +81,8 @@ class TrainError(RuntimeError):
 
 
 # Settings that may change when a run resumes (more epochs; another device or thread count).
-_RESUMABLE = {"epochs", "device", "threads", "snapshot_every", "probe_samples"}
+_RESUMABLE = {"epochs", "device", "threads", "snapshot_every", "probe_samples", "real_depth", "real_depth_frames"}
+"""Settings a resumed run may change: they do not change what is learned."""
 
 
 def _pools(cfg: TrainConfig, cache: Path, progress):
@@ -338,6 +341,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
         raise TrainError(str(exc)) from None
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise TrainError("--device cuda: no CUDA device visible to torch on this machine; use --device cpu")
+    if cfg.real_depth:
+        try:
+            if not BopDataset(cfg.real_depth).scene_ids():
+                raise BopError(f"{cfg.real_depth} holds no scenes")
+        except BopError as exc:
+            raise TrainError(f"--real-depth: {exc}") from None
     ddp = from_env(cfg.device)
     try:
         return _train(cfg, Path(out_dir), progress if ddp.main else None, restart, cache_dir, ddp)
@@ -434,6 +443,8 @@ def _train(cfg: TrainConfig, out: Path, progress: Callable | None, restart: bool
             t_p = time.perf_counter()
             probe = {f"probe_{k}": v for k, v in run_probe(net, probe_set, probe_cfg, device).items()}
             probe["probe_seconds"] = round(time.perf_counter() - t_p, 1)
+        if cfg.real_depth:
+            probe.update(track_real_depth(net, cfg.real_depth, max_frames=cfg.real_depth_frames, device=device))
         stats["seconds"] += time.perf_counter() - t1
         line = {"epoch": epoch + 1, "batches": stats["batches"], "steps": stats["steps"],
                 "seconds": round(stats["seconds"], 1), "steps_per_s": round(cfg.batches_per_epoch * steps_per_batch / train_s, 1),
