@@ -22,8 +22,16 @@ def bench_cmd(
     warmup: int = typer.Option(5, "--warmup", min=0, metavar="N", help="Untimed frames first."),
     threads: int = threads_option(),
     device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device of the network."),
+    profile: bool = typer.Option(False, "--profile",
+                                 help="Per-stage profile of one frame (render, segment, sampling, grid lookups, "
+                                      "Gauss-Newton, network layers, ...) for each --tracker (comma-separated, "
+                                      "e.g. trackagent,icp) and --load."),
+    load: str = typer.Option("idle,loaded", "--load", metavar="idle,loaded",
+                             help="--profile: idle, and/or loaded (one CPU-bound busy loop started beside it)."),
 ):
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
+    if profile:
+        return _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threads, load)
     from trackagent.data.catalog import parse_ids
     from trackagent.eval.bench import BenchConfig, run_bench
     from trackagent.files import write_json
@@ -54,4 +62,45 @@ def bench_cmd(
         from trackagent.viewers.plots import plot_bench
 
         console.print(f"wrote {plot_bench(result, plot)}")
+    console.print(f"wrote {json_out}")
+
+
+def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threads, load):
+    from trackagent.data.catalog import parse_ids
+    from trackagent.eval.profile import ProfileConfig, run_profile
+    from trackagent.files import write_json
+    from trackagent.run.registry import make_updater
+    from trackagent.run.rundir import check_output_file
+    from trackagent.runtime import set_threads
+
+    check_output_file(json_out, "--json", ".json")
+    if plot:
+        check_output_file(plot, "--plot", ".png")
+    set_threads(threads)
+    try:
+        cfg = ProfileConfig(trackers=tuple(t.strip() for t in tracker.split(",") if t.strip()),
+                            objects=tuple(parse_ids(objects)), loads=tuple(x.strip() for x in load.split(",")),
+                            frames=frames, warmup=warmup, threads=threads)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--load") from None
+    updaters = {t: make_updater(t, checkpoint=checkpoint if t != "icp" else None) for t in cfg.trackers}
+    with progress_bar() as bar:
+        task = bar.add_task("profile runs", total=None)
+        result = run_profile(cfg, updaters.__getitem__, lambda d, t: bar.update(task, completed=d, total=t))
+    json_out.parent.mkdir(parents=True, exist_ok=True)
+    write_json(json_out, result)
+    print(f"device: {result['device']}, threads {result['threads']} (ms per frame, mean over "
+          f"{cfg.frames} frames; self time of each stage)")
+    for r in result["runs"]:
+        stages = ", ".join(f"{k} {v:.1f}" for k, v in r["stages_mean_ms"].items() if v >= 0.05)
+        print(f"{r['tracker']} x{r['objects']} {r['load']} (load avg {r['loadavg_before'][0]:.2f}): "
+              f"{r['ms_per_frame_mean']:.1f} ms/frame (median {r['ms_per_frame']:.1f}) = {stages}")
+        ops = r.get("torch_ops")
+        if ops:
+            print(f"  torch ops per frame {ops['ops']}, {ops['ops_ms']:.1f} ms inside them of "
+                  f"{ops['update_ms_profiled']:.1f} ms update (under torch.profiler)")
+    if plot:
+        from trackagent.viewers.plots import plot_profile
+
+        console.print(f"wrote {plot_profile(result, plot)}")
     console.print(f"wrote {json_out}")

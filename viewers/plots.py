@@ -313,3 +313,47 @@ def plot_bench(result: dict, out_png: str | Path) -> Path:
     out_png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_png, dpi=110)
     return out_png
+
+
+PROFILE_GROUPS = (
+    ("render", ("render",), "tab:blue"),
+    ("masks, segments, sampling", ("depth_prep", "visibility", "segment", "sampling", "id_images"), "tab:green"),
+    ("grid lookups", ("grid_lookup",), "tab:olive"),
+    ("nearest neighbours", ("nearest",), "tab:cyan"),
+    ("plane terms", ("plane_terms",), "tab:pink"),
+    ("Gauss-Newton", ("solve", "gauss_newton"), "tab:red"),
+    ("network layers", ("mlp", "seg_head", "policy_head"), "tab:orange"),
+    ("open3d ICP", ("open3d_icp",), "tab:purple"),
+)
+"""Stage groups of ``plot_profile``: (label, stage names of ``run_profile``, colour); the
+rest is drawn as "other (Python, actions, inputs)"."""
+
+
+def plot_profile(result: dict, out_png: str | Path) -> Path:
+    """One horizontal stacked bar per profiled run (tracker x objects x load) of
+    ``trackagent.eval.profile.run_profile``: mean ms per frame in each stage group."""
+    runs = result["runs"]
+    fig = Figure(figsize=(8, 0.45 * len(runs) + 1.6))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    y = np.arange(len(runs))[::-1]
+    left = np.zeros(len(runs))
+    known = {s for _, stages, _ in PROFILE_GROUPS for s in stages}
+    groups = [*PROFILE_GROUPS, ("other (Python, actions, inputs)", None, "tab:gray")]
+    for label, stages, colour in groups:
+        vals = np.array([sum(v for k, v in r["stages_mean_ms"].items()
+                             if (k in stages if stages else k not in known)) for r in runs])
+        if vals.any():
+            ax.barh(y, vals, left=left, color=colour, label=label)
+        left += vals
+    ax.set_yticks(y, [f"{r['tracker']} x{r['objects']} {r['load']} (load {r['loadavg_before'][0]:.1f})"
+                      for r in runs], fontsize=7)
+    ax.set_xlabel("ms per frame (mean; self time per stage)")
+    ax.set_title(f"{result['device']}, {result['threads']} thread(s)", fontsize=8)
+    ax.legend(fontsize=6, loc="lower right")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    return out_png

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from trackagent.agent.actions import euler_to_matrix, matrix_to_euler
+from trackagent.timing import section
 
 __all__ = ["GEO_FEATURES", "GN_FEATURES", "GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
            "correspondences", "plane_terms", "gauss_newton_step", "robust_weights", "icp_step", "gn_features"]
@@ -97,10 +98,12 @@ def correspondences(src: torch.Tensor, target) -> tuple[torch.Tensor, torch.Tens
     """Nearest target point and normal of every source point: (B, N, 3) source against a
     (B, M, 6) cloud with normals (exact) or a ``GridTarget``; (q (B, N, 3), n (B, N, 3))."""
     if isinstance(target, GridTarget):
-        qn = target.lookup(src)
+        with section("grid_lookup"):
+            qn = target.lookup(src)
         return qn[..., :3], qn[..., 3:]
-    _, idx = nearest(src, target[..., :3])
-    qn = _gather(target, idx)
+    with section("nearest"):
+        _, idx = nearest(src, target[..., :3])
+        qn = _gather(target, idx)
     return qn[..., :3], qn[..., 3:]
 
 
@@ -178,8 +181,13 @@ def icp_step(src: torch.Tensor, target, weights: torch.Tensor, iterations: int =
     t_acc = torch.zeros(B, 3, dtype=src.dtype, device=src.device)
     cur = src
     for k in range(iterations):
-        J, r, dist = first if (k == 0 and first is not None) else plane_terms(cur, target)[1:]
-        x = gauss_newton_step(J, r, weights * robust_weights(dist))
+        if k == 0 and first is not None:
+            J, r, dist = first
+        else:
+            with section("plane_terms"):
+                J, r, dist = plane_terms(cur, target)[1:]
+        with section("solve"):
+            x = gauss_newton_step(J, r, weights * robust_weights(dist))
         R = euler_to_matrix(x[:, :3])
         c = cur.mean(1)
         t = c - (R @ c.unsqueeze(-1)).squeeze(-1) + x[:, 3:]

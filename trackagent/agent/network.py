@@ -35,6 +35,7 @@ from trackagent.agent.geo import (
     knn_normals,
     plane_terms,
 )
+from trackagent.timing import section
 
 __all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
 
@@ -231,8 +232,10 @@ class GeoEncoder(nn.Module):
         """Per-point features of (B, N, 3) source against a target ((B, M, 6) points + normals, or
         a ``GridTarget``): ((B, N, widths[0]), (B, N, widths[-1]), what ``pool`` needs for the
         Gauss-Newton solve: (source, target, the first iteration's (J, r, dist)))."""
-        feats, J, r, dist = plane_terms(source, target)
-        first, last = self.mlp(feats)
+        with section("plane_terms"):
+            feats, J, r, dist = plane_terms(source, target)
+        with section("mlp"):
+            first, last = self.mlp(feats)
         return first, last, (source, target, (J, r, dist))
 
     def pool(self, last: torch.Tensor, solve_inputs, inliers: torch.Tensor) -> torch.Tensor:
@@ -240,7 +243,8 @@ class GeoEncoder(nn.Module):
         parts = [_masked_mean(last, inliers), _masked_max(last, inliers)]
         if self.gn_state:
             source, target, terms = solve_inputs
-            step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
+            with section("gauss_newton"):
+                step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
             parts.append(gn_features(step))
         return torch.cat(parts, -1)
 
@@ -298,7 +302,8 @@ class AgentNet(nn.Module):
         if self.config.encoder == "geo":
             locals_ = [self.encoders[n].local(source, targets[k]) for k, n in enumerate(self.encoder_names)]
             first, last, _ = locals_[0]
-            seg_logits = self.seg(first, last.amax(1))
+            with section("seg_head"):
+                seg_logits = self.seg(first, last.amax(1))
             inliers = (seg_logits > 0).detach()
             inliers = inliers | ~inliers.any(1, keepdim=True)  # none predicted: use every point
             states = [self.encoders[n].pool(la, jr, inliers) for n, (_, la, jr) in zip(self.encoder_names, locals_)]
@@ -318,7 +323,8 @@ class AgentNet(nn.Module):
         """(B, N, 3) source in the normalised model frame and the targets of ``embed_targets``."""
         states, seg_logits = self._source_states(source, targets)
         if self.config.fusion != "late":
-            r, t, v = self.heads[0](torch.cat(states, -1))
+            with section("policy_head"):
+                r, t, v = self.heads[0](torch.cat(states, -1))
             return PolicyOutput(torch.log_softmax(r, -1), torch.log_softmax(t, -1), v, seg_logits)
         outs = [h(s) for h, s in zip(self.heads, states)]
         parts = tuple((torch.log_softmax(r, -1), torch.log_softmax(t, -1)) for r, t, _ in outs)

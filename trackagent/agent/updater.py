@@ -18,6 +18,7 @@ from trackagent.agent.actions import (
 from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_pose
 from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.network import AgentNet
+from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
 
@@ -79,29 +80,34 @@ class AgentUpdater:
     def update(self, requests: Sequence[UpdateRequest]) -> list[UpdateResult]:
         if not requests:
             return []
-        src0, prev, model, norms = self._inputs(requests)
-        grid = self.bank.grid_target([r.model for r in requests], self.device)
-        targets = self.net.embed_targets(prev, model, grid)
+        with section("inputs"):
+            src0, prev, model, norms = self._inputs(requests)
+            grid = self.bank.grid_target([r.model for r in requests], self.device)
+        with section("targets"):
+            targets = self.net.embed_targets(prev, model, grid)
         B = len(requests)
         A = torch.eye(4, device=self.device).repeat(B, 1, 1)
         traces: list[list[IterationRecord]] = [[] for _ in range(B)]
         out = None
         for k in range(self.config.iterations):
-            src = apply_transform(A, src0)
-            out = self.net(src, targets)
-            rot, trans = out.rot_logits.argmax(-1), out.trans_logits.argmax(-1)
-            A = step_transform(rot, trans, src.mean(1)) @ A
+            with section("network"):
+                src = apply_transform(A, src0)
+                out = self.net(src, targets)
+            with section("action"):
+                rot, trans = out.rot_logits.argmax(-1), out.trans_logits.argmax(-1)
+                A = step_transform(rot, trans, src.mean(1)) @ A
             if self.trace_iterations:
                 self._trace(traces, k, requests, norms, A, out, rot, trans)
-        step = expected_step_size(out.rot_logits.exp(), out.trans_logits.exp()).cpu().numpy()
-        inliers = (out.seg_logits > 0).cpu().numpy()
-        A_np = A.double().cpu().numpy()
-        results = []
-        for b, r in enumerate(requests):
-            pose = refined_pose(r.cam_from_model, norms[b], A_np[b])
-            results.append(UpdateResult(pose, tuple(traces[b]),
-                                        {"step_size": float(step[b]), "inlier_fraction": float(inliers[b].mean())},
-                                        inliers[b]))
+        with section("outputs"):
+            step = expected_step_size(out.rot_logits.exp(), out.trans_logits.exp()).cpu().numpy()
+            inliers = (out.seg_logits > 0).cpu().numpy()
+            A_np = A.double().cpu().numpy()
+            results = []
+            for b, r in enumerate(requests):
+                pose = refined_pose(r.cam_from_model, norms[b], A_np[b])
+                results.append(UpdateResult(pose, tuple(traces[b]),
+                                            {"step_size": float(step[b]), "inlier_fraction": float(inliers[b].mean())},
+                                            inliers[b]))
         return results
 
     def _trace(self, traces, k, requests, norms, A, out, rot, trans) -> None:

@@ -13,6 +13,7 @@ import numpy as np
 
 from trackagent.data.objects import ObjectModel
 from trackagent.geometry import invert_transform
+from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
 
@@ -85,9 +86,10 @@ class IcpUpdater:
         for stage, dist in enumerate(self.config.max_correspondence):
             ok = True
             for _ in range(steps):
-                res = reg.registration_icp(
-                    src, tgt, dist, model_from_cam, reg.TransformationEstimationPointToPlane(),
-                    reg.ICPConvergenceCriteria(max_iteration=per_call))
+                with section("open3d_icp"):
+                    res = reg.registration_icp(
+                        src, tgt, dist, model_from_cam, reg.TransformationEstimationPointToPlane(),
+                        reg.ICPConvergenceCriteria(max_iteration=per_call))
                 if res.fitness < self.config.min_fitness or not np.isfinite(res.transformation).all():
                     ok = False
                     break

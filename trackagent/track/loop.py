@@ -20,6 +20,7 @@ from trackagent.data.frame import Frame
 from trackagent.data.objects import ObjectModel, decimated_mesh
 from trackagent.geometry import depth_to_points, perturb_transform, sample_points
 from trackagent.render import Renderer
+from trackagent.timing import section
 from trackagent.track.reinit import GtSource, ReinitPolicy, ReinitSource
 from trackagent.track.tracing import (
     FrameRecord,
@@ -203,7 +204,8 @@ class TrackingLoop:
 
     def _track_frame(self, frame: Frame, index: int, obj_ids, states) -> FrameRecord:
         t0 = time.perf_counter()
-        depth = np.nan_to_num(frame.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        with section("depth_prep"):
+            depth = np.nan_to_num(frame.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         reasons: dict[int, str] = {}
         events: dict[int, str] = {}
         held: dict[int, str] = {}  # triggers that fired without a pose to reinit from (pose held)
@@ -214,11 +216,13 @@ class TrackingLoop:
                 self._apply_reinit(frame, oid, st, reason, reasons, events, held)
 
         t_r = time.perf_counter()
-        out, masks = self._render(frame, obj_ids, states)
+        with section("render"):
+            out, masks = self._render(frame, obj_ids, states)
         render_ms = (time.perf_counter() - t_r) * 1000
 
         tau = self.policy.tau if self.policy.uses_visibility else self.config.visibility_tau
-        vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
+        with section("visibility"):
+            vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
         valid = depth > 0
         has_depth = bool(valid.any())  # a sensor dropout is not a loss: no visibility trigger
         if self.policy.uses_visibility and has_depth:
@@ -246,13 +250,15 @@ class TrackingLoop:
                 n_points[oid] = 0
                 events.setdefault(oid, "empty_segment")
                 continue
-            pts = depth_to_points(depth, frame.K, mask & valid)
+            with section("segment"):
+                pts = depth_to_points(depth, frame.K, mask & valid)
             n_points[oid] = len(pts)
             if len(pts) < self.config.min_segment_points:
                 events.setdefault(oid, "empty_segment")
                 st.prev_segment = None
                 continue
-            seg = sample_points(pts, self.config.points_per_segment, self._rng)
+            with section("sampling"):
+                seg = sample_points(pts, self.config.points_per_segment, self._rng)
             segments[oid] = seg
             requests.append(UpdateRequest(self.models[oid], seg, st.prev_segment, st.pose.copy(),
                                           oid in reasons))
@@ -260,7 +266,8 @@ class TrackingLoop:
         preprocess_ms = (time.perf_counter() - t_p) * 1000
 
         t_u = time.perf_counter()
-        results = self.updater.update(requests) if requests else []
+        with section("update"):
+            results = self.updater.update(requests) if requests else []
         update_ms = (time.perf_counter() - t_u) * 1000
 
         start_poses = {oid: (states[oid].pose.copy() if states[oid].pose is not None else None)
@@ -298,12 +305,13 @@ class TrackingLoop:
                 iterations=res.iterations if res is not None else (),
                 info=info))
 
-        rendered_ids = np.zeros(depth.shape, dtype=np.int16)
-        visible_ids = np.zeros(depth.shape, dtype=np.int16)
-        for oid, mask in masks.items():
-            rendered_ids[mask] = oid
-            if vis[oid][1] is not None:
-                visible_ids[vis[oid][1]] = oid
+        with section("id_images"):
+            rendered_ids = np.zeros(depth.shape, dtype=np.int16)
+            visible_ids = np.zeros(depth.shape, dtype=np.int16)
+            for oid, mask in masks.items():
+                rendered_ids[mask] = oid
+                if vis[oid][1] is not None:
+                    visible_ids[vis[oid][1]] = oid
         total_ms = (time.perf_counter() - t0) * 1000
         return FrameRecord(
             scene_id=frame.scene_id, im_id=frame.im_id, index=index, objects=tuple(obj_records),

@@ -1,0 +1,47 @@
+"""The runtime profile (``trackagent bench --profile``): its JSON and plot (timings are measured,
+never asserted)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from trackagent.agent.network import AgentConfig, AgentNet
+from trackagent.agent.updater import AgentUpdater
+from trackagent.eval.profile import ProfileConfig, run_profile
+from trackagent.files import write_json
+from trackagent.track.icp import IcpUpdater
+
+AGENT_STAGES = {"render", "segment", "sampling", "update", "grid_lookup", "nearest", "plane_terms", "solve",
+                "gauss_newton", "mlp", "seg_head", "policy_head", "loop_other"}
+
+
+@pytest.mark.usefixtures("egl_renderer_cls")
+def test_profile_writes_stage_keys(tmp_path):
+    cfg = AgentConfig(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=2,
+                      encoder="geo", gn_state=True, model_grid=8)
+    torch.manual_seed(0)
+    updaters = {"trackagent": AgentUpdater(AgentNet(cfg)), "icp": IcpUpdater()}
+    res = run_profile(ProfileConfig(trackers=("trackagent", "icp"), objects=(1, 2), frames=2, warmup=1),
+                      updaters.__getitem__)
+    path = tmp_path / "profile.json"
+    write_json(path, res)
+    res = json.loads(path.read_text())
+    assert {"device", "threads", "config", "runs"} <= set(res)
+    runs = {(r["tracker"], r["objects"], r["load"]): r for r in res["runs"]}
+    assert set(runs) == {(t, n, x) for t in ("trackagent", "icp") for n in (1, 2) for x in ("idle", "loaded")}
+    for (tracker, _, _), r in runs.items():
+        stages = set(r["stages_mean_ms"])
+        assert (AGENT_STAGES if tracker == "trackagent" else {"render", "segment", "open3d_icp"}) <= stages
+        assert all(v >= 0 for v in r["stages_mean_ms"].values())
+        # self times: the stages add up to the frame (loop_other takes the rest)
+        assert sum(r["stages_mean_ms"].values()) == pytest.approx(r["ms_per_frame_mean"], rel=0.02)
+        assert len(r["loadavg_before"]) == 3 and r["frames"] == 2
+    ops = runs[("trackagent", 1, "idle")]["torch_ops"]
+    assert ops["ops"] > 0 and ops["ops_ms"] > 0 and "icp" not in {k for k in ops}
+    assert "torch_ops" not in runs[("icp", 1, "idle")]
+    from trackagent.viewers.plots import plot_profile
+
+    assert plot_profile(res, tmp_path / "p.png").stat().st_size > 5000
