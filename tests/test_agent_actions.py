@@ -80,3 +80,13 @@ def test_symmetries_of_a_box_and_the_closest_variant():
     est = gt @ syms[2]
     best = closest_symmetric_pose(gt, est, syms, box.points)
     assert np.allclose(best, est, atol=1e-6)
+
+
+def test_euler_to_matrix_is_scipys_extrinsic_xyz():
+    """The ~10-op construction (elementary rotations + two matmuls) is R = Rz Ry Rx."""
+    from scipy.spatial.transform import Rotation
+
+    a = torch.as_tensor(np.random.default_rng(0).uniform(-3, 3, (7, 3)))
+    for dtype, tol in ((torch.float64, 1e-12), (torch.float32, 1e-6)):
+        R = euler_to_matrix(a.to(dtype)).double().numpy()
+        assert np.abs(R - Rotation.from_euler("xyz", a.numpy()).as_matrix()).max() < tol

@@ -137,3 +137,77 @@ def test_surface_grid_lookup_matches_exact_nearest_neighbours():
     cell = 2 * GRID_EXTENT / R
     assert (d_grid - d_exact).max() < np.sqrt(3) * cell
     assert torch.allclose(n_grid.norm(dim=-1), torch.ones(2, 64), atol=2e-3)
+
+
+def _solve_batch(B=3, N=48, seed=0):
+    """A tiny batch: B box segments (with noise and a few outliers) slightly misaligned against
+    an exact cloud target and a surface-grid target of two boxes."""
+    from tests.conftest import box_model
+    from trackagent.agent.geo import GridTarget, surface_grid
+
+    rng = np.random.default_rng(seed)
+    models = [box_model(1), box_model(2, extents=(0.05, 0.09, 0.07))]
+    clouds, grids = [], []
+    for m in models:
+        pts = (m.points - m.center) / (m.diameter / 2)
+        normals = model_point_normals(m)
+        clouds.append(np.c_[pts, normals][rng.choice(len(pts), 96)])
+        grids.append(surface_grid(pts, normals, 16))
+    slots = np.arange(B) % 2
+    src = []
+    for b in range(B):
+        p = clouds[slots[b]][rng.choice(96, N), :3] + rng.normal(scale=0.005, size=(N, 3))
+        p[:4] += rng.normal(scale=0.3, size=(4, 3))  # outliers
+        R = euler_to_matrix(torch.as_tensor(rng.normal(scale=0.03, size=(1, 3)), dtype=torch.float32))[0].numpy()
+        src.append(p @ R.T + rng.normal(scale=0.02, size=3))
+    src = torch.as_tensor(np.stack(src), dtype=torch.float32)
+    exact = torch.as_tensor(np.stack([clouds[s] for s in slots]), dtype=torch.float32)
+    stack = torch.as_tensor(np.stack(grids))
+    grid = GridTarget(stack, torch.as_tensor(slots))
+    flat = GridTarget(stack, torch.as_tensor(slots), stack.reshape(-1, 6).float().contiguous())
+    weights = torch.as_tensor(rng.uniform(size=(B, N)) > 0.2, dtype=torch.float32)
+    return src, exact, grid, flat, weights
+
+
+def test_flat_float32_grid_lookup_is_the_float16_lookup():
+    src, _, grid, flat, _ = _solve_batch()
+    assert torch.equal(grid.lookup(src), flat.lookup(src))
+
+
+def test_joint_batched_solve_agrees_with_per_object_solves():
+    """All objects x both targets in one batched Gauss-Newton solve (``icp_step_joint``) give
+    each object's own ``icp_step`` (batch of one, one target at a time) to 1e-6."""
+    from trackagent.agent.geo import icp_step, icp_step_joint
+
+    src, exact, grid, flat, w = _solve_batch()
+    firsts = [plane_terms(src, t)[1:] for t in (exact, flat)]
+    joint = icp_step_joint(src, [exact, flat], w, 3, firsts)
+    no_firsts = icp_step_joint(src, [exact, flat], w, 3)
+    for e, target in enumerate((exact, grid)):
+        per_object = torch.cat([
+            icp_step(src[b:b + 1], target[b:b + 1] if e == 0 else type(grid)(grid.grids, grid.slots[b:b + 1]), w[b:b + 1], 3)
+            for b in range(len(src))])
+        assert per_object.abs().max() > 1e-3  # a real motion, not zeros
+        assert torch.allclose(joint[e], per_object, atol=1e-6, rtol=0)
+        assert torch.allclose(no_firsts[e], per_object, atol=1e-6, rtol=0)
+
+
+def test_agent_solvers_give_the_same_actions():
+    """The net's ``joint``, ``per_encoder`` and ``reference`` Gauss-Newton solvers: same policy
+    outputs to 1e-5 (the state differs only by float rounding)."""
+    from trackagent.agent.geo import GridTarget
+
+    torch.manual_seed(0)
+    net = AgentNet(AgentConfig(encoder="geo", gn_state=True, model_grid=16, **SMALL)).eval()
+    src, exact, grid, flat, _ = _solve_batch(N=24)
+    prev = exact[:, :40]
+    outs = {}
+    for solver in ("reference", "per_encoder", "joint"):
+        net.solver = solver
+        with torch.no_grad():
+            targets = net.embed_targets(prev, exact, flat if solver != "reference" else grid)
+            outs[solver] = net(src, targets)
+    for solver in ("per_encoder", "joint"):
+        assert torch.allclose(outs[solver].rot_logits, outs["reference"].rot_logits, atol=1e-5)
+        assert torch.allclose(outs[solver].trans_logits, outs["reference"].trans_logits, atol=1e-5)
+    assert isinstance(grid, GridTarget)

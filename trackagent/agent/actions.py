@@ -24,19 +24,42 @@ N_CLASSES = len(STEP_VALUES)
 ZERO_CLASS = len(STEPS)
 
 
+_VALUES: dict[str, torch.Tensor] = {}
+
+
 def values_of(classes: torch.Tensor) -> torch.Tensor:
     """(..., 3) class indices -> (..., 3) signed step values."""
-    return torch.as_tensor(STEP_VALUES, dtype=torch.float32, device=classes.device)[classes]
+    key = str(classes.device)
+    if key not in _VALUES:
+        _VALUES[key] = torch.as_tensor(STEP_VALUES, dtype=torch.float32, device=classes.device)
+    return _VALUES[key][classes]
+
+
+def _elementary() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(3, 3, 3) constant, sine and cosine parts of the rotations about x, y and z:
+    R_axis(θ) = E[axis] + sin θ · S[axis] + cos θ · C[axis]."""
+    E, S, C = torch.zeros(3, 3, 3), torch.zeros(3, 3, 3), torch.zeros(3, 3, 3)
+    for axis in range(3):
+        i, j = [k for k in range(3) if k != axis]
+        E[axis, axis, axis] = C[axis, i, i] = C[axis, j, j] = 1.0
+        sign = 1.0 if axis != 1 else -1.0
+        S[axis, i, j], S[axis, j, i] = -sign, sign
+    return E, S, C
+
+
+_ELEMENTARY: dict[tuple, tuple] = {}
 
 
 def euler_to_matrix(angles: torch.Tensor) -> torch.Tensor:
-    """(B, 3) extrinsic x-y-z Euler angles -> (B, 3, 3) rotations R = Rz Ry Rx."""
-    a, b, c = angles.unbind(-1)
-    ca, sa, cb, sb, cc, sc = a.cos(), a.sin(), b.cos(), b.sin(), c.cos(), c.sin()
-    row0 = torch.stack([cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa], -1)
-    row1 = torch.stack([sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa], -1)
-    row2 = torch.stack([-sb, cb * sa, cb * ca], -1)
-    return torch.stack([row0, row1, row2], -2)
+    """(B, 3) extrinsic x-y-z Euler angles -> (B, 3, 3) rotations R = Rz Ry Rx. Built as
+    three elementary rotations and two batched matmuls: ~10 torch ops instead of ~35 for the
+    expanded formula (the same values; this runs 40 times per tracked frame)."""
+    key = (angles.dtype, str(angles.device))
+    if key not in _ELEMENTARY:
+        _ELEMENTARY[key] = tuple(x.to(angles.dtype).to(angles.device) for x in _elementary())
+    E, S, C = _ELEMENTARY[key]
+    Rs = torch.addcmul(torch.addcmul(E, angles.sin()[..., None, None], S), angles.cos()[..., None, None], C)
+    return Rs[:, 2] @ Rs[:, 1] @ Rs[:, 0]
 
 
 def matrix_to_euler(R: torch.Tensor) -> torch.Tensor:

@@ -82,9 +82,13 @@ class ObjectBank:
     """Per-object constants of the agent (normalisation, O_t samples, symmetries, surface
     grids), cached."""
 
-    def __init__(self, target_points: int, grid_resolution: int = 0):
+    def __init__(self, target_points: int, grid_resolution: int = 0, flat_grids: bool = False):
         self.target_points = target_points
         self.grid_resolution = grid_resolution
+        self.flat_grids = flat_grids
+        """Also keep the grids as one contiguous float32 table (``GridTarget.flat``): faster
+        lookups, twice the memory of the float16 grids (21 MB per object at 96^3)."""
+        self._flat: torch.Tensor | None = None
         self._entries: dict[int, ObjectEntry] = {}
         self._grids: list[np.ndarray] = []
         self._slots: dict[int, int] = {}
@@ -108,7 +112,9 @@ class ObjectBank:
         with replayed transitions)."""
         if self._stack is None or self._stack.device != slots.device:
             self._stack = torch.as_tensor(np.stack(self._grids), device=slots.device)
-        return GridTarget(self._stack, slots)
+            self._flat = (self._stack.reshape(-1, self._stack.shape[-1]).float().contiguous()
+                          if self.flat_grids else None)
+        return GridTarget(self._stack, slots, self._flat)
 
     def get(self, model: ObjectModel) -> ObjectEntry:
         e = self._entries.get(model.obj_id)

@@ -26,7 +26,8 @@ from trackagent.agent.actions import euler_to_matrix, matrix_to_euler
 from trackagent.timing import section
 
 __all__ = ["GEO_FEATURES", "GN_FEATURES", "GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
-           "correspondences", "plane_terms", "gauss_newton_step", "robust_weights", "icp_step", "gn_features"]
+           "correspondences", "plane_terms", "solve_terms", "gauss_newton_step", "robust_weights", "icp_step",
+           "icp_step_joint", "gn_features"]
 
 GRID_EXTENT = 1.5
 """Half-size of the surface grid's cube in the normalised model frame (the object lies within
@@ -77,10 +78,13 @@ def surface_grid(points: np.ndarray, normals: np.ndarray, resolution: int) -> np
 @dataclass
 class GridTarget:
     """O_t of a batch as surface grids: ``grids`` (O, R^3, 6) of every known object (from
-    ``surface_grid``) and each batch row's ``slots`` (B,) into them."""
+    ``surface_grid``) and each batch row's ``slots`` (B,) into them. ``flat``: the same grids
+    as one contiguous float32 (O * R^3, 6) table (``ObjectBank(flat_grids=True)``): a lookup is
+    then one ``index_select`` with no dtype conversion of the gathered rows (same values)."""
 
     grids: torch.Tensor
     slots: torch.Tensor
+    flat: torch.Tensor | None = None
 
     @property
     def resolution(self) -> int:
@@ -90,8 +94,23 @@ class GridTarget:
         """(B, N, 3) normalised-frame points -> (B, N, 6) nearest surface point + normal."""
         R = self.resolution
         ijk = ((pts + GRID_EXTENT) * (R / (2 * GRID_EXTENT))).long().clamp(0, R - 1)
+        if self.flat is not None:
+            strides = _strides(R, self.grids.shape[1], pts.device)
+            rows = (ijk * strides[:3]).sum(-1) + self.slots.unsqueeze(1) * strides[3]
+            return self.flat.index_select(0, rows.view(-1)).view(*pts.shape[:2], 6).to(pts.dtype)
         flat = (ijk[..., 0] * R + ijk[..., 1]) * R + ijk[..., 2]
         return self.grids[self.slots.unsqueeze(1), flat].to(pts.dtype)
+
+
+_STRIDES: dict[tuple, torch.Tensor] = {}
+
+
+def _strides(R: int, cells: int, device) -> torch.Tensor:
+    """(4,) long: the flat-table strides of i, j, k and of an object slot."""
+    key = (R, cells, str(device))
+    if key not in _STRIDES:
+        _STRIDES[key] = torch.tensor([R * R, R, 1, cells], dtype=torch.long, device=device)
+    return _STRIDES[key]
 
 
 def correspondences(src: torch.Tensor, target) -> tuple[torch.Tensor, torch.Tensor]:
@@ -149,13 +168,25 @@ def gauss_newton_step(J: torch.Tensor, r: torch.Tensor, weights: torch.Tensor,
     """One damped Gauss-Newton step of point-to-plane alignment over weighted points:
     J (B, N, 6), r (B, N), weights (B, N) in [0, 1] -> (B, 6) [ω (rad, about the source
     centroid), t (normalised units)] that reduces r. Damping is relative to the mean weight,
-    so an object with no inliers gets a zero step instead of a singular solve."""
+    so an object with no inliers gets a zero step instead of a singular solve. The B 6x6
+    systems are solved together (one batched ``torch.linalg.solve``)."""
     w = weights.to(J.dtype)
     Jw = J * w.unsqueeze(-1)
-    H = Jw.transpose(1, 2) @ J / w.sum(1).clamp_min(1.0)[:, None, None]
-    g = (Jw * r.unsqueeze(-1)).sum(1) / w.sum(1).clamp_min(1.0)[:, None]
-    H = H + damping * torch.eye(6, dtype=J.dtype, device=J.device)
+    s = w.sum(1).clamp_min(1.0)
+    H = Jw.transpose(1, 2) @ J / s[:, None, None]
+    g = (Jw * r.unsqueeze(-1)).sum(1) / s[:, None]
+    H = H + damping * _eye6(J.dtype, J.device)
     return torch.linalg.solve(H, g.unsqueeze(-1)).squeeze(-1)
+
+
+_EYE: dict[tuple, torch.Tensor] = {}
+
+
+def _eye6(dtype, device) -> torch.Tensor:
+    key = (dtype, str(device))
+    if key not in _EYE:
+        _EYE[key] = torch.eye(6, dtype=dtype, device=device)
+    return _EYE[key]
 
 
 def robust_weights(dist: torch.Tensor, factor: float = 3.0, floor: float = 0.01) -> torch.Tensor:
@@ -195,6 +226,52 @@ def icp_step(src: torch.Tensor, target, weights: torch.Tensor, iterations: int =
         R_acc, t_acc = R @ R_acc, (R @ t_acc.unsqueeze(-1)).squeeze(-1) + t
     trans = (R_acc @ c0.unsqueeze(-1)).squeeze(-1) + t_acc - c0
     return torch.cat([matrix_to_euler(R_acc), trans], -1)
+
+
+def solve_terms(src: torch.Tensor, target) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The (J, r, dist) of ``plane_terms`` alone (same values), without the encoder features."""
+    q, n = correspondences(src, target)
+    p = src - src.mean(1, keepdim=True)
+    d = q - src
+    r = (d * n).sum(-1)
+    return torch.cat([torch.cross(p, n, dim=-1), n], -1), r, d.norm(dim=-1)
+
+
+@torch.no_grad()
+def icp_step_joint(src: torch.Tensor, targets: list, weights: torch.Tensor, iterations: int = 3,
+                   firsts: list | None = None) -> list[torch.Tensor]:
+    """``icp_step`` of one (B, N, 3) source against E targets at once: the E x B alignments are
+    one batch of (E B, 6, 6) systems per iteration (one solve, one motion update), only the
+    correspondences are found per target. Returns E (B, 6) steps, each what ``icp_step(src,
+    targets[e], weights, iterations, firsts[e])`` returns (to float rounding: tested to 1e-6).
+    ``firsts``: each target's (J, r, dist) of ``plane_terms`` at ``src``."""
+    E, B = len(targets), len(src)
+    cur = src.repeat(E, 1, 1) if E > 1 else src
+    w = weights.repeat(E, 1) if E > 1 else weights
+    c0 = cur.mean(1)
+    R_acc = t_acc = None
+    for k in range(iterations):
+        if k == 0 and firsts is not None:
+            parts = firsts
+        else:
+            with section("plane_terms"):
+                parts = [solve_terms(cur[e * B:(e + 1) * B], tgt) for e, tgt in enumerate(targets)]
+        J, r, dist = (torch.cat(x) for x in zip(*parts)) if E > 1 else parts[0]
+        with section("solve"):
+            x = gauss_newton_step(J, r, w * robust_weights(dist))
+        R = euler_to_matrix(x[:, :3])
+        c = cur.mean(1)
+        t = c - (R @ c.unsqueeze(-1)).squeeze(-1) + x[:, 3:]
+        if k + 1 < iterations:
+            cur = cur @ R.transpose(1, 2) + t.unsqueeze(1)
+        if R_acc is None:
+            R_acc, t_acc = R, t
+        else:
+            R_acc, t_acc = R @ R_acc, (R @ t_acc.unsqueeze(-1)).squeeze(-1) + t
+    if R_acc is None:
+        return [torch.zeros(B, 6, dtype=src.dtype, device=src.device) for _ in targets]
+    trans = (R_acc @ c0.unsqueeze(-1)).squeeze(-1) + t_acc - c0
+    return list(torch.cat([matrix_to_euler(R_acc), trans], -1).split(B))
 
 
 def gn_features(step: torch.Tensor) -> torch.Tensor:

@@ -32,6 +32,7 @@ from trackagent.agent.geo import (
     GridTarget,
     gn_features,
     icp_step,
+    icp_step_joint,
     knn_normals,
     plane_terms,
 )
@@ -238,13 +239,16 @@ class GeoEncoder(nn.Module):
             first, last = self.mlp(feats)
         return first, last, (source, target, (J, r, dist))
 
-    def pool(self, last: torch.Tensor, solve_inputs, inliers: torch.Tensor) -> torch.Tensor:
-        """(B, out_features) global feature over the inlier points."""
+    def pool(self, last: torch.Tensor, solve_inputs, inliers: torch.Tensor,
+             step: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, out_features) global feature over the inlier points; ``step``: the (B, 6)
+        Gauss-Newton step when already solved (``AgentNet.solver``)."""
         parts = [_masked_mean(last, inliers), _masked_max(last, inliers)]
         if self.gn_state:
-            source, target, terms = solve_inputs
-            with section("gauss_newton"):
-                step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
+            if step is None:
+                source, target, terms = solve_inputs
+                with section("gauss_newton"):
+                    step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
             parts.append(gn_features(step))
         return torch.cat(parts, -1)
 
@@ -267,10 +271,29 @@ class AgentNet(nn.Module):
                                            for n in names})
             state_per_encoder = 2 * (F + MOMENTS)
         self.seg = SegmentationHead(c.widths[0], F, c.seg_width)
+        self.solver = "joint"
+        """How the geo encoders' Gauss-Newton steps (``gn_state``) are solved: ``joint`` (all
+        encoders' alignments of a batch in one batch of systems, ``icp_step_joint``),
+        ``per_encoder`` (the same solve, one call per encoder) or ``reference`` (``icp_step``
+        per encoder: the original code). The same steps to float rounding; a runtime choice,
+        not part of the checkpoint."""
         if c.fusion == "late":
             self.heads = nn.ModuleList(PolicyHead(state_per_encoder, c.head_width, c.separate_trunks) for _ in names)
         else:
             self.heads = nn.ModuleList([PolicyHead(state_per_encoder * len(names), c.head_width, c.separate_trunks)])
+
+    def _solve(self, locals_, inliers: torch.Tensor) -> list:
+        """Each geo encoder's Gauss-Newton step of the inliers (None: the encoder solves its
+        own in ``pool``, the ``reference`` solver)."""
+        if not self.config.gn_state or self.solver == "reference":
+            return [None] * len(locals_)
+        source = locals_[0][2][0]
+        w = inliers.to(source.dtype)
+        its = self.config.gn_iterations
+        with section("gauss_newton"):
+            if self.solver == "joint":
+                return icp_step_joint(source, [jr[1] for _, _, jr in locals_], w, its, [jr[2] for _, _, jr in locals_])
+            return [icp_step_joint(source, [jr[1]], w, its, [jr[2]])[0] for _, _, jr in locals_]
 
     def embed_targets(self, prev: torch.Tensor, model: torch.Tensor, grid: GridTarget | None = None):
         """What the source is compared against, computed once per frame: P_{t-1} and O_t as
@@ -306,7 +329,9 @@ class AgentNet(nn.Module):
                 seg_logits = self.seg(first, last.amax(1))
             inliers = (seg_logits > 0).detach()
             inliers = inliers | ~inliers.any(1, keepdim=True)  # none predicted: use every point
-            states = [self.encoders[n].pool(la, jr, inliers) for n, (_, la, jr) in zip(self.encoder_names, locals_)]
+            steps = self._solve(locals_, inliers)
+            states = [self.encoders[n].pool(la, jr, inliers, st)
+                      for n, (_, la, jr), st in zip(self.encoder_names, locals_, steps)]
             return states, seg_logits
         first_name = self.encoder_names[0]
         local, feat = self.encoders[first_name](source)

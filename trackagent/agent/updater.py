@@ -46,7 +46,7 @@ class AgentUpdater:
         self.checkpoint = str(checkpoint) if checkpoint else None
         self.points_per_segment = net.config.source_points
         """The tracker samples this many points per segment: exactly what the network sees."""
-        self.bank = ObjectBank(net.config.target_points, net.config.model_grid)
+        self.bank = ObjectBank(net.config.target_points, net.config.model_grid, flat_grids=True)
         self.seed = seed
         self._rng = np.random.default_rng(seed)
 

@@ -1,0 +1,148 @@
+"""The agent's speed levers (issue 17), each measured against the others in one process.
+
+The bench's synthetic scenes (1 and 5 objects) are tracked once to collect the pose updater's
+requests of every frame; then every variant of the shipped agent updates the same requests,
+the variants interleaved round by round (so the machine's load hits them alike), and the
+median ms per ``update`` call (all objects of a frame, 10 iterations) is reported with the
+largest pose difference to the ``before`` variant. ``--sequence`` also tracks each scene
+through all frames with every variant and reports the largest pose difference of the tracks.
+
+    python benchmarks/agent_levers.py --objects 1,5 --frames 8 --rounds 5 --json docs/levers.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from trackagent.agent import actions, geo
+from trackagent.agent.updater import AgentUpdater, default_checkpoint
+from trackagent.data.objects import ycbv_object
+from trackagent.eval.bench import _scene, device_name
+from trackagent.track.loop import TrackingLoop
+from trackagent.track.reinit import GtSource, ReinitPolicy
+
+VARIANTS = {
+    # name: (solver, flat float32 grids, euler_to_matrix in ~10 ops)
+    "before": ("reference", False, False),
+    "+flat_grid": ("reference", True, False),
+    "+lean_per_encoder": ("per_encoder", True, False),
+    "+joint_solve": ("joint", True, False),
+    "+fast_euler": ("joint", True, True),
+}
+
+FAST_EULER = actions.euler_to_matrix
+
+
+def euler_to_matrix_before(angles: torch.Tensor) -> torch.Tensor:
+    """The expanded formula of ``euler_to_matrix`` before issue 17 (~35 torch ops)."""
+    a, b, c = angles.unbind(-1)
+    ca, sa, cb, sb, cc, sc = a.cos(), a.sin(), b.cos(), b.sin(), c.cos(), c.sin()
+    row0 = torch.stack([cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa], -1)
+    row1 = torch.stack([sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa], -1)
+    row2 = torch.stack([-sb, cb * sa, cb * ca], -1)
+    return torch.stack([row0, row1, row2], -2)
+
+
+def configure(updater: AgentUpdater, name: str) -> AgentUpdater:
+    solver, flat, fast_euler = VARIANTS[name]
+    actions.euler_to_matrix = geo.euler_to_matrix = FAST_EULER if fast_euler else euler_to_matrix_before
+    updater.net.solver = solver
+    if updater.bank.flat_grids != flat:
+        updater.bank.flat_grids = flat
+        updater.bank._stack = None  # rebuilt (with or without the flat table) on the next lookup
+    return updater
+
+
+class Recorder:
+    """A pose updater that records the requests it is given and delegates them."""
+
+    def __init__(self, inner):
+        self.inner, self.requests = inner, []
+        self.name, self.points_per_segment = inner.name, inner.points_per_segment
+
+    def reset(self):
+        self.inner.reset()
+
+    def update(self, requests):
+        self.requests.append(list(requests))
+        return self.inner.update(requests)
+
+
+def poses(results) -> np.ndarray:
+    return np.stack([r.cam_from_model for r in results])
+
+
+def pose_diff(a: np.ndarray, b: np.ndarray) -> dict:
+    """Largest rotation (rad, matrix entries) and translation (m) difference."""
+    return {"rot": float(np.abs(a[..., :3, :3] - b[..., :3, :3]).max()),
+            "trans_m": float(np.abs(a[..., :3, 3] - b[..., :3, 3]).max())}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--objects", default="1,5")
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--sequence", action="store_true")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    names = args.variants.split(",")
+    updater = AgentUpdater.from_checkpoint(default_checkpoint("hybrid"), name="trackagent")
+    out = {"device": device_name("cpu"), "threads": 1, "variants": {n: VARIANTS[n] for n in names}, "objects": {}}
+    for n in (int(x) for x in args.objects.split(",")):
+        obj_ids, frames = _scene(n, args.frames + 1, 0)
+        models = {o: ycbv_object(o) for o in obj_ids}
+        rec = Recorder(configure(updater, names[0]))
+        TrackingLoop(models, rec, ReinitPolicy("none"), GtSource()).track(frames, obj_ids)
+        reqs = rec.requests[1:]  # frame 0 is the init (no previous segment)
+        times = {v: [] for v in names}
+        ref = {}
+        diffs = {v: {"rot": 0.0, "trans_m": 0.0} for v in names}
+        load = [os.getloadavg()[0]]
+        for rnd in range(args.rounds + 1):
+            for v in names:
+                configure(updater, v)
+                for k, q in enumerate(reqs):
+                    updater.reset()
+                    t0 = time.perf_counter()
+                    res = updater.update(q)
+                    dt = (time.perf_counter() - t0) * 1000
+                    if rnd:  # round 0 warms every variant up
+                        times[v].append(dt)
+                    p = poses(res)
+                    if v == names[0]:
+                        ref.setdefault(k, p)
+                    d = pose_diff(p, ref[k])
+                    diffs[v] = {key: max(diffs[v][key], d[key]) for key in d}
+            load.append(os.getloadavg()[0])
+        row = {v: {"update_ms_median": statistics.median(times[v]), "update_ms_min": min(times[v]),
+                   "calls": len(times[v]), "max_pose_diff_one_frame": diffs[v]} for v in names}
+        if args.sequence:
+            tracks = {}
+            for v in names:
+                recs = TrackingLoop(models, configure(updater, v), ReinitPolicy("none"), GtSource()).track(frames, obj_ids)
+                tracks[v] = np.stack([[o.cam_from_model for o in r.objects] for r in recs])
+                row[v]["max_pose_diff_sequence"] = pose_diff(tracks[v], tracks[names[0]])
+        out["objects"][str(n)] = {"loadavg_1min": [round(x, 2) for x in load], "variants": row}
+        print(f"{n} object(s), load avg {min(load):.2f}-{max(load):.2f}:")
+        for v in names:
+            r = row[v]
+            print(f"  {v:22s} update {r['update_ms_median']:7.1f} ms (min {r['update_ms_min']:.1f})  "
+                  f"pose diff one frame {r['max_pose_diff_one_frame']}"
+                  + (f" sequence {r['max_pose_diff_sequence']}" if "max_pose_diff_sequence" in r else ""))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
