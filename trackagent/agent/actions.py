@@ -58,7 +58,8 @@ def euler_to_matrix(angles: torch.Tensor) -> torch.Tensor:
     if key not in _ELEMENTARY:
         _ELEMENTARY[key] = tuple(x.to(angles.dtype).to(angles.device) for x in _elementary())
     E, S, C = _ELEMENTARY[key]
-    Rs = torch.addcmul(torch.addcmul(E, angles.sin()[..., None, None], S), angles.cos()[..., None, None], C)
+    shape = (*angles.shape, 1, 1)
+    Rs = torch.addcmul(torch.addcmul(E, angles.sin().view(shape), S), angles.cos().view(shape), C)
     return Rs[:, 2] @ Rs[:, 1] @ Rs[:, 0]
 
 
