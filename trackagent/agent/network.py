@@ -33,9 +33,11 @@ from trackagent.agent.geo import (
     GridTarget,
     gn_features,
     icp_step,
+    icp_step_joint,
     knn_normals,
     plane_terms,
 )
+from trackagent.timing import section
 
 __all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
 
@@ -163,16 +165,22 @@ class GeoEncoder(nn.Module):
         """Per-point features of (B, N, 3) source against a target ((B, M, 6) points + normals, or
         a ``GridTarget``): ((B, N, widths[0]), (B, N, widths[-1]), what ``pool`` needs for the
         Gauss-Newton solve: (source, target, the first iteration's (J, r, dist)))."""
-        feats, J, r, dist = plane_terms(source, target)
-        first, last = self.mlp(feats)
+        with section("plane_terms"):
+            feats, J, r, dist = plane_terms(source, target)
+        with section("mlp"):
+            first, last = self.mlp(feats)
         return first, last, (source, target, (J, r, dist))
 
-    def pool(self, last: torch.Tensor, solve_inputs, inliers: torch.Tensor) -> torch.Tensor:
-        """(B, out_features) global feature over the inlier points."""
+    def pool(self, last: torch.Tensor, solve_inputs, inliers: torch.Tensor,
+             step: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, out_features) global feature over the inlier points; ``step``: the (B, 6)
+        Gauss-Newton step when already solved (``AgentNet.solver``)."""
         parts = [_masked_mean(last, inliers), _masked_max(last, inliers)]
         if self.gn_state:
-            source, target, terms = solve_inputs
-            step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
+            if step is None:
+                source, target, terms = solve_inputs
+                with section("gauss_newton"):
+                    step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
             parts.append(gn_features(step))
         return torch.cat(parts, -1)
 
@@ -195,10 +203,29 @@ class AgentNet(nn.Module):
                                            for n in names})
             state_per_encoder = 2 * (F + MOMENTS)
         self.seg = SegmentationHead(c.widths[0], F, c.seg_width)
+        self.solver = "joint"
+        """How the geo encoders' Gauss-Newton steps (``gn_state``) are solved: ``joint`` (all
+        encoders' alignments of a batch in one batch of systems, ``icp_step_joint``),
+        ``per_encoder`` (the same solve, one call per encoder) or ``reference`` (``icp_step``
+        per encoder: the original code). The same steps to float rounding; a runtime choice,
+        not part of the checkpoint."""
         if c.fusion == "late":
             self.heads = nn.ModuleList(PolicyHead(state_per_encoder, c.head_width, c.separate_trunks) for _ in names)
         else:
             self.heads = nn.ModuleList([PolicyHead(state_per_encoder * len(names), c.head_width, c.separate_trunks)])
+
+    def _solve(self, locals_, inliers: torch.Tensor) -> list:
+        """Each geo encoder's Gauss-Newton step of the inliers (None: the encoder solves its
+        own in ``pool``, the ``reference`` solver)."""
+        if not self.config.gn_state or self.solver == "reference":
+            return [None] * len(locals_)
+        source = locals_[0][2][0]
+        w = inliers.to(source.dtype)
+        its = self.config.gn_iterations
+        with section("gauss_newton"):
+            if self.solver == "joint":
+                return icp_step_joint(source, [jr[1] for _, _, jr in locals_], w, its, [jr[2] for _, _, jr in locals_])
+            return [icp_step_joint(source, [jr[1]], w, its, [jr[2]])[0] for _, _, jr in locals_]
 
     def embed_targets(self, prev: torch.Tensor, model: torch.Tensor, grid: GridTarget | None = None):
         """What the source is compared against, computed once per frame: P_{t-1} and O_t as
@@ -230,10 +257,13 @@ class AgentNet(nn.Module):
         if self.config.encoder == "geo":
             locals_ = [self.encoders[n].local(source, targets[k]) for k, n in enumerate(self.encoder_names)]
             first, last, _ = locals_[0]
-            seg_logits = self.seg(first, last.amax(1))
+            with section("seg_head"):
+                seg_logits = self.seg(first, last.amax(1))
             inliers = (seg_logits > 0).detach()
             inliers = inliers | ~inliers.any(1, keepdim=True)  # none predicted: use every point
-            states = [self.encoders[n].pool(la, jr, inliers) for n, (_, la, jr) in zip(self.encoder_names, locals_)]
+            steps = self._solve(locals_, inliers)
+            states = [self.encoders[n].pool(la, jr, inliers, st)
+                      for n, (_, la, jr), st in zip(self.encoder_names, locals_, steps)]
             return states, seg_logits
         first_name = self.encoder_names[0]
         local, feat = self.encoders[first_name](source)
@@ -250,7 +280,8 @@ class AgentNet(nn.Module):
         """(B, N, 3) source in the normalised model frame and the targets of ``embed_targets``."""
         states, seg_logits = self._source_states(source, targets)
         if self.config.fusion != "late":
-            r, t, v = self.heads[0](torch.cat(states, -1))
+            with section("policy_head"):
+                r, t, v = self.heads[0](torch.cat(states, -1))
             return PolicyOutput(torch.log_softmax(r, -1), torch.log_softmax(t, -1), v, seg_logits)
         outs = [h(s) for h, s in zip(self.heads, states)]
         parts = tuple((torch.log_softmax(r, -1), torch.log_softmax(t, -1)) for r, t, _ in outs)
