@@ -23,7 +23,7 @@ EXIT_ERROR = 1
 EXIT_USAGE = 2
 """A malformed option value (typer / click usage error)."""
 EXIT_INTERRUPTED = 130
-"""Ctrl-C (128 + SIGINT)."""
+"""Ctrl-C (128 + SIGINT); after SIGTERM 143 (``trackagent.cli.signals.exit_code``)."""
 
 
 def threads_option(default: int | None = None):
@@ -79,7 +79,8 @@ def known_errors() -> tuple[type[BaseException], ...]:
 
 def friendly(fn):
     """Turn the library's known errors into one red line and exit code 1, Ctrl-C into one
-    line and exit code 130."""
+    line and exit code 130 (143 after SIGTERM)."""
+    from trackagent.cli.signals import exit_code
     from trackagent.run.rundir import RunInterrupted
 
     @functools.wraps(fn)
@@ -90,10 +91,10 @@ def friendly(fn):
             raise
         except RunInterrupted as exc:
             console.print(str(exc), highlight=False, soft_wrap=True, markup=False)
-            raise typer.Exit(EXIT_INTERRUPTED)
+            raise typer.Exit(exit_code())
         except KeyboardInterrupt:  # before known_errors(): its imports (torch) would delay a Ctrl-C
             console.print("interrupted", highlight=False)
-            raise typer.Exit(EXIT_INTERRUPTED)
+            raise typer.Exit(exit_code())
         except known_errors() as exc:
             error_line(str(exc))
             raise typer.Exit(EXIT_ERROR)

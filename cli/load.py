@@ -13,6 +13,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 from trackagent.cli.common import console, friendly, progress_bar
+from trackagent.cli.signals import exit_code
 
 app = typer.Typer(no_args_is_help=True, help="Generate, replicate or fetch a dataset.")
 
@@ -46,7 +47,7 @@ def _stoppable(status: Callable[[], dict], scene_ids, again: str):
         done = [s for s in scene_ids if st.get(s) == "done"]
         console.print(f"[yellow]interrupted:[/] {len(done)} of {len(scene_ids)} scene(s) complete; {again}",
                       highlight=False)
-        raise typer.Exit(130)
+        raise typer.Exit(exit_code())
 
 
 def _generate(out: Path, cfg, again: str = "run the same command again to resume") -> None:

@@ -529,18 +529,20 @@ def _replot_sweep(sweep_dir: Path) -> None:
 
 def run() -> None:
     """The console script: ``app()``, but after Ctrl-C (everything written and closed by
-    then) leave at once instead of tearing down torch / EGL / open3d (1-2 s on 2 busy cores)."""
-    from trackagent.cli.common import EXIT_INTERRUPTED
+    then) leave at once instead of tearing down torch / EGL / open3d (1-2 s on 2 busy cores).
+    SIGTERM is handled like Ctrl-C (exit 143), and SIGINT also when inherited as ignored."""
+    from trackagent.cli import signals
 
+    signals.install()
     try:
         app()
     except SystemExit as exc:
-        if exc.code == EXIT_INTERRUPTED:
+        if exc.code in signals.INTERRUPT_CODES:
             import sys
 
             sys.stdout.flush()
             sys.stderr.flush()
-            os._exit(EXIT_INTERRUPTED)
+            os._exit(exc.code)
         raise
 
 

@@ -11,6 +11,7 @@ from typing import List, Optional
 
 import typer
 from trackagent.cli.common import console, progress_bar
+from trackagent.cli.signals import exit_code
 
 
 def parse_models(specs: List[str]) -> dict[int, Path]:
@@ -150,6 +151,6 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         if tracer is not None:
             tracer.close()
         console.print(f"interrupted at frame {n}; partial results in {out}")
-        raise typer.Exit(130)
+        raise typer.Exit(exit_code())
     if tracer is not None:
         tracer.finish(console, serve=serve, seconds=serve_seconds)

@@ -118,17 +118,31 @@ def _rerun_exe() -> str:
     return exe
 
 
+_WATCHDOG = """
+import os, signal, subprocess, sys, threading
+child = subprocess.Popen(sys.argv[1:], stdin=subprocess.DEVNULL)
+def watch():
+    sys.stdin.buffer.read()  # returns when the parent closes the pipe or dies, however it died
+    os.killpg(0, signal.SIGTERM)
+threading.Thread(target=watch, daemon=True).start()
+sys.exit(child.wait())
+"""
+"""Runs the viewer as its child, in the process group it leads, and ends that whole group
+when its stdin (a pipe from the trackagent process) reaches EOF: the viewer never outlives
+its parent, also after SIGTERM or SIGKILL."""
+
+
 class WebServer:
     """The web viewer and its gRPC log server, as a child ``rerun --serve-web`` process bound
-    to ``cfg.bind``. ``stop()`` ends it."""
+    to ``cfg.bind``, under a watchdog that ends it with this process. ``stop()`` ends it."""
 
     def __init__(self, cfg: ServeConfig, memory_limit: str = "1GiB", timeout_s: float = 30.0):
         check_serve(cfg)
         self.cfg = cfg
         cmd = [_rerun_exe(), "--serve-web", "--bind", cfg.bind, "--port", str(cfg.grpc_port),
                "--web-viewer-port", str(cfg.web_port), "--server-memory-limit", memory_limit]
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.PIPE, start_new_session=True)
+        self.proc = subprocess.Popen([sys.executable, "-c", _WATCHDOG, *cmd], stdin=subprocess.PIPE,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
         deadline = time.monotonic() + timeout_s
         connect = "127.0.0.1" if cfg.bind in ("0.0.0.0", "") else ("::1" if cfg.bind == "::" else cfg.bind)
         while not all(_listening(connect, p) for p in (cfg.grpc_port, cfg.web_port)):
@@ -153,6 +167,8 @@ class WebServer:
             except (ProcessLookupError, PermissionError):
                 return False
 
+        if self.proc.stdin is not None and not self.proc.stdin.closed:
+            self.proc.stdin.close()  # the watchdog's cue
         for sig in (signal.SIGTERM, signal.SIGKILL):
             if not alive():
                 return

@@ -250,6 +250,11 @@ def _run_processes(spec, fn, jobs, state: _Tally, retries: int) -> None:
                 else:
                     isolate.update(suspects)
                     queue.extendleft(reversed(suspects))
+    except BaseException as exc:
+        if not isinstance(exc, Exception):  # Ctrl-C / SIGTERM to this process only: end the running jobs now
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

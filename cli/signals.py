@@ -1,0 +1,40 @@
+"""Signals for the CLI's long work: SIGTERM (a scheduler's stop) is handled like Ctrl-C, and
+SIGINT is honoured even when the process inherited it as ignored (a background job of a shell
+script starts with SIGINT ignored, and Python keeps an inherited SIG_IGN).
+
+Both raise ``KeyboardInterrupt`` in the main thread, so every command's Ctrl-C path (status
+``interrupted`` in config.json, partial results kept, one line) runs unchanged; ``exit_code()``
+is then 128 + the signal's number: 130 after SIGINT, 143 after SIGTERM.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+__all__ = ["install", "exit_code", "INTERRUPT_CODES"]
+
+INTERRUPT_CODES = (128 + signal.SIGINT, 128 + signal.SIGTERM)
+"""The exit codes of an interrupted command (130, 143)."""
+
+_received: int = signal.SIGINT
+
+
+def _terminate(signum, frame):
+    global _received
+    _received = signum
+    raise KeyboardInterrupt
+
+
+def install() -> None:
+    """SIGINT -> ``KeyboardInterrupt`` (also when inherited as ignored), SIGTERM -> the same,
+    remembered for ``exit_code()``. Only from the main thread (elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _terminate)
+
+
+def exit_code() -> int:
+    """The exit code for an interrupted command: 143 once SIGTERM arrived, else 130 (Ctrl-C)."""
+    return 128 + int(_received)
