@@ -169,7 +169,7 @@ def track(
 ):
     """Track the objects of one sequence and print its ADD / ADI AUC, or track your own
     objects from a depth source (--source, --model, --init-pose)."""
-    from trackagent.run.rundir import check_output_file, check_run_dir, clear_run_dir
+    from trackagent.run.rundir import RunLock, check_output_file, check_run_dir, clear_run_dir
     from trackagent.runtime import provenance, set_threads
 
     if viz_level not in ("frame", "iteration"):
@@ -230,23 +230,24 @@ def track(
     updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
                            checkpoint=checkpoint)
     plan = plan_sequence(open_dataset(dataset), scene_id, cfg, models=models, updater=updater)
-    if not resume:
-        clear_run_dir(out)
-    extra = {"dataset_arg": dataset, "model": None if not models else
-             {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}, "units": model_units, "force": force}}
-    tracer = _make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg)
-    try:
-        with progress_bar(console) as bar:
-            task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
-            from trackagent.track.tracing import FrameCounter, TracerList
+    with RunLock(out):  # one run per output folder
+        if not resume:
+            clear_run_dir(out)
+        extra = {"dataset_arg": dataset, "model": None if not models else
+                 {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}, "units": model_units, "force": force}}
+        tracer = _make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg)
+        try:
+            with progress_bar(console) as bar:
+                task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
+                from trackagent.track.tracing import FrameCounter, TracerList
 
-            counter = FrameCounter(lambda n: bar.update(task, completed=n))
-            summary = track_to_dir(plan, out, TracerList([counter] + ([tracer] if tracer else [])),
-                                   resume=resume, extra=extra, provenance=provenance())
-    except BaseException:
-        if tracer is not None:
-            tracer.close()
-        raise
+                counter = FrameCounter(lambda n: bar.update(task, completed=n))
+                summary = track_to_dir(plan, out, TracerList([counter] + ([tracer] if tracer else [])),
+                                       resume=resume, extra=extra, provenance=provenance())
+        except BaseException:
+            if tracer is not None:
+                tracer.close()
+            raise
     if poses_out is not None:
         import shutil
 
@@ -318,7 +319,7 @@ def eval_(
     from trackagent.data.catalog import parse_ids
     from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
     from trackagent.eval.executors import check_executor, executor_option
-    from trackagent.run.rundir import check_run_dir, clear_run_dir
+    from trackagent.run.rundir import RunLock, check_run_dir, clear_run_dir
     from trackagent.runtime import check_parallelism, provenance, set_threads
 
     spec = executor_option(executor, workers)
@@ -338,7 +339,8 @@ def eval_(
     set_threads(threads)
     _ensure_dataset(cfg.dataset, cfg.scenes)
     if sweep:
-        _sweep(cfg, sweep, references, spec, resume, worker_data, out)
+        with RunLock(out):
+            _sweep(cfg, sweep, references, spec, resume, worker_data, out)
         return
     if previous is not None and previous.get("status") == "complete":
         console.print(f"{out} is complete; recomputing its summary from the finished tables")
@@ -350,9 +352,10 @@ def eval_(
         bar.update(task, description=label, completed=done, total=total)
 
     try:
-        summary = evaluate(cfg, out, progress, executor=spec, resume=previous, worker_data=worker_data,
-                           provenance=provenance(), before_work=None if resume else lambda: clear_run_dir(out),
-                           expect=recorded)
+        with RunLock(out):  # one run per output folder
+            summary = evaluate(cfg, out, progress, executor=spec, resume=previous, worker_data=worker_data,
+                               provenance=provenance(), before_work=None if resume else lambda: clear_run_dir(out),
+                               expect=recorded)
     finally:
         bar.stop()
     from trackagent.score.summary import table_markdown

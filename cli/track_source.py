@@ -50,6 +50,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     from trackagent.run.registry import make_updater
     from trackagent.run.rundir import (
         RecordsStream,
+        RunLock,
         check_output_file,
         check_run_dir,
         clear_run_dir,
@@ -93,56 +94,57 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
                       info_topic=info_topic)
     updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
                            checkpoint=checkpoint)
-    clear_run_dir(out)
-    tracer = make_tracer(viz, save, f"track_{name}", viz_level, serve_cfg)
-    records = RecordsStream(out / "records.csv")
-    trk = Tracker(objects, updater, init_pose=poses, init=None if init_pose is not None else init,
-                  reinit=reinit, on_lost=on_lost, config=TrackerConfig(points_per_segment=points),
-                  tracer=TracerList([records] + ([tracer] if tracer else [])), keep_records=False)
-    config = {"kind": "track", **trk.resolved_config(), "source": src.description,
-              "source_arg": source, "objects": {k: str(Path(v).resolve()) for k, v in paths.items()},
-              "model_units": model_units, "on_lost": on_lost, "provenance": provenance()}
-    write_config(out, config, "running")
-    stream = ResultsCsvStream(poses_out) if poses_out is not None else None
-    total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
-    status = "complete"
-    t0 = time.perf_counter()
-    try:
-        with progress_bar(console) as bar:
-            task = bar.add_task(f"{tracker} {name}", total=total)
-            for k, frame in enumerate(src):
-                if max_frames is not None and k >= max_frames:
-                    break
-                t = time.perf_counter()
-                poses = trk.step(frame)
-                if stream is not None:
-                    stream.write(trk.result_rows(poses, time.perf_counter() - t))
-                if jsonl:
-                    for p in poses.values():
-                        sys.stdout.write(json.dumps(p.to_json()) + "\n")
-                    sys.stdout.flush()
-                bar.update(task, completed=k + 1)
-    except KeyboardInterrupt:
-        status = "interrupted"
-    except BrokenPipeError:  # the program reading --jsonl went away: stop cleanly, keep the run
-        import os
+    with RunLock(out):  # one run per output folder
+        clear_run_dir(out)
+        tracer = make_tracer(viz, save, f"track_{name}", viz_level, serve_cfg)
+        records = RecordsStream(out / "records.csv")
+        trk = Tracker(objects, updater, init_pose=poses, init=None if init_pose is not None else init,
+                      reinit=reinit, on_lost=on_lost, config=TrackerConfig(points_per_segment=points),
+                      tracer=TracerList([records] + ([tracer] if tracer else [])), keep_records=False)
+        config = {"kind": "track", **trk.resolved_config(), "source": src.description,
+                  "source_arg": source, "objects": {k: str(Path(v).resolve()) for k, v in paths.items()},
+                  "model_units": model_units, "on_lost": on_lost, "provenance": provenance()}
+        write_config(out, config, "running")
+        stream = ResultsCsvStream(poses_out) if poses_out is not None else None
+        total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
+        status = "complete"
+        t0 = time.perf_counter()
+        try:
+            with progress_bar(console) as bar:
+                task = bar.add_task(f"{tracker} {name}", total=total)
+                for k, frame in enumerate(src):
+                    if max_frames is not None and k >= max_frames:
+                        break
+                    t = time.perf_counter()
+                    poses = trk.step(frame)
+                    if stream is not None:
+                        stream.write(trk.result_rows(poses, time.perf_counter() - t))
+                    if jsonl:
+                        for p in poses.values():
+                            sys.stdout.write(json.dumps(p.to_json()) + "\n")
+                        sys.stdout.flush()
+                    bar.update(task, completed=k + 1)
+        except KeyboardInterrupt:
+            status = "interrupted"
+        except BrokenPipeError:  # the program reading --jsonl went away: stop cleanly, keep the run
+            import os
 
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        console.print("stdout closed by its reader; stopping")
-    except BaseException as exc:
-        write_config(out, {**config, "error": str(exc)}, "failed")
-        raise
-    finally:
-        src.close()
-        trk.close()
-        if stream is not None:
-            stream.close()
-    rows = read_records(out / "records.csv")
-    n = len({r.index for r in rows})
-    ms = 1000 * (time.perf_counter() - t0) / max(n, 1)
-    write_results_csv(out / "results.csv", result_rows(rows))
-    extra = {"interrupted_at": f"frame {n} of {src.description}"} if status == "interrupted" else {}
-    write_config(out, {**config, "frames_tracked": n, "ms_per_frame": ms, **extra}, status)
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            console.print("stdout closed by its reader; stopping")
+        except BaseException as exc:
+            write_config(out, {**config, "error": str(exc)}, "failed")
+            raise
+        finally:
+            src.close()
+            trk.close()
+            if stream is not None:
+                stream.close()
+        rows = read_records(out / "records.csv")
+        n = len({r.index for r in rows})
+        ms = 1000 * (time.perf_counter() - t0) / max(n, 1)
+        write_results_csv(out / "results.csv", result_rows(rows))
+        extra = {"interrupted_at": f"frame {n} of {src.description}"} if status == "interrupted" else {}
+        write_config(out, {**config, "frames_tracked": n, "ms_per_frame": ms, **extra}, status)
     lost = sum(r.event == "lost" for r in rows)
     dropouts = sum(r.event == "no_depth" for r in rows)
     console.print(f"{n} frames, {ms:.1f} ms/frame, {lost} lost object-frames, {dropouts} without depth; "

@@ -18,12 +18,15 @@ from trackagent.score.records import COLUMNS, OPTIONAL_COLUMNS, RecordRow, recor
 from trackagent.track.tracing import FrameRecord, SequenceInfo, rows_from_records
 
 __all__ = ["OutputError", "RunInterrupted", "check_output_file", "check_output_dir", "prepare_run_dir",
-           "check_run_dir", "clear_run_dir", "read_config", "write_config", "set_status", "recording_status", "RecordsStream", "RUN_FILES", "STATUSES"]
+           "check_run_dir", "clear_run_dir", "read_config", "write_config", "set_status", "recording_status", "RecordsStream", "RunLock", "check_lock",
+           "LOCK_FILE", "RUN_FILES", "STATUSES"]
 
 STATUSES = ("running", "complete", "interrupted", "failed")
 RUN_FILES = ("config.json", "summary.json", "records.csv", "results.csv", "table.md", "records_*.csv",
              "results_*.csv", "parts", "plots", "jobs")
 """What ``track`` / ``eval`` write into a run directory (``--overwrite`` removes exactly these)."""
+LOCK_FILE = ".trackagent.lock"
+"""In a run directory while a run writes into it: the owner's pid (``RunLock``)."""
 
 
 class OutputError(RuntimeError):
@@ -96,6 +99,7 @@ def check_run_dir(out: str | Path, overwrite: bool = False, resume: bool = False
     ``resume`` (kept; its config is returned). Files that are not a run's are ignored;
     ``resumable=False``: the command cannot resume (its message offers no ``--resume``)."""
     out = check_output_dir(out, option)
+    check_lock(out, option)
     if overwrite and resume:
         raise OutputError("--overwrite and --resume exclude each other; pick one")
     if resume:
@@ -109,6 +113,120 @@ def check_run_dir(out: str | Path, overwrite: bool = False, resume: bool = False
                           "--overwrite to replace it, " + ("--resume to continue it, " if resumable else "")
                           + "or another --out")
     return None
+
+
+def _proc_start(pid: int) -> str | None:
+    """The start time of process ``pid`` (Linux /proc, clock ticks since boot), None when unknown;
+    ``"zombie"`` for a process that ended but was not reaped yet."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return "zombie" if fields[0] in ("Z", "X") else fields[19]
+
+
+def _alive(owner: dict) -> bool:
+    """Whether the process that wrote a lock still runs (the same pid and start time)."""
+    try:
+        pid = int(owner["pid"])
+        os.kill(pid, 0)
+    except (KeyError, TypeError, ValueError, ProcessLookupError):
+        return False
+    except PermissionError:  # another user's process
+        return True
+    start = _proc_start(pid)
+    if start == "zombie":
+        return False
+    return start is None or owner.get("start") in (None, start)
+
+
+def _read_lock(path: Path) -> dict | None:
+    try:
+        owner = json.loads(path.read_text())
+        return owner if isinstance(owner, dict) else {}
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return {}  # unreadable: nobody can be named as its owner, so it is stale
+
+
+def _busy(out: Path, owner: dict, option: str) -> OutputError:
+    return OutputError(f"{option} {out} is in use by another run (pid {owner.get('pid')}); wait for it to end, "
+                       f"stop it, or choose another {option}")
+
+
+def check_lock(out: str | Path, option: str = "--out") -> None:
+    """OutputError when another live process holds the run lock of ``out`` (before any work)."""
+    owner = _read_lock(Path(out) / LOCK_FILE)
+    if owner and owner.get("pid") != os.getpid() and _alive(owner):
+        raise _busy(Path(out), owner, option)
+
+
+class RunLock:
+    """One run per output folder: ``out/.trackagent.lock`` holds the owner's pid (and its start
+    time) while the run writes there. A lock whose process has ended (killed, crashed) is stale
+    and taken over; a live owner's makes ``acquire`` raise OutputError naming its pid.
+    ``release`` removes the lock, and ``out`` again when the lock created it and it stayed empty.
+    Use as a context manager."""
+
+    def __init__(self, out: str | Path, option: str = "--out"):
+        self.out, self.option = Path(out), option
+        self.path = self.out / LOCK_FILE
+        self._created = False
+        self._held = False
+
+    def acquire(self) -> "RunLock":
+        self._created = not self.out.exists()
+        self.out.mkdir(parents=True, exist_ok=True)
+        me = {"pid": os.getpid(), "start": _proc_start(os.getpid())}
+        tmp = self.out / f"{LOCK_FILE}.{os.getpid()}"
+        tmp.write_text(json.dumps(me))
+        try:
+            for _ in range(5):
+                try:
+                    os.link(tmp, self.path)  # atomic, and the lock is whole once it exists
+                    self._held = True
+                    return self
+                except FileExistsError:
+                    pass
+                owner = _read_lock(self.path)
+                if owner is None:  # released meanwhile: try again
+                    continue
+                if owner.get("pid") != os.getpid() and _alive(owner):
+                    raise _busy(self.out, owner, self.option)
+                os.replace(tmp, self.path)  # stale: take it over, then make sure no one else did too
+                if _read_lock(self.path) == me:
+                    self._held = True
+                    return self
+                tmp.write_text(json.dumps(me))
+            owner = _read_lock(self.path) or {}
+            raise _busy(self.out, owner, self.option)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            self._cleanup_dir()
+            raise
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def release(self) -> None:
+        if self._held:
+            owner = _read_lock(self.path)
+            if owner is not None and owner.get("pid") == os.getpid():
+                self.path.unlink(missing_ok=True)
+            self._held = False
+        self._cleanup_dir()
+
+    def _cleanup_dir(self) -> None:
+        if self._created:
+            with contextlib.suppress(OSError):
+                self.out.rmdir()  # only when empty
+            self._created = False
+
+    def __enter__(self) -> "RunLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 def clear_run_dir(out: str | Path) -> Path:
