@@ -26,10 +26,20 @@ __all__ = ["AgentUpdater", "DEFAULT_CHECKPOINT", "default_checkpoint"]
 DEFAULT_CHECKPOINT = "trackagent_{fusion}.pt"
 """File name of the shipped checkpoint of a fusion variant in ``data/checkpoints``."""
 
+_PACKAGE = Path(__file__).resolve().parents[1]
+CHECKPOINT_DIRS = (_PACKAGE / "checkpoints", _PACKAGE.parent / "data" / "checkpoints")
+"""Where the shipped checkpoints are: ``trackagent/checkpoints`` in an installed wheel (package
+data, from ``data/checkpoints``), ``<repo>/data/checkpoints`` in the source tree (editable)."""
+
 
 def default_checkpoint(fusion: str = "hybrid") -> Path:
-    """The shipped checkpoint of ``fusion``: ``<repo>/data/checkpoints/trackagent_<fusion>.pt``."""
-    return Path(__file__).resolve().parents[2] / "data" / "checkpoints" / DEFAULT_CHECKPOINT.format(fusion=fusion)
+    """The shipped checkpoint of ``fusion`` (``trackagent_<fusion>.pt``), found in the installed
+    package or in the source tree's ``data/checkpoints`` (the latter path when in neither)."""
+    name = DEFAULT_CHECKPOINT.format(fusion=fusion)
+    for d in CHECKPOINT_DIRS:
+        if (d / name).is_file():
+            return d / name
+    return CHECKPOINT_DIRS[-1] / name
 
 
 class AgentUpdater:
