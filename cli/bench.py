@@ -31,7 +31,12 @@ def bench_cmd(
     from trackagent.run.rundir import check_output_file
     from trackagent.runtime import set_threads
 
+    from trackagent.data.objects import YCBV_IDS
+
     counts = tuple(parse_ids(objects))
+    if not counts or not all(1 <= n <= len(YCBV_IDS) for n in counts):
+        raise typer.BadParameter(f"object counts must be 1..{len(YCBV_IDS)} (the YCB-V objects), e.g. 1,2,4,8,12; "
+                                 f"got {objects!r}", param_hint="--objects")
     check_output_file(json_out, "--json", ".json")
     if plot:
         check_output_file(plot, "--plot", ".png")

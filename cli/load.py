@@ -139,13 +139,17 @@ def ycbv_synth(
     if split not in ("test", "train"):
         raise typer.BadParameter("use test or train", param_hint="--split")
     out = out or resolve_dataset("ycbv-synth")
-    cfg = SynthConfig(split=split, seed=seed)
-    if scenes:
-        cfg = replace(cfg, scenes=tuple(parse_ids(scenes)))
-    elif split == "train":
-        cfg = replace(cfg, scenes=tuple(range(1, 21)))
-    if frames:
-        cfg = replace(cfg, frames=frames)
+    try:
+        cfg = SynthConfig(split=split, seed=seed)
+        if scenes:
+            cfg = replace(cfg, scenes=tuple(parse_ids(scenes)))
+        elif split == "train":
+            cfg = replace(cfg, scenes=tuple(range(1, 21)))
+        if frames:
+            cfg = replace(cfg, frames=frames)
+    except ValueError as exc:  # SynthConfig's checks, e.g. a test scene outside 48..59
+        raise typer.BadParameter(str(exc).replace("split='train'", "--split train"),
+                                 param_hint="--scenes") from None
     if force and (out / split).exists():
         shutil.rmtree(out / split)
     status = synth_scene_status(out, cfg)

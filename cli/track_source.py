@@ -133,6 +133,11 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
             console.print("stdout closed by its reader; stopping")
         except BaseException as exc:
             write_config(out, {**config, "error": str(exc)}, "failed")
+            records.close()
+            try:  # keep the poses of the frames tracked before the failure (e.g. a damaged image)
+                write_results_csv(out / "results.csv", result_rows(read_records(out / "records.csv")))
+            except Exception:  # noqa: BLE001 - the original error is the one to report
+                pass
             raise
         finally:
             src.close()

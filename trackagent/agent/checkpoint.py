@@ -62,11 +62,15 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} not found: train one with `trackagent train` or pass "
                               "--checkpoint PATH")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"checkpoint {path} is empty (0 bytes): an interrupted copy or download? "
+                              "copy it again, retrain it, or pass another --checkpoint")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # pickle, zip and tensor errors all mean the same to a user
+        first = (str(e).strip().splitlines() or ["no details"])[0][:120]
         raise CheckpointError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}: "
-                              f"{str(e).splitlines()[0][:120]}); re-download or retrain it") from None
+                              f"{first}); re-download or retrain it") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a TrackAgent checkpoint (no '{FORMAT}' marker); "
                               "train one with `trackagent train`")

@@ -52,6 +52,17 @@ def _size(path: Path) -> tuple[int, int]:
     return h, w
 
 
+def _decode(path: Path, convert, what: str) -> np.ndarray:
+    """``convert(image)`` of the image at ``path``; SourceError naming the file when it is
+    truncated or corrupt (the size check before tracking reads only its header)."""
+    try:
+        with Image.open(path) as im:
+            return convert(im)
+    except Exception as exc:  # Pillow raises OSError, SyntaxError, ValueError... for damaged files
+        raise SourceError(f"{path}: a truncated or corrupt {what} ({exc}); re-export it, or remove it "
+                          "from the folder") from None
+
+
 class DepthFolder:
     """Frames of a folder of depth images. Every image is checked (size, bit depth) before the
     first frame is given out, so a bad folder fails before any tracking."""
@@ -85,18 +96,19 @@ class DepthFolder:
             for ext in (".png", ".jpg", ".jpeg"):
                 p = base / d / (depth_path.stem + ext)
                 if p.is_file():
-                    with Image.open(p) as im:
-                        return np.asarray(im.convert("RGB"))
+                    return _decode(p, lambda im: np.asarray(im.convert("RGB")), "colour image")
         return None
 
     def __iter__(self) -> Iterator[Frame]:
         scale = np.float32(self.depth_scale / 1000.0)
         for index, p in enumerate(self.files):
             if p.suffix.lower() == ".npy":
-                raw = np.load(p)
+                try:
+                    raw = np.load(p)
+                except (OSError, ValueError, EOFError) as exc:
+                    raise SourceError(f"{p}: unreadable .npy ({exc}); re-export the depth image") from None
             else:
-                with Image.open(p) as im:
-                    raw = np.asarray(im)
+                raw = _decode(p, np.asarray, "depth image")
             yield make_frame(index, raw.astype(np.float32) * scale, self.K, color=self._color(p),
                              depth_scale_mm=self.depth_scale)
 

@@ -1,0 +1,84 @@
+"""The four tracebacks of issue 18, each now one clean line and the right exit code: a
+zero-byte checkpoint, a truncated PNG inside a ``--source`` folder, ``bench --objects 0``,
+``load ycbv-synth --scenes 60``."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+
+import pytest
+from typer.testing import CliRunner
+
+from trackagent.agent.checkpoint import CheckpointError, load_checkpoint
+from trackagent.cli.main import app
+from trackagent.score.records import read_records
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def clean(res, code: int, *needles: str) -> None:
+    """Exit ``code``, no traceback, the message (one ``error:`` line for exit 1) holds ``needles``."""
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+    if code == 1:
+        assert len([ln for ln in res.output.splitlines() if ln.startswith("error:")]) == 1, res.output
+    text = re.sub(r"[\s│╭╮╰╯─]+", " ", res.output)  # typer boxes usage errors
+    for n in needles:
+        assert n in text, res.output
+
+
+def _source_args(root, folder):
+    return ["--tracker", "icp", "--source", folder, "--intrinsics", folder / "intrinsics.json",
+            "--model", root / "box.ply", "--init-pose", root / "init.json"]
+
+
+def test_zero_byte_checkpoint(box_sources, tmp_path):
+    z = tmp_path / "z.pt"
+    z.write_bytes(b"")
+    with pytest.raises(CheckpointError, match="empty"):
+        load_checkpoint(z)
+    (tmp_path / "junk.pt").write_bytes(b"\0")  # a torch error whose message is empty or odd: still one line
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(tmp_path / "junk.pt")
+    root = box_sources[0]
+    args = _source_args(root, root / "folder")
+    args[1] = "trackagent"
+    res = invoke("track", *args, "--checkpoint", z, "--out", tmp_path / "run")
+    clean(res, 1, f"checkpoint {z} is empty")
+    assert not (tmp_path / "run").exists()
+
+
+def test_truncated_png_in_a_source_folder(box_sources, tmp_path):
+    root = box_sources[0]
+    folder = tmp_path / "folder"
+    shutil.copytree(root / "folder", folder)
+    bad = folder / "depth" / "000005.png"
+    data = bad.read_bytes()
+    bad.write_bytes(data[: len(data) * 2 // 3])  # header intact: passes the size check, fails to decode
+    out = tmp_path / "run"
+    res = invoke("track", *_source_args(root, folder), "--out", out)
+    clean(res, 1, str(bad), "truncated or corrupt")
+    conf = json.loads((out / "config.json").read_text())
+    assert conf["status"] == "failed" and "000005.png" in conf["error"]
+    assert sorted({r.index for r in read_records(out / "records.csv")}) == [0, 1, 2, 3, 4]
+    assert (out / "results.csv").is_file()  # the frames before the damage are kept
+
+
+@pytest.mark.parametrize("objects", ["0", "0,2", "30"])
+def test_bench_bad_object_counts(objects, tmp_path):
+    res = invoke("bench", "--objects", objects, "--json", tmp_path / "b.json")
+    clean(res, 2, "--objects", "1..21")
+    assert not (tmp_path / "b.json").exists()
+
+
+def test_load_test_scene_outside_the_split(tmp_path):
+    res = invoke("load", "ycbv-synth", "--scenes", "60", "--out", tmp_path / "d")
+    clean(res, 2, "--scenes", "48..59", "--split train")
+    assert not (tmp_path / "d").exists()
