@@ -108,17 +108,19 @@ def test_sigint_honoured_when_inherited_as_ignored(long_folder, tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory, egl_renderer_cls):
-    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI."""
+    """Synthetic scene 48, 8 frames, made by the CLI."""
     root = tmp_path_factory.mktemp("data") / "tiny"
-    res = subprocess.run(CLI + ["load", "ycbv-synth", "--out", str(root), "--scenes", "48,49", "--frames", "8"],
+    res = subprocess.run(CLI + ["load", "ycbv-synth", "--out", str(root), "--scenes", "48", "--frames", "8"],
                          capture_output=True, text=True, env=ENV)
     assert res.returncode == 0, res.stderr
     return root
 
 
-def test_sigterm_on_eval_keeps_finished_jobs_and_resumes(tiny, tmp_path):
+def test_sigterm_on_eval_keeps_finished_jobs(tiny, tmp_path):
+    """SIGTERM after the first of two jobs (the second, the agent's, is running): exit 143, one
+    line, status interrupted, the finished job kept for --resume (tests/test_robust.py resumes)."""
     out = tmp_path / "e"
-    args = ["eval", "--dataset", str(tiny), "--scenes", "48,49", "--trackers", "icp,trackagent", "--frames", "all",
+    args = ["eval", "--dataset", str(tiny), "--scenes", "48", "--trackers", "icp,trackagent", "--frames", "all",
             "--out", str(out)]
     proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
     _wait_for(lambda: (out / "jobs").is_dir() and any((out / "jobs").glob("*.json")), proc)
@@ -128,10 +130,8 @@ def test_sigterm_on_eval_keeps_finished_jobs_and_resumes(tiny, tmp_path):
     _assert_interrupted(out, output, proc.returncode)
     assert f"partial results in {out}" in " ".join(output.split())
     kept = list((out / "jobs").glob("*.json"))
-    assert kept and not (out / "summary.json").exists()
-    res = subprocess.run(CLI + args + ["--resume"], capture_output=True, text=True, env=ENV)
-    assert res.returncode == 0, res.stderr
-    assert json.loads((out / "config.json").read_text())["status"] == "complete"
+    assert len(kept) == 1 and not (out / "summary.json").exists()
+    assert not (out / ".trackagent.lock").exists()  # the run lock released on the way out
 
 
 def _group_alive(pgid: int) -> bool:
