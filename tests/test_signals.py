@@ -168,3 +168,21 @@ def test_viewer_child_ends_with_its_parent(tmp_path, sig):
         time.sleep(0.05)
     assert not _group_alive(pgid), "the viewer outlived its parent"
     assert _port_free("127.0.0.1", web) and _port_free("127.0.0.1", grpc)
+
+
+def test_sigterm_on_load_keeps_finished_scenes(tmp_path, egl_renderer_cls):
+    """SIGTERM while `load ycbv-synth` renders its second scene: exit 143, one line, the first
+    scene complete and kept, the interrupted one left unfinished (the same command resumes)."""
+    from trackagent.data.synth import SynthConfig, synth_scene_status
+
+    root = tmp_path / "d"
+    cfg = SynthConfig(scenes=(48, 49), frames=30)  # 60 frames: rendered serially, scene by scene
+    proc = subprocess.Popen(CLI + ["load", "ycbv-synth", "--out", str(root), "--scenes", "48,49", "--frames", "30"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+    _wait_for(lambda: (root / "test").is_dir() and synth_scene_status(root, cfg).get(48) == "done", proc)
+    proc.send_signal(signal.SIGTERM)
+    output, _ = proc.communicate(timeout=DEADLINE_S)
+    assert proc.returncode == 143, output
+    assert "Traceback" not in output
+    assert len([ln for ln in output.splitlines() if ln.startswith("interrupted:")]) == 1, output
+    assert synth_scene_status(root, cfg) == {48: "done", 49: "missing"}
