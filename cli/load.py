@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.table import Table
 from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar
 from trackagent.cli.options import deprecated_option, renamed
+from trackagent.cli.signals import exit_code
 
 app = typer.Typer(no_args_is_help=True, help="Generate, replicate or fetch a dataset.")
 
@@ -47,7 +48,7 @@ def _stoppable(status: Callable[[], dict], scene_ids, again: str):
         done = [s for s in scene_ids if st.get(s) == "done"]
         console.print(f"[yellow]interrupted:[/] {len(done)} of {len(scene_ids)} scene(s) complete; {again}",
                       highlight=False)
-        raise typer.Exit(130)
+        raise typer.Exit(exit_code())
 
 
 def _generate(out: Path, cfg, again: str = "run the same command again to resume") -> None:
@@ -137,14 +138,18 @@ def ycbv_synth(
     if split not in ("test", "train"):
         raise typer.BadParameter("use test or train", param_hint="--split")
     out = out or resolve_dataset("ycbv-synth")
-    cfg = SynthConfig(split=split, seed=seed)
-    if scenes:
-        cfg = replace(cfg, scenes=tuple(parse_ids(scenes)))
-    elif split == "train":
-        cfg = replace(cfg, scenes=tuple(range(1, 21)))
-    frames = renamed(scene_frames, old_frames)
-    if frames:
-        cfg = replace(cfg, frames=frames)
+    try:
+        cfg = SynthConfig(split=split, seed=seed)
+        if scenes:
+            cfg = replace(cfg, scenes=tuple(parse_ids(scenes)))
+        elif split == "train":
+            cfg = replace(cfg, scenes=tuple(range(1, 21)))
+        frames = renamed(scene_frames, old_frames)
+        if frames:
+            cfg = replace(cfg, frames=frames)
+    except ValueError as exc:  # SynthConfig's checks, e.g. a test scene outside 48..59
+        raise typer.BadParameter(str(exc).replace("split='train'", "--split train"),
+                                 param_hint="--scenes") from None
     if force and (out / split).exists():
         shutil.rmtree(out / split)
     status = synth_scene_status(out, cfg)

@@ -171,7 +171,7 @@ def track(
 ):
     """Track the objects of one sequence and print its ADD / ADI AUC, or track your own
     objects from a depth source (--source, --model, --init-pose)."""
-    from trackagent.run.rundir import check_output_file, check_run_dir, clear_run_dir
+    from trackagent.run.rundir import RunLock, check_output_file, check_run_dir, clear_run_dir
     from trackagent.runtime import provenance, set_threads
 
     if viz_level not in ("frame", "iteration"):
@@ -233,27 +233,29 @@ def track(
     updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
                            checkpoint=checkpoint)
     plan = plan_sequence(open_dataset(dataset), scene_id, cfg, models=models, updater=updater)
-    if not resume:
-        clear_run_dir(out)
-    extra = {"dataset_arg": dataset, "model": None if not models else
-             {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}, "units": model_units, "force": force}}
-    tracer = _make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg)
-    try:
-        with progress_bar(console) as bar:
-            task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
-            from trackagent.track.tracing import FrameCounter, TracerList
+    with RunLock(out):  # one run per output folder
+        if not resume:
+            clear_run_dir(out)
+        extra = {"dataset_arg": dataset, "model": None if not models else
+                 {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}, "units": model_units, "force": force}}
+        tracer = _make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg)
+        try:
+            with progress_bar(console) as bar:
+                task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
+                from trackagent.track.tracing import FrameCounter, TracerList
 
-            def frame_done(n: int) -> None:
-                bar.update(task, completed=n)
-                stop(n)
 
-            counter = FrameCounter(frame_done)
-            summary = track_to_dir(plan, out, TracerList([counter] + ([tracer] if tracer else [])),
-                                   resume=resume, extra=extra, provenance=provenance())
-    except BaseException:
-        if tracer is not None:
-            tracer.close()
-        raise
+                def frame_done(n: int) -> None:
+                    bar.update(task, completed=n)
+                    stop(n)
+
+                counter = FrameCounter(frame_done)
+                summary = track_to_dir(plan, out, TracerList([counter] + ([tracer] if tracer else [])),
+                                       resume=resume, extra=extra, provenance=provenance())
+        except BaseException:
+            if tracer is not None:
+                tracer.close()
+            raise
     if poses_out is not None:
         import shutil
 
@@ -326,7 +328,7 @@ def eval_(
     from trackagent.data.catalog import parse_ids
     from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
     from trackagent.eval.executors import check_executor, executor_option
-    from trackagent.run.rundir import check_run_dir, clear_run_dir
+    from trackagent.run.rundir import RunLock, check_run_dir, clear_run_dir
     from trackagent.runtime import check_parallelism, provenance, set_threads
 
     spec = executor_option(executor, workers)
@@ -346,7 +348,8 @@ def eval_(
     set_threads(threads)
     _ensure_dataset(cfg.dataset, cfg.scenes)
     if sweep:
-        _sweep(cfg, sweep, references, spec, resume, worker_data, out)
+        with RunLock(out):
+            _sweep(cfg, sweep, references, spec, resume, worker_data, out)
         return
     if previous is not None and previous.get("status") == "complete":
         console.print(f"{out} is complete; recomputing its summary from the finished tables")
@@ -360,9 +363,10 @@ def eval_(
         stop(done)
 
     try:
-        summary = evaluate(cfg, out, progress, executor=spec, resume=previous, worker_data=worker_data,
-                           provenance=provenance(), before_work=None if resume else lambda: clear_run_dir(out),
-                           expect=recorded)
+        with RunLock(out):  # one run per output folder
+            summary = evaluate(cfg, out, progress, executor=spec, resume=previous, worker_data=worker_data,
+                               provenance=provenance(), before_work=None if resume else lambda: clear_run_dir(out),
+                               expect=recorded)
     finally:
         bar.stop()
     from trackagent.score.summary import table_markdown
@@ -539,18 +543,20 @@ def _replot_sweep(sweep_dir: Path) -> None:
 
 def run() -> None:
     """The console script: ``app()``, but after Ctrl-C (everything written and closed by
-    then) leave at once instead of tearing down torch / EGL / open3d (1-2 s on 2 busy cores)."""
-    from trackagent.cli.common import EXIT_INTERRUPTED
+    then) leave at once instead of tearing down torch / EGL / open3d (1-2 s on 2 busy cores).
+    SIGTERM is handled like Ctrl-C (exit 143), and SIGINT also when inherited as ignored."""
+    from trackagent.cli import signals
 
+    signals.install()
     try:
         app()
     except SystemExit as exc:
-        if exc.code == EXIT_INTERRUPTED:
+        if exc.code in signals.INTERRUPT_CODES:
             import sys
 
             sys.stdout.flush()
             sys.stderr.flush()
-            os._exit(EXIT_INTERRUPTED)
+            os._exit(exc.code)
         raise
 
 
