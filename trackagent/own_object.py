@@ -7,6 +7,7 @@ it from each source starting from ``--init-pose``; the generator's poses give th
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -54,7 +55,7 @@ def make_own_object_example(root: str | Path, frames: int = 90, size: tuple[int,
                             scene_id: int = EXAMPLE_SCENE, obj_id: int = EXAMPLE_OBJECT, seed: int = 0,
                             progress: Callable[[int, int], None] | None = None) -> OwnObjectExample:
     """Render the example into ``root`` (``progress(done, total)`` per rendered frame)."""
-    import trimesh
+    import trimesh  # local: trimesh (~0.3 s to import) only for mesh I/O
 
 
     root = Path(root)
@@ -76,7 +77,6 @@ def make_own_object_example(root: str | Path, frames: int = 90, size: tuple[int,
     np.save(ex.gt_poses, np.stack(poses))
     write_depth_folder(ex.folder, depths, K)
     if ex.bag.exists():
-        import shutil
 
         shutil.rmtree(ex.bag)
     write_depth_bag(ex.bag, depths, K, fmt="mcap")

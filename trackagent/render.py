@@ -74,7 +74,7 @@ def _context():
     global _CONTEXT
     if _CONTEXT is None:
         try:
-            import moderngl
+            import moderngl  # local: moderngl / EGL only when rendering (and possibly missing: EGLUnavailableError)
 
             _CONTEXT = moderngl.create_standalone_context(require=330, backend="egl")
         except Exception as exc:  # ImportError, missing libEGL, no device, ...

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import subprocess
 import sys
+from importlib.metadata import version
 from pathlib import Path
 
 __all__ = ["DEFAULT_THREADS", "set_threads", "check_parallelism", "package_version", "git_revision",
@@ -28,7 +30,7 @@ def set_threads(n: int) -> None:
     if n < 1:
         raise ThreadsError(f"threads must be at least 1, got {n}")
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(n)
-    import torch
+    import torch  # local: torch (~1 s to import) only where tensors are needed
 
     torch.set_num_threads(n)
 
@@ -45,7 +47,6 @@ def check_parallelism(workers: int, threads: int, cores: int | None = None) -> N
 def package_version() -> str:
     """The installed ``trackagent`` version (``unknown`` when not installed)."""
     try:
-        from importlib.metadata import version
 
         return version("trackagent")
     except Exception:  # PackageNotFoundError, or broken metadata
@@ -80,9 +81,8 @@ def file_sha256(path: str | Path) -> str:
 def provenance(argv: list[str] | None = None) -> dict:
     """Who made a run: package version, git revision, command line, Python / torch versions,
     torch threads."""
-    import platform
 
-    import torch
+    import torch  # local: torch (~1 s to import) only where tensors are needed
 
     return {"version": package_version(), "git_revision": git_revision(),
             "command": list(sys.argv if argv is None else argv),

@@ -61,7 +61,9 @@ def surface_grid(points: np.ndarray, normals: np.ndarray, resolution: int) -> np
     model points, so O_t can be dense (measured on the probe set with a quantised
     point-to-plane policy: 2,048 model points drift 1.3 mm from an exact start, 256 points
     3.6 mm)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import (
+        cKDTree,  # local: scipy.spatial only where nearest neighbours are needed (start-up cost)
+    )
 
     c = (np.arange(resolution) + 0.5) * (2 * GRID_EXTENT / resolution) - GRID_EXTENT
     centres = np.stack(np.meshgrid(c, c, c, indexing="ij"), -1).reshape(-1, 3)

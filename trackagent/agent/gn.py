@@ -79,6 +79,10 @@ class GnConfig:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
 
+    def build(self, name: str | None = None, trace_iterations: bool = False, device: str = "cpu") -> "GnUpdater":
+        """The updater these settings describe."""
+        return GnUpdater(self, name, trace_iterations, device)
+
     @classmethod
     def from_agent(cls, agent: AgentConfig, quantise: bool = True) -> "GnConfig":
         """The solve of ``agent``'s state: its points, grid and iterations."""

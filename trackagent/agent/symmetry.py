@@ -86,7 +86,9 @@ def symmetry_axis(model: ObjectModel, tolerance: float = 0.005) -> np.ndarray | 
 def _twist_aligned(variant: np.ndarray, est: np.ndarray, axis: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """``variant`` turned about ``axis`` (through ``centre``, model frame) by the twist of the
     model-frame rotation from it to ``est`` (swing-twist decomposition)."""
-    from scipy.spatial.transform import Rotation
+    from scipy.spatial.transform import (
+        Rotation,  # local: scipy.spatial only where nearest neighbours are needed (start-up cost)
+    )
 
     q = Rotation.from_matrix(variant[:3, :3].T @ est[:3, :3]).as_quat()  # x, y, z, w
     theta = 2.0 * np.arctan2(float(q[:3] @ axis), float(q[3]))

@@ -541,7 +541,7 @@ def write_models_info(models_dir: str | Path, objects: Iterable, merge: bool = F
     """Write ``models_info.json`` (diameter, min/size in mm, symmetries flag) and one
     ``obj_0000NN.ply`` (mm) per ``ObjectModel``. ``merge``: keep the entries of an existing
     ``models_info.json`` (models added scene by scene)."""
-    import trimesh
+    import trimesh  # local: trimesh (~0.3 s to import) only for mesh I/O
 
     models_dir = Path(models_dir)
     models_dir.mkdir(parents=True, exist_ok=True)

@@ -18,10 +18,13 @@ Results never depend on the executor: ``fn`` must be a top-level function of its
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import socket
 import traceback
 from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -104,6 +107,7 @@ def check_executor(spec: ExecutorSpec, timeout_s: float = 3.0) -> None:
     if spec.kind != "ray":
         return
     try:
+        # local: optional extra [cluster]
         import ray  # noqa: F401
     except ImportError:
         raise ExecutorError(f"executor {spec.label} needs Ray, which is not installed: {RAY_INSTALL} "
@@ -205,9 +209,6 @@ def _run_serial(spec, fn, jobs, state: _Tally, retries: int) -> None:
 def _run_processes(spec, fn, jobs, state: _Tally, retries: int) -> None:
     """At most ``workers`` jobs in flight, so that when a worker dies the suspects are known:
     they are rerun one at a time (``isolate``), and only a death there counts as a failure."""
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
 
     ctx = multiprocessing.get_context("spawn")
     queue: deque[int] = deque(range(len(jobs)))
@@ -262,7 +263,7 @@ def _run_processes(spec, fn, jobs, state: _Tally, retries: int) -> None:
 def _run_ray(spec, fn, jobs, state: _Tally, retries: int) -> None:
     """Ray retries a task whose worker died (``max_retries``) or that raised
     (``retry_exceptions``) itself; a task that fails every attempt raises on ``ray.get``."""
-    import ray
+    import ray  # local: optional extra [cluster]
 
     started = not ray.is_initialized()
     if started:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import Sequence
 
 from trackagent.data.catalog import open_dataset
@@ -92,9 +94,6 @@ def replay_window(run_dir, case: FailureCase, margin: int = 5, tracer=None, trac
     ``plan_only``, a function that runs the (already validated) replay with a tracer, so a
     caller can check everything before opening a recording.
     """
-    import json
-    from dataclasses import fields, replace
-    from pathlib import Path
 
 
     run_dir = Path(run_dir)

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 from trackagent.errors import EvalError
-from trackagent.track.icp import IcpConfig, IcpUpdater
+from trackagent.track.icp import IcpConfig
 
 log = logging.getLogger("trackagent")
 
@@ -31,16 +31,15 @@ def make_updater(name: str, trace_iterations: bool = False, checkpoint: str | Pa
     trackers need none and take their points, grid and iterations from ``checkpoint``'s config
     when one is given (default: ``GnConfig``'s, the shipped agent's)."""
     if name == "icp":
-        return IcpUpdater(IcpConfig(trace_iterations=trace_iterations))
+        return IcpConfig(trace_iterations=trace_iterations).build()
     if name in GN_TRACKERS:
         # local: the solve imports torch (~1 s), which ICP-only commands never need
         from trackagent.agent.checkpoint import CheckpointError
         from trackagent.agent.gn import GnConfig, GnUpdater
 
         if checkpoint is None:
-            return GnUpdater(GnConfig(quantise=GN_TRACKERS[name]), name=name, trace_iterations=trace_iterations,
-                             device=device)
-        try:
+            return GnConfig(quantise=GN_TRACKERS[name]).build(name, trace_iterations, device)
+        try:  # the checkpoint's points, grid and iterations; its weights are not used
             return GnUpdater.from_checkpoint(checkpoint, GN_TRACKERS[name], name=name,
                                              trace_iterations=trace_iterations, device=device)
         except CheckpointError as exc:

@@ -3,6 +3,7 @@ tracking it into a run directory (streamed records, results, summary; resumable)
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -218,7 +219,6 @@ def run_config_from_dict(d: dict) -> RunConfig:
 
 def _as_json(obj):
     """``obj`` as it reads back from a JSON file (tuples -> lists, NaN -> None ...)."""
-    import json
 
 
     return json.loads(json.dumps(_finite(obj), default=_json_default))

@@ -40,6 +40,10 @@ class IcpConfig:
     """Run one ICP iteration at a time and record the pose after each (for the viewer's
     iteration level; slower)."""
 
+    def build(self) -> "IcpUpdater":
+        """The updater these settings describe."""
+        return IcpUpdater(self)
+
 
 class IcpUpdater:
     """Frame-to-model ICP: aligns each segment to its model, objects handled one by one."""
@@ -48,7 +52,7 @@ class IcpUpdater:
     points_per_segment = None  # ICP takes the loop's TrackerConfig.points_per_segment
 
     def __init__(self, config: IcpConfig | None = None):
-        import open3d as o3d
+        import open3d as o3d  # local: open3d (~1 s to import) only for ICP
 
         self.config = config or IcpConfig()
         self._targets: dict[int, object] = {}
@@ -61,7 +65,7 @@ class IcpUpdater:
         """Nothing depends on the sequence (the model targets are per object)."""
 
     def _target(self, model: ObjectModel):
-        import open3d as o3d
+        import open3d as o3d  # local: open3d (~1 s to import) only for ICP
 
         tgt = self._targets.get(model.obj_id)
         if tgt is None:
@@ -77,7 +81,7 @@ class IcpUpdater:
         return [self._update_one(r) for r in requests]
 
     def _update_one(self, req: UpdateRequest) -> UpdateResult:
-        import open3d as o3d
+        import open3d as o3d  # local: open3d (~1 s to import) only for ICP
 
         reg = o3d.pipelines.registration
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(req.segment.astype(np.float64)))

@@ -151,7 +151,7 @@ def launch(nprocs: int, fn: Callable, args: tuple = ()) -> None:
     """Run ``fn(*args)`` in ``nprocs`` local spawned processes with the environment
     ``torchrun --standalone --nproc-per-node nprocs`` would give them; raises when one fails.
     ``fn`` must be importable (a module-level function)."""
-    import torch.multiprocessing as mp
+    import torch.multiprocessing as mp  # local: torch (~1 s to import) only where tensors are needed
 
     mp.start_processes(_entry, args=(nprocs, _free_port(), fn, args), nprocs=nprocs, join=True,
                        start_method="spawn")

@@ -10,6 +10,7 @@ Python API: https://intelrealsense.github.io/librealsense/python_docs/
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -27,7 +28,7 @@ log = logging.getLogger("trackagent")
 
 def _rs():
     try:
-        import pyrealsense2 as rs
+        import pyrealsense2 as rs  # local: optional extra [realsense]
     except ImportError:
         raise SourceError("RealSense support is an optional extra: pip install -e \".[realsense]\" "
                           "(installs pyrealsense2)") from None
@@ -129,7 +130,6 @@ def write_realsense_recording(path: str | Path, depths_m: Sequence[np.ndarray], 
                               units_m: float = 0.001, fps: int = 30) -> Path:
     """Record depth images (metres) with the SDK's ``software_device`` + ``recorder`` into an
     SDK recording (SDK 2.59 writes rosbag2 ``.db3``): a camera-free stand-in for tests and demos."""
-    import time
 
     rs = _rs()
     path = Path(path)

@@ -25,7 +25,10 @@ ENCODINGS = {"16UC1": (np.uint16, 0.001), "mono16": (np.uint16, 0.001), "32FC1":
 
 
 def _typestore(ros1: bool = False):
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import (  # local: rosbags only for bag sources
+        Stores,
+        get_typestore,
+    )
 
     return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
 
@@ -88,7 +91,7 @@ class RosbagSource:
         self.description = f"bag {self.path} topic {self.depth_topic} ({self.count} frames)"
 
     def _open(self):
-        from rosbags.highlevel import AnyReader
+        from rosbags.highlevel import AnyReader  # local: rosbags only for bag sources
 
         try:
             reader = AnyReader(_reader_paths(self.path), default_typestore=_typestore())
@@ -198,11 +201,14 @@ def write_depth_bag(path: str | Path, depths_m: Sequence[np.ndarray], K: np.ndar
                                                    roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
 
     if ros1:
-        from rosbags.rosbag1 import Writer
+        from rosbags.rosbag1 import Writer  # local: rosbags only for bag sources
 
         writer, serialize = Writer(path), ts.serialize_ros1
     else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import (  # local: rosbags only for bag sources
+            StoragePlugin,
+            Writer,
+        )
 
         plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
         writer, serialize = Writer(path, version=9, storage_plugin=plugin), ts.serialize_cdr

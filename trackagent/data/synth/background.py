@@ -51,7 +51,7 @@ class _Part:
 
 def _unit_meshes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Unit primitives: box and cylinder with base at z = 0 (1 x 1 x 1), quad in z = 0."""
-    import trimesh
+    import trimesh  # local: trimesh (~0.3 s to import) only for mesh I/O
 
     box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     cyl = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=24)

@@ -100,7 +100,9 @@ def _keyframes(rng: np.random.Generator, im_ids: Sequence[int], gap: tuple[int, 
 def read_tum_path(path: str | Path) -> np.ndarray:
     """A TUM trajectory file (``t tx ty tz qx qy qz qw`` per line, camera-to-world, metres)
     -> (n, 4, 4) world_from_cam. BopError names the file when it cannot be parsed."""
-    from scipy.spatial.transform import Rotation
+    from scipy.spatial.transform import (
+        Rotation,  # local: scipy.spatial only where nearest neighbours are needed (start-up cost)
+    )
 
     path = Path(path)
     try:

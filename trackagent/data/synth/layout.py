@@ -38,7 +38,7 @@ def _stable_rotations(obj_id: int) -> tuple[np.ndarray, np.ndarray]:
     the hull's. Poses below 5 % probability are dropped. The caller re-seats the mesh so
     its lowest vertex touches the table.
     """
-    import trimesh
+    import trimesh  # local: trimesh (~0.3 s to import) only for mesh I/O
 
     model = ycbv_object(obj_id)
     mesh = trimesh.Trimesh(model.vertices, model.faces, process=False)

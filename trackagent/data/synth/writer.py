@@ -7,10 +7,14 @@ worker processes at once; staging folders that killed writers left behind are re
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
+import queue as queue_mod
 import signal
 import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -85,9 +89,6 @@ def _render_in_processes(tasks: Sequence[_PlanTask], workers: int, args: tuple,
     identical to the serial path because every scene and frame has its own seed.
     ``on_scene`` runs here, in the parent, as each scene finishes. On any exception (a
     worker's error, KeyboardInterrupt) the workers are terminated at once, not waited for."""
-    import multiprocessing
-    import queue as queue_mod
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ctx = multiprocessing.get_context("spawn")
     q = ctx.Queue()
@@ -216,7 +217,6 @@ class _Generation:
             remove_stale_staging(self.split_dir)
 
     def _in_processes(self, todo: Sequence[_SceneSpec], workers: int, args: tuple) -> None:
-        from concurrent.futures.process import BrokenProcessPool
 
         try:
             _render_in_processes([s.task for s in todo], workers, args, self.report, self.on_scene)
