@@ -166,7 +166,7 @@ def measure(args, updater, names, load) -> dict:
         obj_ids, frames = _scene(n, args.frames + 1, 0)
         models = {o: ycbv_object(o) for o in obj_ids}
         rec = Recorder(configure(updater, names[0]))
-        TrackingLoop(models, rec, ReinitPolicy("none"), GtSource()).track(frames, obj_ids)
+        TrackingLoop(models, rec, ReinitPolicy(), GtSource()).track(frames, obj_ids)
         reqs = rec.requests[1:]  # frame 0 is the init (no previous segment)
         times = {v: [] for v in names}
         ref = {}
@@ -193,7 +193,7 @@ def measure(args, updater, names, load) -> dict:
         if args.sequence:
             tracks = {}
             for v in names:
-                recs = TrackingLoop(models, configure(updater, v), ReinitPolicy("none"), GtSource()).track(frames, obj_ids)
+                recs = TrackingLoop(models, configure(updater, v), ReinitPolicy(), GtSource()).track(frames, obj_ids)
                 tracks[v] = np.stack([[o.cam_from_model for o in r.objects] for r in recs])
                 row[v]["max_pose_diff_sequence"] = pose_diff(tracks[v], tracks[names[0]])
         out[str(n)] = {"loadavg_1min": [round(x, 2) for x in loadavg], "variants": row}

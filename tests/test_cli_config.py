@@ -31,7 +31,8 @@ TRAIN_FLAGS = {
     "--expert-mix-epochs": "expert_mix_epochs", "--rollout": "rollout", "--ppo": "ppo", "--ppo-clip": "ppo_clip",
     "--value-coef": "value_coef", "--entropy-coef": "entropy_coef", "--buffer-fraction": "buffer_fraction",
     "--snapshot-every": "snapshot_every", "--device": "device", "--threads": "threads",
-    "--probe-samples": "probe_samples", "--seed": "seed",
+    "--probe-samples": "probe_samples", "--seed": "seed", "--real-depth": "real_depth",
+    "--real-depth-frames": "real_depth_frames",
 }
 RUN_FLAGS = {"--tracker": "tracker", "--checkpoint": "checkpoint", "--init": "init", "--frames": "frames",
              "--max-frames": "max_frames", "--keyframes": "keyframes_file",

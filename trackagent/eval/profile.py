@@ -96,7 +96,7 @@ def _torch_ops(session, frame) -> dict:
 
 
 def _profile_one(updater, n: int, frames: list, obj_ids, warmup: int, torch_ops: bool) -> dict:
-    tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy("none"), GtSource())
+    tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy(), GtSource())
     session = tracker.start(obj_ids)
     per_frame: list[dict[str, float]] = []
     totals: list[float] = []
