@@ -83,4 +83,3 @@ def deprecated_option(old: str, new: str, **kwargs) -> Any:
 def renamed(new_value: Any, old_value: Any) -> Any:
     """The value of a renamed option: the old spelling's when it was given."""
     return new_value if old_value is None else old_value
-

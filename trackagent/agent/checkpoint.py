@@ -40,8 +40,6 @@ class Checkpoint:
     git_rev: str = "unknown"
 
 
-
-
 def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
     """Write ``ckpt`` to ``path`` atomically; returns the path."""
     path = Path(path)

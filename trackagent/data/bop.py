@@ -53,12 +53,6 @@ class BopError(RuntimeError):
     """Bad or missing BOP data; the message names the file and the fix."""
 
 
-
-
-
-
-
-
 @dataclass(frozen=True, eq=False)
 class SceneFrame:
     """What a writer needs for one image: depth in metres, camera, GT and optional masks."""

@@ -45,51 +45,6 @@ __all__ = [ "EvalConfig",
 log = logging.getLogger("trackagent")
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 # ----------------------------------------------------------------------------- evaluation
 
 @dataclass(frozen=True)
@@ -104,27 +59,11 @@ class EvalConfig:
     """(tracker, checkpoint path) pairs overriding the shipped checkpoints."""
 
 
-
-
-
-
-
-
-
-
-
-
-
-
 def eval_config_from_dict(d: dict) -> EvalConfig:
     """The ``EvalConfig`` recorded under ``"eval"`` in an eval directory's ``config.json``."""
     return EvalConfig(dataset=d["dataset"], scenes=tuple(d["scenes"]), trackers=tuple(d["trackers"]),
                       run=run_config_from_dict(d["run"]),
                       checkpoints=tuple((a, b) for a, b in d.get("checkpoints", ())))
-
-
-
-
 
 
 def _check_resumable(prev: dict, conf: dict, out: Path) -> None:
@@ -236,7 +175,3 @@ def write_evaluation(cfg: EvalConfig, out_dir: str | Path, rows_by_tracker: dict
         write_json(out / "config.json", {"dataset": str(root), "scenes": list(cfg.scenes),
                                          "trackers": list(cfg.trackers), "run": asdict(cfg.run), "status": "complete"})
     return summary
-
-
-
-

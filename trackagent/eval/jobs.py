@@ -61,8 +61,6 @@ class EvalJob:
                 "run": asdict(self.run), "checkpoint_stamp": _stamp(self.run.checkpoint)}
 
 
-
-
 class JobsFailed(RuntimeError):
     """Some jobs failed twice; the others' results are stored (message names the failed ones)."""
 
@@ -73,10 +71,6 @@ class JobsFailed(RuntimeError):
         names = "; ".join(f"{f.name} ({f.error})" for f in failures)
         super().__init__(f"{len(failures)} of {total} jobs failed twice: {names}. The other results are kept in "
                          f"{jobs_dir}; fix the cause and rerun with --resume to run only the failed jobs")
-
-
-
-
 
 
 def plan_jobs(cfg, root: str | Path, worker_data: str = "path", policies: Sequence[str] | None = None
@@ -163,4 +157,3 @@ def run_eval_jobs(jobs: Sequence[EvalJob], out_dir: str | Path, executor: Execut
     if failures:
         raise JobsFailed(failures, len(jobs), store, out)
     return out
-

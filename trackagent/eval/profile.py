@@ -160,4 +160,3 @@ def run_profile(cfg: ProfileConfig, make_updater: Callable[[str], object],
                 busy.terminate()
                 busy.wait(timeout=10)
     return out
-

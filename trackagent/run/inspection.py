@@ -38,8 +38,6 @@ class FailureCase:
     detail: str
 
 
-
-
 def failure_cases(rows: Sequence[RecordRow], add_threshold: float = 0.05) -> list[FailureCase]:
     """Failure cases sorted by object and start frame. ``add_threshold`` in metres."""
     cases: list[FailureCase] = []
@@ -62,8 +60,6 @@ def failure_cases(rows: Sequence[RecordRow], add_threshold: float = 0.05) -> lis
                                          f"trigger {r.reinit_reason}, visibility {r.visibility:.2f}"))
     cases.sort(key=lambda c: (c.obj_id, c.scene_id, c.start_index, c.kind))
     return cases
-
-
 
 
 def replay_spec(conf: dict, tracker: str | None = None) -> dict:

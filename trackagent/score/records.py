@@ -83,8 +83,6 @@ def _pose_parse(text: str) -> np.ndarray | None:
     return T
 
 
-
-
 def record_cells(r: RecordRow) -> list:
     """One records-table row as CSV cells (columns ``COLUMNS + OPTIONAL_COLUMNS``)."""
     return [r.scene_id, r.im_id, r.index, r.obj_id, int(r.reinit), r.reinit_reason,
@@ -151,8 +149,6 @@ def read_records(path: str | Path) -> list[RecordRow]:
             except (ValueError, TypeError, KeyError) as exc:
                 raise RunError(f"{path}:{reader.line_num}: malformed row ({exc})") from exc
     return rows
-
-
 
 
 def since_last_reinit(rows: Sequence[RecordRow], upto: int) -> int:

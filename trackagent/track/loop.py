@@ -64,12 +64,6 @@ class TrackerConfig:
     off keeps a long sequence's history small."""
 
 
-
-
-
-
-
-
 def _light(rec: FrameRecord) -> FrameRecord:
     """The record without its arrays (segments, images)."""
     objs = tuple(replace(o, segment=None, segment_inliers=None, prev_segment=None) for o in rec.objects)

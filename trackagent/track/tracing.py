@@ -182,8 +182,6 @@ class FrameCounter:
         pass
 
 
-
-
 def rows_from_records(records: Iterable[FrameRecord]) -> list[RecordRow]:
     """Flatten frame records into records-table rows (errors as the loop computed them)."""
     rows = []

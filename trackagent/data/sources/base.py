@@ -15,7 +15,6 @@ SOURCE_SCENE_ID = 0
 written for it use this scene id)."""
 
 
-
 class SourceError(RuntimeError):
     """Bad source input (missing topic, encoding, intrinsics, image ...); the message names
     the problem and the fix."""
@@ -39,5 +38,3 @@ def make_frame(index: int, depth_m: np.ndarray, K: np.ndarray, stamp: float | No
     return Frame(scene_id=SOURCE_SCENE_ID, im_id=int(index),
                  camera=CameraInfo(K=np.asarray(K, dtype=np.float64), depth_scale=float(depth_scale_mm)),
                  depth=depth_m, stamp=stamp, color=color)
-
-

@@ -37,7 +37,6 @@ class BackgroundConfig:
     """Minimum gap between footprints on the table, metres."""
 
 
-
 @dataclass(frozen=True, eq=False)
 class _Part:
     """A background primitive: a unit mesh under an affine ``world_from_part`` (scaled)."""
@@ -46,7 +45,6 @@ class _Part:
     world_from_part: np.ndarray
     occluder: bool
     """False when it cannot hide an object: support planes seen from above, a wall behind."""
-
 
 
 def _unit_meshes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -64,12 +62,10 @@ def _unit_meshes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     }
 
 
-
 def _affine(R: np.ndarray, t: np.ndarray, scale: Sequence[float]) -> np.ndarray:
     T = make_transform(R, t)
     T[:3, :3] = T[:3, :3] * np.asarray(scale, dtype=np.float64)[None, :]
     return T
-
 
 
 def _background(rng: np.random.Generator, cfg: BackgroundConfig, obstacles: list[np.ndarray],

@@ -29,11 +29,9 @@ def scale_intrinsics(K: np.ndarray, src_size: tuple[int, int], dst_size: tuple[i
     return out
 
 
-
 def _k_matrix(fx_fy_cx_cy: Sequence[float]) -> np.ndarray:
     fx, fy, cx, cy = fx_fy_cx_cy
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-
 
 
 def _smooth_wave(rng: np.random.Generator, t: np.ndarray, amplitude: float, freq_hz: tuple[float, float],
@@ -47,7 +45,6 @@ def _smooth_wave(rng: np.random.Generator, t: np.ndarray, amplitude: float, freq
     return out
 
 
-
 def _look_at(pos: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
     """``cam_from_world`` (4, 4) of an OpenCV camera at ``pos`` looking at ``target``, z up."""
     z = target - pos
@@ -58,7 +55,6 @@ def _look_at(pos: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
     c, s = np.cos(roll), np.sin(roll)
     x, y = c * x + s * y, -s * x + c * y
     return invert_transform(make_transform(np.stack([x, y, z], axis=1), pos))
-
 
 
 def camera_path(rng: np.random.Generator, n_frames: int, target: np.ndarray, cfg: SynthConfig) -> np.ndarray:
@@ -86,7 +82,6 @@ def camera_path(rng: np.random.Generator, n_frames: int, target: np.ndarray, cfg
     return np.stack([_look_at(pos[i], look[i], roll[i]) for i in range(n_frames)])
 
 
-
 def _keyframes(rng: np.random.Generator, im_ids: Sequence[int], gap: tuple[int, int]) -> list[int]:
     """The first id, then ids at random gaps in ``gap`` (inclusive)."""
     out, k = [], 0
@@ -94,7 +89,6 @@ def _keyframes(rng: np.random.Generator, im_ids: Sequence[int], gap: tuple[int, 
         out.append(int(im_ids[k]))
         k += int(rng.integers(gap[0], gap[1] + 1))
     return out
-
 
 
 def read_tum_path(path: str | Path) -> np.ndarray:

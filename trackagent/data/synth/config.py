@@ -14,23 +14,18 @@ __all__ = ["SynthConfig", "ReplicaConfig", "Progress", "DEPTH_SCALE", "YCBV_K"]
 Progress = Callable[[int, int], None]
 
 
-
 DEPTH_SCALE = 0.1
 """Millimetres per depth-PNG unit of the written scenes (as YCB-V)."""
-
 
 
 YCBV_K = (1066.778, 1067.487, 312.9869, 241.3109)
 """YCB-V test intrinsics (fx, fy, cx, cy) at 640x480, pixels."""
 
 
-
 _TEST_SCENES = tuple(range(48, 60))
 
 
-
 _TRAIN_SCENES = tuple(range(1, 21))
-
 
 
 @dataclass(frozen=True)
@@ -117,7 +112,6 @@ def _tuples(v):
 def _known_fields(cls, d: dict) -> dict:
     names = {f.name for f in fields(cls)}
     return {k: _tuples(v) for k, v in d.items() if k in names}
-
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,6 @@ class _Job:
     objects: tuple[tuple[int, np.ndarray], ...]
 
 
-
 @dataclass(frozen=True, eq=False)
 class _ScenePlan:
     """Everything needed to render one scene; ``noise_seed`` spawns one stream per image."""
@@ -41,19 +40,16 @@ class _ScenePlan:
     noise_seed: np.random.SeedSequence
 
 
-
 def _count_mesh(obj_id: int, faces: int = 2000) -> tuple[np.ndarray, np.ndarray]:
     """A decimated copy of a YCB-V mesh, used only to count the pixels of the unoccluded
     silhouette for visib_fract (the decimated silhouette covers ~1 % fewer pixels)."""
     return decimated_mesh(ycbv_object(obj_id), faces)
 
 
-
 def _aabb_corners(vertices: np.ndarray) -> np.ndarray:
     """(8, 3) corners of the axis-aligned box of (V, 3) vertices."""
     lo, hi = vertices.min(0), vertices.max(0)
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-
 
 
 class _FrameRenderer:
@@ -124,7 +120,6 @@ class _FrameRenderer:
         camera = CameraInfo(K=job.K, depth_scale=DEPTH_SCALE, cam_from_world=job.cam_from_world)
         return SceneFrame(im_id=job.im_id, camera=camera, depth=out.depth, gt=tuple(gt),
                           masks_visib=masks), out.incidence
-
 
 
 def _rendered_frames(fr: _FrameRenderer, plan: _ScenePlan, noise: NoiseConfig | None,

@@ -20,13 +20,11 @@ def _rot_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-
 @functools.lru_cache(maxsize=64)
 def _hull_vertices(obj_id: int) -> np.ndarray:
     """(M, 3) convex-hull vertices of a YCB-V model, metres (cheap stand-in for the mesh)."""
     v = ycbv_object(obj_id).vertices
     return v[ConvexHull(v).vertices]
-
 
 
 @functools.lru_cache(maxsize=64)
@@ -53,11 +51,9 @@ def _stable_rotations(obj_id: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(transforms)[keep, :3, :3], probs
 
 
-
 def _footprint(pts_xy: np.ndarray) -> np.ndarray:
     """(M, 2) convex polygon (counter-clockwise) of (N, 2) points."""
     return pts_xy[ConvexHull(pts_xy).vertices]
-
 
 
 def _overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
@@ -76,7 +72,6 @@ def _overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
     return True
 
 
-
 def _place(rng: np.random.Generator, footprint: np.ndarray, placed: list[np.ndarray], centre: np.ndarray,
            radius: float, margin: float, inside=None, tries: int = 200, grow: float = 0.0):
     """Rejection-sample a yaw and an xy position for ``footprint`` (M, 2, centred) in a disk
@@ -93,7 +88,6 @@ def _place(rng: np.random.Generator, footprint: np.ndarray, placed: list[np.ndar
         if not any(_overlap(poly, p, margin) for p in placed):
             return yaw, xy, poly
     return None
-
 
 
 def _layout(rng: np.random.Generator, obj_ids: Sequence[int], margin: float) -> list[tuple[int, np.ndarray]]:
@@ -118,7 +112,6 @@ def _layout(rng: np.random.Generator, obj_ids: Sequence[int], margin: float) -> 
         placed.append(poly)
         poses[oid] = make_transform(Rz @ R, t)
     return [(oid, poses[oid]) for oid in obj_ids]
-
 
 
 def fit_support_plane(pts_per_object: Sequence[np.ndarray], up_hint: np.ndarray,

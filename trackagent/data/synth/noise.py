@@ -62,7 +62,6 @@ class NoiseConfig:
     """Tolerance of the projector visibility test, image pixels."""
 
 
-
 def _normals_cos(z: np.ndarray, K: np.ndarray) -> np.ndarray:
     """|cos| of the angle between surface normal and viewing ray per pixel, (H, W) float32.
 
@@ -98,7 +97,6 @@ def _normals_cos(z: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.where(norm > 0, cos, np.float32(1.0))
 
 
-
 def _blob_field(rng: np.random.Generator, shape: tuple[int, int], sigma_px: float) -> np.ndarray:
     """Spatially correlated, close to standard-normal field, (H, W) float32: uniform white
     noise (4x cheaper to draw than normal) smoothed by a Gaussian of ``sigma_px`` (the sum of
@@ -110,13 +108,11 @@ def _blob_field(rng: np.random.Generator, shape: tuple[int, int], sigma_px: floa
     return g
 
 
-
 def _extremum3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
     """3x3 min/max filter (``op`` = np.minimum / np.maximum), edges replicated; (H, W)."""
     p = np.pad(a, 1, mode="edge")
     r = op(op(p[:, :-2], p[:, 1:-1]), p[:, 2:])
     return op(op(r[:-2], r[1:-1]), r[2:])
-
 
 
 def _edge_band(z: np.ndarray, valid: np.ndarray, rel: float, band: int) -> np.ndarray:
@@ -129,7 +125,6 @@ def _edge_band(z: np.ndarray, valid: np.ndarray, rel: float, band: int) -> np.nd
         zmax = _extremum3(zmax, np.maximum)
         dist[valid & (dist == 0) & (zmax - z > rel * z)] = r
     return dist
-
 
 
 def _projector_shadow(z: np.ndarray, valid: np.ndarray, fx: float, cfg: NoiseConfig) -> np.ndarray:
@@ -145,7 +140,6 @@ def _projector_shadow(z: np.ndarray, valid: np.ndarray, fx: float, cfg: NoiseCon
     beyond = np.full_like(q, np.inf)
     beyond[:, :-1] = right_min[:, 1:]
     return valid & (q > beyond + cfg.shadow_tol_px)
-
 
 
 def apply_depth_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator,

@@ -32,7 +32,6 @@ def _replica_ids(src: BopScene, cfg: ReplicaConfig) -> list[int]:
     return ids[: cfg.max_frames] if cfg.max_frames else ids
 
 
-
 def _up_hint(centre: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
     """World +-z when the cameras look down on the objects from that side (within 70 deg),
     else the mean direction to the cameras."""
@@ -41,7 +40,6 @@ def _up_hint(centre: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
     if abs(to_cam[2]) >= np.cos(np.deg2rad(70.0)):
         return np.array([0.0, 0.0, np.sign(to_cam[2])])
     return to_cam
-
 
 
 def _replica_plan(src: BopScene, ids: list[int], cfg: ReplicaConfig) -> _ScenePlan:
@@ -76,10 +74,8 @@ def _replica_plan(src: BopScene, ids: list[int], cfg: ReplicaConfig) -> _ScenePl
     return _ScenePlan(src.scene_id, jobs, parts, keyframes, sorted(per_obj), ss_noise)
 
 
-
 def _replica_task_plan(path: str, scene_id: int, ids: list[int], cfg: ReplicaConfig) -> _ScenePlan:
     return _replica_plan(BopScene(Path(path), scene_id), ids, cfg)
-
 
 
 def _replica_specs(poses_dirs: Sequence[str | Path], cfg: ReplicaConfig) -> list[_SceneSpec]:

@@ -40,7 +40,6 @@ def _scene_objects(cfg: SynthConfig, scene_id: int, rng: np.random.Generator) ->
     return sorted(int(i) for i in rng.choice(YCBV_IDS, size=min(n, len(YCBV_IDS)), replace=False))
 
 
-
 def _synth_plan(cfg: SynthConfig, scene_id: int) -> _ScenePlan:
     """Layout, camera path, background and keyframes of one synthetic scene."""
     split_code = 0 if cfg.split == "test" else 1
@@ -58,7 +57,6 @@ def _synth_plan(cfg: SynthConfig, scene_id: int) -> _ScenePlan:
     jobs = [_Job(im, K, T, tuple((oid, T @ P) for oid, P in objects)) for im, T in zip(im_ids, cams)]
     keyframes = _keyframes(np.random.default_rng(s_keys), im_ids, cfg.keyframe_gap)
     return _ScenePlan(scene_id, jobs, parts, keyframes, [oid for oid, _ in objects], s_noise)
-
 
 
 def _synth_specs(cfg: SynthConfig) -> list[_SceneSpec]:
@@ -105,7 +103,6 @@ def with_camera_motion(plan: _ScenePlan, world_from_cam: np.ndarray) -> _ScenePl
         jobs.append(_Job(job.im_id, job.K, cam_from_world,
                          tuple((oid, cam_from_world @ P) for oid, P in world_from_model)))
     return replace(plan, jobs=jobs, keyframes=None)
-
 
 
 def synth_scene_frames(cfg: SynthConfig, scene_id: int,
