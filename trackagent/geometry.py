@@ -7,7 +7,6 @@ Conventions (DESIGN.md): metres, radians, OpenCV camera (x right, y down, z forw
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "make_transform",
@@ -48,6 +47,8 @@ def transform_points(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def rotation_from_axis_angle(rotvec: np.ndarray) -> np.ndarray:
     """(3,) axis-angle vector (radians) -> (3, 3) rotation matrix."""
+    from scipy.spatial.transform import Rotation  # local: scipy.spatial costs ~1 s to import; every command imports this module
+
     return Rotation.from_rotvec(np.asarray(rotvec, dtype=np.float64)).as_matrix()
 
 

@@ -27,7 +27,6 @@ import functools
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from trackagent.data.objects import _surface_points
 from trackagent.geometry import transform_points
@@ -67,6 +66,8 @@ def adi_error(pts_in_model: np.ndarray, cam_from_model_est: np.ndarray,
     _check(pts_in_model, cam_from_model_est, cam_from_model_gt)
     est = transform_points(cam_from_model_est, pts_in_model)
     gt = transform_points(cam_from_model_gt, pts_in_model)
+    from scipy.spatial import cKDTree  # local: scipy.spatial costs ~1 s to import; the CLI imports this module at start
+
     dist, _ = cKDTree(est).query(gt, k=1)
     return float(dist.mean())
 
