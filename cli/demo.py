@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from trackagent.cli.common import console, friendly, progress_bar
+from trackagent.cli.common import console, friendly, progress_bar, threads_option
 from trackagent.cli.options import deprecated_option, renamed
 
 app = typer.Typer(no_args_is_help=True, help="Examples that need nothing external.")
@@ -21,6 +21,7 @@ def own_object(
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent checkpoint (default: shipped)."),
     width: int = typer.Option(640, "--width", min=32, metavar="PX", help="Image width, pixels."),
     height: int = typer.Option(480, "--height", min=24, metavar="PX", help="Image height, pixels."),
+    threads: int = threads_option(),
     old_frames: Optional[int] = deprecated_option("--frames", "--n-frames", min=2, metavar="N"),
 ):
     """Render a stand-in "user" mesh (YCB-V's mustard bottle, in clutter, with sensor noise)
@@ -43,7 +44,7 @@ def own_object(
                 tasks[name] = bar.add_task(f"{tracker} from the {name}", total=total)
             bar.update(tasks[name], completed=done)
 
-        results = run_own_object_demo(ex, tracker=tracker, checkpoint=checkpoint, progress=progress)
+        results = run_own_object_demo(ex, tracker=tracker, checkpoint=checkpoint, progress=progress, threads=threads)
     table = Table(title=f"own-object example: {frames} frames, {tracker}, start from --init-pose, reinit auto")
     for col in ("source", "ADD AUC %", "ADI AUC %", "median ADD mm", "max ADD mm", "lost"):
         table.add_column(col, justify="left" if col == "source" else "right")

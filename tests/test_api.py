@@ -71,3 +71,21 @@ def test_readme_example_runs(tmp_path, monkeypatch, capsys):
     assert np.array_equal(printed, env["p"].cam_from_model[:3, 3].round(3))
     gt = np.load(ex.gt_poses)[-1]
     assert np.abs(printed - gt[:3, 3]).max() < 0.005  # the shipped agent followed the bottle (to 5 mm)
+
+
+def test_the_api_uses_the_cli_thread_default_unless_told_otherwise(box_files):
+    import torch
+
+    from trackagent.runtime import DEFAULT_THREADS
+
+    root, _, _ = box_files
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=root / "init.json")
+        assert torch.get_num_threads() == DEFAULT_THREADS == 1
+        torch.set_num_threads(2)
+        trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=root / "init.json", threads=None)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -25,6 +25,7 @@ from trackagent.data.objects import ObjectModel, load_mesh_object
 from trackagent.data.sources import read_init_poses
 from trackagent.data.sources.poses import check_rigid
 from trackagent.run.registry import make_updater
+from trackagent.runtime import DEFAULT_THREADS, set_threads
 from trackagent.track.loop import TrackerConfig, TrackingLoop, _light
 from trackagent.track.reinit import (
     InitPoseSource,
@@ -131,9 +132,14 @@ class Tracker:
     @classmethod
     def from_checkpoint(cls, models: Iterable[ModelSpec] | Mapping[int, ModelSpec],
                         checkpoint: str | Path | None = None, *, tracker: str = "trackagent",
-                        trace_iterations: bool = False, **kwargs) -> "Tracker":
+                        trace_iterations: bool = False, threads: int | None = DEFAULT_THREADS,
+                        **kwargs) -> "Tracker":
         """A tracker with an agent checkpoint (default: the shipped one of ``tracker``'s fusion
-        variant), ``tracker="gn"`` (no checkpoint needed) or ``tracker="icp"``; other arguments as ``Tracker``."""
+        variant), ``tracker="gn"`` (no checkpoint needed) or ``tracker="icp"``; other arguments as ``Tracker``.
+        ``threads``: torch CPU threads of this process (the CLI's default, 1: with any other
+        CPU job running, more threads were up to 8x slower here; None leaves torch's setting)."""
+        if threads is not None:
+            set_threads(threads)
 
         return cls(models, make_updater(tracker, trace_iterations=trace_iterations, checkpoint=checkpoint), **kwargs)
 

@@ -20,6 +20,7 @@ from trackagent.data.sources import open_source
 from trackagent.data.sources.folder import write_depth_folder
 from trackagent.data.sources.rosbag import write_depth_bag
 from trackagent.data.synth import SynthConfig, synth_scene_frames
+from trackagent.runtime import DEFAULT_THREADS
 from trackagent.score.metrics import add_error, adi_error, auc, evaluation_points
 
 __all__ = ["OwnObjectExample", "make_own_object_example", "score_poses", "run_own_object_demo"]
@@ -93,9 +94,11 @@ def score_poses(points: np.ndarray, estimates: Sequence[np.ndarray], gt: np.ndar
 
 
 def run_own_object_demo(example: OwnObjectExample, tracker: str = "trackagent", checkpoint: str | Path | None = None,
-                        reinit: str = "auto", progress: Callable[[str, int, int], None] | None = None) -> dict:
+                        reinit: str = "auto", progress: Callable[[str, int, int], None] | None = None,
+                        threads: int | None = DEFAULT_THREADS) -> dict:
     """Track the example's object from its folder and from its bag (the ``Tracker`` API, as
-    ``trackagent track --source`` does) and score each against the generator's poses."""
+    ``trackagent track --source`` does) and score each against the generator's poses
+    (``threads``: torch CPU threads, as ``Tracker.from_checkpoint``)."""
 
     gt = np.load(example.gt_poses)
     out = {}
@@ -103,7 +106,7 @@ def run_own_object_demo(example: OwnObjectExample, tracker: str = "trackagent", 
                            ("bag", example.bag, {})):
         source = open_source(spec, **kw)
         trk = Tracker.from_checkpoint([example.mesh], checkpoint, tracker=tracker,
-                                      init_pose=example.init_pose, reinit=reinit)
+                                      init_pose=example.init_pose, reinit=reinit, threads=threads)
         estimates, lost = [], 0
         with trk:
             for k, frame in enumerate(source):
