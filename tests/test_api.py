@@ -36,17 +36,20 @@ def test_tracker_follows_the_box_from_a_bag(box_files):
 def test_set_pose_and_lost_hold(box_files, moving_box):
     root, model, poses = box_files
     far = poses[0].copy()
-    far[:3, 3] += [0.3, 0.0, 0.0]  # off the object: nothing rendered is seen
-    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose={1: far},
+    far[:3, 3] += [0.3, 0.0, 0.0]  # out of the image: nothing is rendered (as an initial pose it is refused)
+    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose={1: poses[0]},
                                                  reinit="visibility:10,0.5")
     frames = list(trackagent.sources.open(root / "folder", intrinsics=root / "folder" / "intrinsics.json"))
     a = tracker.step(frames[0])[1]
+    tracker.set_pose(1, far)  # an external estimator's wrong pose
     b = tracker.step(frames[1])[1]
-    assert a.reinit and b.event == "lost" and b.reinit_reason.startswith("visibility") and not b.reinit
-    tracker.set_pose(1, poses[2])
     c = tracker.step(frames[2])[1]
-    assert c.reinit and c.reinit_reason == "external" and c.event == ""
-    assert add_error(model.points, c.cam_from_model, poses[2]) < 0.004
+    assert a.reinit and a.reinit_reason == "init" and b.reinit and b.reinit_reason == "external"
+    assert c.event == "lost" and c.reinit_reason.startswith("visibility") and not c.reinit
+    tracker.set_pose(1, poses[3])
+    d = tracker.step(frames[3])[1]
+    assert d.reinit and d.reinit_reason == "external" and d.event == ""
+    assert add_error(model.points, d.cam_from_model, poses[3]) < 0.004
     with pytest.raises(trackagent.sources.SourceError, match="not a rigid"):
         tracker.set_pose(1, np.diag([2.0, 1, 1, 1]))
 

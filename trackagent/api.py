@@ -23,6 +23,7 @@ from trackagent.data.bop import ResultRow
 from trackagent.data.frame import Frame
 from trackagent.data.objects import ObjectModel, load_mesh_object
 from trackagent.data.sources import read_init_poses
+from trackagent.data.sources.checks import check_setup
 from trackagent.data.sources.poses import check_rigid
 from trackagent.run.registry import make_updater
 from trackagent.runtime import DEFAULT_THREADS, set_threads
@@ -126,6 +127,7 @@ class Tracker:
         self.loop = TrackingLoop(self.models, updater, parse_reinit_policy(reinit), self.source, config)
         self._session = self.loop.start(self.obj_ids, tracer)
         self.keep_records = keep_records
+        self._checked = False
         self.records: list[FrameRecord] = []
         """The light records of every frame so far (``keep_records``), for saving a run."""
 
@@ -151,7 +153,11 @@ class Tracker:
         self.source.set_pose(obj_id, check_rigid(cam_from_model, f"set_pose object {obj_id}"))
 
     def step(self, frame: Frame) -> dict[int, PoseEstimate]:
-        """Track one frame; every object's estimate by id."""
+        """Track one frame; every object's estimate by id. The first frame is checked first
+        (``check_setup``: intrinsics, depth scale, initial poses): SourceError explains."""
+        if not self._checked:
+            check_setup(frame, self.source.poses if isinstance(self.source, InitPoseSource) else None)
+            self._checked = True
         rec = self._session.step(frame)
         if self.keep_records:
             self.records.append(_light(rec))

@@ -268,6 +268,11 @@ class InitPoseSource(ReinitSource):
         self._used: set[int] = set()
         self._pending: set[int] = set()
 
+    @property
+    def poses(self) -> dict[int, np.ndarray]:
+        """The initial (or last given) pose of every object, by id."""
+        return {k: v.copy() for k, v in self._poses.items()}
+
     def set_pose(self, obj_id: int, cam_from_model: np.ndarray) -> None:
         """Reinitialise ``obj_id`` from this pose at the next frame."""
         self._poses[int(obj_id)] = np.asarray(cam_from_model, dtype=np.float64)
