@@ -142,7 +142,12 @@ def interrupt_hook(kind: str) -> Callable[[int], None]:
 
         sys.stderr.write(f"waiting for a signal after {kind} {at}\n")
         sys.stderr.flush()
-        time.sleep(600)  # a handled signal ends the sleep (SIGINT: with KeyboardInterrupt)
+        # Short sleeps, not one long one: a process-directed signal may be delivered to another
+        # thread (open3d's, torch's), which does not interrupt the main thread's sleep; Python
+        # runs the handler (SIGINT: KeyboardInterrupt) at the next check, within 0.05 s.
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
         raise RuntimeError(f"{INTERRUPT_ENV}={spec}: no signal came in 600 s")
 
     return check
