@@ -32,6 +32,29 @@ def test_auto_policy_thresholds():
     assert parse_reinit_policy("auto").kind == "auto"
 
 
+@pytest.mark.parametrize("text,budget", [("auto+budget:30", 30), ("visibility:5,0.5+budget:7", 7),
+                                         ("auto:5,0.4,8,0.03+budget:2", 2), ("auto", 0)])
+def test_budget_round_trips(text, budget):
+    p = parse_reinit_policy(text)
+    assert p.budget == budget and parse_reinit_policy(str(p)) == p
+    assert str(p).endswith(f"+budget:{budget}") == (budget > 0)
+
+
+@pytest.mark.parametrize("bad", ["every:30+budget:3", "none+budget:3", "auto+budget:0", "auto+budget:x",
+                                 "auto+budgets:3", "auto+"])
+def test_bad_budgets_explain(bad):
+    with pytest.raises(ValueError, match="budget:N"):
+        parse_reinit_policy(bad)
+
+
+def test_budget_credit():
+    """One triggered reinit per N tracked frames: never ahead of every:N."""
+    p = parse_reinit_policy("auto+budget:10")
+    assert not p.within_budget(9, 0) and p.within_budget(10, 0) and not p.within_budget(19, 1)
+    assert p.within_budget(35, 1) and p.within_budget(35, 2) and not p.within_budget(35, 3)
+    assert parse_reinit_policy("auto").within_budget(0, 99)
+
+
 def test_gt_source_and_bad_source():
     T = np.eye(4)
     T[2, 3] = 1.0

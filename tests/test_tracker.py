@@ -77,6 +77,26 @@ def test_visibility_trigger_reinits_when_occluded(moving_box):
     assert not recs[4].objects[0].reinit
 
 
+def test_budget_defers_triggers(moving_box):
+    """A trigger that fires on every frame (no pixel lies within 0.001 mm of the depth) reinits on every
+    frame without a budget, and with ``+budget:4`` once per 4 tracked frames: frames 4 and 8 of
+    12, i.e. exactly when every:4 would, and never more often."""
+    model, poses, depths = moving_box
+    frames = list(frames_of(poses, depths))
+
+    def reinits(policy):
+        recs = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy(policy)).track(frames, [1])
+        return [i for i, r in enumerate(recs) if r.objects[0].reinit], recs
+
+    always, _ = reinits("visibility:0.001,1")
+    assert always == list(range(len(frames)))
+    budgeted, recs = reinits("visibility:0.001,1+budget:4")
+    assert budgeted == [0, 4, 8]
+    assert recs[4].objects[0].reinit_reason.startswith("visibility")
+    calm, _ = reinits("visibility:10,0.01+budget:4")  # a trigger that never fires spends nothing
+    assert calm == [0]
+
+
 def test_object_out_of_view_is_held(moving_box):
     model, poses, depths = moving_box
     far = [make_transform(np.eye(3), [5.0, 0, 0.7])] * 3  # GT init outside the image

@@ -71,7 +71,7 @@ def _light(rec: FrameRecord) -> FrameRecord:
 
 
 class _ObjectState:
-    __slots__ = ("pose", "prev_segment", "since_init", "initialised", "steps")
+    __slots__ = ("pose", "prev_segment", "since_init", "initialised", "steps", "tracked", "spent")
 
     def __init__(self):
         self.pose: np.ndarray | None = None
@@ -80,6 +80,10 @@ class _ObjectState:
         self.initialised = False
         self.steps: list[float] = []
         """The updater's final step sizes since the last reinit (the ``auto`` window)."""
+        self.tracked = 0
+        """Frames tracked since the first initialisation (a ``+budget:N`` policy's credit)."""
+        self.spent = 0
+        """Reinits the policy's triggers made (scheduled or lost), against that credit."""
 
 
 class TrackingLoop:
@@ -135,7 +139,14 @@ class TrackingLoop:
     def _scheduled_reinit(self, st: _ObjectState) -> str:
         if not st.initialised:
             return "init"
-        return self.policy.scheduled(st.since_init, self._step_average(st))
+        return self._budgeted(st, self.policy.scheduled(st.since_init, self._step_average(st)))
+
+    def _budgeted(self, st: _ObjectState, reason: str) -> str:
+        """``reason`` when the policy's budget allows a triggered reinit now, else ``""`` (the
+        trigger is deferred, and a later frame's trigger spends the credit once earned)."""
+        if reason and not self.policy.within_budget(st.tracked, st.spent):
+            return ""
+        return reason
 
     def start(self, obj_ids: Sequence[int], tracer: Tracer | None = None,
               resume: dict[int, tuple[np.ndarray, int]] | None = None, start_index: int = 0) -> "TrackingSession":
@@ -212,7 +223,7 @@ class TrackingLoop:
         has_depth = bool(valid.any())  # a sensor dropout is not a loss: no visibility trigger
         if self.policy.uses_visibility and has_depth:
             lost = {oid: why for oid in obj_ids if oid not in reasons and states[oid].pose is not None
-                    and (why := self.policy.lost(vis[oid][0]))}
+                    and (why := self._budgeted(states[oid], self.policy.lost(vis[oid][0])))}
             for oid, why in lost.items():
                 self._apply_reinit(frame, oid, states[oid], why, reasons, events, held)
             if lost:
@@ -277,6 +288,7 @@ class TrackingLoop:
                 st.prev_segment = segments[oid]
             if st.pose is not None:
                 st.since_init += 1
+                st.tracked += 1
             pose = st.pose if st.pose is not None else np.full((4, 4), np.nan)
             start = start_poses[oid] if start_poses[oid] is not None else pose
             add_mm, adi_mm = pose_errors_mm(self.models[oid], pose, gt.get(oid))
@@ -316,6 +328,8 @@ class TrackingLoop:
         st.since_init = 0
         st.initialised = True
         st.steps = []
+        if reason not in ("init", "external"):
+            st.spent += 1
         reasons[oid] = reason
 
 
@@ -332,6 +346,7 @@ class TrackingSession:
             if oid in self.states and np.isfinite(pose).all():
                 st = self.states[oid]
                 st.pose, st.since_init, st.initialised = np.array(pose, dtype=np.float64), int(since), True
+                st.tracked = int(since)  # a budget's credit restarts from the saved frame count
         self.index = start_index
         self._started = False
 

@@ -5,7 +5,11 @@ Policies: ``none`` (initialise once), ``every:N`` (fixed interval, the paper's b
 object pixels are consistent with the observed depth within TAU_MM), and
 ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` (TrackAgent's combination: the visibility
 trigger, or the agent's final-iteration step size averaged over the last WINDOW frames
-above STEP_MAX; needs a pose updater that reports ``step_size``).
+above STEP_MAX; needs a pose updater that reports ``step_size``). A trigger policy may carry a
+budget, ``POLICY+budget:N`` (e.g. ``auto+budget:30``): each object earns one triggered reinit
+per N tracked frames and a trigger that fires without a credit is deferred, so the policy never
+reinits more often than ``every:N`` and spends its reinits where its triggers say the object is
+lost (the fair comparison with ``every:N``: the same number of GT reinits, placed by the trigger).
 Sources: ``gt`` (benchmarks) and ``results:FILE`` (a BOP results CSV of any pose estimator).
 """
 
@@ -79,6 +83,12 @@ class ReinitPolicy:
         full or when the updater has none)."""
         return ""
 
+    def within_budget(self, tracked: int, spent: int) -> bool:
+        """True when an object tracked for ``tracked`` frames since its first initialisation,
+        with ``spent`` triggered reinits so far, may be reinitialised by a trigger now (always,
+        without a budget)."""
+        return True
+
     def lost(self, visibility: float) -> str:
         """The reason to reinit an object whose visibility score is ``visibility`` (NaN: it
         rendered to no pixel), or ``""``."""
@@ -118,6 +128,8 @@ class VisibilityTrigger(ReinitPolicy):
     """Metres: a rendered pixel is visible if it lies at most tau behind the observed depth."""
     min_fraction: float = 0.5
     """Reinit when the visibility score drops below this fraction."""
+    budget: int = 0
+    """Tracked frames per triggered reinit an object may spend (``+budget:N``; 0: no budget)."""
 
     @property
     def kind(self) -> str:
@@ -131,8 +143,15 @@ class VisibilityTrigger(ReinitPolicy):
     def visibility_tau(self) -> float | None:
         return self.tau
 
+    def within_budget(self, tracked: int, spent: int) -> bool:
+        return self.budget <= 0 or spent < tracked // self.budget
+
+    @property
+    def _budget_text(self) -> str:
+        return f"+budget:{self.budget}" if self.budget > 0 else ""
+
     def __str__(self) -> str:
-        return f"visibility:{self.tau * 1000:g},{self.min_fraction:g}"
+        return f"visibility:{self.tau * 1000:g},{self.min_fraction:g}{self._budget_text}"
 
 
 @dataclass(frozen=True)
@@ -165,19 +184,26 @@ class AutoTrigger(VisibilityTrigger):
         return ""
 
     def __str__(self) -> str:
-        return f"auto:{self.tau * 1000:g},{self.min_fraction:g},{self.window},{self.step_max:g}"
+        return f"auto:{self.tau * 1000:g},{self.min_fraction:g},{self.window},{self.step_max:g}{self._budget_text}"
 
 
 def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
     """Parse ``none`` | ``every:N`` | ``visibility:TAU_MM,MIN_FRACTION`` | ``visibility`` |
-    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto`` (a policy passes through);
-    ValueError explains. ``str(policy)`` gives the text back."""
+    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto``, the triggers optionally with
+    ``+budget:N`` (a policy passes through); ValueError explains. ``str(policy)`` gives the text back."""
     if isinstance(text, ReinitPolicy):
         return text
     text = text.strip().lower()
     usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
              f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
-             f"or auto (= {DEFAULT_AUTO})")
+             f"or auto (= {DEFAULT_AUTO}); a trigger may end with +budget:N (e.g. auto+budget:30)")
+    text, plus, budget_text = text.partition("+")
+    budget = 0
+    if plus:
+        name, _, n = budget_text.partition(":")
+        if name != "budget" or not n.isdigit() or int(n) < 1 or text.partition(":")[0] not in ("visibility", "auto"):
+            raise ValueError(f"bad reinit policy {text + plus + budget_text!r}: {usage}")
+        budget = int(n)
     if text == "none":
         return ReinitPolicy()
     if text == "visibility":
@@ -195,13 +221,13 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
             tau_mm, frac = (float(x) for x in arg.split(","))
             if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1:
                 raise ValueError
-            return VisibilityTrigger(tau=tau_mm / 1000.0, min_fraction=frac)
+            return VisibilityTrigger(tau=tau_mm / 1000.0, min_fraction=frac, budget=budget)
         if kind == "auto":
             tau_mm, frac, window, step = arg.split(",")
             tau_mm, frac, step, n = float(tau_mm), float(frac), float(step), int(window)
             if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1 or n < 1 or not step > 0:
                 raise ValueError
-            return AutoTrigger(tau=tau_mm / 1000.0, min_fraction=frac, window=n, step_max=step)
+            return AutoTrigger(tau=tau_mm / 1000.0, min_fraction=frac, window=n, step_max=step, budget=budget)
     except ValueError:
         pass
     raise ValueError(f"bad reinit policy {text!r}: {usage}")
