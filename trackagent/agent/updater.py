@@ -16,6 +16,7 @@ from trackagent.agent.actions import (
     values_of,
 )
 from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_pose
+from trackagent.agent.geo import plane_terms, robust_weights
 from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.network import AgentNet
 from trackagent.timing import section
@@ -118,6 +119,20 @@ class AgentUpdater:
                 results.append(UpdateResult(pose, tuple(traces[b]), {"inlier_fraction": float(inliers[b].mean())},
                                             inliers[b], step_size=float(step[b])))
         return results
+
+    @torch.inference_mode()
+    def inlier_masks(self, requests: Sequence[UpdateRequest]) -> tuple[np.ndarray, np.ndarray]:
+        """Which points of each segment count as the object's, at each request's pose (before
+        any step): (B, N) the segmentation branch's inliers (``seg_logits > 0``) and (B, N) the
+        robust median-distance weights of the point-to-plane solve against O_t over all points
+        (``agent.geo.robust_weights``, what ``--tracker gn`` keeps); N = ``points_per_segment``,
+        rows in segment order when a segment has exactly N points (else resampled, drawing from
+        the updater's generator)."""
+        src, prev, model, _ = self._inputs(requests)
+        grid = self.bank.grid_target([r.model for r in requests], self.device)
+        out = self.net(src, self.net.embed_targets(prev, model, grid))
+        dist = plane_terms(src, grid if grid is not None else model)[3]
+        return (out.seg_logits > 0).cpu().numpy(), (robust_weights(dist) > 0).cpu().numpy()
 
     def _trace(self, traces, k, requests, norms, A, out, rot, trans) -> None:
         A_np = A.double().cpu().numpy()

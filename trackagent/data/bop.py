@@ -353,6 +353,21 @@ class BopScene:
             raise BopError(f"{path}: depth has non-finite values; re-export the image")
         return Frame(scene_id=self.scene_id, im_id=int(im_id), camera=camera, depth=depth, gt=self.gt(im_id))
 
+    def scene_frame(self, im_id: int) -> SceneFrame:
+        """Depth + camera + GT of one image with every GT instance's visible mask, as the
+        writer's ``SceneFrame`` (what ``write_scene`` wrote comes back). BopError when a mask
+        of the image is missing."""
+        frame = self.frame(im_id)
+        masks = []
+        for k in range(len(frame.gt)):
+            mask = self.mask_visib(im_id, k)
+            if mask is None:
+                raise BopError(f"{self.path / 'mask_visib' / f'{im_id:06d}_{k:06d}.png'} is missing: the visible "
+                               "masks of every GT instance are needed here; export them with the dataset")
+            masks.append(mask)
+        return SceneFrame(im_id=frame.im_id, camera=frame.camera, depth=frame.depth, gt=frame.gt,
+                          masks_visib=tuple(masks))
+
     def mask_visib(self, im_id: int, k: int) -> np.ndarray | None:
         """(H, W) bool visible mask of the k-th GT instance, None when absent."""
         path = self.path / "mask_visib" / f"{self._check_im_id(im_id):06d}_{k:06d}.png"

@@ -14,16 +14,17 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 from scipy import ndimage
 
+from trackagent.data.bop import BopScene, SceneFrame
 from trackagent.data.synth import SynthConfig, read_tum_path, synth_scene_frames
 from trackagent.files import atomic_path
 from trackagent.geometry import depth_to_points
 
-__all__ = ["PoolConfig", "ScenePools", "build_pools", "TrajectorySampler", "TEST_SCENES"]
+__all__ = ["PoolConfig", "ScenePools", "build_pools", "frame_pools", "bop_scene_pools", "TrajectorySampler", "TEST_SCENES"]
 
 log = logging.getLogger("trackagent")
 
@@ -90,7 +91,18 @@ def scene_pools(scene_id: int, synth: SynthConfig, cfg: PoolConfig,
         raise ValueError(f"scene id {scene_id} is a YCB-V test video id (48-59); never train on those")
     obj_ids, frames = synth_scene_frames(synth, scene_id, world_from_cam)
     rng = np.random.default_rng([synth.seed, scene_id, 17])
-    T, O = synth.frames if world_from_cam is None else min(synth.frames, len(world_from_cam)), len(obj_ids)
+    T = synth.frames if world_from_cam is None else min(synth.frames, len(world_from_cam))
+    return frame_pools(scene_id, obj_ids, frames, T, cfg, rng)
+
+
+def frame_pools(scene_id: int, obj_ids: Sequence[int], frames: Iterable[SceneFrame], n_frames: int,
+                cfg: PoolConfig, rng: np.random.Generator) -> ScenePools:
+    """Reduce ``n_frames`` frames (observed depth, K, GT and visible masks, GT instances in
+    ``obj_ids`` order in every frame) to point pools: foreground = observed pixels of the
+    visible mask, background = observed pixels of the mask's grown box outside the mask
+    dilated by 2 px. Rendered scenes and real BOP folders (``bop_scene_pools``) go through
+    this same code, so their segments differ only in the depth."""
+    T, O = n_frames, len(obj_ids)
     gt = np.tile(np.eye(4), (T, O, 1, 1))
     fg = np.zeros((T, O, cfg.fg_points, 3), np.float32)
     bg = np.zeros((T, O, cfg.bg_points, 3), np.float32)
@@ -99,6 +111,9 @@ def scene_pools(scene_id: int, synth: SynthConfig, cfg: PoolConfig,
     for t, frame in enumerate(frames):
         depth, K = frame.depth, frame.camera.K
         valid = depth > 0
+        if [a.obj_id for a in frame.gt] != list(obj_ids):
+            raise ValueError(f"scene {scene_id}, image {frame.im_id}: GT objects {[a.obj_id for a in frame.gt]} "
+                             f"differ from the scene's {list(obj_ids)}")
         for o, (ann, mask) in enumerate(zip(frame.gt, frame.masks_visib)):
             gt[t, o] = ann.cam_from_model
             pts = depth_to_points(depth, K, mask & valid)
@@ -112,6 +127,16 @@ def scene_pools(scene_id: int, synth: SynthConfig, cfg: PoolConfig,
             ring = box & ~ndimage.binary_dilation(mask, iterations=2) & valid
             bg[t, o], n_bg[t, o] = _pick(rng, depth_to_points(depth, K, ring), cfg.bg_points)
     return ScenePools(scene_id, np.asarray(obj_ids), gt, fg, bg, n_fg, n_bg)
+
+
+def bop_scene_pools(scene: BopScene, cfg: PoolConfig, seed: int = 0, max_frames: int | None = None) -> ScenePools:
+    """Point pools of a BOP scene with depth and visible masks (e.g. real depth:
+    ``../shared/data/ycbv/real_dev``), its first ``max_frames`` images (None: all), reduced
+    exactly as a rendered scene's (``frame_pools``)."""
+    ids = scene.im_ids[:max_frames] if max_frames else scene.im_ids
+    obj_ids = [a.obj_id for a in scene.gt(ids[0])]
+    rng = np.random.default_rng([seed, scene.scene_id, 17])
+    return frame_pools(scene.scene_id, obj_ids, (scene.scene_frame(i) for i in ids), len(ids), cfg, rng)
 
 
 def build_pools(cache_dir: str | Path, scene_ids: Sequence[int], synth: SynthConfig, cfg: PoolConfig,

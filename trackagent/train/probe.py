@@ -11,13 +11,25 @@ axis and direction). For a network it reports:
 - the median rotation (°) and translation (mm) error, and ADD (mm), of the start and after
   ``iterations`` greedy steps (through ``AgentUpdater``, the tracker's code path);
 - the same after ``iterations`` steps from the *exact* ground truth: an aligned object must
-  stay aligned.
+  stay aligned;
+- segmentation: precision / recall, against the true inliers (the segment points from the
+  object's visible mask), of the network's segmentation branch and of the robust
+  median-distance weights of the state's Gauss-Newton solve, at the start and at the final
+  pose.
+
+A **real split** (``build_real_probe_set``) cuts the same samples from a BOP folder with depth
+and visible masks (``../shared/data/ycbv/real_dev``: Asus Xtion depth): the same pools
+(``train.data.frame_pools``: visible mask = foreground, a ring around it = background), the same
+segment sampling and perturbation; only the depth (and which objects, at which distances)
+differs. real_dev is for measuring only, never for training.
 
 Symmetric objects are scored against the ground-truth variant closest to the estimate.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -29,15 +41,16 @@ from trackagent.agent.actions import matrix_to_euler
 from trackagent.agent.align import ObjectBank, to_normalised
 from trackagent.agent.network import AgentNet
 from trackagent.agent.updater import AgentUpdater
+from trackagent.data.bop import BopDataset
 from trackagent.data.objects import YCBV_IDS, ycbv_object
 from trackagent.data.synth import SynthConfig, _synth_plan
 from trackagent.files import atomic_path
 from trackagent.geometry import invert_transform, perturb_transform, rotation_angle
 from trackagent.score.metrics import add_error
 from trackagent.track.updater import UpdateRequest
-from trackagent.train.data import PoolConfig, ScenePools, scene_pools
+from trackagent.train.data import PoolConfig, ScenePools, bop_scene_pools, scene_pools
 
-__all__ = ["ProbeConfig", "ProbeSet", "build_probe_set", "run_probe", "PROBE_SCENE_BASE"]
+__all__ = ["ProbeConfig", "ProbeSet", "build_probe_set", "build_real_probe_set", "run_probe", "PROBE_SCENE_BASE"]
 
 log = logging.getLogger("trackagent")
 
@@ -83,15 +96,18 @@ class ProbeSet:
     """(S, 4, 4) perturbed start poses."""
     segments: np.ndarray
     """(S, N, 3) observed segments (foreground first, then background)."""
+    labels: np.ndarray
+    """(S, N) bool: the true inliers, True = the point is from the object's visible mask."""
 
     def save(self, path: Path) -> None:
         with atomic_path(path) as tmp:
-            np.savez(tmp, obj_ids=self.obj_ids, gt=self.gt, start=self.start, segments=self.segments)
+            np.savez(tmp, obj_ids=self.obj_ids, gt=self.gt, start=self.start, segments=self.segments,
+                     labels=self.labels)
 
     @classmethod
     def load(cls, path: Path) -> "ProbeSet":
         with np.load(path) as z:
-            return cls(z["obj_ids"], z["gt"], z["start"], z["segments"])
+            return cls(z["obj_ids"], z["gt"], z["start"], z["segments"], z["labels"])
 
 
 def _probe_scene_ids(synth: SynthConfig, objects: tuple[int, ...], max_scenes: int) -> list[int]:
@@ -106,6 +122,12 @@ def _probe_scene_ids(synth: SynthConfig, objects: tuple[int, ...], max_scenes: i
     return ids
 
 
+def _config_tag(synth: SynthConfig) -> str:
+    """8 hex digits of the rendering config (noise model included): a changed sensor model
+    never reuses a cached probe set."""
+    return hashlib.sha1(json.dumps(asdict(synth), sort_keys=True, default=str).encode()).hexdigest()[:8]
+
+
 def build_probe_set(cfg: ProbeConfig, points: int, cache_dir: str | Path | None = None,
                     objects: tuple[int, ...] = YCBV_IDS, synth: SynthConfig | None = None) -> ProbeSet:
     """Render (or load from ``cache_dir``) the probe set with segments of ``points`` points."""
@@ -113,14 +135,37 @@ def build_probe_set(cfg: ProbeConfig, points: int, cache_dir: str | Path | None 
     path = None
     if cache_dir is not None:
         tag = f"probe_s{cfg.seed}_n{cfg.samples}_p{points}_r{cfg.rot_deg:g}_t{cfg.trans_m:g}_o{len(objects)}"
-        path = Path(cache_dir) / f"{tag}_{synth.width}x{synth.height}.npz"
+        path = Path(cache_dir) / f"{tag}_{synth.width}x{synth.height}_{_config_tag(synth)}.npz"
         if path.is_file():
             try:
                 return ProbeSet.load(path)
             except (OSError, ValueError, KeyError):
                 log.warning("re-rendering the probe set: %s unreadable", path)
-    pools: list[ScenePools] = [scene_pools(sid, synth, PoolConfig(frames=cfg.scene_frames))
-                               for sid in _probe_scene_ids(synth, objects, cfg.max_scenes)]
+    pools = [scene_pools(sid, synth, PoolConfig(frames=cfg.scene_frames))
+             for sid in _probe_scene_ids(synth, objects, cfg.max_scenes)]
+    ps = _probe_samples(pools, cfg, points, objects)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        ps.save(path)
+    return ps
+
+
+def build_real_probe_set(cfg: ProbeConfig, points: int, root: str | Path, objects: tuple[int, ...] = YCBV_IDS,
+                         max_frames: int | None = None) -> ProbeSet:
+    """The real split: probe samples of ``points`` points cut from every scene of the BOP
+    dataset at ``root`` (depth, ``scene_gt.json``, ``mask_visib``; e.g. real_dev), its first
+    ``max_frames`` images per scene (None: all), sampled and perturbed as ``build_probe_set``'s."""
+    dataset = BopDataset(root)
+    pools = [bop_scene_pools(dataset.scene(sid), PoolConfig(), cfg.seed, max_frames)
+             for sid in dataset.scene_ids()]
+    return _probe_samples(pools, cfg, points, objects)
+
+
+def _probe_samples(pools: list[ScenePools], cfg: ProbeConfig, points: int, objects: tuple[int, ...]) -> ProbeSet:
+    """``cfg.samples`` samples balanced over the ``objects`` visible in ``pools``: a (frame,
+    object) drawn at random, a segment of ~``fg_fraction`` foreground points (all foreground
+    where the frame has no background pool), the start = the GT perturbed (uniform angle up
+    to ``rot_deg``, length up to ``trans_m``)."""
     rng = np.random.default_rng([cfg.seed, 99])
     slots: dict[int, list[tuple[int, int, int]]] = {}
     for si, p in enumerate(pools):
@@ -130,7 +175,7 @@ def build_probe_set(cfg: ProbeConfig, points: int, cache_dir: str | Path | None 
     if not present:
         raise ValueError("no object is visible in the probe scenes")
     n_fg = int(round(cfg.fg_fraction * points))
-    ids, gts, starts, segs = [], [], [], []
+    ids, gts, starts, segs, labels = [], [], [], [], []
     for k in range(cfg.samples):
         oid = present[k % len(present)]
         si, t, o = slots[oid][rng.integers(len(slots[oid]))]
@@ -143,11 +188,9 @@ def build_probe_set(cfg: ProbeConfig, points: int, cache_dir: str | Path | None 
         gts.append(gt)
         starts.append(perturb_transform(gt, rng.uniform(0, cfg.rot_deg), rng.uniform(0, cfg.trans_m), rng))
         segs.append(seg)
-    ps = ProbeSet(np.array(ids), np.stack(gts), np.stack(starts), np.stack(segs).astype(np.float32))
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        ps.save(path)
-    return ps
+        labels.append(np.arange(points) < points - nb)
+    return ProbeSet(np.array(ids), np.stack(gts), np.stack(starts), np.stack(segs).astype(np.float32),
+                    np.stack(labels))
 
 
 def _residuals(ps: ProbeSet, bank: ObjectBank, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,6 +243,36 @@ def _run(updater: AgentUpdater, ps: ProbeSet, starts: np.ndarray, chunk: int):
     return np.stack(finals), np.array(actions).transpose(1, 0, 2), np.array(begins).transpose(1, 0, 2, 3)
 
 
+def _inliers(updater: AgentUpdater, ps: ProbeSet, poses: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """(S, N) segmentation-branch inliers and (S, N) robust-weight inliers at ``poses``."""
+    seg, rob = [], []
+    for a in range(0, len(poses), chunk):
+        reqs = [UpdateRequest(ycbv_object(int(ps.obj_ids[i])), ps.segments[i].astype(np.float64), None,
+                              poses[i], True) for i in range(a, min(a + chunk, len(poses)))]
+        s, r = updater.inlier_masks(reqs)
+        seg.append(s)
+        rob.append(r)
+    return np.concatenate(seg), np.concatenate(rob)
+
+
+def _precision_recall(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Pooled over every point: (precision, recall) of (S, N) predicted against true inliers."""
+    hits = float((pred & truth).sum())
+    return hits / max(float(pred.sum()), 1.0), hits / max(float(truth.sum()), 1.0)
+
+
+def _segmentation(updater: AgentUpdater, ps: ProbeSet, poses: np.ndarray, chunk: int, prefix: str) -> dict:
+    """Precision / recall of the segmentation branch (``seg``), of the robust median-distance
+    weights over all points (``robust``: what ``--tracker gn`` keeps) and of both together
+    (``seg_robust``: what the network's own Gauss-Newton state keeps) at ``poses``."""
+    seg, rob = _inliers(updater, ps, poses, chunk)
+    out = {}
+    for name, pred in (("seg", seg), ("robust", rob), ("seg_robust", seg & rob)):
+        p, r = _precision_recall(pred, ps.labels)
+        out[f"{prefix}{name}_precision"], out[f"{prefix}{name}_recall"] = p, r
+    return out
+
+
 def _ratio(hits: np.ndarray, mask: np.ndarray) -> float:
     return float(hits[mask].mean()) if mask.any() else float("nan")
 
@@ -208,12 +281,16 @@ def run_probe(net: AgentNet, ps: ProbeSet, cfg: ProbeConfig = ProbeConfig(), dev
               chunk: int = 128) -> dict:
     """The learning-benchmark figures of ``net`` on ``ps`` (see the module docstring).
     ``*_sign_acc`` score the first step; ``*_sign_acc_path`` every step of the 10, against
-    the residual where that step started."""
+    the residual where that step started; ``{start,after}_{seg,robust,seg_robust}_{precision,
+    recall}`` the inlier choices at the start and the final pose against ``ps.labels``
+    (``inlier_share``: the true inliers' share of the points, the precision of keeping all)."""
     was_training = net.training
     updater = AgentUpdater(net, trace_iterations=True, device=device, seed=cfg.seed)
     try:
         final, actions, begins = _run(updater, ps, ps.start, chunk)
         final0, _, _ = _run(updater, ps, ps.gt, chunk)
+        seg = {**_segmentation(updater, ps, ps.start, chunk, "start_"),
+               **_segmentation(updater, ps, final, chunk, "after_")}
     finally:
         net.train(was_training)
     rh, rm, th, tm = _sign_hits(actions[0], *_residuals(ps, updater.bank, ps.start), cfg)
@@ -228,6 +305,8 @@ def run_probe(net: AgentNet, ps: ProbeSet, cfg: ProbeConfig = ProbeConfig(), dev
         "rot_sign_acc_path": _ratio(prh, prm),
         "trans_sign_acc_path": _ratio(pth, ptm),
         "samples": int(len(ps.obj_ids)),
+        "inlier_share": float(ps.labels.mean()),
+        **seg,
     }
     for name, d in (("start", start), ("after", after), ("exact_after", exact)):
         out.update({f"{name}_{k}": v for k, v in d.items()})
