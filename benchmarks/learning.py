@@ -9,6 +9,10 @@ translation, and whether an aligned start stays aligned (see ``trackagent.train.
     # the reference without learning: the geo state's Gauss-Newton solve, quantised to the actions
     python benchmarks/learning.py --gn-policy
 
+    # synthetic and real figures side by side (the sim-to-real gap: real - synthetic, per figure)
+    python benchmarks/learning.py --checkpoint data/checkpoints/trackagent_hybrid.pt --gn-policy \
+        --real ../shared/data/ycbv/real_dev
+
 Writes one JSON (``--json``) with the machine, the probe settings and every figure.
 """
 
@@ -26,7 +30,7 @@ from trackagent.agent.actions import N_CLASSES, largest_step_classes
 from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.gn import GnConfig, gn_motion
 from trackagent.agent.network import AgentConfig, AgentNet, PolicyOutput
-from trackagent.train.probe import ProbeConfig, build_probe_set, run_probe
+from trackagent.train.probe import ProbeConfig, build_probe_set, build_real_probe_set, run_probe
 from trackagent.viewers.plots import plot_learning
 
 
@@ -49,6 +53,35 @@ def gn_policy(gn: GnConfig = GnConfig()) -> GNPolicy:
                                 gn_iterations=gn.gn_iterations, model_grid=gn.model_grid))
 
 
+GAP_FIGURES = ("rot_sign_acc", "trans_sign_acc", "rot_sign_acc_path", "trans_sign_acc_path",
+               "start_add_mm", "after_rot_deg", "after_trans_mm", "after_add_mm", "exact_after_add_mm",
+               "inlier_share", "start_seg_precision", "start_seg_recall", "start_robust_precision",
+               "start_robust_recall", "after_seg_precision", "after_seg_recall", "after_robust_precision",
+               "after_robust_recall")
+"""The figures printed side by side with ``--real``."""
+
+
+def gap_table(name: str, synthetic: dict, real: dict) -> str:
+    """A markdown table of ``GAP_FIGURES``: synthetic, real, and the gap (real - synthetic)."""
+    lines = [f"| {name} | synthetic | real | real - synthetic |", "|---|---|---|---|"]
+    for k in GAP_FIGURES:
+        a, b = synthetic[k], real[k]
+        lines.append(f"| {k} | {a:.3f} | {b:.3f} | {b - a:+.3f} |")
+    return "\n".join(lines)
+
+
+def _probe(net, ps, cfg: ProbeConfig, ckpt) -> dict:
+    t0 = time.perf_counter()
+    res = run_probe(net, ps, cfg)
+    res["seconds"] = round(time.perf_counter() - t0, 1)
+    res["agent_steps_trained"] = ckpt.stats.get("steps") if ckpt else 0
+    return res
+
+
+def _short(res: dict) -> str:
+    return json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items() if k != "config"})
+
+
 def _pair(text: str) -> tuple[str, Path]:
     name, sep, path = text.partition("=")
     return (name, Path(path)) if sep else (Path(text).stem, Path(text))
@@ -63,6 +96,9 @@ def main() -> None:
     ap.add_argument("--gn-policy", action="store_true",
                     help="also probe the quantised Gauss-Newton policy of --tracker gn (no network; grid 96, "
                     "3 Gauss-Newton iterations per step)")
+    ap.add_argument("--real", type=Path, default=None, metavar="BOP_ROOT",
+                    help="also probe a real split cut from this BOP folder's depth and visible masks "
+                    "(e.g. ../shared/data/ycbv/real_dev; measuring only, never training) and print both side by side")
     ap.add_argument("--samples", type=int, default=ProbeConfig.samples)
     ap.add_argument("--cache", type=Path, default=Path("runs/probe_cache"), help="probe-set cache")
     ap.add_argument("--threads", type=int, default=1)
@@ -78,16 +114,23 @@ def main() -> None:
     nets = [(name, *load_agent(path)) for name, path in a.checkpoint]
     if a.gn_policy:
         nets.append(("gn-policy", gn_policy(), None))
+    real_sets = {}
     for name, net, ckpt in nets:
         ps = build_probe_set(cfg, net.config.source_points, a.cache)
-        t0 = time.perf_counter()
-        res = run_probe(net, ps, cfg)
-        res["seconds"] = round(time.perf_counter() - t0, 1)
-        res["agent_steps_trained"] = ckpt.stats.get("steps") if ckpt else 0
+        res = _probe(net, ps, cfg, ckpt)
         res["config"] = net.config.to_dict()
         out["checkpoints"][name] = res
-        print(name, json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items()
-                                if k != "config"}))
+        print(name, _short(res))
+        if a.real is not None:
+            points = net.config.source_points
+            if points not in real_sets:
+                real_sets[points] = build_real_probe_set(cfg, points, a.real)
+            real = _probe(net, real_sets[points], cfg, ckpt)
+            res["real"] = real
+            print(f"{name} (real: {a.real})", _short(real))
+            print(gap_table(name, res, real))
+    if a.real is not None:
+        out["real_root"] = str(a.real)
     runs = {}
     for name, d in a.run:
         log = d / "log.jsonl"

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage, special
 
-__all__ = ["NoiseConfig", "apply_depth_noise"]
+__all__ = ["NoiseConfig", "NOISE_PRESETS", "apply_depth_noise"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,12 @@ class NoiseConfig:
     """Drop pixels the projector cannot see (projector baseline_m to the camera's +x)."""
     shadow_tol_px: float = 0.5
     """Tolerance of the projector visibility test, image pixels."""
+
+
+NOISE_PRESETS: dict[str, NoiseConfig] = {
+    "default": NoiseConfig(),
+}
+"""Named sensor models (``benchmarks/depth_stats.py --noise``): ``default`` = ``NoiseConfig()``."""
 
 
 def _normals_cos(z: np.ndarray, K: np.ndarray) -> np.ndarray:
