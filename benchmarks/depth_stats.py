@@ -13,8 +13,8 @@ Objects are binned by their median rendered depth (README: 0.49-0.65 m and 0.70-
 has objects at 0.52-0.60 m (video 0000) and 0.92-1.09 m (0001, 0002), none at 0.70-0.90 m);
 "whole image" counts every frame with an object in the bin. Objects occluded by something not
 rendered (``MIN_COVER``) are skipped.
-The synthetic scenes are training scenes (ids 1001..) with camera distances matched to
-real_dev's objects (``--synth-distance``), so that every bin is populated.
+The synthetic scenes are training scenes (ids 1001..: random layouts, clutter, the sensor model
+of ``--noise``) at camera distances that populate every bin (``--synth-distance``).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import argparse
 import json
 import platform
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -123,6 +123,11 @@ def table(results: dict[str, dict[str, dict]]) -> str:
         cells = [fmt(results[src][b][k]) for src, b in cols]
         ref = [fmt(README_REAL[b][i]) for b in ("0.49-0.65 m", "0.70-0.90 m")]
         lines.append(f"| {LABELS[k]} | " + " | ".join(cells + ref) + " |")
+    for k, label in (("residual_sigma_about_object_median_mm", "(diagnostic) robust sigma about each object's median, mm"),
+                     ("band_outliers_behind", "(diagnostic) band outliers behind the rendered surface")):
+        pct = k == "band_outliers_behind"
+        lines.append(f"| {label} | " + " | ".join(f"{100 * results[src][b][k]:.0f} %" if pct else
+                                                  f"{results[src][b][k]:.2f}" for src, b in cols) + " | | |")
     lines.append("| objects / frames | " + " | ".join(
         f"{results[src][b]['objects']} / {results[src][b]['frames']}" for src, b in cols) + " | 7 / 2 (two frames) | |")
     return "\n".join(lines)
@@ -138,10 +143,11 @@ def main() -> None:
     ap.add_argument("--real", type=Path, default=None, help="a BOP folder with real depth and GT (real_dev)")
     ap.add_argument("--noise", default="default", choices=sorted(NOISE_PRESETS),
                     help="the sensor model of the synthetic scenes (a NOISE_PRESETS name)")
-    ap.add_argument("--synth-scenes", type=int, default=8, help="synthetic training scenes (ids 1001..)")
+    ap.add_argument("--synth-scenes", type=int, default=6, help="synthetic training scenes per distance range")
     ap.add_argument("--synth-frames", type=int, default=4, help="frames per synthetic scene")
-    ap.add_argument("--synth-distance", type=_range, default=(0.5, 1.15), metavar="MIN,MAX",
-                    help="camera distance of the synthetic scenes, metres (real_dev's objects: 0.54-1.13 m)")
+    ap.add_argument("--synth-distance", type=_range, action="append", default=None, metavar="MIN,MAX",
+                    help="camera distance range of synthetic scenes, metres (repeatable; default: 0.45,0.7 "
+                    "0.65,0.95 0.9,1.2 — real_dev's objects are at 0.52-1.09 m)")
     ap.add_argument("--json", type=Path, default=Path("runs/depth_stats.json"))
     ap.add_argument("--md", type=Path, default=None, help="also write the markdown table here")
     a = ap.parse_args()
@@ -150,15 +156,17 @@ def main() -> None:
     results: dict[str, dict[str, dict]] = {}
     if a.real is not None:
         results["real"] = {b: s.figures() for b, s in measure(real_frames(a.real), render).items()}
-    cfg = replace(SynthConfig(split="train", frames=a.synth_frames, distance_m=a.synth_distance),
-                  noise_model=NOISE_PRESETS[a.noise])
-    ids = [1000 + k for k in range(1, a.synth_scenes + 1)]
-    results[f"synth ({a.noise})"] = {b: s.figures() for b, s in measure(synth_frames(cfg, ids), render).items()}
+    ranges = a.synth_distance or [(0.45, 0.7), (0.65, 0.95), (0.9, 1.2)]
+    cfgs = [SynthConfig(split="train", frames=a.synth_frames, distance_m=d, noise_model=NOISE_PRESETS[a.noise])
+            for d in ranges]
+    ids = [[1000 + i * a.synth_scenes + k for k in range(1, a.synth_scenes + 1)] for i in range(len(cfgs))]
+    frames = (f for cfg, sids in zip(cfgs, ids) for f in synth_frames(cfg, sids))
+    results[f"synth ({a.noise})"] = {b: s.figures() for b, s in measure(frames, render).items()}
     md = table(results)
     print(md)
     out = {"machine": platform.processor() or platform.machine(), "seconds": round(time.perf_counter() - t0, 1),
-           "real": str(a.real) if a.real else None, "noise": a.noise, "noise_model": asdict(cfg.noise_model),
-           "synth_scenes": ids, "synth_frames": a.synth_frames, "synth_distance_m": a.synth_distance,
+           "real": str(a.real) if a.real else None, "noise": a.noise, "noise_model": asdict(NOISE_PRESETS[a.noise]),
+           "synth_scenes": ids, "synth_frames": a.synth_frames, "synth_distance_m": ranges,
            "results": results}
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(out, indent=1) + "\n")

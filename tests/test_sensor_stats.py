@@ -46,6 +46,7 @@ def test_figures_count_missing_depth_and_outliers_where_they_are():
     assert f["missing_image"] == pytest.approx(24 / 400)
     assert f["residual_median_mm"] == pytest.approx(1.0, abs=1.5) and 1.0 < f["residual_robust_sigma_mm"] < 5.0
     assert f["objects"] == 1 and f["frames"] == 1 and f["object_pixels_with_depth"] == 78
+    assert f["band_outliers_behind"] == 1.0  # all 21 lie 50 mm behind
 
 
 def test_nothing_counted_gives_nan_not_zero():

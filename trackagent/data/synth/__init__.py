@@ -13,7 +13,8 @@ One module per concern: ``config`` (the two generators' configs), ``noise`` (sen
 ``layout`` (stable poses, placement, support plane), ``camera`` (intrinsics, orbit, keyframes,
 TUM paths), ``background`` (table, wall, clutter), ``frames`` (render plans and the frame
 renderer), ``writer`` (scenes to disk, scene by scene, resumable), ``manifest`` (which scene
-was made how), ``scenes`` and ``replica`` (the generators).
+was made how), ``scenes`` and ``replica`` (the generators), ``sensor_stats`` (observed against
+GT-rendered depth: the statistics the noise model is calibrated on).
 Everything is metres / radians internally; BOP's millimetres only appear in ``bop``.
 """
 

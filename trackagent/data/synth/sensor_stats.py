@@ -46,7 +46,7 @@ class SensorStats:
     """Observed - rendered on object pixels with depth, metres (one array per object)."""
     counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
         ("interior", "interior_missing", "band", "band_missing", "band_valid", "band_outliers",
-         "image", "image_missing", "objects", "frames"), 0))
+         "band_outliers_behind", "image", "image_missing", "objects", "frames"), 0))
 
     def add_object(self, observed: np.ndarray, rendered: np.ndarray, silhouette: np.ndarray) -> None:
         """One object: (H, W) observed and rendered depth (metres, 0 = none) and its (H, W)
@@ -62,7 +62,9 @@ class SensorStats:
         c["band_missing"] += int((band & ~has).sum())
         bv = band & has
         c["band_valid"] += int(bv.sum())
-        c["band_outliers"] += int((np.abs(observed[bv] - rendered[bv]) > OUTLIER_M).sum())
+        rb = observed[bv] - rendered[bv]
+        c["band_outliers"] += int((np.abs(rb) > OUTLIER_M).sum())
+        c["band_outliers_behind"] += int((rb > OUTLIER_M).sum())
         c["objects"] += 1
 
     def add_image(self, observed: np.ndarray) -> None:
@@ -72,11 +74,16 @@ class SensorStats:
         self.counts["frames"] += 1
 
     def figures(self) -> dict:
-        """``STAT_KEYS`` (NaN where nothing was counted) plus the counts."""
+        """``STAT_KEYS`` (NaN where nothing was counted), two diagnostics and the counts:
+        ``residual_sigma_about_object_median_mm`` (the robust sigma with each object's residuals
+        about its own median: per-object offsets, e.g. GT errors, left out) and
+        ``band_outliers_behind`` (the share of the band's outliers that lie behind the rendered
+        surface: background seen inside the silhouette)."""
         r = np.concatenate(self.residuals) if self.residuals else np.zeros(0)
         c = self.counts
         ratio = lambda a, b: c[a] / c[b] if c[b] else float("nan")  # noqa: E731
         med = float(np.median(r)) if len(r) else float("nan")
+        centred = np.concatenate([x - np.median(x) for x in self.residuals if len(x)]) if len(r) else r
         return {
             "residual_median_mm": 1000 * med,
             "residual_robust_sigma_mm": 1000 * 1.4826 * float(np.median(np.abs(r - med))) if len(r) else float("nan"),
@@ -85,6 +92,9 @@ class SensorStats:
             "missing_band": ratio("band_missing", "band"),
             "band_outlier_fraction": ratio("band_outliers", "band_valid"),
             "missing_image": ratio("image_missing", "image"),
+            "residual_sigma_about_object_median_mm": 1000 * 1.4826 * float(np.median(np.abs(centred)))
+            if len(r) else float("nan"),
+            "band_outliers_behind": ratio("band_outliers_behind", "band_outliers"),
             "object_pixels_with_depth": int(len(r)),
             **{k: c[k] for k in ("objects", "frames")},
         }
