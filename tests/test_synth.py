@@ -164,6 +164,23 @@ def test_dropouts_concentrate_at_depth_edges():
     assert (no_shadow[70:170, 90:99] == 0).mean() < 0.3
 
 
+def test_edge_bleed_puts_background_depth_inside_the_silhouette_band():
+    depth = np.full((240, 320), 1.2, np.float32)
+    depth[60:180, 100:220] = 1.0
+    fg = depth < 1.1
+    band = fg & ~ndimage.binary_erosion(fg, iterations=3)
+    K = K_VGA / [[2], [2], [1]]
+    off = apply_depth_noise(depth, K, np.random.default_rng(1))
+    assert np.array_equal(off, apply_depth_noise(depth, K, np.random.default_rng(1), NoiseConfig(edge_bleed=())))
+    on = apply_depth_noise(depth, K, np.random.default_rng(1), NoiseConfig(edge_bleed=((0.5, 0.0), (1.0, 0.3))))
+    behind = lambda d: (d[band] > 1.1).mean()  # noqa: E731
+    assert behind(on) > behind(off) + 0.05  # ~0.3 of the band bleeds, some of it then drops out
+    ring1 = fg & ~ndimage.binary_erosion(fg)
+    ring3 = band & ndimage.binary_erosion(fg, iterations=2)
+    assert (on[ring1] > 1.1).mean() > (on[ring3] > 1.1).mean()  # most at the edge
+    assert (on[ndimage.binary_erosion(fg, iterations=3)] > 1.1).mean() == 0.0  # none in the interior
+
+
 def test_noise_is_deterministic_and_can_be_disabled(egl_renderer_cls, tmp_path):
     depth = np.full((48, 64), 0.9, np.float32)
     a = apply_depth_noise(depth, K_VGA / [[10], [10], [1]], np.random.default_rng(5))

@@ -45,6 +45,10 @@ class NoiseConfig:
     edge_dropout: tuple[tuple[float, float], ...] = ((0.57, 0.18), (0.80, 0.44))
     """(depth m, dropout probability) over the edge band, linear in depth, clamped; with
     the grazing / hole dropouts the band's missing rate matches the README's 34 % / 52 %."""
+    edge_bleed: tuple[tuple[float, float], ...] = ()
+    """(depth m, probability) over the edge band, linear in depth, clamped: a band pixel takes
+    the depth of the farther side (background seen inside the silhouette), more often nearer
+    the edge (weights 3 : 2 : 1 over a 3-px band). Empty: off (the model before issue 16)."""
     lateral_sigma_px: float = 0.8
     """Lateral noise at discontinuities, pixels: edge pixels take the depth of a neighbour
     offset by round(N(0, sigma)) (Nguyen et al.: 0.8 px)."""
@@ -114,6 +118,25 @@ def _blob_field(rng: np.random.Generator, shape: tuple[int, int], sigma_px: floa
     return g
 
 
+def _bleed(out: np.ndarray, z: np.ndarray, valid: np.ndarray, dist: np.ndarray, rng: np.random.Generator,
+           cfg: NoiseConfig) -> None:
+    """``NoiseConfig.edge_bleed``, in place on ``out``: band pixels at distance r (1..band)
+    from a discontinuity take the farthest depth within r pixels (0 when that is empty)."""
+    band = dist > 0
+    if not band.any():
+        return
+    zk, pk = np.asarray(cfg.edge_bleed, dtype=np.float64).T
+    d = dist[band].astype(np.float32)
+    weight = (cfg.edge_band_px - d + 1) * 2.0 / (cfg.edge_band_px + 1)  # mean 1 over the band
+    hit = np.zeros_like(band)
+    hit[band] = rng.random(int(band.sum()), dtype=np.float32) < np.interp(z[band], zk, pk) * weight
+    far = np.where(valid, z, np.float32(np.inf))
+    for r in range(1, cfg.edge_band_px + 1):
+        far = _extremum3(far, np.maximum)
+        sel = hit & (dist == r)
+        out[sel] = np.where(np.isfinite(far[sel]), far[sel], np.float32(0.0))
+
+
 def _extremum3(a: np.ndarray, op: np.ufunc) -> np.ndarray:
     """3x3 min/max filter (``op`` = np.minimum / np.maximum), edges replicated; (H, W)."""
     p = np.pad(a, 1, mode="edge")
@@ -158,7 +181,9 @@ def apply_depth_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator
     where the sensor gives no depth. Steps, all vectorised:
 
     1. lateral noise at discontinuities: edge pixels copy the depth of a neighbour offset
-       by round(N(0, 0.8 px)) (Nguyen et al.);
+       by round(N(0, 0.8 px)) (Nguyen et al.); with ``edge_bleed``, band pixels also take the
+       farther side's depth (real YCB-V: 5 % | 17 % of the band near | far, see
+       ``NOISE_PRESETS``);
     2. axial noise sigma_z(z, theta) = 1.2 mm + 1.9 mm (z/1 m - 0.4)^2 + a / sqrt(z)
        theta^2 / (pi/2 - theta)^2 (Nguyen, Izadi & Lovell 2012, "Modeling Kinect sensor
        noise for improved 3D reconstruction and tracking"; a = 0.05 mm, half theirs, see
@@ -205,6 +230,8 @@ def apply_depth_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator
         dv = np.clip(np.rint(rng.normal(0.0, cfg.lateral_sigma_px, len(vv))), -lim, lim).astype(int)
         du = np.clip(np.rint(rng.normal(0.0, cfg.lateral_sigma_px, len(vv))), -lim, lim).astype(int)
         out[vv, uu] = z[np.clip(vv + dv, 0, H - 1), np.clip(uu + du, 0, W - 1)]
+    if cfg.edge_bleed:
+        _bleed(out, z, valid, dist, rng, cfg)
     ok = out > 0
 
     # 2. Axial noise in disparity space + quantisation.
