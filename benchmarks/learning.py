@@ -30,6 +30,7 @@ from trackagent.agent.actions import N_CLASSES, largest_step_classes
 from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.gn import GnConfig, gn_motion
 from trackagent.agent.network import AgentConfig, AgentNet, PolicyOutput
+from trackagent.data.synth import NOISE_PRESETS, SynthConfig
 from trackagent.train.probe import ProbeConfig, build_probe_set, build_real_probe_set, run_probe
 from trackagent.viewers.plots import plot_learning
 
@@ -99,6 +100,8 @@ def main() -> None:
     ap.add_argument("--real", type=Path, default=None, metavar="BOP_ROOT",
                     help="also probe a real split cut from this BOP folder's depth and visible masks "
                     "(e.g. ../shared/data/ycbv/real_dev; measuring only, never training) and print both side by side")
+    ap.add_argument("--noise", default="default", choices=sorted(NOISE_PRESETS),
+                    help="the sensor model of the synthetic probe scenes (trackagent.data.synth.NOISE_PRESETS)")
     ap.add_argument("--samples", type=int, default=ProbeConfig.samples)
     ap.add_argument("--cache", type=Path, default=Path("runs/probe_cache"), help="probe-set cache")
     ap.add_argument("--threads", type=int, default=1)
@@ -109,14 +112,15 @@ def main() -> None:
         ap.error("give at least one --checkpoint, --run or --gn-policy")
     torch.set_num_threads(a.threads)
     cfg = ProbeConfig(samples=a.samples)
+    synth = SynthConfig(split="train", frames=cfg.scene_frames, seed=cfg.seed, noise_model=NOISE_PRESETS[a.noise])
     out = {"machine": platform.processor() or platform.machine(), "threads": a.threads, "probe": cfg.to_dict(),
-           "checkpoints": {}, "runs": {}}
+           "noise": a.noise, "checkpoints": {}, "runs": {}}
     nets = [(name, *load_agent(path)) for name, path in a.checkpoint]
     if a.gn_policy:
         nets.append(("gn-policy", gn_policy(), None))
     real_sets = {}
     for name, net, ckpt in nets:
-        ps = build_probe_set(cfg, net.config.source_points, a.cache)
+        ps = build_probe_set(cfg, net.config.source_points, a.cache, synth=synth)
         res = _probe(net, ps, cfg, ckpt)
         res["config"] = net.config.to_dict()
         out["checkpoints"][name] = res

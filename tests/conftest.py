@@ -74,6 +74,19 @@ def frames_of(poses, depths, edit=None):
         yield Frame(0, i + 1, CameraInfo(K, 0.1), d, (ObjectAnnotation(1, T),))
 
 
+def write_synth_bop(root: Path, frames: int, width: int, height: int) -> list[int]:
+    """A rendered synthetic scene 48 written as a BOP folder at ``root`` (depth, GT, visible
+    masks: the layout of real_dev); returns its object ids."""
+    from trackagent.data.bop import write_scene
+    from trackagent.data.synth import SynthConfig
+    from trackagent.data.synth.scenes import synth_scene_frames
+
+    obj_ids, rendered = synth_scene_frames(SynthConfig(split="test", scenes=(48,), frames=frames, width=width,
+                                                       height=height), 48)
+    write_scene(root / "test" / "000048", list(rendered))
+    return obj_ids
+
+
 @pytest.fixture(scope="session")
 def ray_local():
     """A local Ray instance (2 CPUs) shared by the tests, or a skip when Ray is not installed."""

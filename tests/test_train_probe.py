@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import write_synth_bop
 
 from trackagent.agent.actions import ZERO_CLASS
 from trackagent.agent.network import AgentConfig, AgentNet
-from trackagent.data.bop import BopDataset, write_scene
+from trackagent.data.bop import BopDataset
 from trackagent.data.synth import SynthConfig
 from trackagent.data.synth.scenes import synth_scene_frames
 from trackagent.geometry import project_points
@@ -62,13 +63,9 @@ def test_synthetic_labels_are_the_rendered_visible_masks(probe_set: ProbeSet):
 
 @pytest.fixture(scope="module")
 def bop_root(egl_renderer_cls, tmp_path_factory):
-    """A tiny BOP folder with depth, GT and visible masks (the layout of real_dev): two
-    frames of a rendered scene 48."""
-    cfg = SynthConfig(split="test", scenes=(48,), frames=2, width=160, height=120)
-    obj_ids, frames = synth_scene_frames(cfg, 48)
+    """A tiny BOP folder with depth, GT and visible masks: two frames of a rendered scene 48."""
     root = tmp_path_factory.mktemp("bop") / "ds"
-    write_scene(root / "test" / "000048", list(frames))
-    return root, obj_ids
+    return root, write_synth_bop(root, 2, 160, 120)
 
 
 def test_the_real_split_cuts_labelled_samples_from_a_bop_folder(bop_root):

@@ -6,13 +6,11 @@ from __future__ import annotations
 import json
 
 import pytest
+from conftest import write_synth_bop
 
 from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.network import AgentNet
 from trackagent.agent.updater import default_checkpoint
-from trackagent.data.bop import write_scene
-from trackagent.data.synth import SynthConfig
-from trackagent.data.synth.scenes import synth_scene_frames
 from trackagent.train import TrainConfig, TrainError, train
 from trackagent.train.real_depth import track_real_depth
 
@@ -21,11 +19,8 @@ FRAMES = 3
 
 @pytest.fixture(scope="module")
 def bop_root(egl_renderer_cls, tmp_path_factory):
-    cfg = SynthConfig(split="test", scenes=(48,), frames=FRAMES, width=320, height=240)
-    obj_ids, frames = synth_scene_frames(cfg, 48)
     root = tmp_path_factory.mktemp("real") / "ds"
-    write_scene(root / "test" / "000048", list(frames))
-    return root, obj_ids
+    return root, write_synth_bop(root, FRAMES, 320, 240)
 
 
 def test_shipped_agent_tracks_the_stand_in_and_the_net_stays_in_training_mode(bop_root):

@@ -68,8 +68,14 @@ class NoiseConfig:
 
 NOISE_PRESETS: dict[str, NoiseConfig] = {
     "default": NoiseConfig(),
+    "v1": NoiseConfig(axial_sigma_m=0.0012, axial_sigma_quad_m=0.0019, edge_bleed=()),
+    "real_dev": NoiseConfig(axial_sigma_m=0.0010, axial_sigma_quad_m=0.0050,
+                            edge_bleed=((0.57, 0.02), (1.05, 0.5))),
 }
-"""Named sensor models (``benchmarks/depth_stats.py --noise``): ``default`` = ``NoiseConfig()``."""
+"""Named sensor models (``benchmarks/depth_stats.py --noise``): ``default`` = ``NoiseConfig()``;
+``v1`` the model before issue 16 (Nguyen et al.'s axial noise, no edge bleed); ``real_dev``
+calibrated on real_dev's real Asus Xtion depth (robust sigma 1.27 mm at 0.52-0.60 m and
+3.0 mm at 0.92-1.09 m, band outliers 4.8 % | 17 %: docs/results.md, "Noise model vs real depth")."""
 
 
 def _normals_cos(z: np.ndarray, K: np.ndarray) -> np.ndarray:
