@@ -112,18 +112,25 @@ def synth_frames(cfg: SynthConfig, scene_ids):
         yield from synth_scene_frames(cfg, sid)[1]
 
 
+def _formatter(key: str):
+    if not key.endswith("_mm"):
+        return lambda v: f"{100 * v:.1f} %"
+    return (lambda v: f"{v:+.2f}") if key == "residual_median_mm" else (lambda v: f"{v:.2f}")
+
+
 def table(results: dict[str, dict[str, dict]]) -> str:
     """Markdown: one row per statistic, a column per (source, bin) and the README's real values."""
     cols = [(src, b) for src in results for b in BINS if results[src][b]["objects"]]
-    head = "| statistic | " + " | ".join(f"{src} {b}" for src, b in cols) + " | README real 0.49-0.65 | README real 0.70-0.90 |"
+    head = ("| statistic | " + " | ".join(f"{src} {b}" for src, b in cols)
+            + " | README real 0.49-0.65 | README real 0.70-0.90 |")
     lines = [head, "|---" * (len(cols) + 3) + "|"]
     for i, k in enumerate(STAT_KEYS):
-        pct = not k.endswith("_mm")
-        fmt = (lambda v: f"{100 * v:.1f} %") if pct else (lambda v: f"{v:+.2f}" if k == "residual_median_mm" else f"{v:.2f}")
+        fmt = _formatter(k)
         cells = [fmt(results[src][b][k]) for src, b in cols]
         ref = [fmt(README_REAL[b][i]) for b in ("0.49-0.65 m", "0.70-0.90 m")]
         lines.append(f"| {LABELS[k]} | " + " | ".join(cells + ref) + " |")
-    for k, label in (("residual_sigma_about_object_median_mm", "(diagnostic) robust sigma about each object's median, mm"),
+    for k, label in (("residual_sigma_about_object_median_mm",
+                      "(diagnostic) robust sigma about each object's median, mm"),
                      ("band_outliers_behind", "(diagnostic) band outliers behind the rendered surface")):
         pct = k == "band_outliers_behind"
         lines.append(f"| {label} | " + " | ".join(f"{100 * results[src][b][k]:.0f} %" if pct else

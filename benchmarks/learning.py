@@ -9,6 +9,9 @@ translation, and whether an aligned start stays aligned (see ``trackagent.train.
     # the reference without learning: the geo state's Gauss-Newton solve, quantised to the actions
     python benchmarks/learning.py --gn-policy
 
+    # the synthetic probe set as the shipped checkpoints knew it (the sensor model before issue 16)
+    python benchmarks/learning.py --checkpoint data/checkpoints/trackagent_hybrid.pt --noise v1
+
     # synthetic and real figures side by side (the sim-to-real gap: real - synthetic, per figure)
     python benchmarks/learning.py --checkpoint data/checkpoints/trackagent_hybrid.pt --gn-policy \
         --real ../shared/data/ycbv/real_dev

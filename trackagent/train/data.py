@@ -24,7 +24,8 @@ from trackagent.data.synth import SynthConfig, read_tum_path, synth_scene_frames
 from trackagent.files import atomic_path
 from trackagent.geometry import depth_to_points
 
-__all__ = ["PoolConfig", "ScenePools", "build_pools", "frame_pools", "bop_scene_pools", "TrajectorySampler", "TEST_SCENES"]
+__all__ = ["PoolConfig", "ScenePools", "build_pools", "frame_pools", "bop_scene_pools", "TrajectorySampler",
+           "TEST_SCENES"]
 
 log = logging.getLogger("trackagent")
 
