@@ -87,6 +87,20 @@ def test_round_trip(dataset_root: Path) -> None:
     np.testing.assert_allclose(gt_mm, make_frames()[0].gt[0].cam_from_model[:3, 3] * 1000)
 
 
+def test_scene_frame_reads_back_what_was_written_with_its_masks(dataset_root: Path) -> None:
+    scene = BopDataset(dataset_root).scene(7)
+    for src in make_frames():
+        got = scene.scene_frame(src.im_id)
+        assert got.im_id == src.im_id and [a.obj_id for a in got.gt] == [5, 2]
+        np.testing.assert_allclose(got.depth, src.depth, atol=0.05e-3 + 1e-6)
+        assert len(got.masks_visib) == 2
+        for mask, want in zip(got.masks_visib, src.masks_visib):
+            np.testing.assert_array_equal(mask, want)
+    (scene.path / "mask_visib" / "000002_000001.png").unlink()
+    with pytest.raises(BopError, match="000002_000001.png is missing"):
+        scene.scene_frame(2)
+
+
 def test_depth_png_encoding(tmp_path: Path) -> None:
     depth = np.array([[0.0, 0.00004, 0.00006, 1.0], [7.0, 6.5535, 0.5, 0.25]])
     frame = SceneFrame(im_id=0, camera=CameraInfo(K=K, depth_scale=0.1), depth=depth)
