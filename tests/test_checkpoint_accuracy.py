@@ -12,7 +12,7 @@ import torch
 
 from trackagent.data.frame import Frame
 from trackagent.data.objects import ycbv_object
-from trackagent.data.synth import NOISE_PRESETS, SynthConfig
+from trackagent.data.synth import SynthConfig
 from trackagent.data.synth.scenes import synth_scene_frames
 from trackagent.run.registry import make_updater
 from trackagent.score.metrics import auc
@@ -35,8 +35,7 @@ different network."""
 
 @pytest.fixture(scope="module")
 def scene_frames(egl_renderer_cls):
-    cfg = SynthConfig(split="test", scenes=(SCENE,), frames=FRAMES, width=SIZE[0], height=SIZE[1],
-                      noise_model=NOISE_PRESETS["v1"])  # the sensor model the pin was measured with
+    cfg = SynthConfig(split="test", scenes=(SCENE,), frames=FRAMES, width=SIZE[0], height=SIZE[1])
     obj_ids, it = synth_scene_frames(cfg, SCENE)
     assert set(OBJECTS) <= set(obj_ids)
     return [Frame(SCENE, f.im_id, f.camera, f.depth, f.gt) for f in it]

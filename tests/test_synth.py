@@ -141,8 +141,7 @@ def test_axial_noise_at_one_metre_matches_the_model():
     assert 0.02 < 1 - valid.mean() < 0.08  # holes + single-pixel dropouts only
     err = noisy[valid] - 1.0
     assert abs(err.mean()) < 2e-4
-    c = NoiseConfig()
-    assert err.std() == pytest.approx(c.axial_sigma_m + c.axial_sigma_quad_m * (1.0 - c.axial_z0_m) ** 2, rel=0.1)
+    assert err.std() == pytest.approx(0.0012 + 0.0019 * 0.6 ** 2, rel=0.1)
     # Disparity quantisation: a handful of depth levels ~2.9 mm apart at 1 m.
     levels = np.unique(np.round(noisy[valid], 5))
     assert len(levels) < 20 and np.min(np.diff(levels)) > 2e-3
@@ -171,7 +170,8 @@ def test_edge_bleed_puts_background_depth_inside_the_silhouette_band():
     fg = depth < 1.1
     band = fg & ~ndimage.binary_erosion(fg, iterations=3)
     K = K_VGA / [[2], [2], [1]]
-    off = apply_depth_noise(depth, K, np.random.default_rng(1), NoiseConfig(edge_bleed=()))
+    off = apply_depth_noise(depth, K, np.random.default_rng(1))
+    assert np.array_equal(off, apply_depth_noise(depth, K, np.random.default_rng(1), NoiseConfig(edge_bleed=())))
     on = apply_depth_noise(depth, K, np.random.default_rng(1), NoiseConfig(edge_bleed=((0.5, 0.0), (1.0, 0.3))))
     behind = lambda d: (d[band] > 1.1).mean()  # noqa: E731
     assert behind(on) > behind(off) + 0.05  # ~0.3 of the band bleeds, some of it then drops out

@@ -17,17 +17,13 @@ class NoiseConfig:
 
     Defaults follow Nguyen et al. 2012 (axial/lateral noise), Khoshelham & Elberink 2012
     (disparity geometry and quantisation) and are calibrated on the real YCB-V statistics
-    in ``shared/data/ycbv/README.md`` (edge-band and interior dropout rates) and, since
-    issue 16, on real_dev's real depth (axial sigma, edge bleed; ``benchmarks/depth_stats.py``).
-    The model before that: ``NOISE_PRESETS["v1"]``.
+    in ``shared/data/ycbv/README.md`` (edge-band and interior dropout rates).
     """
 
-    axial_sigma_m: float = 0.0010
-    """Constant term of the axial noise sigma_z, metres (Nguyen et al.: 1.2 mm, preset ``v1``)."""
-    axial_sigma_quad_m: float = 0.0050
-    """Quadratic term: sigma_z += this * (z / 1 m - axial_z0_m)^2, metres (Nguyen et al.:
-    1.9 mm, preset ``v1``; 5.0 mm matches real_dev's robust sigma: 1.27 mm at 0.52-0.60 m,
-    3.0 mm at 0.92-1.09 m)."""
+    axial_sigma_m: float = 0.0012
+    """Constant term of the axial noise sigma_z, metres."""
+    axial_sigma_quad_m: float = 0.0019
+    """Quadratic term: sigma_z += this * (z / 1 m - axial_z0_m)^2, metres."""
     axial_z0_m: float = 0.4
     """Depth at which the quadratic term vanishes, metres."""
     angle_sigma_m: float = 0.00005
@@ -49,12 +45,10 @@ class NoiseConfig:
     edge_dropout: tuple[tuple[float, float], ...] = ((0.57, 0.18), (0.80, 0.44))
     """(depth m, dropout probability) over the edge band, linear in depth, clamped; with
     the grazing / hole dropouts the band's missing rate matches the README's 34 % / 52 %."""
-    edge_bleed: tuple[tuple[float, float], ...] = ((0.57, 0.02), (1.05, 0.5))
+    edge_bleed: tuple[tuple[float, float], ...] = ()
     """(depth m, probability) over the edge band, linear in depth, clamped: a band pixel takes
     the depth of the farther side (background seen inside the silhouette), more often nearer
-    the edge (weights 3 : 2 : 1 over a 3-px band); after the band's dropouts this gives
-    real_dev's band outliers (> 20 mm: 4.8 % at 0.52-0.60 m, 17 % at 0.92-1.09 m). Empty: off
-    (preset ``v1``, the model before issue 16)."""
+    the edge (weights 3 : 2 : 1 over a 3-px band). Empty: off (the model before issue 16)."""
     lateral_sigma_px: float = 0.8
     """Lateral noise at discontinuities, pixels: edge pixels take the depth of a neighbour
     offset by round(N(0, sigma)) (Nguyen et al.: 0.8 px)."""
@@ -75,12 +69,13 @@ class NoiseConfig:
 NOISE_PRESETS: dict[str, NoiseConfig] = {
     "default": NoiseConfig(),
     "v1": NoiseConfig(axial_sigma_m=0.0012, axial_sigma_quad_m=0.0019, edge_bleed=()),
+    "real_dev": NoiseConfig(axial_sigma_m=0.0010, axial_sigma_quad_m=0.0050,
+                            edge_bleed=((0.57, 0.02), (1.05, 0.5))),
 }
-"""Named sensor models (``benchmarks/depth_stats.py --noise``, ``benchmarks/learning.py
---noise``): ``default`` = ``NoiseConfig()``, calibrated on real_dev's real Asus Xtion depth
-(issue 16: docs/results.md, "Noise model vs real depth"); ``v1`` the model before it
-(Nguyen et al.'s axial noise, no edge bleed), as the shipped checkpoints were trained with:
-``SynthConfig(noise_model=NOISE_PRESETS["v1"])``."""
+"""Named sensor models (``benchmarks/depth_stats.py --noise``): ``default`` = ``NoiseConfig()``;
+``v1`` the model before issue 16 (Nguyen et al.'s axial noise, no edge bleed); ``real_dev``
+calibrated on real_dev's real Asus Xtion depth (robust sigma 1.27 mm at 0.52-0.60 m and
+3.0 mm at 0.92-1.09 m, band outliers 4.8 % | 17 %: docs/results.md, "Noise model vs real depth")."""
 
 
 def _normals_cos(z: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -195,10 +190,9 @@ def apply_depth_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator
        by round(N(0, 0.8 px)) (Nguyen et al.); with ``edge_bleed``, band pixels also take the
        farther side's depth (real YCB-V: 5 % | 17 % of the band near | far, see
        ``NOISE_PRESETS``);
-    2. axial noise sigma_z(z, theta) = 1.0 mm + 5.0 mm (z/1 m - 0.4)^2 + a / sqrt(z)
-       theta^2 / (pi/2 - theta)^2 (the form of Nguyen, Izadi & Lovell 2012, "Modeling Kinect
-       sensor noise for improved 3D reconstruction and tracking", whose 1.2 mm + 1.9 mm
-       under-predict real_dev beyond 0.8 m; a = 0.05 mm, half theirs, see
+    2. axial noise sigma_z(z, theta) = 1.2 mm + 1.9 mm (z/1 m - 0.4)^2 + a / sqrt(z)
+       theta^2 / (pi/2 - theta)^2 (Nguyen, Izadi & Lovell 2012, "Modeling Kinect sensor
+       noise for improved 3D reconstruction and tracking"; a = 0.05 mm, half theirs, see
        ``NoiseConfig.angle_sigma_m``), added in disparity space and quantised to 1/8 px of
        disparity d = b f / z, b = 7.5 cm, f = 580 px (Khoshelham & Elberink 2012,
        "Accuracy and resolution of Kinect depth data for indoor mapping applications");
@@ -208,11 +202,10 @@ def apply_depth_noise(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator
        with depth, spatially correlated), grazing angles (75-85 deg), projector shadows,
        blob holes, single pixels, out-of-range depth.
 
-    Measured with ``benchmarks/depth_stats.py`` on training-like scenes against real_dev
-    (objects at 0.49-0.65 m | 0.90-1.20 m; docs/results.md): robust sigma 1.29 | 2.86 mm
-    (real 1.27 | 3.25), band outliers 5.9 | 15.7 % (4.8 | 17.0), missing in the 3-px band
-    28 | 33 % (29 | 30), interior 5.7 | 4.3 % (4.4 | 5.3). About 25 ms per 640x480 frame
-    with ``incidence`` given, 50 ms without (before the edge bleed).
+    Measured on YCB-V replica / synthetic frames against the README's real statistics
+    (objects at 0.5-0.65 m | 0.7-0.9 m): missing in the 3-px silhouette band 36 % | 51 %
+    (real 34 | 52), interior 5.9 % | 7.5 % (6.4 | 6.7), robust sigma 1.4 | 1.75 mm
+    (1.2 | 1.8). About 25 ms per 640x480 frame with ``incidence`` given, 50 ms without.
     """
     cfg = cfg or NoiseConfig()
     z = np.asarray(depth, dtype=np.float32)
