@@ -89,7 +89,15 @@ def ensure_scenes(name: str, scene_ids: Iterable[int]) -> None:
             cfg = SynthConfig()
         else:
             return  # scenes made by something else: leave them; the reader names what is there
-        todo = tuple(s for s in absent if s in SynthConfig(split=cfg.split).resolved().scenes)
+        made = SynthConfig(split=cfg.split).resolved().scenes
+        unknown = [s for s in absent if s not in made]
+        if unknown:  # before generating any other scene
+            there = sorted(int(p.name) for p in split_dir.glob("0*")
+                           if p.is_dir() and p.name.isdigit() and p.name not in manifest["pending"])
+            raise EvalError(f"scene(s) {', '.join(map(str, unknown))} not in {name}: it holds "
+                            f"{', '.join(map(str, there)) or 'no scene yet'}, and generates scenes "
+                            f"{min(made)}..{max(made)} (the YCB-V test videos) on first use")
+        todo = tuple(absent)
         if todo:
             console.print(f"[cyan]first use of scene(s) {', '.join(map(str, todo))}: generating "
                           f"{'it' if len(todo) == 1 else 'them'} into {root} ({cfg.frames} frames each)[/]",

@@ -72,6 +72,12 @@ def test_first_use_of_a_scene_generates_just_that_scene(egl_renderer_cls, tmp_pa
     assert "first use of scene(s) 49" in res.output
     ds = BopDataset(root)
     assert ds.scene_ids() == [48, 49] and len(ds.scene(49).im_ids) == 3  # the dataset's own settings
+    # a scene it cannot make: the message lists what is there and what it generates (not just [48, 49])
+    res = invoke("track", "60", "--tracker", "icp", "--out", tmp_path / "run60")
+    assert res.exit_code == 1, res.output
+    assert "scene(s) 60 not in ycbv-synth: it holds 48, 49, and generates scenes 48..59" in \
+        " ".join(res.output.split())
+    assert BopDataset(root).scene_ids() == [48, 49] and not (tmp_path / "run60").exists()
 
 
 def test_a_scene_left_by_an_interrupted_generation_is_named_with_the_fix(egl_renderer_cls, tmp_path):

@@ -149,8 +149,13 @@ def test_bag_bad_inputs(tmp_path):
     with pytest.raises(SourceError, match=r"no sensor_msgs/Image topic '/nope'.*image_rect_raw"):
         open_source(path, depth_topic="/nope", intrinsics=tmp_path / "k.json")
     _bag_with_encoding(tmp_path / "rgb", "rgb8")
+    # only a colour image: the missing depth topic is named (with what is there), not the CameraInfo
+    for kw in ({}, {"intrinsics": tmp_path / "k.json"}):
+        with pytest.raises(SourceError, match=r"no depth image topic .*16UC1.*32FC1.*"
+                                              r"its image topics: /camera/depth/image_raw \(rgb8\)"):
+            open_source(tmp_path / "rgb", **kw)
     with pytest.raises(SourceError, match="unsupported image encoding 'rgb8'"):
-        open_source(tmp_path / "rgb", intrinsics=tmp_path / "k.json")
+        open_source(tmp_path / "rgb", depth_topic="/camera/depth/image_raw")
     (tmp_path / "junk.bag").write_bytes(b"not a bag")
     with pytest.raises(SourceError, match="not a readable"):
         open_source(tmp_path / "junk.bag")

@@ -22,6 +22,7 @@ IMAGE = "sensor_msgs/msg/Image"
 INFO = "sensor_msgs/msg/CameraInfo"
 ENCODINGS = {"16UC1": (np.uint16, 0.001), "mono16": (np.uint16, 0.001), "32FC1": (np.float32, 1.0)}
 """Depth encodings read: dtype and metres per unit (REP 118: 16-bit mm or 32-bit float m)."""
+DEPTH_ENCODINGS = "16UC1 / mono16 (millimetres) or 32FC1 (metres)"
 
 
 def _typestore(ros1: bool = False):
@@ -50,11 +51,15 @@ def _k_of(info) -> np.ndarray:
     return np.asarray(k, dtype=np.float64).reshape(3, 3)
 
 
+def _check_encoding(encoding: str, topic: str) -> None:
+    if encoding not in ENCODINGS:
+        raise SourceError(f"topic {topic}: unsupported image encoding {encoding!r}; depth must be "
+                          f"{DEPTH_ENCODINGS}; pick the depth topic with --depth-topic")
+
+
 def _depth_of(msg, topic: str) -> np.ndarray:
     """(H, W) metres of a depth ``Image`` message; SourceError for unsupported encodings."""
-    if msg.encoding not in ENCODINGS:
-        raise SourceError(f"topic {topic}: unsupported image encoding {msg.encoding!r}; depth must be "
-                          "16UC1 / mono16 (millimetres) or 32FC1 (metres); pick the depth topic with --depth-topic")
+    _check_encoding(msg.encoding, topic)
     dtype, scale = ENCODINGS[msg.encoding]
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     raw = np.frombuffer(np.asarray(msg.data, dtype=np.uint8).tobytes(), dtype=np.uint8)
@@ -72,14 +77,10 @@ class RosbagSource:
         self._K_file = read_intrinsics(intrinsics) if intrinsics is not None else None
         reader = self._open()
         try:
-            images = [c for c in reader.connections if c.msgtype == IMAGE]
+            images = sorted({c.topic for c in reader.connections if c.msgtype == IMAGE})
             infos = [c for c in reader.connections if c.msgtype == INFO]
-            self.depth_topic = self._pick_depth(images, depth_topic)
+            self.depth_topic = self._pick_depth(reader, images, depth_topic)  # encoding checked
             self.info_topic = self._pick_info(infos, info_topic)
-            first = next(self._messages(reader, [self.depth_topic]), None)
-            if first is None:
-                raise SourceError(f"{self.path}: topic {self.depth_topic} has no messages")
-            _depth_of(first[1], self.depth_topic)  # encoding check before any tracking
             self.count = sum(c.msgcount for c in reader.connections if c.topic == self.depth_topic)
             if self._K_file is None:
                 info = next(self._messages(reader, [self.info_topic]), None)
@@ -100,17 +101,32 @@ class RosbagSource:
             raise SourceError(f"{self.path}: not a readable ROS 1 / ROS 2 bag or MCAP file ({exc})") from None
         return reader
 
-    def _pick_depth(self, images, wanted: str | None) -> str:
-        topics = [c.topic for c in images]
+    def _first_encoding(self, reader, topic: str) -> str | None:
+        """The encoding of a topic's first image (None when it has no messages)."""
+        first = next(self._messages(reader, [topic]), None)
+        return None if first is None else first[1].encoding
+
+    def _pick_depth(self, reader, topics: list[str], wanted: str | None) -> str:
+        """The depth topic: ``wanted``, else the first image topic with a depth encoding
+        ("depth" in its name first); its encoding is checked here, before any tracking."""
         if wanted is not None:
             if wanted not in topics:
                 raise SourceError(f"{self.path}: no sensor_msgs/Image topic {wanted!r}; its image topics are "
-                                  f"{sorted(set(topics)) or 'none'} (use --depth-topic)")
+                                  f"{topics or 'none'} (use --depth-topic)")
+            encoding = self._first_encoding(reader, wanted)
+            if encoding is None:
+                raise SourceError(f"{self.path}: topic {wanted} has no messages")
+            _check_encoding(encoding, wanted)
             return wanted
         if not topics:
             raise SourceError(f"{self.path}: no sensor_msgs/Image topic; record the depth image topic")
-        depthish = [t for t in topics if "depth" in t.lower()]
-        return (depthish or topics)[0]
+        encodings = {t: self._first_encoding(reader, t) for t in topics}
+        depth = sorted((t for t, e in encodings.items() if e in ENCODINGS), key=lambda t: "depth" not in t.lower())
+        if not depth:
+            found = ", ".join(f"{t} ({e or 'no messages'})" for t, e in encodings.items())
+            raise SourceError(f"{self.path}: no depth image topic (sensor_msgs/Image {DEPTH_ENCODINGS}); its image "
+                              f"topics: {found}; record the depth stream")
+        return depth[0]
 
     def _pick_info(self, infos, wanted: str | None) -> str | None:
         topics = sorted({c.topic for c in infos})
