@@ -13,7 +13,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar
-from trackagent.cli.options import deprecated_option, renamed
+from trackagent.cli.options import FRAMES, deprecated_option, one_of, renamed
 from trackagent.cli.signals import exit_code
 
 app = typer.Typer(no_args_is_help=True, help="Generate, replicate or fetch a dataset.")
@@ -180,7 +180,8 @@ def replica(
                                      "several may follow one --poses (e.g. test_gt/0000{48..53})."),
     more_poses: Optional[List[Path]] = typer.Argument(None, hidden=True),
     out: Path = typer.Option(Path("data/ycbv-replica"), "--out", metavar="DIR", help="Dataset root to write."),
-    frames: str = typer.Option("keyframes", "--frames", metavar="keyframes|all", help="Render the official keyframes or every frame."),
+    frames: str = typer.Option("keyframes", "--frames", metavar="keyframes|all", callback=one_of(FRAMES),
+                               help="Render the official keyframes or every frame."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N", help="Render at most N frames per scene."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing scenes."),
 ):
@@ -195,8 +196,6 @@ def replica(
         replica_scene_status,
     )
 
-    if frames not in ("keyframes", "all"):
-        raise typer.BadParameter("use keyframes or all", param_hint="--frames")
     poses = list(poses) + list(more_poses or [])
     for p in poses:
         if not (p / "scene_gt.json").is_file():

@@ -15,7 +15,7 @@ from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
 from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar, threads_option
-from trackagent.cli.options import config_help, config_option
+from trackagent.cli.options import FRAMES, MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import train_cmd
 from trackagent.run.sequence import RunConfig
 
@@ -82,7 +82,7 @@ _OPT_TRACKER = config_option(_RUN, "tracker", "--tracker", metavar="NAME")
 _OPT_CHECKPOINT = config_option(_RUN, "checkpoint", "--checkpoint", metavar="FILE")
 _OPT_REINIT = config_option(_RUN, "reinit", "--reinit", metavar="POLICY")
 _OPT_INIT = config_option(_RUN, "init", "--init", metavar="SOURCE")
-_OPT_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all")
+_OPT_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all", callback=one_of(FRAMES))
 _OPT_KEYS = config_option(_RUN, "keyframes_file", "--keyframes", metavar="FILE")
 _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
                           help=f"Perturb every (re)init by DEG,MM: {config_help(_RUN, 'tracker_config.init_noise_deg')} "
@@ -136,7 +136,8 @@ def track(
     model: Optional[List[str]] = typer.Option(
         None, "--model", metavar="MESH|ID=MESH", help="Mesh of your object (PLY/OBJ/STL), or ID=PATH; repeat for "
         "several objects (ids 1, 2, ... in order). On a dataset: one, with one --objects id."),
-    model_units: str = typer.Option("mm", "--model-units", metavar="mm|m", help="Units of --model: mm | m."),
+    model_units: str = typer.Option("mm", "--model-units", metavar="mm|m", callback=one_of(MODEL_UNITS),
+                                    help="Units of --model: mm | m."),
     force: bool = typer.Option(False, "--force", help="Accept a --model outside 5 mm .. 3 m (units check)."),
     source: Optional[str] = typer.Option(None, "--source", metavar="SOURCE", help=_OPT_SOURCE_HELP),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE", help="Camera intrinsics JSON "
@@ -430,12 +431,15 @@ def inspect(
 
     from trackagent.run.inspection import failure_cases, replay_window
     from trackagent.run.rundir import check_output_dir, check_output_file
-    from trackagent.score.records import find_records, read_records
+    from trackagent.score.records import TrackerNotInRun, find_records, read_records
 
     if (run_dir / "sweep.json").is_file():
         _replot_sweep(run_dir)
         return
-    records = find_records(run_dir, tracker)
+    try:
+        records = find_records(run_dir, tracker)
+    except TrackerNotInRun as exc:
+        raise typer.BadParameter(str(exc), param_hint="--tracker") from None
     base = records.parent
     plots = base / "plots"
     if records.name.startswith("records_"):  # an eval directory: one plot folder per tracker

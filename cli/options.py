@@ -15,6 +15,23 @@ import typer
 
 from trackagent.cli.common import console
 
+FRAMES = ("keyframes", "all")
+"""The values of ``--frames`` (track, eval, load replica)."""
+MODEL_UNITS = ("mm", "m")
+"""The values of ``--model-units``."""
+
+
+def one_of(values: tuple[str, ...]):
+    """An option callback that takes only ``values``: anything else is a usage error (exit 2)
+    while the options are parsed, before any work, naming the values."""
+
+    def check(value):
+        if value is not None and value not in values:
+            raise typer.BadParameter(f"{value!r} is not one of {', '.join(values)}")
+        return value
+
+    return check
+
 
 @functools.lru_cache(maxsize=None)
 def field_docs(cls: type) -> dict[str, str]:

@@ -56,6 +56,9 @@ def test_inspect_lists_cases(tracked):
     res = invoke("inspect", run, "--threshold-mm", "0.001")
     assert res.exit_code == 0, res.output
     assert "error" in res.output
+    assert invoke("inspect", run, "--tracker", "icp").exit_code == 0
+    res = invoke("inspect", run, "--tracker", "trackagent")  # not the run's tracker: refused, not ignored
+    assert res.exit_code == 2 and "holds the records of icp, not 'trackagent'" in " ".join(res.output.split())
 
 
 def test_eval_summary_shape(tiny, tmp_path):

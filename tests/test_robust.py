@@ -322,11 +322,16 @@ def test_inspect_eval_folder_tracker_plot_open(tiny, tmp_path):
                  "--max-frames", "4", "--out", out)
     assert res.exit_code == 0, res.output
     one_line(invoke("inspect", out), 1, "several trackers", "--tracker")
-    one_line(invoke("inspect", out, "--tracker", "late"), 1, "no records of tracker 'late'")
+    # an unknown --tracker is a usage error naming the trackers there, also on a records file
+    for target, needle in ((out, f"{out} has no records of tracker 'late': it has icp, trackagent"),
+                           (out / "records_icp.csv", f"{out / 'records_icp.csv'} holds the records of icp, not "
+                                                     f"'late'; {out} has records of icp, trackagent")):
+        res = invoke("inspect", target, "--tracker", "late")
+        assert res.exit_code == 2 and needle in " ".join(res.output.replace("│", " ").split()), res.output
     res = invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--plot")
     assert res.exit_code == 0, res.output
     assert len(list((out / "plots" / "icp").glob("*.png"))) == 5
-    res = invoke("inspect", out / "records_trackagent.csv", "--plot")  # the records file itself
+    res = invoke("inspect", out / "records_trackagent.csv", "--tracker", "trackagent", "--plot")  # the file itself
     assert res.exit_code == 0, res.output
     assert len(list((out / "plots" / "trackagent").glob("*.png"))) == 5
     rrd = tmp_path / "case.rrd"

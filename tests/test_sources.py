@@ -60,6 +60,13 @@ def test_read_intrinsics_bad(tmp_path):
         read_intrinsics(p)
     with pytest.raises(SourceError, match="not found"):
         read_intrinsics(tmp_path / "missing.json")
+    expected = r"expected keys fx, fy, cx, cy \(pixels\), or K \(3x3\), or a BOP scene_camera.json"
+    for content, missing in (({"fx": 50.0, "fy": 52.0, "cx": 15.5}, "missing key cy; "),
+                             ({"fx": 50.0, "cy": 11.5}, "missing keys fy, cx; "),
+                             ({"3": {"depth_scale": 1.0}}, "image 3 has no cam_K; ")):
+        p.write_text(json.dumps(content))
+        with pytest.raises(SourceError, match=missing + expected):
+            read_intrinsics(p)
 
 
 # ---------------------------------------------------------------- folder

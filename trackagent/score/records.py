@@ -10,6 +10,7 @@ reads these back.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass
 from itertools import groupby
@@ -21,7 +22,7 @@ import numpy as np
 from trackagent.files import atomic_path
 
 __all__ = ["RecordRow", "write_records", "read_records",
-           "RunError", "find_records", "record_cells"]
+           "RunError", "TrackerNotInRun", "find_records", "record_cells"]
 
 COLUMNS = ["scene_id", "im_id", "index", "obj_id", "reinit", "reinit_reason", "event",
            "visibility", "n_points", "add_mm", "adi_mm", "render_ms", "preprocess_ms",
@@ -101,20 +102,42 @@ def write_records(path: str | Path, rows: Iterable[RecordRow]) -> None:
             w.writerow(record_cells(r))
 
 
+class TrackerNotInRun(RunError):
+    """``--tracker`` names a tracker whose records a run does not hold (a usage error)."""
+
+
+def _tracker_of(records: Path) -> str | None:
+    """The tracker of a records table: ``records_<tracker>.csv`` of an eval, or the
+    ``tracker`` of the ``config.json`` beside a run's ``records.csv`` (None when unknown)."""
+    if records.stem.startswith("records_"):
+        return records.stem[len("records_"):]
+    try:
+        name = json.loads((records.parent / "config.json").read_text()).get("tracker")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return name if isinstance(name, str) else None
+
+
 def find_records(run_dir: str | Path, tracker: str | None = None) -> Path:
     """The records table of a run (``records.csv``) or an eval directory (its
     ``records_<tracker>.csv``; ``tracker`` picks one when there are several); RunError
-    explains what is there otherwise."""
+    explains what is there otherwise (TrackerNotInRun when ``tracker`` is not there)."""
     run_dir = Path(run_dir)
     if run_dir.is_file() or (run_dir / "records.csv").is_file():
-        return run_dir if run_dir.is_file() else run_dir / "records.csv"
+        path = run_dir if run_dir.is_file() else run_dir / "records.csv"
+        have = _tracker_of(path) if tracker is not None else None
+        if have is not None and have != tracker:
+            others = sorted(p.stem[len("records_"):] for p in path.parent.glob("records_*.csv"))
+            raise TrackerNotInRun(f"{path} holds the records of {have}, not {tracker!r}"
+                                  + (f"; {path.parent} has records of {', '.join(others)}" if others else ""))
+        return path
     found = sorted(run_dir.glob("records_*.csv")) if run_dir.is_dir() else []
     names = [p.stem[len("records_"):] for p in found]
     if tracker is not None:
         if tracker in names:
             return found[names.index(tracker)]
-        raise RunError(f"{run_dir} has no records of tracker {tracker!r}"
-                       + (f": it has {', '.join(names)}" if names else ""))
+        if names:
+            raise TrackerNotInRun(f"{run_dir} has no records of tracker {tracker!r}: it has {', '.join(names)}")
     if len(found) == 1:
         return found[0]
     if found:
