@@ -57,8 +57,18 @@ def own_object(
     from trackagent.files import write_json
 
     write_json(out / "results.json", results)
-    console.print(f"files in {out}; the same from the command line:\n"
-                  f"  trackagent track --source {ex.folder} --intrinsics {ex.intrinsics} --model {ex.mesh} "
-                  f"--init-pose {ex.init_pose} --tracker {tracker}\n"
-                  f"  trackagent track --source {ex.bag} --model {ex.mesh} --init-pose {ex.init_pose} "
-                  f"--tracker {tracker} --poses-out {out / 'poses.csv'}")
+    console.print(f"files in {out}; the same from the command line:", soft_wrap=True, highlight=False, markup=False)
+    for cmd in track_commands(ex, tracker, checkpoint, out / "poses.csv"):
+        console.print(f"  {cmd}", soft_wrap=True, highlight=False, markup=False)  # one line each: copy-pastable
+
+
+def track_commands(ex, tracker: str, checkpoint: Optional[Path], poses_out: Path) -> list[str]:
+    """The ``trackagent track --source`` lines that track the example from its folder and its
+    bag, shell-quoted."""
+    import shlex
+
+    extra = ["--tracker", tracker] + (["--checkpoint", str(checkpoint)] if checkpoint else [])
+    return [shlex.join(["trackagent", "track", "--source", str(ex.folder), "--intrinsics", str(ex.intrinsics),
+                        "--model", str(ex.mesh), "--init-pose", str(ex.init_pose), *extra]),
+            shlex.join(["trackagent", "track", "--source", str(ex.bag), "--model", str(ex.mesh),
+                        "--init-pose", str(ex.init_pose), *extra, "--poses-out", str(poses_out)])]

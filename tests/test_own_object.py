@@ -31,3 +31,27 @@ def test_score_poses_counts_missing_as_failures():
     gt = np.tile(np.eye(4), (2, 1, 1))
     s = score_poses(pts, [np.eye(4), np.full((4, 4), np.nan)], gt)
     assert s["add_auc"] == 50.0 and s["add_max_mm"] == float("inf")
+
+
+def test_demo_prints_whole_commands_that_run(tmp_path, egl_renderer_cls):
+    """The "same from the command line" lines are one line each (no console wrapping inside a
+    command, even on a narrow terminal and with a space in the path), and pasted they run."""
+    import shlex
+
+    from typer.testing import CliRunner
+
+    from trackagent.cli.main import app
+
+    runner = CliRunner()
+    out = tmp_path / "with space" / ("long" * 12)
+    res = runner.invoke(app, ["demo", "own-object", "--out", str(out), "--n-frames", "2", "--width", "64",
+                              "--height", "48", "--tracker", "icp"], env={"COLUMNS": "60"})
+    assert res.exit_code == 0, res.output
+    commands = [ln.strip() for ln in res.output.splitlines() if ln.strip().startswith("trackagent track")]
+    assert len(commands) == 2, res.output
+    folder, bag = (shlex.split(c) for c in commands)
+    assert folder[-2:] == ["--tracker", "icp"] and str(out / "depth_folder") in folder
+    assert bag[-4:] == ["--tracker", "icp", "--poses-out", str(out / "poses.csv")]
+    res = runner.invoke(app, bag[1:])
+    assert res.exit_code == 0, res.output
+    assert (out / "poses.csv").is_file()
