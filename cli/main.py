@@ -243,16 +243,16 @@ def track(
         try:
             with progress_bar(console) as bar:
                 task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
-                from trackagent.track.tracing import FrameCounter, TracerList
+                first: list[int] = []  # frames done before this run (a resumed run's)
 
+                def progress(done: int, total: int) -> None:
+                    first[:] = first or [done]
+                    bar.update(task, completed=done, total=total)
+                    if done > first[0]:
+                        stop(done - first[0])  # the interrupt hook counts this run's frames
 
-                def frame_done(n: int) -> None:
-                    bar.update(task, completed=n)
-                    stop(n)
-
-                counter = FrameCounter(frame_done)
-                summary = track_to_dir(plan, out, TracerList([counter] + ([tracer] if tracer else [])),
-                                       resume=resume, extra=extra, provenance=provenance())
+                summary = track_to_dir(plan, out, tracer, resume=resume, extra=extra, provenance=provenance(),
+                                       progress=progress)
         except BaseException:
             if tracer is not None:
                 tracer.close()

@@ -168,6 +168,7 @@ def test_ctrl_c_in_track_stops_after_the_frame_it_names(tiny, tmp_path, monkeypa
     monkeypatch.delenv("TRACKAGENT_INTERRUPT_AT")
     res = invoke(*args, "--resume")
     assert res.exit_code == 0, res.output
+    assert "8/8" in res.output and "5/8" not in res.output  # the bar counts the frames done before too
     rows = read_records(out)
     assert sorted({r.index for r in rows}) == list(range(8))
     assert len(rows) == len({(r.index, r.obj_id) for r in rows})  # every frame and object once
@@ -251,7 +252,9 @@ def test_track_resume_keeps_every_frame_once(tiny, tmp_path):
     kept = read_records(tmp_path / "t")
     assert sorted({r.index for r in kept}) == [0, 1, 2, 3, 4]  # flushed as tracked
     plan = plan_sequence(open_dataset(str(tiny)), 48, cfg)
-    summary = track_to_dir(plan, tmp_path / "t", resume=True)
+    calls = []
+    summary = track_to_dir(plan, tmp_path / "t", resume=True, progress=lambda d, t: calls.append((d, t)))
+    assert calls == [(5, 8), (6, 8), (7, 8), (8, 8)]  # a progress bar starts at the frames already done
     rows = read_records(tmp_path / "t")
     assert sorted(r.index for r in rows if r.obj_id == rows[0].obj_id) == list(range(8))
     assert [r.im_id for r in rows if r.obj_id == rows[0].obj_id] == plan.frame_ids

@@ -7,7 +7,7 @@ import json
 import logging
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -248,14 +248,17 @@ def _resume_state(rows: Sequence[RecordRow], obj_ids: Sequence[int]):
 
 
 def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: bool = False,
-                 extra: dict | None = None, provenance: dict | None = None) -> dict:
+                 extra: dict | None = None, provenance: dict | None = None,
+                 progress: Callable[[int, int], None] | None = None) -> dict:
     """Track a planned sequence into a run directory: ``records.csv`` (streamed, flushed
     every frame), then ``results.csv`` (BOP) and ``summary.json``; ``config.json`` holds the
     resolved settings and ``status`` (running / complete / interrupted / failed).
 
     ``resume`` continues an interrupted run after its last whole frame, every object from its
-    recorded pose (the frames already tracked are kept as they are). Ctrl-C raises
-    ``RunInterrupted``. Returns the summary (``summarise``), with ``ms_per_frame``.
+    recorded pose (the frames already tracked are kept as they are). ``progress(done,
+    total)`` is called before the first frame (``done``: the frames a resumed run already
+    has) and after every frame. Ctrl-C raises ``RunInterrupted``. Returns the summary
+    (``summarise``), with ``ms_per_frame``.
     """
 
     out = Path(out_dir)
@@ -276,8 +279,10 @@ def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: b
     out.mkdir(parents=True, exist_ok=True)
     write_config(out, conf, "running")
     stream = RecordsStream(path, append=start > 0)
-    counter = FrameCounter(lambda n: None)
     n_total = start + len(plan.frame_ids)
+    counter = FrameCounter(lambda n: progress(start + n, n_total) if progress else None)
+    if progress:
+        progress(start, n_total)
     with recording_status(out, lambda: f"frame {start + counter.n}/{n_total} of scene {plan.scene.scene_id}"):
         try:
             run_plan(plan, TracerList([stream, counter] + ([tracer] if tracer else [])), resume=state,
