@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
 from collections.abc import Callable
 
@@ -27,6 +28,9 @@ EXIT_USAGE = 2
 """A malformed option value (typer / click usage error)."""
 EXIT_INTERRUPTED = 130
 """Ctrl-C (128 + SIGINT); after SIGTERM 143 (``trackagent.cli.signals.exit_code``)."""
+EXIT_STDOUT_CLOSED = 128 + signal.SIGPIPE
+"""The reader of stdout went away (``--jsonl | head -1``): 128 + SIGPIPE, what a shell reports
+for a process that SIGPIPE ended; the run stopped early (``status`` interrupted)."""
 
 
 def threads_option(default: int | None = None):

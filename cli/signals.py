@@ -14,8 +14,8 @@ import threading
 
 __all__ = ["install", "exit_code", "INTERRUPT_CODES"]
 
-INTERRUPT_CODES = (128 + signal.SIGINT, 128 + signal.SIGTERM)
-"""The exit codes of an interrupted command (130, 143)."""
+INTERRUPT_CODES = (128 + signal.SIGINT, 128 + signal.SIGTERM, 128 + signal.SIGPIPE)
+"""The exit codes of an interrupted command (130, 143; 141 when its stdout was closed)."""
 
 _received: int = signal.SIGINT
 

@@ -10,8 +10,11 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from trackagent.cli.common import console, interrupt_hook, progress_bar
+from trackagent.cli.common import EXIT_STDOUT_CLOSED, console, interrupt_hook, progress_bar
 from trackagent.cli.signals import exit_code
+
+STDOUT_CLOSED = "stdout closed"
+"""The ``reason`` in config.json when the reader of ``--jsonl`` closed the pipe (``| head -1``)."""
 
 
 def parse_models(specs: List[str]) -> dict[int, Path]:
@@ -108,7 +111,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         write_config(out, config, "running")
         stream = ResultsCsvStream(poses_out) if poses_out is not None else None
         total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
-        status = "complete"
+        status, reason = "complete", None
         t0 = time.perf_counter()
         try:
             with progress_bar(console) as bar:
@@ -120,19 +123,19 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
                     poses = trk.step(frame)
                     if stream is not None:
                         stream.write(trk.result_rows(poses, time.perf_counter() - t))
+                    bar.update(task, completed=k + 1)
                     if jsonl:
                         for p in poses.values():
                             sys.stdout.write(json.dumps(p.to_json()) + "\n")
                         sys.stdout.flush()
-                    bar.update(task, completed=k + 1)
                     stop(k + 1)
         except KeyboardInterrupt:
             status = "interrupted"
-        except BrokenPipeError:  # the program reading --jsonl went away: stop cleanly, keep the run
+        except BrokenPipeError:  # the program reading --jsonl went away (`| head -1`): stop, keep the run
             import os
 
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            console.print("stdout closed by its reader; stopping")
+            status, reason = "interrupted", STDOUT_CLOSED
         except BaseException as exc:
             write_config(out, {**config, "error": str(exc)}, "failed")
             records.close()
@@ -151,6 +154,8 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         ms = 1000 * (time.perf_counter() - t0) / max(n, 1)
         write_results_csv(out / "results.csv", result_rows(rows))
         extra = {"interrupted_at": f"frame {n} of {src.description}"} if status == "interrupted" else {}
+        if reason:
+            extra["reason"] = reason
         write_config(out, {**config, "frames_tracked": n, "ms_per_frame": ms, **extra}, status)
     lost = sum(r.event == "lost" for r in rows)
     dropouts = sum(r.event == "no_depth" for r in rows)
@@ -159,6 +164,10 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     if status == "interrupted":
         if tracer is not None:
             tracer.close()
+        if reason == STDOUT_CLOSED:
+            console.print(f"stopped after frame {n}: {STDOUT_CLOSED} by its reader; partial results in {out}",
+                          highlight=False, soft_wrap=True)
+            raise typer.Exit(EXIT_STDOUT_CLOSED)
         console.print(f"interrupted at frame {n}; partial results in {out}")
         raise typer.Exit(exit_code())
     if tracer is not None:

@@ -143,3 +143,30 @@ def test_sigint_keeps_partial_results(box, tmp_path):
     assert len(read_results_csv(tmp_path / "p.csv")) == 5
     conf = json.loads((tmp_path / "run" / "config.json").read_text())
     assert conf["status"] == "interrupted" and conf["frames_tracked"] == 5
+
+
+def test_jsonl_reader_closing_the_pipe_stops_the_run_early(box, tmp_path):
+    """`--jsonl | head -1`: the reader takes one line and closes the pipe. The run stops at the
+    next write with exit 141 (128 + SIGPIPE) and one line; config.json says interrupted, reason
+    "stdout closed" (not complete); the frames tracked so far are kept."""
+    root, _, _, depths = box
+    write_depth_folder(tmp_path / "long", [d for _ in range(40) for d in depths], K)  # 480 frames
+    proc = subprocess.Popen([sys.executable, "-m", "trackagent.cli.main", "track", "--tracker", "icp",
+                             "--source", str(tmp_path / "long"), "--intrinsics", str(tmp_path / "long" / "intrinsics.json"),
+                             "--model", str(root / "box.ply"), "--init-pose", str(root / "init.json"), "--jsonl",
+                             "--poses-out", str(tmp_path / "p.csv"), "--out", str(tmp_path / "run")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    first = proc.stdout.readline()  # what `head -1` does: one line, then close
+    proc.stdout.close()
+    err = proc.stderr.read()
+    proc.wait(timeout=120)
+    assert json.loads(first)["im_id"] == 0, err
+    assert proc.returncode == 141, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    conf = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert conf["status"] == "interrupted" and conf["reason"] == "stdout closed", conf
+    n = conf["frames_tracked"]
+    assert 1 <= n < 480 and f"stopped after frame {n}: stdout closed by its reader" in err
+    assert sorted({r.index for r in read_records(tmp_path / "run")}) == list(range(n))
+    assert len(read_results_csv(tmp_path / "p.csv")) == n
