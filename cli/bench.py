@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
 from trackagent.cli.options import deprecated_option, renamed
 
 
@@ -35,6 +35,7 @@ def bench_cmd(
                              help="--profile: idle, and/or loaded (one CPU-bound busy loop started beside it)."),
 ):
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
+    warn_oversubscribed(threads)
     if profile:
         return _profile(renamed(n_objects, old_objects), json_out, plot, tracker, checkpoint,
                         renamed(n_frames, old_frames), warmup, threads, load)

@@ -42,6 +42,17 @@ def threads_option(default: int | None = None):
                              "when another job shares the cores).")
 
 
+def warn_oversubscribed(threads: int, workers: int = 1, flag: str = "--workers") -> None:
+    """One ``warning:`` line on stderr when ``workers`` x ``threads`` exceed the CPU cores this
+    process may use (``os.sched_getaffinity``); the command goes on (``eval`` refuses instead)."""
+    from trackagent.runtime import oversubscription
+
+    message = oversubscription(workers, threads, flag=flag)
+    if message:
+        console.print(f"warning: {message} (threads beyond the cores only compete for them)",
+                      markup=False, highlight=False, soft_wrap=True)
+
+
 def error_line(message: str) -> None:
     """Print one red error line (no rich markup or emoji read from the message)."""
     from rich.markup import escape

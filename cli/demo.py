@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
 from trackagent.cli.options import deprecated_option, renamed
 
 app = typer.Typer(no_args_is_help=True, help="Examples that need nothing external.")
@@ -30,8 +30,11 @@ def own_object(
     from rich.table import Table
 
     from trackagent.own_object import make_own_object_example, run_own_object_demo
+    from trackagent.run.rundir import check_output_dir
 
     frames = renamed(n_frames, old_frames)
+    warn_oversubscribed(threads)
+    check_output_dir(out)
 
     with progress_bar(console) as bar:
         task = bar.add_task("render example", total=frames)

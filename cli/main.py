@@ -14,7 +14,14 @@ from rich.console import Console
 from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
-from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar, threads_option
+from trackagent.cli.common import (
+    console,
+    friendly,
+    interrupt_hook,
+    progress_bar,
+    threads_option,
+    warn_oversubscribed,
+)
 from trackagent.cli.options import FRAMES, MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import train_cmd
 from trackagent.run.sequence import RunConfig
@@ -177,6 +184,7 @@ def track(
 
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
+    warn_oversubscribed(threads)
     if source is not None:
         if seq is not None:
             raise typer.BadParameter("give a sequence or --source, not both", param_hint="SEQ")

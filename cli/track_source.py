@@ -49,7 +49,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     from trackagent.api import Tracker
     from trackagent.data.bop import ResultsCsvStream, write_results_csv
     from trackagent.data.objects import load_mesh_object
-    from trackagent.data.sources import open_source, read_init_poses
+    from trackagent.data.sources import SourceOptionError, open_source, read_init_poses
     from trackagent.run.registry import make_updater
     from trackagent.run.rundir import (
         RecordsStream,
@@ -94,8 +94,11 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         parse_reinit_policy(reinit)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
-    src = open_source(source, intrinsics=intrinsics, depth_scale=depth_scale, depth_topic=depth_topic,
-                      info_topic=info_topic)
+    try:
+        src = open_source(source, intrinsics=intrinsics, depth_scale=depth_scale, depth_topic=depth_topic,
+                          info_topic=info_topic)
+    except SourceOptionError as exc:  # e.g. --depth-scale with a bag: a usage error
+        raise typer.BadParameter(exc.reason, param_hint=exc.option) from None
     updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
                            checkpoint=checkpoint)
     with RunLock(out):  # one run per output folder

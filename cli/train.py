@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
 from trackagent.cli.options import config_option, deprecated_option, renamed
 
 from trackagent.train.config import TrainConfig
@@ -75,6 +75,7 @@ def train_cmd(
 
     Every option's default is TrainConfig's (the network: TrainConfig.agent); the run's
     resolved config is saved as OUT/config.json and inside every checkpoint."""
+    warn_oversubscribed(threads, ddp, flag="--ddp")
     try:
         try:
             width_tuple = tuple(int(w) for w in widths.split(","))

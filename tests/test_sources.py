@@ -163,6 +163,10 @@ def test_bag_bad_inputs(tmp_path):
             open_source(tmp_path / "rgb", **kw)
     with pytest.raises(SourceError, match="unsupported image encoding 'rgb8'"):
         open_source(tmp_path / "rgb", depth_topic="/camera/depth/image_raw")
+    from trackagent.data.sources import SourceOptionError
+
+    with pytest.raises(SourceOptionError, match="--depth-scale: a bag's Image encoding gives its depth units"):
+        open_source(path, depth_scale=0.1, intrinsics=tmp_path / "k.json")  # refused, not ignored
     (tmp_path / "junk.bag").write_bytes(b"not a bag")
     with pytest.raises(SourceError, match="not a readable"):
         open_source(tmp_path / "junk.bag")

@@ -11,8 +11,8 @@ import sys
 from importlib.metadata import version
 from pathlib import Path
 
-__all__ = ["DEFAULT_THREADS", "set_threads", "check_parallelism", "package_version", "git_revision",
-           "file_sha256", "provenance", "ThreadsError"]
+__all__ = ["DEFAULT_THREADS", "set_threads", "usable_cores", "oversubscription", "check_parallelism",
+           "package_version", "git_revision", "file_sha256", "provenance", "ThreadsError"]
 
 DEFAULT_THREADS = 1
 """Torch CPU threads unless ``--threads`` says otherwise. Measured on the 2-core development
@@ -35,13 +35,34 @@ def set_threads(n: int) -> None:
     torch.set_num_threads(n)
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on: its affinity mask (``taskset``, a cgroup cpuset,
+    a scheduler's allocation), which can be fewer than the machine's ``os.cpu_count()``."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:  # no sched_getaffinity (macOS)
+        return os.cpu_count() or 1
+
+
+def oversubscription(workers: int, threads: int, cores: int | None = None,
+                     flag: str = "--workers") -> str | None:
+    """One line saying that ``workers`` processes x ``threads`` threads exceed the usable CPU
+    cores (they would only fight each other), with a setting that fits; None when they fit."""
+    cores = cores or usable_cores()
+    if workers * threads <= cores:
+        return None
+    fit = f"--threads {cores // workers}" if workers <= cores else f"{flag} {cores} --threads 1"
+    if workers == 1:
+        return f"--threads {threads} exceeds the {cores} CPU cores this process may use: use {fit} or fewer"
+    return (f"{flag} {workers} x --threads {threads} = {workers * threads} threads exceeds the {cores} CPU "
+            f"cores this process may use: lower one of them (e.g. {fit})")
+
+
 def check_parallelism(workers: int, threads: int, cores: int | None = None) -> None:
-    """Refuse ``workers * threads`` above the CPU cores (they would only fight each other)."""
-    cores = cores or os.cpu_count() or 1
-    if workers * threads > cores:
-        raise ThreadsError(f"--workers {workers} x --threads {threads} = {workers * threads} exceeds the "
-                           f"{cores} CPU cores of this machine: lower one of them "
-                           f"(e.g. --workers {max(1, cores // threads)} --threads {threads})")
+    """Refuse ``workers * threads`` above the usable CPU cores (they would only fight each other)."""
+    message = oversubscription(workers, threads, cores)
+    if message:
+        raise ThreadsError(message)
 
 
 def package_version() -> str:

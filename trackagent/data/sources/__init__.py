@@ -12,12 +12,12 @@ when the source has one, no ground truth), exactly what the tracker already cons
 one line that names the problem and the fix.
 """
 
-from trackagent.data.sources.base import DepthSource, SourceError, make_frame
+from trackagent.data.sources.base import DepthSource, SourceError, SourceOptionError, make_frame
 from trackagent.data.sources.open import open_source
 from trackagent.data.sources.intrinsics import read_intrinsics
 from trackagent.data.sources.poses import read_init_poses
 
 open = open_source  # noqa: A001 - ``trackagent.sources.open("recording.mcap")`` reads naturally
 
-__all__ = ["DepthSource", "SourceError", "make_frame", "open", "open_source", "read_intrinsics",
-           "read_init_poses"]
+__all__ = ["DepthSource", "SourceError", "SourceOptionError", "make_frame", "open", "open_source",
+           "read_intrinsics", "read_init_poses"]

@@ -8,7 +8,7 @@ import numpy as np
 
 from trackagent.data.frame import CameraInfo, Frame
 
-__all__ = ["SourceError", "DepthSource", "make_frame"]
+__all__ = ["SourceError", "SourceOptionError", "DepthSource", "make_frame"]
 
 SOURCE_SCENE_ID = 0
 """The ``scene_id`` of every frame of a source that is not a BOP dataset (BOP results CSVs
@@ -18,6 +18,15 @@ written for it use this scene id)."""
 class SourceError(RuntimeError):
     """Bad source input (missing topic, encoding, intrinsics, image ...); the message names
     the problem and the fix."""
+
+
+class SourceOptionError(SourceError):
+    """An option that does not apply to the source given (e.g. ``--depth-scale`` with a bag,
+    whose encoding fixes its units): a usage error. ``option`` is the flag, ``reason`` the rest."""
+
+    def __init__(self, option: str, reason: str):
+        super().__init__(f"{option}: {reason}")
+        self.option, self.reason = option, reason
 
 
 class DepthSource(Protocol):
