@@ -42,6 +42,27 @@ def threads_option(default: int | None = None):
                              "when another job shares the cores).")
 
 
+def bind_option():
+    """The ``--bind ADDR`` option of the web viewer (loopback by default)."""
+    return typer.Option("127.0.0.1", "--bind", metavar="ADDR",
+                        help="Address the web viewer listens on (0.0.0.0 exposes it to the network).")
+
+
+def serve_config(bind: str, check: bool = True):
+    """The web viewer's ``ServeConfig`` for ``--bind`` (ports from $TRACKAGENT_WEB_PORT /
+    $TRACKAGENT_GRPC_PORT): a warning line for an address other than loopback; with ``check``
+    the address and both ports are checked now, before any work (ViewerError)."""
+    from trackagent.viewers.serve import ServeConfig, check_serve, is_loopback
+
+    cfg = ServeConfig.from_env(bind)
+    if not is_loopback(bind):
+        console.print(f"[yellow]warning:[/] the web viewer will listen on {bind}: anyone who can reach this "
+                      "machine can watch it", highlight=False)
+    if check:
+        check_serve(cfg)
+    return cfg
+
+
 def warn_oversubscribed(threads: int, workers: int = 1, flag: str = "--workers") -> None:
     """One ``warning:`` line on stderr when ``workers`` x ``threads`` exceed the CPU cores this
     process may use (``os.sched_getaffinity``); the command goes on (``eval`` refuses instead)."""

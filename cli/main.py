@@ -15,15 +15,18 @@ from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
 from trackagent.cli.common import (
+    bind_option,
     console,
     friendly,
     interrupt_hook,
     progress_bar,
+    serve_config,
     threads_option,
     warn_oversubscribed,
 )
 from trackagent.cli.options import FRAMES, MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import train_cmd
+from trackagent.cli.view import view_cmd
 from trackagent.run.sequence import RunConfig
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -32,6 +35,7 @@ app.add_typer(load_cmds.app, name="load")
 app.add_typer(demo_cmds.app, name="demo")
 app.command("train")(train_cmd)
 app.command("bench")(bench_cmd)
+app.command("view")(view_cmd)
 
 
 def _version(value: bool) -> None:
@@ -97,8 +101,7 @@ _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
 _OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", metavar="N",
                             help="(The agent's size is recorded in config.json.)")
 _OPT_OVERWRITE = typer.Option(False, "--overwrite", help="Replace an earlier run in --out (its files are removed).")
-_OPT_BIND = typer.Option("127.0.0.1", "--bind", metavar="ADDR",
-                         help="Address the web viewer listens on (0.0.0.0 exposes it to the network).")
+_OPT_BIND = bind_option()
 _OPT_SERVE = typer.Option(False, "--serve", help="With --viz: keep serving the web viewer after tracking, also "
                           "without a terminal, until Ctrl+C (or --serve-seconds).")
 _OPT_SERVE_S = typer.Option(None, "--serve-seconds", min=0.0, metavar="S",
@@ -106,18 +109,11 @@ _OPT_SERVE_S = typer.Option(None, "--serve-seconds", min=0.0, metavar="S",
 
 
 def _serve_config(viz: bool, bind: str):
-    """The viewer's ServeConfig, checked before any work (None without --viz)."""
+    """The viewer's ServeConfig, checked before any work (None without --viz; with a display
+    the native viewer is spawned, so the ports are not checked)."""
     if not viz:
         return None
-    from trackagent.viewers.serve import ServeConfig, check_serve, is_loopback
-
-    cfg = ServeConfig.from_env(bind)
-    if not is_loopback(bind):
-        console.print(f"[yellow]warning:[/] the web viewer will listen on {bind}: anyone who can reach this "
-                      "machine can watch it", highlight=False)
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        check_serve(cfg)
-    return cfg
+    return serve_config(bind, check=not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")))
 
 
 _OPT_SOURCE_HELP = ("Track from your own depth source instead of a dataset sequence: a depth-image folder, "

@@ -263,22 +263,17 @@ class RerunTracer:
         """Tell the user where to look. With a web viewer: keep serving until Ctrl+C when
         ``serve`` (default: stdin is a terminal), for at most ``seconds`` when given."""
         if self.save_path is not None:
-            console.print(f"recording saved to {self.save_path} (open with `rerun {self.save_path}`)")
+            console.print(f"recording saved to {self.save_path} (view it with `trackagent view {self.save_path}`)",
+                          soft_wrap=True, highlight=False, markup=False)
         try:
             if self.url:
                 import sys
-                import time
 
                 keep = serve if serve is not None else sys.stdin.isatty()
                 if keep:
                     limit = f" for {seconds:g} s" if seconds else ""
                     console.print(f"serving the web viewer at {self.url}{limit}; press Ctrl+C to stop")
-                    end = time.monotonic() + seconds if seconds else None
-                    try:
-                        while end is None or time.monotonic() < end:
-                            time.sleep(0.2 if end is None else max(0.0, min(0.2, end - time.monotonic())))
-                    except KeyboardInterrupt:
-                        pass
+                    self.server.wait(seconds or None)
                 else:
                     console.print("web viewer stopped (no terminal on stdin): pass --serve to keep it up, "
                                   "or --save FILE.rrd to view later")

@@ -13,11 +13,12 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["ViewerError", "ServeConfig", "check_serve", "is_loopback", "free_port", "WebServer"]
+__all__ = ["ViewerError", "ServeConfig", "check_serve", "is_loopback", "free_port", "WebServer", "check_recording"]
 
 DEFAULT_BIND = "127.0.0.1"
 
@@ -134,25 +135,47 @@ its parent, also after SIGTERM or SIGKILL."""
 
 class WebServer:
     """The web viewer and its gRPC log server, as a child ``rerun --serve-web`` process bound
-    to ``cfg.bind``, under a watchdog that ends it with this process. ``stop()`` ends it."""
+    to ``cfg.bind``, under a watchdog that ends it with this process. ``recordings``: .rrd files
+    it serves (else it waits for a recording stream to connect). ``stop()`` ends it."""
 
-    def __init__(self, cfg: ServeConfig, memory_limit: str = "1GiB", timeout_s: float = 30.0):
+    def __init__(self, cfg: ServeConfig, memory_limit: str = "1GiB", timeout_s: float = 30.0,
+                 recordings: tuple[str | Path, ...] = ()):
         check_serve(cfg)
         self.cfg = cfg
-        cmd = [_rerun_exe(), "--serve-web", "--bind", cfg.bind, "--port", str(cfg.grpc_port),
+        cmd = [_rerun_exe(), "--serve-web", *map(str, recordings), "--bind", cfg.bind, "--port", str(cfg.grpc_port),
                "--web-viewer-port", str(cfg.web_port), "--server-memory-limit", memory_limit]
+        self._log = tempfile.TemporaryFile()  # not a pipe: a long-serving viewer's log never fills it and blocks
         self.proc = subprocess.Popen([sys.executable, "-c", _WATCHDOG, *cmd], stdin=subprocess.PIPE,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+                                     stdout=subprocess.DEVNULL, stderr=self._log, start_new_session=True)
         deadline = time.monotonic() + timeout_s
         connect = "127.0.0.1" if cfg.bind in ("0.0.0.0", "") else ("::1" if cfg.bind == "::" else cfg.bind)
         while not all(_listening(connect, p) for p in (cfg.grpc_port, cfg.web_port)):
             if self.proc.poll() is not None:
-                err = (self.proc.stderr.read() or b"").decode(errors="replace").strip().splitlines()
-                raise ViewerError(f"the web viewer did not start: {err[-1] if err else 'exit ' + str(self.proc.returncode)}")
+                raise ViewerError(f"the web viewer did not start: {self._last_log_line()}")
             if time.monotonic() > deadline:
                 self.stop()
                 raise ViewerError(f"the web viewer did not listen on {cfg.bind} within {timeout_s:g} s")
             time.sleep(0.1)
+
+    def _last_log_line(self) -> str:
+        import re
+
+        self._log.seek(0)
+        text = re.sub(r"\x1b\[[0-9;]*m", "", self._log.read().decode(errors="replace"))  # rerun colours its log
+        lines = text.strip().splitlines()
+        return lines[-1] if lines else f"exit {self.proc.returncode}"
+
+    def wait(self, seconds: float | None = None) -> None:
+        """Keep serving until ``seconds`` have passed (None: until Ctrl+C, which returns
+        normally); ViewerError when the viewer process ends on its own meanwhile."""
+        end = time.monotonic() + seconds if seconds is not None else None
+        try:
+            while end is None or time.monotonic() < end:
+                if self.proc.poll() is not None:
+                    raise ViewerError(f"the web viewer stopped: {self._last_log_line()}")
+                time.sleep(0.2 if end is None else max(0.0, min(0.2, end - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
 
     def stop(self) -> None:
         """End the server: its whole process group (the ``rerun`` launcher script starts the
@@ -169,16 +192,33 @@ class WebServer:
 
         if self.proc.stdin is not None and not self.proc.stdin.closed:
             self.proc.stdin.close()  # the watchdog's cue
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            if not alive():
-                return
-            os.killpg(self.proc.pid, sig)
-            deadline = time.monotonic() + 5
-            while alive() and time.monotonic() < deadline:
-                time.sleep(0.05)
+        try:
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                if not alive():
+                    return
+                os.killpg(self.proc.pid, sig)
+                deadline = time.monotonic() + 5
+                while alive() and time.monotonic() < deadline:
+                    time.sleep(0.05)
+        finally:
+            self._log.close()
 
 
 def _listening(addr: str, port: int) -> bool:
     with socket.socket(_family(addr), socket.SOCK_STREAM) as s:
         s.settimeout(0.2)
         return s.connect_ex((addr, port)) == 0
+
+
+def check_recording(path: str | Path) -> Path:
+    """``path`` as a readable Rerun recording (its first chunk is read); ViewerError names the
+    problem. (A missing file or another suffix is the caller's usage error.)"""
+    import rerun as rr  # local: importing this module must not import rerun
+
+    path = Path(path)
+    try:
+        next(iter(rr.chunk.RrdReader(str(path)).stream()), None)
+    except Exception as exc:  # rerun raises RuntimeError / ValueError with the decoder's reason
+        raise ViewerError(f"{path} is not a readable Rerun recording ({exc}); give an .rrd written by "
+                          "--save") from None
+    return path
