@@ -146,7 +146,7 @@ def track(
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE", help="Camera intrinsics JSON "
                                               "(fx, fy, cx, cy or a 3x3 K, or a BOP scene_camera.json); needed for a folder."),
     depth_scale: Optional[float] = typer.Option(None, "--depth-scale", metavar="MM", help="Folder images: mm per "
-                                                "depth unit (default 1)."),
+                                                "depth unit (default 1); a bag's encoding gives its own units."),
     depth_topic: Optional[str] = typer.Option(None, "--depth-topic", metavar="TOPIC", help="Bag: the depth Image "
                                               "topic (default: the first depth topic)."),
     info_topic: Optional[str] = typer.Option(None, "--info-topic", metavar="TOPIC", help="Bag: the CameraInfo "
