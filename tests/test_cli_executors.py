@@ -19,7 +19,8 @@ def invoke(*args):
 
 def one_error_line(res, *needles):
     assert res.exit_code == 1, res.output
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    # warning lines aside (e.g. --ddp 3 on fewer cores: cli/common.py warn_oversubscribed)
+    lines = [ln for ln in res.output.splitlines() if ln.strip() and not ln.startswith("warning:")]
     assert len(lines) == 1 and lines[0].startswith("error:"), res.output
     for n in needles:
         assert n in lines[0], res.output
