@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
 from collections.abc import Callable
 
@@ -27,6 +28,9 @@ EXIT_USAGE = 2
 """A malformed option value (typer / click usage error)."""
 EXIT_INTERRUPTED = 130
 """Ctrl-C (128 + SIGINT); after SIGTERM 143 (``trackagent.cli.signals.exit_code``)."""
+EXIT_STDOUT_CLOSED = 128 + signal.SIGPIPE
+"""The reader of stdout went away (``--jsonl | head -1``): 128 + SIGPIPE, what a shell reports
+for a process that SIGPIPE ended; the run stopped early (``status`` interrupted)."""
 
 
 def threads_option(default: int | None = None):
@@ -36,6 +40,38 @@ def threads_option(default: int | None = None):
     return typer.Option(default or DEFAULT_THREADS, "--threads", min=1, metavar="N",
                         help="Torch CPU threads (default 1: as fast idle, and several times faster than 2 "
                              "when another job shares the cores).")
+
+
+def bind_option():
+    """The ``--bind ADDR`` option of the web viewer (loopback by default)."""
+    return typer.Option("127.0.0.1", "--bind", metavar="ADDR",
+                        help="Address the web viewer listens on (0.0.0.0 exposes it to the network).")
+
+
+def serve_config(bind: str, check: bool = True):
+    """The web viewer's ``ServeConfig`` for ``--bind`` (ports from $TRACKAGENT_WEB_PORT /
+    $TRACKAGENT_GRPC_PORT): a warning line for an address other than loopback; with ``check``
+    the address and both ports are checked now, before any work (ViewerError)."""
+    from trackagent.viewers.serve import ServeConfig, check_serve, is_loopback
+
+    cfg = ServeConfig.from_env(bind)
+    if not is_loopback(bind):
+        console.print(f"[yellow]warning:[/] the web viewer will listen on {bind}: anyone who can reach this "
+                      "machine can watch it", highlight=False)
+    if check:
+        check_serve(cfg)
+    return cfg
+
+
+def warn_oversubscribed(threads: int, workers: int = 1, flag: str = "--workers") -> None:
+    """One ``warning:`` line on stderr when ``workers`` x ``threads`` exceed the CPU cores this
+    process may use (``os.sched_getaffinity``); the command goes on (``eval`` refuses instead)."""
+    from trackagent.runtime import oversubscription
+
+    message = oversubscription(workers, threads, flag=flag)
+    if message:
+        console.print(f"warning: {message} (threads beyond the cores only compete for them)",
+                      markup=False, highlight=False, soft_wrap=True)
 
 
 def error_line(message: str) -> None:

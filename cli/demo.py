@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from trackagent.cli.common import console, friendly, progress_bar, threads_option
+from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
 from trackagent.cli.options import deprecated_option, renamed
 
 app = typer.Typer(no_args_is_help=True, help="Examples that need nothing external.")
@@ -30,8 +30,11 @@ def own_object(
     from rich.table import Table
 
     from trackagent.own_object import make_own_object_example, run_own_object_demo
+    from trackagent.run.rundir import check_output_dir
 
     frames = renamed(n_frames, old_frames)
+    warn_oversubscribed(threads)
+    check_output_dir(out)
 
     with progress_bar(console) as bar:
         task = bar.add_task("render example", total=frames)
@@ -57,8 +60,18 @@ def own_object(
     from trackagent.files import write_json
 
     write_json(out / "results.json", results)
-    console.print(f"files in {out}; the same from the command line:\n"
-                  f"  trackagent track --source {ex.folder} --intrinsics {ex.intrinsics} --model {ex.mesh} "
-                  f"--init-pose {ex.init_pose} --tracker {tracker}\n"
-                  f"  trackagent track --source {ex.bag} --model {ex.mesh} --init-pose {ex.init_pose} "
-                  f"--tracker {tracker} --poses-out {out / 'poses.csv'}")
+    console.print(f"files in {out}; the same from the command line:", soft_wrap=True, highlight=False, markup=False)
+    for cmd in track_commands(ex, tracker, checkpoint, out / "poses.csv"):
+        console.print(f"  {cmd}", soft_wrap=True, highlight=False, markup=False)  # one line each: copy-pastable
+
+
+def track_commands(ex, tracker: str, checkpoint: Optional[Path], poses_out: Path) -> list[str]:
+    """The ``trackagent track --source`` lines that track the example from its folder and its
+    bag, shell-quoted."""
+    import shlex
+
+    extra = ["--tracker", tracker] + (["--checkpoint", str(checkpoint)] if checkpoint else [])
+    return [shlex.join(["trackagent", "track", "--source", str(ex.folder), "--intrinsics", str(ex.intrinsics),
+                        "--model", str(ex.mesh), "--init-pose", str(ex.init_pose), *extra]),
+            shlex.join(["trackagent", "track", "--source", str(ex.bag), "--model", str(ex.mesh),
+                        "--init-pose", str(ex.init_pose), *extra, "--poses-out", str(poses_out)])]

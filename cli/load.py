@@ -13,7 +13,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar
-from trackagent.cli.options import deprecated_option, renamed
+from trackagent.cli.options import FRAMES, deprecated_option, one_of, renamed
 from trackagent.cli.signals import exit_code
 
 app = typer.Typer(no_args_is_help=True, help="Generate, replicate or fetch a dataset.")
@@ -89,7 +89,15 @@ def ensure_scenes(name: str, scene_ids: Iterable[int]) -> None:
             cfg = SynthConfig()
         else:
             return  # scenes made by something else: leave them; the reader names what is there
-        todo = tuple(s for s in absent if s in SynthConfig(split=cfg.split).resolved().scenes)
+        made = SynthConfig(split=cfg.split).resolved().scenes
+        unknown = [s for s in absent if s not in made]
+        if unknown:  # before generating any other scene
+            there = sorted(int(p.name) for p in split_dir.glob("0*")
+                           if p.is_dir() and p.name.isdigit() and p.name not in manifest["pending"])
+            raise EvalError(f"scene(s) {', '.join(map(str, unknown))} not in {name}: it holds "
+                            f"{', '.join(map(str, there)) or 'no scene yet'}, and generates scenes "
+                            f"{min(made)}..{max(made)} (the YCB-V test videos) on first use")
+        todo = tuple(absent)
         if todo:
             console.print(f"[cyan]first use of scene(s) {', '.join(map(str, todo))}: generating "
                           f"{'it' if len(todo) == 1 else 'them'} into {root} ({cfg.frames} frames each)[/]",
@@ -172,7 +180,8 @@ def replica(
                                      "several may follow one --poses (e.g. test_gt/0000{48..53})."),
     more_poses: Optional[List[Path]] = typer.Argument(None, hidden=True),
     out: Path = typer.Option(Path("data/ycbv-replica"), "--out", metavar="DIR", help="Dataset root to write."),
-    frames: str = typer.Option("keyframes", "--frames", metavar="keyframes|all", help="Render the official keyframes or every frame."),
+    frames: str = typer.Option("keyframes", "--frames", metavar="keyframes|all", callback=one_of(FRAMES),
+                               help="Render the official keyframes or every frame."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N", help="Render at most N frames per scene."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing scenes."),
 ):
@@ -187,8 +196,6 @@ def replica(
         replica_scene_status,
     )
 
-    if frames not in ("keyframes", "all"):
-        raise typer.BadParameter("use keyframes or all", param_hint="--frames")
     poses = list(poses) + list(more_poses or [])
     for p in poses:
         if not (p / "scene_gt.json").is_file():

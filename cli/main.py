@@ -14,9 +14,19 @@ from rich.console import Console
 from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
-from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar, threads_option
-from trackagent.cli.options import config_help, config_option
+from trackagent.cli.common import (
+    bind_option,
+    console,
+    friendly,
+    interrupt_hook,
+    progress_bar,
+    serve_config,
+    threads_option,
+    warn_oversubscribed,
+)
+from trackagent.cli.options import FRAMES, MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import train_cmd
+from trackagent.cli.view import view_cmd
 from trackagent.run.sequence import RunConfig
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -25,6 +35,7 @@ app.add_typer(load_cmds.app, name="load")
 app.add_typer(demo_cmds.app, name="demo")
 app.command("train")(train_cmd)
 app.command("bench")(bench_cmd)
+app.command("view")(view_cmd)
 
 
 def _version(value: bool) -> None:
@@ -82,7 +93,7 @@ _OPT_TRACKER = config_option(_RUN, "tracker", "--tracker", metavar="NAME")
 _OPT_CHECKPOINT = config_option(_RUN, "checkpoint", "--checkpoint", metavar="FILE")
 _OPT_REINIT = config_option(_RUN, "reinit", "--reinit", metavar="POLICY")
 _OPT_INIT = config_option(_RUN, "init", "--init", metavar="SOURCE")
-_OPT_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all")
+_OPT_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all", callback=one_of(FRAMES))
 _OPT_KEYS = config_option(_RUN, "keyframes_file", "--keyframes", metavar="FILE")
 _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
                           help=f"Perturb every (re)init by DEG,MM: {config_help(_RUN, 'tracker_config.init_noise_deg')} "
@@ -90,8 +101,7 @@ _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
 _OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", metavar="N",
                             help="(The agent's size is recorded in config.json.)")
 _OPT_OVERWRITE = typer.Option(False, "--overwrite", help="Replace an earlier run in --out (its files are removed).")
-_OPT_BIND = typer.Option("127.0.0.1", "--bind", metavar="ADDR",
-                         help="Address the web viewer listens on (0.0.0.0 exposes it to the network).")
+_OPT_BIND = bind_option()
 _OPT_SERVE = typer.Option(False, "--serve", help="With --viz: keep serving the web viewer after tracking, also "
                           "without a terminal, until Ctrl+C (or --serve-seconds).")
 _OPT_SERVE_S = typer.Option(None, "--serve-seconds", min=0.0, metavar="S",
@@ -99,18 +109,11 @@ _OPT_SERVE_S = typer.Option(None, "--serve-seconds", min=0.0, metavar="S",
 
 
 def _serve_config(viz: bool, bind: str):
-    """The viewer's ServeConfig, checked before any work (None without --viz)."""
+    """The viewer's ServeConfig, checked before any work (None without --viz; with a display
+    the native viewer is spawned, so the ports are not checked)."""
     if not viz:
         return None
-    from trackagent.viewers.serve import ServeConfig, check_serve, is_loopback
-
-    cfg = ServeConfig.from_env(bind)
-    if not is_loopback(bind):
-        console.print(f"[yellow]warning:[/] the web viewer will listen on {bind}: anyone who can reach this "
-                      "machine can watch it", highlight=False)
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        check_serve(cfg)
-    return cfg
+    return serve_config(bind, check=not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")))
 
 
 _OPT_SOURCE_HELP = ("Track from your own depth source instead of a dataset sequence: a depth-image folder, "
@@ -136,13 +139,14 @@ def track(
     model: Optional[List[str]] = typer.Option(
         None, "--model", metavar="MESH|ID=MESH", help="Mesh of your object (PLY/OBJ/STL), or ID=PATH; repeat for "
         "several objects (ids 1, 2, ... in order). On a dataset: one, with one --objects id."),
-    model_units: str = typer.Option("mm", "--model-units", metavar="mm|m", help="Units of --model: mm | m."),
+    model_units: str = typer.Option("mm", "--model-units", metavar="mm|m", callback=one_of(MODEL_UNITS),
+                                    help="Units of --model: mm | m."),
     force: bool = typer.Option(False, "--force", help="Accept a --model outside 5 mm .. 3 m (units check)."),
     source: Optional[str] = typer.Option(None, "--source", metavar="SOURCE", help=_OPT_SOURCE_HELP),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE", help="Camera intrinsics JSON "
                                               "(fx, fy, cx, cy or a 3x3 K, or a BOP scene_camera.json); needed for a folder."),
     depth_scale: Optional[float] = typer.Option(None, "--depth-scale", metavar="MM", help="Folder images: mm per "
-                                                "depth unit (default 1)."),
+                                                "depth unit (default 1); a bag's encoding gives its own units."),
     depth_topic: Optional[str] = typer.Option(None, "--depth-topic", metavar="TOPIC", help="Bag: the depth Image "
                                               "topic (default: the first depth topic)."),
     info_topic: Optional[str] = typer.Option(None, "--info-topic", metavar="TOPIC", help="Bag: the CameraInfo "
@@ -176,6 +180,7 @@ def track(
 
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
+    warn_oversubscribed(threads)
     if source is not None:
         if seq is not None:
             raise typer.BadParameter("give a sequence or --source, not both", param_hint="SEQ")
@@ -242,16 +247,16 @@ def track(
         try:
             with progress_bar(console) as bar:
                 task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
-                from trackagent.track.tracing import FrameCounter, TracerList
+                first: list[int] = []  # frames done before this run (a resumed run's)
 
+                def progress(done: int, total: int) -> None:
+                    first[:] = first or [done]
+                    bar.update(task, completed=done, total=total)
+                    if done > first[0]:
+                        stop(done - first[0])  # the interrupt hook counts this run's frames
 
-                def frame_done(n: int) -> None:
-                    bar.update(task, completed=n)
-                    stop(n)
-
-                counter = FrameCounter(frame_done)
-                summary = track_to_dir(plan, out, TracerList([counter] + ([tracer] if tracer else [])),
-                                       resume=resume, extra=extra, provenance=provenance())
+                summary = track_to_dir(plan, out, tracer, resume=resume, extra=extra, provenance=provenance(),
+                                       progress=progress)
         except BaseException:
             if tracer is not None:
                 tracer.close()
@@ -430,12 +435,15 @@ def inspect(
 
     from trackagent.run.inspection import failure_cases, replay_window
     from trackagent.run.rundir import check_output_dir, check_output_file
-    from trackagent.score.records import find_records, read_records
+    from trackagent.score.records import TrackerNotInRun, find_records, read_records
 
     if (run_dir / "sweep.json").is_file():
         _replot_sweep(run_dir)
         return
-    records = find_records(run_dir, tracker)
+    try:
+        records = find_records(run_dir, tracker)
+    except TrackerNotInRun as exc:
+        raise typer.BadParameter(str(exc), param_hint="--tracker") from None
     base = records.parent
     plots = base / "plots"
     if records.name.startswith("records_"):  # an eval directory: one plot folder per tracker

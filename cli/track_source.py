@@ -10,8 +10,11 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from trackagent.cli.common import console, interrupt_hook, progress_bar
+from trackagent.cli.common import EXIT_STDOUT_CLOSED, console, interrupt_hook, progress_bar
 from trackagent.cli.signals import exit_code
+
+STDOUT_CLOSED = "stdout closed"
+"""The ``reason`` in config.json when the reader of ``--jsonl`` closed the pipe (``| head -1``)."""
 
 
 def parse_models(specs: List[str]) -> dict[int, Path]:
@@ -46,7 +49,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     from trackagent.api import Tracker
     from trackagent.data.bop import ResultsCsvStream, write_results_csv
     from trackagent.data.objects import load_mesh_object
-    from trackagent.data.sources import open_source, read_init_poses
+    from trackagent.data.sources import SourceOptionError, open_source, read_init_poses
     from trackagent.run.registry import make_updater
     from trackagent.run.rundir import (
         RecordsStream,
@@ -91,8 +94,11 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         parse_reinit_policy(reinit)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
-    src = open_source(source, intrinsics=intrinsics, depth_scale=depth_scale, depth_topic=depth_topic,
-                      info_topic=info_topic)
+    try:
+        src = open_source(source, intrinsics=intrinsics, depth_scale=depth_scale, depth_topic=depth_topic,
+                          info_topic=info_topic)
+    except SourceOptionError as exc:  # e.g. --depth-scale with a bag: a usage error
+        raise typer.BadParameter(exc.reason, param_hint=exc.option) from None
     updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
                            checkpoint=checkpoint)
     with RunLock(out):  # one run per output folder
@@ -108,7 +114,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         write_config(out, config, "running")
         stream = ResultsCsvStream(poses_out) if poses_out is not None else None
         total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
-        status = "complete"
+        status, reason = "complete", None
         t0 = time.perf_counter()
         try:
             with progress_bar(console) as bar:
@@ -120,19 +126,19 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
                     poses = trk.step(frame)
                     if stream is not None:
                         stream.write(trk.result_rows(poses, time.perf_counter() - t))
+                    bar.update(task, completed=k + 1)
                     if jsonl:
                         for p in poses.values():
                             sys.stdout.write(json.dumps(p.to_json()) + "\n")
                         sys.stdout.flush()
-                    bar.update(task, completed=k + 1)
                     stop(k + 1)
         except KeyboardInterrupt:
             status = "interrupted"
-        except BrokenPipeError:  # the program reading --jsonl went away: stop cleanly, keep the run
+        except BrokenPipeError:  # the program reading --jsonl went away (`| head -1`): stop, keep the run
             import os
 
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            console.print("stdout closed by its reader; stopping")
+            status, reason = "interrupted", STDOUT_CLOSED
         except BaseException as exc:
             write_config(out, {**config, "error": str(exc)}, "failed")
             records.close()
@@ -151,6 +157,8 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         ms = 1000 * (time.perf_counter() - t0) / max(n, 1)
         write_results_csv(out / "results.csv", result_rows(rows))
         extra = {"interrupted_at": f"frame {n} of {src.description}"} if status == "interrupted" else {}
+        if reason:
+            extra["reason"] = reason
         write_config(out, {**config, "frames_tracked": n, "ms_per_frame": ms, **extra}, status)
     lost = sum(r.event == "lost" for r in rows)
     dropouts = sum(r.event == "no_depth" for r in rows)
@@ -159,6 +167,10 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     if status == "interrupted":
         if tracer is not None:
             tracer.close()
+        if reason == STDOUT_CLOSED:
+            console.print(f"stopped after frame {n}: {STDOUT_CLOSED} by its reader; partial results in {out}",
+                          highlight=False, soft_wrap=True)
+            raise typer.Exit(EXIT_STDOUT_CLOSED)
         console.print(f"interrupted at frame {n}; partial results in {out}")
         raise typer.Exit(exit_code())
     if tracer is not None:

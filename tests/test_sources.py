@@ -60,6 +60,13 @@ def test_read_intrinsics_bad(tmp_path):
         read_intrinsics(p)
     with pytest.raises(SourceError, match="not found"):
         read_intrinsics(tmp_path / "missing.json")
+    expected = r"expected keys fx, fy, cx, cy \(pixels\), or K \(3x3\), or a BOP scene_camera.json"
+    for content, missing in (({"fx": 50.0, "fy": 52.0, "cx": 15.5}, "missing key cy; "),
+                             ({"fx": 50.0, "cy": 11.5}, "missing keys fy, cx; "),
+                             ({"3": {"depth_scale": 1.0}}, "image 3 has no cam_K; ")):
+        p.write_text(json.dumps(content))
+        with pytest.raises(SourceError, match=missing + expected):
+            read_intrinsics(p)
 
 
 # ---------------------------------------------------------------- folder
@@ -149,8 +156,17 @@ def test_bag_bad_inputs(tmp_path):
     with pytest.raises(SourceError, match=r"no sensor_msgs/Image topic '/nope'.*image_rect_raw"):
         open_source(path, depth_topic="/nope", intrinsics=tmp_path / "k.json")
     _bag_with_encoding(tmp_path / "rgb", "rgb8")
+    # only a colour image: the missing depth topic is named (with what is there), not the CameraInfo
+    for kw in ({}, {"intrinsics": tmp_path / "k.json"}):
+        with pytest.raises(SourceError, match=r"no depth image topic .*16UC1.*32FC1.*"
+                                              r"its image topics: /camera/depth/image_raw \(rgb8\)"):
+            open_source(tmp_path / "rgb", **kw)
     with pytest.raises(SourceError, match="unsupported image encoding 'rgb8'"):
-        open_source(tmp_path / "rgb", intrinsics=tmp_path / "k.json")
+        open_source(tmp_path / "rgb", depth_topic="/camera/depth/image_raw")
+    from trackagent.data.sources import SourceOptionError
+
+    with pytest.raises(SourceOptionError, match="--depth-scale: a bag's Image encoding gives its depth units"):
+        open_source(path, depth_scale=0.1, intrinsics=tmp_path / "k.json")  # refused, not ignored
     (tmp_path / "junk.bag").write_bytes(b"not a bag")
     with pytest.raises(SourceError, match="not a readable"):
         open_source(tmp_path / "junk.bag")
