@@ -1,7 +1,7 @@
 """The same reinit sweep on each executor (wall time, ratio to serial, identical outputs), and
 the per-job overhead of an executor (no-op jobs).
 
-    python benchmarks/executors.py --dataset data/ycbv-replica --scenes 48-53 --max-frames 30 \\
+    python benchmarks/executors.py --dataset ycbv-replica --scenes 48-53 --max-frames 30 \\
         --executors serial,processes:2,ray --json runs/bench_executors.json
 """
 
@@ -43,7 +43,7 @@ def overhead(label: str, n: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--dataset", default="data/ycbv-replica")
+    ap.add_argument("--dataset", default="ycbv-replica")
     ap.add_argument("--scenes", default="48-53")
     ap.add_argument("--tracker", default="icp")
     ap.add_argument("--max-frames", type=int, default=None)

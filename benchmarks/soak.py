@@ -8,7 +8,7 @@ in the same process (``track --resume``'s path) to the end; the report checks th
 frame of the sequence is in ``records.csv`` exactly once. ``--compare`` also tracks the
 sequence uninterrupted and reports the difference of the AUCs.
 
-    python benchmarks/soak.py --dataset data/ycbv-replica --scene 48 --frames all \\
+    python benchmarks/soak.py --dataset ycbv-replica --scene 48 --frames all \\
         --trackers trackagent,icp --interrupt-at 1000 --json runs/soak.json --plot runs/soak.png
 """
 
@@ -111,7 +111,7 @@ def _track(plan, run_dir, tracer, resume=False):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--dataset", default="data/ycbv-replica", help="Dataset name or BOP root.")
+    ap.add_argument("--dataset", default="ycbv-replica", help="Dataset name or BOP root.")
     ap.add_argument("--scene", type=int, default=48, help="Scene id (replica 48 has 2,949 frames).")
     ap.add_argument("--frames", default="all", help="all | keyframes.")
     ap.add_argument("--max-frames", type=int, default=None, help="Track at most N frames (default: all).")

@@ -25,7 +25,7 @@ from pathlib import Path
 
 COMMANDS = {
     "python -c pass": ("{python}", "-c", "pass"),
-    "import typer, rich": ("{python}", "-c", "import typer, rich.console"),
+    "import typer+rich": ("{python}", "-c", "import typer, rich.console"),
     "--version": ("{exe}", "--version"),
     "--help": ("{exe}", "--help"),
     "track --help": ("{exe}", "track", "--help"),

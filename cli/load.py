@@ -16,7 +16,21 @@ from trackagent.cli.common import console, friendly, interrupt_hook, progress_ba
 from trackagent.cli.options import FRAMES, deprecated_option, one_of, renamed
 from trackagent.cli.signals import exit_code
 
-app = typer.Typer(no_args_is_help=True, help="Generate, replicate or fetch a dataset.")
+DATA_HELP = ("Named datasets (ycbv-synth, ycbv-replica, ycbv) live in $TRACKAGENT_DATA, else "
+             "$XDG_CACHE_HOME/trackagent, else ~/.cache/trackagent, wherever you run the command.")
+"""Where datasets go, for the --help of load, track and eval."""
+
+app = typer.Typer(no_args_is_help=True, help=f"Generate, replicate or fetch a dataset. {DATA_HELP}")
+
+
+def _default_out(out: Optional[Path], name: str) -> Path:
+    """``--out``, or the named dataset's folder of the data root; says where it writes."""
+    from trackagent.data.paths import data_root
+
+    if out is None:
+        out = data_root() / name
+        console.print(f"dataset folder: {out} (set TRACKAGENT_DATA to put datasets elsewhere)", highlight=False)
+    return out
 
 
 def print_summary(root: Path, split: Optional[str] = None) -> None:
@@ -122,10 +136,11 @@ def _resume_command(root: Path, manifest: dict, scene_ids: list[int]) -> str:
             f"--scene-frames {cfg.get('frames', 90)} --seed {cfg.get('seed', 0)}")
 
 
-@app.command("ycbv-synth")
+@app.command("ycbv-synth", epilog=DATA_HELP)
 @friendly
 def ycbv_synth(
-    out: Optional[Path] = typer.Option(None, "--out", metavar="DIR", help="Dataset root (default data/ycbv-synth)."),
+    out: Optional[Path] = typer.Option(None, "--out", metavar="DIR",
+                                       help="Dataset root (default: DATA/ycbv-synth, DATA the data folder below)."),
     scenes: Optional[str] = typer.Option(None, "--scenes", metavar="IDS", help="Scene ids (default: 48-59 for test, 1-20 for train)."),
     split: str = typer.Option("test", "--split", metavar="test|train", help="Which split to generate."),
     scene_frames: Optional[int] = typer.Option(None, "--scene-frames", min=2, metavar="N",
@@ -140,12 +155,12 @@ def ycbv_synth(
     Resumable: scenes already complete with the same settings are kept, so after an
     interruption the same command finishes the rest.
     """
-    from trackagent.data.catalog import parse_ids, resolve_dataset
+    from trackagent.data.catalog import parse_ids
     from trackagent.data.synth import MANIFEST_NAME, SynthConfig, synth_scene_status
 
     if split not in ("test", "train"):
         raise typer.BadParameter("use test or train", param_hint="--split")
-    out = out or resolve_dataset("ycbv-synth")
+    out = _default_out(out, "ycbv-synth")
     try:
         cfg = SynthConfig(split=split, seed=seed)
         if scenes:
@@ -173,13 +188,14 @@ def ycbv_synth(
     print_summary(out, split)
 
 
-@app.command("replica")
+@app.command("replica", epilog=DATA_HELP)
 @friendly
 def replica(
     poses: List[Path] = typer.Option(..., "--poses", metavar="DIR...", help="BOP scene folder(s) with scene_gt.json + scene_camera.json; "
                                      "several may follow one --poses (e.g. test_gt/0000{48..53})."),
     more_poses: Optional[List[Path]] = typer.Argument(None, hidden=True),
-    out: Path = typer.Option(Path("data/ycbv-replica"), "--out", metavar="DIR", help="Dataset root to write."),
+    out: Optional[Path] = typer.Option(None, "--out", metavar="DIR",
+                                       help="Dataset root to write (default: DATA/ycbv-replica, DATA the data folder below)."),
     frames: str = typer.Option("keyframes", "--frames", metavar="keyframes|all", callback=one_of(FRAMES),
                                help="Render the official keyframes or every frame."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N", help="Render at most N frames per scene."),
@@ -200,6 +216,7 @@ def replica(
     for p in poses:
         if not (p / "scene_gt.json").is_file():
             raise typer.BadParameter(f"{p} has no scene_gt.json", param_hint="--poses")
+    out = _default_out(out, "ycbv-replica")
     cfg = ReplicaConfig(frames=frames, max_frames=max_frames)
     status = replica_scene_status(poses, out, cfg)
     other = [p for p in poses if p.name.isdigit() and status.get(int(p.name)) == "different"]
@@ -222,17 +239,19 @@ def replica(
     print_summary(out)
 
 
-@app.command("ycbv")
+@app.command("ycbv", epilog=DATA_HELP)
 @friendly
 def ycbv(
     source: Optional[Path] = typer.Option(None, "--source", metavar="DIR|ARCHIVE", help="Local BOP folder or archive (.zip/.tar.gz)."),
-    out: Path = typer.Option(Path("data/ycbv"), "--out", metavar="DIR", help="Dataset root to write."),
+    out: Optional[Path] = typer.Option(None, "--out", metavar="DIR",
+                                       help="Dataset root to write (default: DATA/ycbv, DATA the data folder below)."),
     url: Optional[str] = typer.Option(None, "--url", metavar="URL", help="Download URL (default: the BOP hosting of the YCB-V test split)."),
     sha256: Optional[str] = typer.Option(None, "--sha256", metavar="HEX", help="Expected checksum of the archive."),
 ):
     """The real YCB-V (BOP test split): import from a local folder/archive, or download."""
     from trackagent.data import datasets
 
+    out = _default_out(out, "ycbv")
     if source is None:
         url = url or datasets.DEFAULT_YCBV_URL
         archive = out.parent / "downloads" / (Path(url).name or "ycbv_download")  # resumable .part beside it

@@ -84,7 +84,8 @@ def _ensure_dataset(name: str, scenes) -> None:
 
 
 _OPT_DATASET = typer.Option("ycbv-synth", "--dataset", metavar="NAME|DIR",
-                            help="Dataset name (ycbv-synth, ycbv-replica, ycbv) or BOP root path.")
+                            help="Dataset name (ycbv-synth, ycbv-replica, ycbv: folders of $TRACKAGENT_DATA, "
+                                 "else $XDG_CACHE_HOME/trackagent, else ~/.cache/trackagent) or a BOP root path.")
 # The tracking options of track and eval: defaults and help are RunConfig's (and its
 # TrackerConfig's), the configs they fill in.
 _RUN = RunConfig()

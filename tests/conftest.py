@@ -117,8 +117,20 @@ def box_sources(moving_box, tmp_path_factory):
     return root, model, poses, depths
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _session_data_root(tmp_path_factory):
+    """Session fixtures too never write named datasets into the real per-user cache."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("TRACKAGENT_DATA", str(tmp_path_factory.mktemp("session_data")))
+        yield
+
+
 @pytest.fixture(autouse=True)
 def _isolated_cwd(tmp_path_factory, monkeypatch):
-    """Every test runs in an empty working directory: default outputs (``runs/...``) and named
-    datasets (``data/...``) never touch, or depend on, the checkout (e.g. after ``make demo``)."""
-    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
+    """Every test runs in an empty working directory with its own empty data root
+    (``TRACKAGENT_DATA=<cwd>/data``): default outputs (``runs/...``) and named datasets never
+    touch, or depend on, the checkout (e.g. after ``make demo``) or the user's
+    ``~/.cache/trackagent``; subprocesses inherit both."""
+    cwd = tmp_path_factory.mktemp("cwd")
+    monkeypatch.chdir(cwd)
+    monkeypatch.setenv("TRACKAGENT_DATA", str(cwd / "data"))

@@ -74,7 +74,8 @@ def test_resolve_dataset_env(monkeypatch, tmp_path: Path):
     assert resolve_dataset("ycbv") == tmp_path / "ycbv"
     assert resolve_dataset("some/where") == Path("some/where")
     monkeypatch.delenv("TRACKAGENT_DATA")
-    assert resolve_dataset("ycbv") == Path("data") / "ycbv"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    assert resolve_dataset("ycbv") == tmp_path / "cache" / "trackagent" / "ycbv"  # not ./data
 
 
 def test_open_dataset_missing_names_hint(monkeypatch, tmp_path: Path):

@@ -4,23 +4,19 @@ one by name or path, and parsing sequence and id lists (``48``, ``seq48``, ``48-
 from __future__ import annotations
 
 import logging
-import os
 import re
 from pathlib import Path
 
 from trackagent.data.bop import BopDataset
+from trackagent.data.paths import data_root
 from trackagent.errors import EvalError
 
 log = logging.getLogger("trackagent")
 
 
 DATASET_NAMES = ("ycbv-synth", "ycbv-replica", "ycbv")
-"""Dataset names resolved as folders of the data root; anything else is a path."""
-
-
-def data_root() -> Path:
-    """Where named datasets live: ``$TRACKAGENT_DATA`` or ``./data``."""
-    return Path(os.environ.get("TRACKAGENT_DATA", "data"))
+"""Dataset names resolved as folders of the data root (``data_root()``, re-exported here);
+anything else is a path."""
 
 
 def resolve_dataset(name_or_path: str) -> Path:
@@ -64,7 +60,7 @@ def open_dataset(name_or_path: str) -> BopDataset:
     root = resolve_dataset(name_or_path)
     if not root.exists():
         hint = {"ycbv-synth": "trackagent load ycbv-synth",
-                "ycbv-replica": "trackagent load replica --poses ... --out data/ycbv-replica",
+                "ycbv-replica": "trackagent load replica --poses ...",
                 "ycbv": "trackagent load ycbv"}.get(name_or_path, "check the path")
         raise EvalError(f"dataset not found: {root} ({hint})")
     return BopDataset(root)
