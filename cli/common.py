@@ -10,17 +10,31 @@ import sys
 from collections.abc import Callable
 
 import typer
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
-console = Console(stderr=True, emoji=False)
+# rich (~0.5 s to import on a busy machine), the library and its numpy / torch are imported
+# where they are first needed, not here: `--version`, `--help` and a usage error stay instant
+# (tests/test_startup.py).
+
+
+class _LazyConsole:
+    """The stderr console (rich), made on the first attribute use."""
+
+    _console = None
+
+    def get(self):
+        """The rich ``Console`` itself."""
+        if _LazyConsole._console is None:
+            from rich.console import Console
+
+            _LazyConsole._console = Console(stderr=True, emoji=False)
+        return _LazyConsole._console
+
+    def __getattr__(self, name: str):
+        return getattr(self.get(), name)
+
+
+console = _LazyConsole()
+"""Where the CLI's messages go (stderr; rich imported on first use)."""
 
 EXIT_ERROR = 1
 """Bad input: one red line naming the file / option and the fix."""
@@ -118,23 +132,30 @@ def known_errors() -> tuple[type[BaseException], ...]:
 
 def friendly(fn):
     """Turn the library's known errors into one red line and exit code 1, Ctrl-C into one
-    line and exit code 130 (143 after SIGTERM)."""
+    line and exit code 130 (143 after SIGTERM); usage errors pass to typer (exit code 2). The
+    library's error classes are imported only once an exception needs them."""
     from trackagent.cli.signals import exit_code
-    from trackagent.run.rundir import RunInterrupted
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except typer.Exit:
+        except (typer.Exit, typer.Abort, typer.BadParameter):
             raise
-        except RunInterrupted as exc:
-            console.print(str(exc), highlight=False, soft_wrap=True, markup=False)
-            raise typer.Exit(exit_code())
         except KeyboardInterrupt:  # before known_errors(): its imports (torch) would delay a Ctrl-C
             console.print("interrupted", highlight=False)
             raise typer.Exit(exit_code())
-        except known_errors() as exc:
+        except Exception as exc:
+            from trackagent.errors import EvalError  # the usual one: no need for the others' imports
+
+            if not isinstance(exc, EvalError):
+                from trackagent.run.rundir import RunInterrupted
+
+                if isinstance(exc, RunInterrupted):
+                    console.print(str(exc), highlight=False, soft_wrap=True, markup=False)
+                    raise typer.Exit(exit_code())
+                if not isinstance(exc, known_errors()):
+                    raise
             error_line(str(exc))
             raise typer.Exit(EXIT_ERROR)
 
@@ -189,8 +210,18 @@ def interrupt_hook(kind: str) -> Callable[[int], None]:
     return check
 
 
-def progress_bar(con: Console | None = None) -> Progress:
-    """A rich progress bar (frames done / total, elapsed, remaining)."""
+def progress_bar(con=None):
+    """A rich progress bar (frames done / total, elapsed, remaining) on ``con`` (a rich
+    Console; default: ``console``)."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    con = console.get() if con is None or isinstance(con, _LazyConsole) else con
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), TimeRemainingColumn(), console=con or console,
-                    transient=False)
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=con, transient=False)

@@ -9,7 +9,7 @@ import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
 from trackagent.cli.options import deprecated_option, renamed
 
-app = typer.Typer(no_args_is_help=True, help="Examples that need nothing external.")
+app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Examples that need nothing external.")
 
 
 @app.command("own-object")

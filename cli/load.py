@@ -10,8 +10,6 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
-from rich.table import Table
 from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar
 from trackagent.cli.options import FRAMES, deprecated_option, one_of, renamed
 from trackagent.cli.signals import exit_code
@@ -20,7 +18,7 @@ DATA_HELP = ("Named datasets (ycbv-synth, ycbv-replica, ycbv) live in $TRACKAGEN
              "$XDG_CACHE_HOME/trackagent, else ~/.cache/trackagent, wherever you run the command.")
 """Where datasets go, for the --help of load, track and eval."""
 
-app = typer.Typer(no_args_is_help=True, help=f"Generate, replicate or fetch a dataset. {DATA_HELP}")
+app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help=f"Generate, replicate or fetch a dataset. {DATA_HELP}")
 
 
 def _default_out(out: Optional[Path], name: str) -> Path:
@@ -35,6 +33,9 @@ def _default_out(out: Optional[Path], name: str) -> Path:
 
 def print_summary(root: Path, split: Optional[str] = None) -> None:
     """Scenes, objects and frames of a BOP dataset (split) as a table."""
+    from rich.console import Console
+    from rich.table import Table
+
     from trackagent.data.bop import BopDataset
 
     ds = BopDataset(root, split)

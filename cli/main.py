@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
 from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
@@ -27,7 +26,11 @@ from trackagent.cli.common import (
 from trackagent.cli.options import FRAMES, MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import train_cmd
 from trackagent.cli.view import view_cmd
-from trackagent.run.sequence import RunConfig
+from trackagent.run.config import RunConfig
+
+# Only typer and the standard-library config modules are imported above (not rich, numpy,
+# torch, open3d, ...): `--version`, `--help` and usage errors answer at once. Each command
+# imports the library after its options are checked (tests/test_startup.py).
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Depth-only 6D object pose tracking (TrackAgent toolkit).")
@@ -54,10 +57,25 @@ def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logg
                         format="%(levelname)s %(name)s: %(message)s")
 
 
+def _check_trackers(names, hint: str) -> None:
+    """A usage error unless every name is a tracker (before anything is loaded)."""
+    from trackagent.errors import EvalError
+    from trackagent.run.config import check_tracker
+
+    try:
+        for name in names:
+            check_tracker(name)
+    except EvalError as exc:
+        raise typer.BadParameter(str(exc), param_hint=hint) from None
+
+
 def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
                 checkpoint=None):
-    from trackagent.data.catalog import parse_ids
-    from trackagent.track.loop import TrackerConfig
+    """The RunConfig of track / eval; a malformed option is a usage error, raised before any
+    dataset is generated or heavy module imported."""
+    from trackagent.data.ids import parse_ids
+    from trackagent.track.config import TrackerConfig
+    from trackagent.track.policies import parse_reinit_policy
 
     deg = mm = 0.0
     if init_noise:
@@ -65,8 +83,6 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
             deg, mm = (float(x) for x in init_noise.split(","))
         except ValueError:
             raise typer.BadParameter("use DEG,MM, e.g. --init-noise 5,10", param_hint="--init-noise")
-    from trackagent.track.reinit import parse_reinit_policy
-
     try:
         policy = parse_reinit_policy(reinit)  # parsed once, here at the edge; RunConfig keeps the object
     except ValueError as exc:
@@ -176,12 +192,10 @@ def track(
 ):
     """Track the objects of one sequence and print its ADD / ADI AUC, or track your own
     objects from a depth source (--source, --model, --init-pose)."""
-    from trackagent.run.rundir import RunLock, check_output_file, check_run_dir, clear_run_dir
-    from trackagent.runtime import provenance, set_threads
-
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
     warn_oversubscribed(threads)
+    _check_trackers([tracker], "--tracker")
     if source is not None:
         if seq is not None:
             raise typer.BadParameter("give a sequence or --source, not both", param_hint="SEQ")
@@ -204,14 +218,19 @@ def track(
     if init_pose is not None or jsonl:
         raise typer.BadParameter("--init-pose and --jsonl are for --source; on a dataset use --init "
                                  "gt | results:FILE", param_hint="--init-pose" if init_pose else "--jsonl")
-    from trackagent.data.catalog import open_dataset, parse_scene
-    from trackagent.data.objects import load_mesh_object
-    from trackagent.run.sequence import plan_sequence, track_to_dir
-    from trackagent.score.summary import table_markdown
+    from trackagent.data.ids import parse_scene
 
     scene_id = parse_scene(seq)
     cfg = _run_config(tracker, reinit or _RUN.reinit, init, frames, max_frames, objects, keyframes, init_noise,
                       points, checkpoint)
+    # the options are checked: now the library (numpy, the renderer; torch for the agent)
+    from trackagent.data.catalog import open_dataset
+    from trackagent.data.objects import load_mesh_object
+    from trackagent.run.rundir import RunLock, check_output_file, check_run_dir, clear_run_dir
+    from trackagent.run.sequence import plan_sequence, track_to_dir
+    from trackagent.runtime import provenance, set_threads
+    from trackagent.score.summary import table_markdown
+
     out = out or Path("runs") / f"track_{scene_id:06d}_{tracker}"
     check_run_dir(out, overwrite, resume)
     if save is not None:
@@ -331,7 +350,18 @@ def eval_(
     With --sweep, evaluate every reinit setting of the grid instead and write the trade-off
     table and the reinits-vs-AUC plot (the paper's Fig. 3 analog).
     """
-    from trackagent.data.catalog import parse_ids
+    if from_config is None:  # the protocol options, checked before anything is loaded
+        from trackagent.data.ids import parse_ids
+
+        names = tuple(t.strip() for t in trackers.split(",") if t.strip())
+        if not names:
+            raise typer.BadParameter("name at least one tracker, e.g. --trackers trackagent,icp",
+                                     param_hint="--trackers")
+        _check_trackers(names, "--trackers")
+        protocol = dict(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
+                        run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
+                                        init_noise, points),
+                        checkpoints=_checkpoints(checkpoint or [], names))
     from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
     from trackagent.eval.executors import check_executor, executor_option
     from trackagent.run.rundir import RunLock, check_run_dir, clear_run_dir
@@ -345,11 +375,7 @@ def eval_(
         recorded = _read_recorded_eval(from_config)
         cfg = eval_config_from_dict(recorded["eval"])
     else:
-        names = tuple(t.strip() for t in trackers.split(",") if t.strip())
-        cfg = EvalConfig(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
-                         run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
-                                         init_noise, points),
-                         checkpoints=_checkpoints(checkpoint or [], names))
+        cfg = EvalConfig(**protocol)
     previous = None if (sweep and resume) else check_run_dir(out, overwrite, resume)
     set_threads(threads)
     _ensure_dataset(cfg.dataset, cfg.scenes)
@@ -399,7 +425,7 @@ def _read_recorded_eval(path: Path) -> dict:
 
 
 def _checkpoints(specs: List[str], trackers) -> tuple:
-    from trackagent.run.registry import AGENT_TRACKERS
+    from trackagent.run.config import AGENT_TRACKERS
 
     agents = [t for t in trackers if t in AGENT_TRACKERS]
     out = []
@@ -432,6 +458,7 @@ def inspect(
     plot: bool = typer.Option(False, "--plot", help="Write per-object error / visibility plots (PNG)."),
 ):
     """List a run's failure cases (error windows, events, reinits); replay or plot them."""
+    from rich.console import Console
     from rich.table import Table
 
     from trackagent.run.inspection import failure_cases, replay_window

@@ -46,6 +46,25 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     """Everything is checked (outputs, source, models, poses, checkpoint) before the first
     frame; the records (``records.csv``) and the results CSV are written as frames are tracked,
     ``config.json`` says ``status`` running / complete / interrupted / failed."""
+    if not models:
+        raise typer.BadParameter("--source needs the object's mesh: --model mesh.ply (repeat for several objects)",
+                                 param_hint="--model")
+    if init_pose is None and (init is None or init == "gt"):
+        raise typer.BadParameter("a source has no ground truth: give the first frame's pose with --init-pose FILE "
+                                 "(4x4, metres) or --init results:FILE (a BOP results CSV)", param_hint="--init-pose")
+    if init_pose is not None and init not in (None, "gt"):
+        raise typer.BadParameter("give --init-pose or --init results:FILE, not both", param_hint="--init-pose")
+    if on_lost not in ("hold", "init-pose"):
+        raise typer.BadParameter("use hold or init-pose", param_hint="--on-lost")
+    if viz_level not in ("frame", "iteration"):
+        raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
+    from trackagent.track.policies import parse_reinit_policy
+
+    try:
+        parse_reinit_policy(reinit)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--reinit")
+    # the options are checked: now the library (numpy, the renderer; torch for the agent)
     from trackagent.api import Tracker
     from trackagent.data.bop import ResultsCsvStream, write_results_csv
     from trackagent.data.objects import load_mesh_object
@@ -63,21 +82,8 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     from trackagent.score.records import read_records
     from trackagent.score.summary import result_rows
     from trackagent.track.loop import TrackerConfig
-    from trackagent.track.reinit import parse_reinit_policy
     from trackagent.track.tracing import TracerList
 
-    if not models:
-        raise typer.BadParameter("--source needs the object's mesh: --model mesh.ply (repeat for several objects)",
-                                 param_hint="--model")
-    if init_pose is None and (init is None or init == "gt"):
-        raise typer.BadParameter("a source has no ground truth: give the first frame's pose with --init-pose FILE "
-                                 "(4x4, metres) or --init results:FILE (a BOP results CSV)", param_hint="--init-pose")
-    if init_pose is not None and init not in (None, "gt"):
-        raise typer.BadParameter("give --init-pose or --init results:FILE, not both", param_hint="--init-pose")
-    if on_lost not in ("hold", "init-pose"):
-        raise typer.BadParameter("use hold or init-pose", param_hint="--on-lost")
-    if viz_level not in ("frame", "iteration"):
-        raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
     name = Path(source.rstrip("/")).stem.replace(":", "_") or "source"
     out = out or Path("runs") / f"track_{name}_{tracker}"
     check_run_dir(out, overwrite, resumable=False)
@@ -90,10 +96,6 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     paths = parse_models(models)
     objects = {oid: load_mesh_object(p, model_units, oid, force=force) for oid, p in paths.items()}
     poses = read_init_poses(init_pose, sorted(objects)) if init_pose is not None else None
-    try:
-        parse_reinit_policy(reinit)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--reinit")
     try:
         src = open_source(source, intrinsics=intrinsics, depth_scale=depth_scale, depth_topic=depth_topic,
                           info_topic=info_topic)

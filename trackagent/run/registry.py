@@ -8,20 +8,12 @@ import os
 from pathlib import Path
 
 from trackagent.errors import EvalError
+from trackagent.run.config import AGENT_TRACKERS, GN_TRACKERS, STEP_SIZE_TRACKERS, TRACKERS, check_tracker
 from trackagent.track.icp import IcpConfig
 
+__all__ = ["AGENT_TRACKERS", "GN_TRACKERS", "TRACKERS", "STEP_SIZE_TRACKERS", "make_updater", "load_updater"]
+
 log = logging.getLogger("trackagent")
-
-AGENT_TRACKERS = {"trackagent": "hybrid", "reg": "reg", "ref": "ref", "early": "early", "late": "late"}
-"""Agent trackers and their fusion variant (``trackagent`` is the paper's hybrid)."""
-GN_TRACKERS = {"gn": True, "gn-unquantised": False}
-"""The agent's Gauss-Newton solve without a network (``trackagent.agent.gn``), and whether its
-steps are quantised to the agent's actions."""
-TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS, "icp")
-STEP_SIZE_TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS)
-"""Trackers that report a final step size (what the ``auto`` reinit policy's uncertainty
-part and its sweep parameters need)."""
-
 
 def make_updater(name: str, trace_iterations: bool = False, checkpoint: str | Path | None = None,
                  device: str = "cpu"):
@@ -63,7 +55,8 @@ def make_updater(name: str, trace_iterations: bool = False, checkpoint: str | Pa
             raise EvalError(f"tracker {name} needs a {fusion} checkpoint; {path} holds a "
                             f"{updater.config.fusion} network (use --tracker {_tracker_of(updater.config.fusion)})")
         return updater
-    raise EvalError(f"unknown tracker {name!r}: available trackers are {', '.join(TRACKERS)}")
+    check_tracker(name)
+    raise AssertionError(f"tracker {name!r} is listed in TRACKERS but has no updater here")
 
 
 def _tracker_of(fusion: str) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -20,6 +20,7 @@ from trackagent.data.bop import (
 from trackagent.data.objects import ObjectModel, ycbv_object
 from trackagent.errors import EvalError
 from trackagent.files import _finite, _json_default, write_json
+from trackagent.run.config import FRAMES, RunConfig
 from trackagent.run.registry import make_updater
 from trackagent.run.rundir import (
     RecordsStream,
@@ -36,11 +37,7 @@ from trackagent.score.records import (
 )
 from trackagent.score.summary import ms_per_frame, result_rows, summarise
 from trackagent.track.loop import TrackerConfig, TrackingLoop
-from trackagent.track.reinit import (
-    ReinitPolicy,
-    parse_reinit_policy,
-    parse_reinit_source,
-)
+from trackagent.track.reinit import parse_reinit_source
 from trackagent.track.tracing import (
     FrameCounter,
     NullTracer,
@@ -49,47 +46,6 @@ from trackagent.track.tracing import (
 )
 
 log = logging.getLogger("trackagent")
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """What to track and how (shared by ``track`` and ``eval``)."""
-
-    tracker: str = "trackagent"
-    """Pose updater: trackagent (the shipped hybrid agent) | reg | ref | early | late | gn |
-    gn-unquantised (the agent's Gauss-Newton solve, no network) | icp."""
-    checkpoint: str | None = None
-    """Agent checkpoint (default: the shipped one of the tracker's fusion variant)."""
-    reinit: str = "every:30"
-    """Reinit policy: none | every:N | visibility[:TAU_MM,MIN_FRACTION] |
-    auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX]."""
-    init: str = "gt"
-    """Reinit source: gt | results:FILE (a BOP results CSV)."""
-    frames: str = "keyframes"
-    """Track the official keyframes (``keyframes``, the headline protocol) or every frame
-    (``all``)."""
-    max_frames: int | None = None
-    """Track at most this many frames per sequence."""
-    objects: tuple[int, ...] | None = None
-    """Object ids to track (default: every annotated object of the sequence)."""
-    keyframes_file: str | None = None
-    """A keyframe list (YCB-V toolbox ``keyframe.txt`` or ``keyframes.json``) overriding the
-    dataset's own."""
-    tracker_config: TrackerConfig = field(default_factory=TrackerConfig)
-    """The tracking loop's settings (observed points per object, init noise, ...)."""
-
-    def __post_init__(self):
-        """The reinit text is parsed once, here (ValueError explains a bad one; a parsed
-        ``ReinitPolicy`` is kept as its text): ``policy`` is the object."""
-        policy = parse_reinit_policy(self.reinit)
-        if not isinstance(self.reinit, str):
-            object.__setattr__(self, "reinit", str(policy))
-        object.__setattr__(self, "_policy", policy)
-
-    @property
-    def policy(self) -> ReinitPolicy:
-        """The parsed reinit policy."""
-        return self._policy
 
 
 @dataclass
@@ -105,8 +61,8 @@ class TrackRun:
 
 
 def _frame_ids(scene, cfg: RunConfig) -> list[int]:
-    if cfg.frames not in ("keyframes", "all"):
-        raise EvalError(f"bad --frames {cfg.frames!r}: use keyframes or all")
+    if cfg.frames not in FRAMES:
+        raise EvalError(f"bad --frames {cfg.frames!r}: use {' or '.join(FRAMES)}")
     ids = scene.im_ids
     if cfg.frames == "keyframes":
         keys = None

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -22,6 +22,7 @@ from trackagent.geometry import depth_to_points, perturb_transform, sample_point
 from trackagent.render import Renderer
 from trackagent.score.metrics import pose_errors_mm
 from trackagent.timing import section
+from trackagent.track.config import TrackerConfig
 from trackagent.track.reinit import GtSource, ReinitPolicy, ReinitSource
 from trackagent.track.tracing import (
     FrameRecord,
@@ -35,33 +36,6 @@ from trackagent.track.updater import PoseUpdater, UpdateRequest
 __all__ = ["TrackerConfig", "TrackingLoop"]
 
 log = logging.getLogger("trackagent")
-
-
-@dataclass(frozen=True)
-class TrackerConfig:
-    """Configuration of the tracking loop."""
-
-    points_per_segment: int = 1024
-    """Observed points sampled per object and frame (with replacement if fewer). A pose
-    updater with a fixed input size (``points_per_segment`` attribute: the agent) overrides
-    it, so the recorded segment is exactly what the updater saw."""
-    min_segment_points: int = 30
-    """Fewer observed points than this is an ``empty_segment`` event: the pose is held."""
-    visibility_tau: float = 0.01
-    """Metres; a rendered pixel counts as visible if it lies at most this far behind the
-    observed depth (used for the visibility score; the ``visibility`` policy sets its own)."""
-    init_noise_deg: float = 0.0
-    """Rotation perturbation of every (re)initialisation, degrees (robustness studies)."""
-    init_noise_mm: float = 0.0
-    """Translation perturbation of every (re)initialisation, millimetres."""
-    seed: int = 0
-    """Seed for segment sampling and init noise."""
-    render_faces: int | None = 4000
-    """Triangles per object mesh for mask rendering (quadric-decimated copy, ~1 % of the
-    silhouette pixels differ); None renders the full mesh."""
-    history_arrays: bool = False
-    """Keep segments and images in the returned history too (the tracer always sees them);
-    off keeps a long sequence's history small."""
 
 
 def _light(rec: FrameRecord) -> FrameRecord:

@@ -1,236 +1,29 @@
-"""Reinitialisation policies (when to reinit) and sources (which pose to reinit from).
-
-Policies: ``none`` (initialise once), ``every:N`` (fixed interval, the paper's baseline),
-``visibility:TAU_MM,MIN_FRACTION`` (reinit when fewer than MIN_FRACTION of the rendered
-object pixels are consistent with the observed depth within TAU_MM), and
-``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` (TrackAgent's combination: the visibility
-trigger, or the agent's final-iteration step size averaged over the last WINDOW frames
-above STEP_MAX; needs a pose updater that reports ``step_size``). A trigger policy may carry a
-budget, ``POLICY+budget:N`` (e.g. ``auto+budget:30``): each object earns one triggered reinit
-per N tracked frames and a trigger that fires without a credit is deferred, so the policy never
-reinits more often than ``every:N`` and spends its reinits where its triggers say the object is
-lost (the fair comparison with ``every:N``: the same number of GT reinits, placed by the trigger).
-Sources: ``gt`` (benchmarks) and ``results:FILE`` (a BOP results CSV of any pose estimator).
+"""Reinitialisation sources (which pose to reinit from): ``gt`` (benchmarks) and
+``results:FILE`` (a BOP results CSV of any pose estimator), and the init poses of your own
+objects. The policies (when to reinit) are ``trackagent.track.policies``, re-exported here.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from trackagent.data.bop import read_results_csv
 from trackagent.data.frame import Frame
-
-DEFAULT_VISIBILITY = "visibility:5,0.5"
-"""What plain ``visibility`` means: chosen by the sweep on the YCB-V replica of 48-53 (README,
-"Tuning the visibility trigger"): of the settings tried, the one with the fewest reinits whose
-ADD AUC reaches that of ``every:30``."""
-
-DEFAULT_AUTO = "auto:10,0.3,5,0.06"
-"""What plain ``auto`` means: the step threshold lies between the geo agent's final step size
-on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and on lost ones
-(median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
-"The agent: ..."); the visibility part as before."""
+from trackagent.track.policies import (
+    DEFAULT_AUTO,
+    DEFAULT_VISIBILITY,
+    AutoTrigger,
+    EveryN,
+    ReinitPolicy,
+    VisibilityTrigger,
+    parse_reinit_policy,
+)
 
 __all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "EveryN", "VisibilityTrigger", "AutoTrigger",
            "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource", "InitPoseSource",
            "parse_reinit_source"]
-
-
-@dataclass(frozen=True)
-class ReinitPolicy:
-    """When to reinitialise: parsed once from its text (``parse_reinit_policy``), then asked
-    by the tracking loop. The base class never reinits after the first initialisation
-    (``none``); subclasses add a schedule or triggers."""
-
-    @property
-    def kind(self) -> str:
-        """``none`` | ``every`` | ``visibility`` | ``auto``."""
-        return "none"
-
-    @property
-    def uses_visibility(self) -> bool:
-        """True when the visibility trigger is part of the policy."""
-        return self.visibility_threshold is not None
-
-    @property
-    def visibility_threshold(self) -> float | None:
-        """The visible fraction below which this policy reinits (None: it never looks)."""
-        return None
-
-    @property
-    def visibility_tau(self) -> float | None:
-        """Metres a rendered pixel may lie behind the observed depth and still count as
-        visible, for this policy's trigger (None: no visibility trigger)."""
-        return None
-
-    @property
-    def step_threshold(self) -> float | None:
-        """The averaged step size above which this policy reinits (None: it never looks)."""
-        return None
-
-    @property
-    def step_window(self) -> int:
-        """Frames over which the updater's final step size is averaged (0: not used)."""
-        return 0
-
-    def scheduled(self, since_init: int, step_average: float | None) -> str:
-        """The reason to reinit an initialised object before this frame is tracked (``""``:
-        none): ``since_init`` tracked frames since its last (re)init, ``step_average`` the
-        updater's final step size averaged over ``step_window`` (None until the window is
-        full or when the updater has none)."""
-        return ""
-
-    def within_budget(self, tracked: int, spent: int) -> bool:
-        """True when an object tracked for ``tracked`` frames since its first initialisation,
-        with ``spent`` triggered reinits so far, may be reinitialised by a trigger now (always,
-        without a budget)."""
-        return True
-
-    def lost(self, visibility: float) -> str:
-        """The reason to reinit an object whose visibility score is ``visibility`` (NaN: it
-        rendered to no pixel), or ``""``."""
-        t = self.visibility_threshold
-        if t is None or visibility >= t:
-            return ""
-        return f"visibility {visibility:.2f}<{t:g}"
-
-    def __str__(self) -> str:
-        return "none"
-
-
-@dataclass(frozen=True)
-class EveryN(ReinitPolicy):
-    """``every:N``: reinit after N tracked frames (the paper's fixed-interval baseline)."""
-
-    interval: int = 30
-    """Frames between reinits (counted in tracked frames)."""
-
-    @property
-    def kind(self) -> str:
-        return "every"
-
-    def scheduled(self, since_init: int, step_average: float | None) -> str:
-        return f"every:{self.interval}" if since_init >= self.interval else ""
-
-    def __str__(self) -> str:
-        return f"every:{self.interval}"
-
-
-@dataclass(frozen=True)
-class VisibilityTrigger(ReinitPolicy):
-    """``visibility:TAU_MM,MIN_FRACTION``: reinit when fewer than ``min_fraction`` of the
-    rendered object pixels are consistent with the observed depth within ``tau``."""
-
-    tau: float = 0.005
-    """Metres: a rendered pixel is visible if it lies at most tau behind the observed depth."""
-    min_fraction: float = 0.5
-    """Reinit when the visibility score drops below this fraction."""
-    budget: int = 0
-    """Tracked frames per triggered reinit an object may spend (``+budget:N``; 0: no budget)."""
-
-    @property
-    def kind(self) -> str:
-        return "visibility"
-
-    @property
-    def visibility_threshold(self) -> float | None:
-        return self.min_fraction
-
-    @property
-    def visibility_tau(self) -> float | None:
-        return self.tau
-
-    def within_budget(self, tracked: int, spent: int) -> bool:
-        return self.budget <= 0 or spent < tracked // self.budget
-
-    @property
-    def _budget_text(self) -> str:
-        return f"+budget:{self.budget}" if self.budget > 0 else ""
-
-    def __str__(self) -> str:
-        return f"visibility:{self.tau * 1000:g},{self.min_fraction:g}{self._budget_text}"
-
-
-@dataclass(frozen=True)
-class AutoTrigger(VisibilityTrigger):
-    """``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX``: TrackAgent's combination, the visibility
-    trigger or the updater's final step size averaged over ``window`` frames above
-    ``step_max`` (updaters without a step size: the visibility part only)."""
-
-    window: int = 5
-    """Frames over which the final step size is averaged."""
-    step_max: float = 0.06
-    """Reinit when that average exceeds this (radians + normalised units, summed over the six
-    axes: ``trackagent.agent.actions.expected_step_size``)."""
-
-    @property
-    def kind(self) -> str:
-        return "auto"
-
-    @property
-    def step_threshold(self) -> float | None:
-        return self.step_max
-
-    @property
-    def step_window(self) -> int:
-        return self.window
-
-    def scheduled(self, since_init: int, step_average: float | None) -> str:
-        if step_average is not None and step_average > self.step_max:
-            return f"step {step_average:.3g}>{self.step_max:g}"
-        return ""
-
-    def __str__(self) -> str:
-        return f"auto:{self.tau * 1000:g},{self.min_fraction:g},{self.window},{self.step_max:g}{self._budget_text}"
-
-
-def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
-    """Parse ``none`` | ``every:N`` | ``visibility:TAU_MM,MIN_FRACTION`` | ``visibility`` |
-    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto``, the triggers optionally with
-    ``+budget:N`` (a policy passes through); ValueError explains. ``str(policy)`` gives the text back."""
-    if isinstance(text, ReinitPolicy):
-        return text
-    text = text.strip().lower()
-    usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
-             f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
-             f"or auto (= {DEFAULT_AUTO}); a trigger may end with +budget:N (e.g. auto+budget:30)")
-    text, plus, budget_text = text.partition("+")
-    budget = 0
-    if plus:
-        name, _, n = budget_text.partition(":")
-        if name != "budget" or not n.isdigit() or int(n) < 1 or text.partition(":")[0] not in ("visibility", "auto"):
-            raise ValueError(f"bad reinit policy {text + plus + budget_text!r}: {usage}")
-        budget = int(n)
-    if text == "none":
-        return ReinitPolicy()
-    if text == "visibility":
-        text = DEFAULT_VISIBILITY
-    if text == "auto":
-        text = DEFAULT_AUTO
-    kind, _, arg = text.partition(":")
-    try:
-        if kind == "every":
-            n = int(arg)
-            if n < 1:
-                raise ValueError
-            return EveryN(interval=n)
-        if kind == "visibility":
-            tau_mm, frac = (float(x) for x in arg.split(","))
-            if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1:
-                raise ValueError
-            return VisibilityTrigger(tau=tau_mm / 1000.0, min_fraction=frac, budget=budget)
-        if kind == "auto":
-            tau_mm, frac, window, step = arg.split(",")
-            tau_mm, frac, step, n = float(tau_mm), float(frac), float(step), int(window)
-            if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1 or n < 1 or not step > 0:
-                raise ValueError
-            return AutoTrigger(tau=tau_mm / 1000.0, min_fraction=frac, window=n, step_max=step, budget=budget)
-    except ValueError:
-        pass
-    raise ValueError(f"bad reinit policy {text!r}: {usage}")
 
 
 class ReinitSource:

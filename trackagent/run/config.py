@@ -1,0 +1,75 @@
+"""What to track and how (``RunConfig``, shared by ``track`` and ``eval``) and the names its
+fields take (trackers, frame selections): standard library only, so the CLI reads the
+defaults and field docs for ``--help`` and checks a command's options before loading numpy,
+torch or a dataset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from trackagent.errors import EvalError
+from trackagent.track.config import TrackerConfig
+from trackagent.track.policies import ReinitPolicy, parse_reinit_policy
+
+__all__ = ["AGENT_TRACKERS", "GN_TRACKERS", "TRACKERS", "STEP_SIZE_TRACKERS", "FRAMES", "check_tracker",
+           "RunConfig"]
+
+AGENT_TRACKERS = {"trackagent": "hybrid", "reg": "reg", "ref": "ref", "early": "early", "late": "late"}
+"""Agent trackers and their fusion variant (``trackagent`` is the paper's hybrid)."""
+GN_TRACKERS = {"gn": True, "gn-unquantised": False}
+"""The agent's Gauss-Newton solve without a network (``trackagent.agent.gn``), and whether its
+steps are quantised to the agent's actions."""
+TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS, "icp")
+STEP_SIZE_TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS)
+"""Trackers that report a final step size (what the ``auto`` reinit policy's uncertainty
+part and its sweep parameters need)."""
+
+FRAMES = ("keyframes", "all")
+"""``--frames``: the official keyframes (the headline protocol) or every frame."""
+
+
+def check_tracker(name: str) -> None:
+    """EvalError naming the available trackers unless ``name`` is one of ``TRACKERS``."""
+    if name not in TRACKERS:
+        raise EvalError(f"unknown tracker {name!r}: available trackers are {', '.join(TRACKERS)}")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What to track and how (shared by ``track`` and ``eval``)."""
+
+    tracker: str = "trackagent"
+    """Pose updater: trackagent (the shipped hybrid agent) | reg | ref | early | late | gn |
+    gn-unquantised (the agent's Gauss-Newton solve, no network) | icp."""
+    checkpoint: str | None = None
+    """Agent checkpoint (default: the shipped one of the tracker's fusion variant)."""
+    reinit: str = "every:30"
+    """Reinit policy: none | every:N | visibility[:TAU_MM,MIN_FRACTION] |
+    auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX]."""
+    init: str = "gt"
+    """Reinit source: gt | results:FILE (a BOP results CSV)."""
+    frames: str = "keyframes"
+    """Track the official keyframes (``keyframes``, the headline protocol) or every frame
+    (``all``)."""
+    max_frames: int | None = None
+    """Track at most this many frames per sequence."""
+    objects: tuple[int, ...] | None = None
+    """Object ids to track (default: every annotated object of the sequence)."""
+    keyframes_file: str | None = None
+    """A keyframe list (YCB-V toolbox ``keyframe.txt`` or ``keyframes.json``) overriding the
+    dataset's own."""
+    tracker_config: TrackerConfig = field(default_factory=TrackerConfig)
+    """The tracking loop's settings (observed points per object, init noise, ...)."""
+
+    def __post_init__(self):
+        """The reinit text is parsed once, here (ValueError explains a bad one; a parsed
+        ``ReinitPolicy`` is kept as its text): ``policy`` is the object."""
+        policy = parse_reinit_policy(self.reinit)
+        if not isinstance(self.reinit, str):
+            object.__setattr__(self, "reinit", str(policy))
+        object.__setattr__(self, "_policy", policy)
+
+    @property
+    def policy(self) -> ReinitPolicy:
+        """The parsed reinit policy."""
+        return self._policy
