@@ -11,8 +11,9 @@ from typing import List, Optional
 
 import typer
 from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar
-from trackagent.cli.options import FRAMES, deprecated_option, one_of, renamed
+from trackagent.cli.options import deprecated_option, one_of, renamed
 from trackagent.cli.signals import exit_code
+from trackagent.run.config import FRAMES
 
 DATA_HELP = ("Named datasets (ycbv-synth, ycbv-replica, ycbv) live in $TRACKAGENT_DATA, else "
              "$XDG_CACHE_HOME/trackagent, else ~/.cache/trackagent, wherever you run the command.")

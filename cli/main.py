@@ -23,10 +23,10 @@ from trackagent.cli.common import (
     threads_option,
     warn_oversubscribed,
 )
-from trackagent.cli.options import FRAMES, MODEL_UNITS, config_help, config_option, one_of
+from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import train_cmd
 from trackagent.cli.view import view_cmd
-from trackagent.run.config import RunConfig
+from trackagent.run.config import FRAMES, RunConfig
 
 # Only typer and the standard-library config modules are imported above (not rich, numpy,
 # torch, open3d, ...): `--version`, `--help` and usage errors answer at once. Each command

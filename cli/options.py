@@ -14,7 +14,6 @@ from typing import Any
 import typer
 
 from trackagent.cli.common import console
-from trackagent.run.config import FRAMES  # the values of --frames (track, eval, load replica)
 
 MODEL_UNITS = ("mm", "m")
 """The values of ``--model-units``."""

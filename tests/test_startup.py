@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -60,7 +61,7 @@ def test_usage_error_before_any_work(args, option, tmp_path, monkeypatch):
     monkeypatch.setenv("TRACKAGENT_DATA", str(tmp_path / "data"))
     code, modules, out = cli_modules(*args)
     assert code == 2, out
-    assert f"Invalid value for {option}" in out and "Traceback" not in out
+    assert re.search(f"Invalid value for '?{option}'?:", out) and "Traceback" not in out, out
     assert not (tmp_path / "data").exists()  # the scene was not generated first
     assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
 
