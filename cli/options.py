@@ -15,8 +15,6 @@ import typer
 
 from trackagent.cli.common import console
 
-FRAMES = ("keyframes", "all")
-"""The values of ``--frames`` (track, eval, load replica)."""
 MODEL_UNITS = ("mm", "m")
 """The values of ``--model-units``."""
 
