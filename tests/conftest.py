@@ -104,6 +104,22 @@ def box_sources(moving_box, tmp_path_factory):
     return root, model, poses, depths
 
 
+@pytest.fixture(scope="session")
+def synth_tiny(tmp_path_factory, egl_renderer_cls) -> Path:
+    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (``trackagent load``) once per
+    session: the end-to-end CLI tests of several modules read it and never write into it
+    (a test that breaks a dataset copies it first)."""
+    from trackagent.cli.main import app
+    from typer.testing import CliRunner
+
+    root = tmp_path_factory.mktemp("data") / "tiny"
+    res = CliRunner().invoke(app, ["load", "ycbv-synth", "--out", str(root), "--scenes", "48,49",
+                                   "--scene-frames", "8"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    assert "000048" in res.output and "000049" in res.output
+    return root
+
+
 @pytest.fixture(autouse=True)
 def _isolated_cwd(tmp_path_factory, monkeypatch):
     """Every test runs in an empty working directory: default outputs (``runs/...``) and named

@@ -15,14 +15,10 @@ def invoke(*args):
     return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory, egl_renderer_cls):
-    """A synthetic dataset made by the CLI itself: scene 48, 8 frames."""
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    res = invoke("load", "ycbv-synth", "--out", root, "--scenes", "48", "--scene-frames", "8")
-    assert res.exit_code == 0, res.output
-    assert "000048" in res.output
-    return root
+@pytest.fixture
+def tiny(synth_tiny):
+    """A synthetic dataset made by the CLI itself: scenes 48 and 49, 8 frames (conftest, shared)."""
+    return synth_tiny
 
 
 @pytest.fixture(scope="module")

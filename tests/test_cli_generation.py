@@ -30,18 +30,18 @@ def cli(*args) -> list[str]:
 
 def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path):
     """A real SIGINT while scene 49 renders: the interrupt hook (cli/common.py) holds the
-    generation after rendered frame 18 of 24 (scene 48 complete) and says so on stderr; the
+    generation after rendered frame 6 of 8 (scene 48 complete) and says so on stderr; the
     signal is sent on that line."""
-    cmd = cli("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48,49", "--scene-frames", "12")
+    cmd = cli("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48,49", "--scene-frames", "4")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(cmd, env={**env, "TRACKAGENT_INTERRUPT_AT": "render:18:wait"},
+    proc = subprocess.Popen(cmd, env={**env, "TRACKAGENT_INTERRUPT_AT": "render:6:wait"},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     split = tmp_path / "test"
     seen = []
     for line in proc.stdout:  # blocks until the hook's line (or the end of a failed run)
         seen.append(line.decode())
-        if b"waiting for a signal after render 18" in line:
+        if b"waiting for a signal after render 6" in line:
             break
     assert proc.poll() is None, "".join(seen)
     assert list(read_manifest(split)["scenes"]) == ["000048"]
@@ -54,7 +54,7 @@ def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path
     assert res.returncode == 0, res.stderr
     assert "scene(s) 48 already complete" in res.stderr and "--force" not in res.stderr
     assert BopDataset(tmp_path).scene_ids() == [48, 49] and hidden(split) == []
-    assert len(BopDataset(tmp_path).scene(49).im_ids) == 12
+    assert len(BopDataset(tmp_path).scene(49).im_ids) == 4
 
 
 def test_load_refuses_a_split_made_with_other_settings(egl_renderer_cls, tmp_path):
@@ -90,21 +90,23 @@ def test_a_scene_left_by_an_interrupted_generation_is_named_with_the_fix(egl_ren
     assert "interrupted" in res.output and f"trackagent load ycbv-synth --out {tmp_path} --scenes 49 --scene-frames 3" in res.output
 
 
-def test_ctrl_c_in_first_use_generation_then_the_next_track_generates_and_tracks(egl_renderer_cls, tmp_path):
+def test_ctrl_c_in_first_use_generation_then_the_next_track_generates_and_tracks(egl_renderer_cls, tmp_path,
+                                                                                 monkeypatch):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "TRACKAGENT_DATA": str(tmp_path)}
     root = tmp_path / "ycbv-synth"
-    made = subprocess.run(cli("load", "ycbv-synth", "--out", root, "--scenes", "48", "--scene-frames", "12"), env=env,
-                          capture_output=True, text=True, timeout=300)
-    assert made.returncode == 0, made.stderr
-    track = cli("track", "49", "--tracker", "icp", "--frames", "all", "--max-frames", "3", "--out", tmp_path / "run")
-    # Ctrl-C after the first rendered frame of scene 49 (the interrupt hook, cli/common.py)
-    proc = subprocess.run(track, env={**env, "TRACKAGENT_INTERRUPT_AT": "render:1"}, stdout=subprocess.PIPE,
-                          stderr=subprocess.STDOUT, timeout=300)
-    out = proc.stdout.decode()
-    assert proc.returncode == 130, out
-    assert "interrupted: 0 of 1 scene(s) complete; the next command generates the rest" in out
+    generate_synth(root, SynthConfig(scenes=(48,), frames=3, width=160, height=120))
+    args = ("track", "49", "--tracker", "icp", "--frames", "all", "--max-frames", "3", "--out", tmp_path / "run")
+    # Ctrl-C after the first rendered frame of scene 49 (the interrupt hook, cli/common.py; the
+    # same KeyboardInterrupt a Ctrl-C raises, so in-process here; the next command is a real one)
+    monkeypatch.setenv("TRACKAGENT_DATA", str(tmp_path))
+    monkeypatch.setenv("TRACKAGENT_INTERRUPT_AT", "render:1")
+    cut = runner.invoke(app, [str(a) for a in args])
+    monkeypatch.delenv("TRACKAGENT_INTERRUPT_AT")
+    assert cut.exit_code == 130, cut.output
+    assert "interrupted: 0 of 1 scene(s) complete; the next command generates the rest" in cut.output
+    assert "Traceback" not in cut.output
     assert hidden(root / "test") == [] and not (root / "test" / "000049").exists()
-    res = subprocess.run(track, env=env, capture_output=True, text=True, timeout=300)
+    res = subprocess.run(cli(*args), env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert "first use of scene(s) 49" in res.stderr and "All Frames" in res.stdout
     assert BopDataset(root).scene_ids() == [48, 49] and not read_manifest(root / "test")["pending"]

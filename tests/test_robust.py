@@ -36,13 +36,10 @@ def one_line(res, code, *needles):
             assert n in text, res.output
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory, egl_renderer_cls):
-    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI."""
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    res = invoke("load", "ycbv-synth", "--out", root, "--scenes", "48,49", "--scene-frames", "8")
-    assert res.exit_code == 0, res.output
-    return root
+@pytest.fixture
+def tiny(synth_tiny):
+    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (conftest, shared)."""
+    return synth_tiny
 
 
 def _mesh(path: Path, extent_units: float) -> Path:
@@ -133,7 +130,7 @@ def test_ctrl_c_stops_with_one_line_and_exit_130(tiny, tmp_path):
     finished job kept; --resume finishes the run."""
     out = tmp_path / "e"
     proc = subprocess.run(_cli("eval", "--dataset", tiny, "--scenes", "48,49", "--trackers", "icp,trackagent",
-                               "--frames", "all", "--out", out),
+                               "--frames", "all", "--max-frames", "3", "--out", out),
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600,
                           env={**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "200",
                                "TRACKAGENT_INTERRUPT_AT": "job:1"})
@@ -149,7 +146,7 @@ def test_ctrl_c_stops_with_one_line_and_exit_130(tiny, tmp_path):
     assert not (out / "summary.json").exists() and not list(out.glob("records_*.csv"))
     # resuming finishes the run
     res = invoke("eval", "--dataset", tiny, "--scenes", "48,49", "--trackers", "icp,trackagent", "--frames", "all",
-                 "--out", out, "--resume")
+                 "--max-frames", "3", "--out", out, "--resume")
     assert res.exit_code == 0, res.output
     assert json.loads((out / "config.json").read_text())["status"] == "complete"
 
@@ -201,7 +198,7 @@ def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
     from trackagent.run.sequence import RunConfig
 
     cfg = EvalConfig(dataset=str(tiny), scenes=(48, 49), trackers=("icp", "trackagent"),
-                     run=RunConfig(frames="all"))
+                     run=RunConfig(frames="all", max_frames=3))
     full = evaluate(cfg, tmp_path / "full")
 
     def stop(label, done, total):

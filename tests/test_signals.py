@@ -106,14 +106,10 @@ def test_sigint_honoured_when_inherited_as_ignored(long_folder, tmp_path):
     _assert_interrupted(out, text, proc.returncode)
 
 
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory, egl_renderer_cls):
-    """Synthetic scene 48, 8 frames, made by the CLI."""
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    res = subprocess.run(CLI + ["load", "ycbv-synth", "--out", str(root), "--scenes", "48", "--frames", "8"],
-                         capture_output=True, text=True, env=ENV)
-    assert res.returncode == 0, res.stderr
-    return root
+@pytest.fixture
+def tiny(synth_tiny):
+    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (conftest, shared)."""
+    return synth_tiny
 
 
 def test_sigterm_on_eval_keeps_finished_jobs(tiny, tmp_path):
@@ -176,8 +172,8 @@ def test_sigterm_on_load_keeps_finished_scenes(tmp_path, egl_renderer_cls):
     from trackagent.data.synth import SynthConfig, synth_scene_status
 
     root = tmp_path / "d"
-    cfg = SynthConfig(scenes=(48, 49), frames=30)  # 60 frames: rendered serially, scene by scene
-    proc = subprocess.Popen(CLI + ["load", "ycbv-synth", "--out", str(root), "--scenes", "48,49", "--frames", "30"],
+    cfg = SynthConfig(scenes=(48, 49), frames=12)  # 24 frames: rendered serially, scene by scene
+    proc = subprocess.Popen(CLI + ["load", "ycbv-synth", "--out", str(root), "--scenes", "48,49", "--scene-frames", "12"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
     _wait_for(lambda: (root / "test").is_dir() and synth_scene_status(root, cfg).get(48) == "done", proc)
     proc.send_signal(signal.SIGTERM)
