@@ -24,5 +24,17 @@ if [ ! -f "$stamp" ]; then
   rm -f .venv/.installed-*
   .venv/bin/python -c "import trackagent" && touch "$stamp"
 fi
-.venv/bin/python -c "import trackagent, open3d, moderngl, rerun, torch" 
+# The import check also byte-compiles, once, what the commands import: "compiles on first use"
+# above is false where PYTHONDONTWRITEBYTECODE is set (many containers and CI images), and then
+# every process recompiles torch, open3d & co. (~9 s of CPU per `trackagent` start, measured).
+env -u PYTHONDONTWRITEBYTECODE .venv/bin/python -c "
+import importlib
+for m in ('trackagent.cli.main', 'trackagent.eval.evaluate', 'trackagent.eval.executors', 'trackagent.train.trainer',
+          'trackagent.track.icp', 'trackagent.agent.updater', 'trackagent.render', 'trackagent.viewers.rerun_tracer',
+          'trackagent.viewers.plots', 'open3d', 'moderngl', 'rerun', 'torch', 'torch.distributed', 'ray'):
+    try:
+        importlib.import_module(m)
+    except ImportError:
+        if m != 'ray': raise  # ray: the optional cluster extra
+"
 echo "set-up done: .venv/bin/trackagent --help"
