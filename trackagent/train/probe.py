@@ -108,7 +108,10 @@ def _probe_scene_ids(synth: SynthConfig, objects: tuple[int, ...], max_scenes: i
 
 def build_probe_set(cfg: ProbeConfig, points: int, cache_dir: str | Path | None = None,
                     objects: tuple[int, ...] = YCBV_IDS, synth: SynthConfig | None = None) -> ProbeSet:
-    """Render (or load from ``cache_dir``) the probe set with segments of ``points`` points."""
+    """Render (or load from ``cache_dir``) the probe set with segments of ``points`` points.
+    Fewer samples than objects (a smoke run's ``--probe-samples 3``) draw one sample each from
+    the first ``cfg.samples`` objects, so only the scenes those objects need are rendered."""
+    objects = tuple(objects)[:max(cfg.samples, 1)]
     synth = synth or SynthConfig(split="train", frames=cfg.scene_frames, seed=cfg.seed)
     path = None
     if cache_dir is not None:
