@@ -244,12 +244,12 @@ def test_replay_resumes_from_the_saved_estimate(tracked):
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, egl_renderer_cls):
-    """A tiny agent trained by the CLI (1 epoch, 1 batch)."""
+    """A tiny agent trained by the CLI (1 epoch, 1 batch; 16^3 surface grids, not the shipped 96^3)."""
     out = tmp_path_factory.mktemp("train") / "run"
     res = invoke("train", "--out", out, "--n-scenes", "1", "--n-val-scenes", "1", "--scene-frames", "12",
                  "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--widths", "8,16",
-                 "--segment-points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0",
-                 "--export", out / "shipped.pt")
+                 "--segment-points", "32", "--model-points", "32", "--model-grid", "16", "--threads", "1",
+                 "--probe-samples", "0", "--export", out / "shipped.pt")
     assert res.exit_code == 0, res.output
     assert "epoch 1/1: 100 agent steps" in res.output  # one summary line per epoch
     return out
@@ -260,7 +260,8 @@ def test_train_cli_writes_checkpoint_log_and_plot(trained):
         assert (trained / name).is_file(), name
     res = invoke("train", "--out", trained, "--n-scenes", "1", "--n-val-scenes", "1", "--scene-frames", "12",
                  "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--widths", "8,32",
-                 "--segment-points", "32", "--model-points", "32", "--threads", "1", "--probe-samples", "0")
+                 "--segment-points", "32", "--model-points", "32", "--model-grid", "16", "--threads", "1",
+                 "--probe-samples", "0")
     one_error_line(res, "other settings (widths)", "--restart")
 
 

@@ -91,10 +91,10 @@ def test_sigint_stops_process_workers_and_the_rerun_completes(egl_renderer_cls, 
     """Ctrl-C with scenes rendering in worker processes: the parent stops them at once; no
     staging folder is left; calling again finishes the rest."""
     # the parent prints a line as soon as a first scene is in the manifest; the test sends a
-    # real SIGINT on that line (scenes of 40 frames each are still rendering then)
+    # real SIGINT on that line (scenes of 20 frames each are still rendering then)
     script = ("import sys\nfrom pathlib import Path\n"
               "from trackagent.data.synth import SynthConfig, generate_synth, read_manifest\n"
-              "cfg = SynthConfig(scenes=(48, 49, 50, 51), frames=40, width=160, height=120)\n"
+              "cfg = SynthConfig(scenes=(48, 49, 50, 51), frames=20, width=160, height=120)\n"
               "said = []\n"
               "def progress(done, total):\n"
               "    if not said and read_manifest(Path(sys.argv[1]) / 'test')['scenes']:\n"
@@ -115,7 +115,7 @@ def test_sigint_stops_process_workers_and_the_rerun_completes(egl_renderer_cls, 
     out = proc.communicate(timeout=20)[0].decode()
     assert proc.returncode != 0 and "KeyboardInterrupt" in out
     assert hidden(split) == []
-    status = synth_scene_status(tmp_path, SynthConfig(scenes=(48, 49, 50, 51), frames=40, width=160, height=120))
+    status = synth_scene_status(tmp_path, SynthConfig(scenes=(48, 49, 50, 51), frames=20, width=160, height=120))
     assert "done" in status.values() and "missing" in status.values()
     res = subprocess.run([sys.executable, "-c", script, str(tmp_path)], env=env, capture_output=True, timeout=300)
     assert res.returncode == 0, res.stderr.decode()

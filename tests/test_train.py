@@ -30,7 +30,7 @@ from trackagent.train.trainer import _Trainer
 REPO = Path(__file__).resolve().parents[1]
 
 TINY_AGENT = replace(TRAIN_AGENT, widths=(8, 16, 32), head_width=32, source_points=32, target_points=32,
-                     iterations=3)
+                     iterations=3, model_grid=16)  # the surface-grid path, 16^3 cells (the shipped 96^3: ~1 s per object)
 TINY = dict(agent=TINY_AGENT, trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
             batches_per_epoch=2, batch_size=2, val_trajectories=2, buffer_size=8, threads=1, probe_samples=3)
 
