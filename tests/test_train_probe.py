@@ -24,6 +24,18 @@ def probe_set(egl_renderer_cls, tmp_path_factory):
     return ps
 
 
+def test_fewer_samples_than_objects_render_only_what_they_need(egl_renderer_cls, monkeypatch):
+    """One sample of objects (2, 3): object 2's, from the scenes up to object 2's first
+    appearance (3001-3004 of this SynthConfig; object 3 first shows in 3009)."""
+    import trackagent.train.probe as probe
+
+    real, rendered = probe.scene_pools, []
+    monkeypatch.setattr(probe, "scene_pools", lambda sid, *a, **k: rendered.append(sid) or real(sid, *a, **k))
+    ps = build_probe_set(ProbeConfig(samples=1, scene_frames=2, max_scenes=30), 24, None, objects=(2, 3), synth=SYNTH)
+    assert ps.obj_ids.tolist() == [2]
+    assert rendered == probe._probe_scene_ids(SYNTH, (2,), 30) == [3001, 3002, 3003, 3004]
+
+
 def test_probe_set_is_balanced_and_perturbed(probe_set: ProbeSet):
     assert probe_set.segments.shape == (6, 24, 3)
     assert sorted(set(probe_set.obj_ids.tolist())) == [2, 3]
