@@ -15,7 +15,7 @@ def invoke(*args):
     return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def tiny(synth_tiny):
     """A synthetic dataset made by the CLI itself: scenes 48 and 49, 8 frames (conftest, shared)."""
     return synth_tiny

@@ -36,7 +36,7 @@ def one_line(res, code, *needles):
             assert n in text, res.output
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def tiny(synth_tiny):
     """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (conftest, shared)."""
     return synth_tiny

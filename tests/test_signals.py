@@ -106,7 +106,7 @@ def test_sigint_honoured_when_inherited_as_ignored(long_folder, tmp_path):
     _assert_interrupted(out, text, proc.returncode)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def tiny(synth_tiny):
     """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (conftest, shared)."""
     return synth_tiny
