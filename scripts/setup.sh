@@ -76,6 +76,18 @@ if [ ! -f "$stamp" ]; then
 else
   step "trackagent and its dependencies already installed for this pyproject.toml ($stamp): pip skipped"
 fi
-step "checking the imports: trackagent, open3d, moderngl, rerun, torch"
-run .venv/bin/python -c "import trackagent, open3d, moderngl, rerun, torch"
+# The import check also byte-compiles, once, what the commands import: "compiles on first use"
+# above is false where PYTHONDONTWRITEBYTECODE is set (many containers and CI images), and then
+# every process recompiles torch, open3d & co. (~9 s of CPU per `trackagent` start, measured).
+step "checking the imports (trackagent, open3d, moderngl, rerun, torch) and byte-compiling what the commands import"
+run env -u PYTHONDONTWRITEBYTECODE .venv/bin/python -c "
+import importlib
+for m in ('trackagent.cli.main', 'trackagent.eval.evaluate', 'trackagent.eval.executors', 'trackagent.train.trainer',
+          'trackagent.track.icp', 'trackagent.agent.updater', 'trackagent.render', 'trackagent.viewers.rerun_tracer',
+          'trackagent.viewers.plots', 'open3d', 'moderngl', 'rerun', 'torch', 'torch.distributed', 'ray'):
+    try:
+        importlib.import_module(m)
+    except ImportError:
+        if m != 'ray': raise  # ray: the optional cluster extra
+"
 step "done in $SECONDS s${DRY:+ (dry run: nothing changed)}: .venv/bin/trackagent --help"
