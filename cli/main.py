@@ -24,7 +24,7 @@ from trackagent.cli.common import (
     warn_oversubscribed,
 )
 from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_of
-from trackagent.cli.train import train_cmd
+from trackagent.cli.train import train_cmd, train_detector_cmd
 from trackagent.cli.view import view_cmd
 from trackagent.run.config import FRAMES, RunConfig
 
@@ -37,6 +37,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
 app.add_typer(load_cmds.app, name="load")
 app.add_typer(demo_cmds.app, name="demo")
 app.command("train")(train_cmd)
+app.command("train-detector")(train_detector_cmd)
 app.command("bench")(bench_cmd)
 app.command("view")(view_cmd)
 
@@ -70,7 +71,7 @@ def _check_trackers(names, hint: str) -> None:
 
 
 def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
-                checkpoint=None):
+                checkpoint=None, detector=None):
     """The RunConfig of track / eval; a malformed option is a usage error, raised before any
     dataset is generated or heavy module imported."""
     from trackagent.data.ids import parse_ids
@@ -89,7 +90,7 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
         raise typer.BadParameter(str(exc), param_hint="--reinit")
     tc = TrackerConfig(points_per_segment=points, init_noise_deg=deg, init_noise_mm=mm)
     return RunConfig(tracker=tracker, checkpoint=str(checkpoint) if checkpoint else None,
-                     reinit=policy, init=init, frames=frames,
+                     reinit=policy, detector=str(detector) if detector else None, init=init, frames=frames,
                      max_frames=max_frames, objects=tuple(parse_ids(objects)) if objects else None,
                      keyframes_file=str(keyframes) if keyframes else None, tracker_config=tc)
 
@@ -109,6 +110,7 @@ _OPT_MAX_FRAMES = config_option(_RUN, "max_frames", "--max-frames", min=1, metav
 _OPT_TRACKER = config_option(_RUN, "tracker", "--tracker", metavar="NAME")
 _OPT_CHECKPOINT = config_option(_RUN, "checkpoint", "--checkpoint", metavar="FILE")
 _OPT_REINIT = config_option(_RUN, "reinit", "--reinit", metavar="POLICY")
+_OPT_DETECTOR = config_option(_RUN, "detector", "--detector", metavar="FILE")
 _OPT_INIT = config_option(_RUN, "init", "--init", metavar="SOURCE")
 _OPT_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all", callback=one_of(FRAMES))
 _OPT_KEYS = config_option(_RUN, "keyframes_file", "--keyframes", metavar="FILE")
@@ -147,6 +149,7 @@ def track(
     checkpoint: Optional[Path] = _OPT_CHECKPOINT,
     reinit: Optional[str] = config_option(_RUN, "reinit", "--reinit", metavar="POLICY", default=None,
                                           help=f"Default: {_RUN.reinit} on a dataset, auto with --source."),
+    detector: Optional[Path] = _OPT_DETECTOR,
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
     max_frames: Optional[int] = _OPT_MAX_FRAMES,
@@ -222,7 +225,7 @@ def track(
 
     scene_id = parse_scene(seq)
     cfg = _run_config(tracker, reinit or _RUN.reinit, init, frames, max_frames, objects, keyframes, init_noise,
-                      points, checkpoint)
+                      points, checkpoint, detector)
     # the options are checked: now the library (numpy, the renderer; torch for the agent)
     from trackagent.data.catalog import open_dataset
     from trackagent.data.objects import load_mesh_object
@@ -317,6 +320,7 @@ def eval_(
         None, "--checkpoint", metavar="[TRACKER=]FILE",
         help="TRACKER=FILE (repeatable), or FILE for the single agent tracker."),
     reinit: str = _OPT_REINIT,
+    detector: Optional[Path] = _OPT_DETECTOR,
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
     max_frames: Optional[int] = _OPT_MAX_FRAMES,
@@ -360,7 +364,7 @@ def eval_(
         _check_trackers(names, "--trackers")
         protocol = dict(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
                         run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
-                                        init_noise, points),
+                                        init_noise, points, detector=detector),
                         checkpoints=_checkpoints(checkpoint or [], names))
     from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
     from trackagent.eval.executors import check_executor, executor_option

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
@@ -198,3 +198,36 @@ def _run(cfg, out: Path, restart: bool, cache: Optional[Path], export: Optional[
     if export:
         export_checkpoint(final, export)
         console.print(f"exported to {export} ({export.stat().st_size / 2**20:.1f} MiB)")
+
+
+@friendly
+def train_detector_cmd(
+    records: List[Path] = typer.Argument(..., metavar="RECORDS...", help="Records tables (records.csv, "
+                                         "records_<tracker>.csv) or run directories of runs with ground truth."),
+    out: Path = typer.Option(Path("runs/loss_detector.json"), "--out", metavar="FILE", help="Detector file to write."),
+    lost_mm: float = typer.Option(30.0, "--lost-mm", min=0.0, metavar="MM",
+                                  help="A sample is lost when its ADD after the frame exceeds this."),
+    tracker: Optional[str] = typer.Option(None, "--tracker", metavar="NAME",
+                                          help="Tracker the rollouts are of (recorded in the file; default: from "
+                                          "the records' names)."),
+    l2: float = typer.Option(1e-2, "--l2", min=0.0, metavar="W", help="L2 penalty on the standardised weights."),
+):
+    """Fit a loss detector (what --reinit learned reads) on labelled rollouts: the records of
+    track / eval runs on scenes with ground truth. Prints its held-out precision / recall."""
+    from trackagent.score.records import find_records
+    from trackagent.train.detector import train_detector
+
+    paths = [find_records(p, tracker) if p.is_dir() else p for p in records]
+    name = tracker or next((p.stem[len("records_"):] for p in paths if p.stem.startswith("records_")), "")
+    try:
+        det, report = train_detector(paths, lost_mm=lost_mm, tracker=name, l2=l2)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="RECORDS") from None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    det.save(out)
+    console.print(f"{report['samples']} samples ({report['lost']} lost, ADD > {lost_mm:g} mm) from "
+                  f"{report['scenes']} scene(s); signals: {', '.join(det.signals)}")
+    for row in report.get("held_out", {}).get("table", []):
+        console.print(f"  held out, p > {row['threshold']:.1f}: precision {row['precision']:.2f}, "
+                      f"recall {row['recall']:.2f} ({row['fired']} fired)")
+    console.print(f"wrote {out}")

@@ -27,6 +27,7 @@ from trackagent.data.sources.checks import check_setup
 from trackagent.data.sources.poses import check_rigid
 from trackagent.run.registry import make_updater
 from trackagent.runtime import DEFAULT_THREADS, set_threads
+from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop, _light
 from trackagent.track.reinit import (
     InitPoseSource,
@@ -114,17 +115,21 @@ class Tracker:
     one object, or ``{obj_id: (4, 4)}``); ``init``: ``results:FILE`` (a BOP results CSV, also
     used for reinits) instead; neither: objects wait for ``set_pose``. ``reinit``: a reinit
     policy (``trackagent.track.reinit``); ``on_lost``: ``hold`` (keep tracking from the current pose,
-    record ``lost``) or ``init-pose`` (re-read the initial poses) when a trigger fires.
+    record ``lost``) or ``init-pose`` (re-read the initial poses) when a trigger fires;
+    ``detector``: the loss detector file of a ``learned`` policy (default: the shipped one of
+    the updater's tracker).
     """
 
     def __init__(self, models: Iterable[ModelSpec] | Mapping[int, ModelSpec], updater, *,
                  init_pose=None, init: str | None = None, reinit: str = DEFAULT_REINIT, on_lost: str = "hold",
                  config: TrackerConfig | None = None, tracer: Tracer | None = None, model_units: str = "mm",
-                 keep_records: bool = True):
+                 keep_records: bool = True, detector: str | Path | None = None):
         self.models = load_models(models, model_units)
         self.obj_ids = sorted(self.models)
         self.source = _init_source(self.obj_ids, init_pose, init, on_lost)
-        self.loop = TrackingLoop(self.models, updater, parse_reinit_policy(reinit), self.source, config)
+        policy = parse_reinit_policy(reinit)
+        self.loop = TrackingLoop(self.models, updater, policy, self.source, config,
+                                 detector=load_detector(detector, updater.name) if policy.uses_detector else None)
         self._session = self.loop.start(self.obj_ids, tracer)
         self.keep_records = keep_records
         self._checked = False

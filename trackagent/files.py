@@ -1,4 +1,5 @@
-"""Atomic file writes (temp file + rename, so a reader never sees half a file) and strict JSON."""
+"""Atomic file writes (temp file + rename, so a reader never sees half a file), strict JSON, and
+where the shipped files (checkpoints, loss detectors) are."""
 
 from __future__ import annotations
 
@@ -11,7 +12,21 @@ from typing import Iterator
 
 import numpy as np
 
-__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json"]
+__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json", "SHIPPED_DIRS", "shipped_path"]
+
+_PACKAGE = Path(__file__).resolve().parent
+SHIPPED_DIRS = (_PACKAGE / "checkpoints", _PACKAGE.parent / "data" / "checkpoints")
+"""Where the shipped files are: ``trackagent/checkpoints`` in an installed wheel (package data,
+from ``data/checkpoints``), ``<repo>/data/checkpoints`` in the source tree (editable)."""
+
+
+def shipped_path(name: str) -> Path:
+    """The shipped file ``name``, found in the installed package or in the source tree's
+    ``data/checkpoints`` (the latter path when in neither)."""
+    for d in SHIPPED_DIRS:
+        if (d / name).is_file():
+            return d / name
+    return SHIPPED_DIRS[-1] / name
 
 
 @contextlib.contextmanager

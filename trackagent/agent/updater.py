@@ -19,6 +19,7 @@ from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_
 from trackagent.agent.geo import plane_terms, robust_weights
 from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.network import AgentNet
+from trackagent.files import shipped_path
 from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
@@ -28,20 +29,9 @@ __all__ = ["AgentUpdater", "DEFAULT_CHECKPOINT", "default_checkpoint"]
 DEFAULT_CHECKPOINT = "trackagent_{fusion}.pt"
 """File name of the shipped checkpoint of a fusion variant in ``data/checkpoints``."""
 
-_PACKAGE = Path(__file__).resolve().parents[1]
-CHECKPOINT_DIRS = (_PACKAGE / "checkpoints", _PACKAGE.parent / "data" / "checkpoints")
-"""Where the shipped checkpoints are: ``trackagent/checkpoints`` in an installed wheel (package
-data, from ``data/checkpoints``), ``<repo>/data/checkpoints`` in the source tree (editable)."""
-
-
 def default_checkpoint(fusion: str = "hybrid") -> Path:
-    """The shipped checkpoint of ``fusion`` (``trackagent_<fusion>.pt``), found in the installed
-    package or in the source tree's ``data/checkpoints`` (the latter path when in neither)."""
-    name = DEFAULT_CHECKPOINT.format(fusion=fusion)
-    for d in CHECKPOINT_DIRS:
-        if (d / name).is_file():
-            return d / name
-    return CHECKPOINT_DIRS[-1] / name
+    """The shipped checkpoint of ``fusion`` (``trackagent_<fusion>.pt``; ``trackagent.files.shipped_path``)."""
+    return shipped_path(DEFAULT_CHECKPOINT.format(fusion=fusion))
 
 
 class AgentUpdater:

@@ -36,6 +36,7 @@ from trackagent.score.summary import (
     summarise,
     table_markdown,
 )
+from trackagent.track.detector import load_detector
 from trackagent.track.reinit import parse_reinit_source
 
 __all__ = [ "EvalConfig",
@@ -153,6 +154,8 @@ def check_evaluation(cfg: EvalConfig, executor=None) -> BopDataset:
         raise EvalError(str(exc)) from None
     for name in cfg.trackers:
         load_updater(name, dict(cfg.checkpoints).get(name))
+        if cfg.run.policy.uses_detector:
+            load_detector(cfg.run.detector, name)
     return dataset
 
 

@@ -45,7 +45,10 @@ class RunConfig:
     """Agent checkpoint (default: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"
     """Reinit policy: none | every:N | visibility[:TAU_MM,MIN_FRACTION] |
-    auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX]."""
+    auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX] | learned[:P_MIN,WINDOW] (a trigger may end with
+    +budget:N)."""
+    detector: str | None = None
+    """Loss detector file of the learned reinit policy (default: the shipped one of the tracker)."""
     init: str = "gt"
     """Reinit source: gt | results:FILE (a BOP results CSV)."""
     frames: str = "keyframes"

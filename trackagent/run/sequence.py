@@ -36,6 +36,7 @@ from trackagent.score.records import (
     write_records,
 )
 from trackagent.score.summary import ms_per_frame, result_rows, summarise
+from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop
 from trackagent.track.reinit import parse_reinit_source
 from trackagent.track.tracing import (
@@ -122,8 +123,9 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
     except (ValueError, BopError) as exc:
         raise EvalError(str(exc)) from None
     models = _models(obj_ids, models)
+    detector = load_detector(cfg.detector, cfg.tracker) if policy.uses_detector else None
     tracker = TrackingLoop(models, updater or make_updater(cfg.tracker, checkpoint=cfg.checkpoint), policy, source,
-                      cfg.tracker_config, renderer=renderer)
+                           cfg.tracker_config, renderer=renderer, detector=detector)
     return SequencePlan(dataset, scene, cfg, ids, obj_ids, tracker)
 
 
@@ -147,6 +149,9 @@ def tracker_settings(tracker: TrackingLoop) -> dict:
     if ckpt:
         conf["updater"] = {**conf["updater"], "checkpoint": str(Path(ckpt).resolve()),
                            "checkpoint_sha256": file_sha256(ckpt)}
+    if conf.get("detector"):
+        conf["detector_sha256"] = file_sha256(conf["detector"])
+        conf["detector"] = str(Path(conf["detector"]).resolve())
     return conf
 
 

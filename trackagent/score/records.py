@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import groupby
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -20,6 +20,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from trackagent.files import atomic_path
+from trackagent.score.quality import SIGNALS
 
 __all__ = ["RecordRow", "write_records", "read_records",
            "RunError", "TrackerNotInRun", "find_records", "record_cells"]
@@ -27,7 +28,7 @@ __all__ = ["RecordRow", "write_records", "read_records",
 COLUMNS = ["scene_id", "im_id", "index", "obj_id", "reinit", "reinit_reason", "event",
            "visibility", "n_points", "add_mm", "adi_mm", "render_ms", "preprocess_ms",
            "update_ms", "total_ms", "pose", "gt"]
-OPTIONAL_COLUMNS = ["step_size"]
+OPTIONAL_COLUMNS = ["step_size", "p_lost", *(f"sig_{k}" for k in SIGNALS)]
 """Written always, read when present (tables of earlier versions lack them)."""
 
 
@@ -60,6 +61,10 @@ class RecordRow:
     gt: np.ndarray | None
     step_size: float = math.nan
     """The agent's final step size averaged over the reinit policy's window (NaN: no agent)."""
+    signals: dict = field(default_factory=dict)
+    """The loss detector's inputs (``trackagent.score.quality.SIGNALS``; empty: not recorded)."""
+    p_lost: float = math.nan
+    """The loss detector's probability that the object is lost (NaN: no detector)."""
 
 
 def _pose_str(T: np.ndarray | None) -> str:
@@ -90,7 +95,7 @@ def record_cells(r: RecordRow) -> list:
             r.event, _num(r.visibility), r.n_points, _num(r.add_mm),
             _num(r.adi_mm), _num(r.render_ms), _num(r.preprocess_ms),
             _num(r.update_ms), _num(r.total_ms), _pose_str(r.pose), _pose_str(r.gt),
-            _num(r.step_size)]
+            _num(r.step_size), _num(r.p_lost), *(_num(r.signals.get(k, math.nan)) for k in SIGNALS)]
 
 
 def write_records(path: str | Path, rows: Iterable[RecordRow]) -> None:
@@ -168,7 +173,9 @@ def read_records(path: str | Path) -> list[RecordRow]:
                     int(d["n_points"]), float(d["add_mm"]), float(d["adi_mm"]),
                     float(d["render_ms"]), float(d["preprocess_ms"]), float(d["update_ms"]),
                     float(d["total_ms"]), _pose_parse(d["pose"]), _pose_parse(d["gt"]),
-                    float(d.get("step_size") or "nan")))
+                    float(d.get("step_size") or "nan"),
+                    {k: float(d[f"sig_{k}"]) for k in SIGNALS if d.get(f"sig_{k}")},
+                    float(d.get("p_lost") or "nan")))
             except (ValueError, TypeError, KeyError) as exc:
                 raise RunError(f"{path}:{reader.line_num}: malformed row ({exc})") from exc
     return rows

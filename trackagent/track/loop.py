@@ -21,8 +21,10 @@ from trackagent.data.objects import ObjectModel, decimated_mesh
 from trackagent.geometry import depth_to_points, perturb_transform, sample_points
 from trackagent.render import Renderer
 from trackagent.score.metrics import pose_errors_mm
+from trackagent.score.quality import STEP_WINDOW, SurfaceIndex, detector_signals, pose_quality
 from trackagent.timing import section
 from trackagent.track.config import TrackerConfig
+from trackagent.track.detector import LossDetector
 from trackagent.track.reinit import GtSource, ReinitPolicy, ReinitSource
 from trackagent.track.tracing import (
     FrameRecord,
@@ -45,7 +47,7 @@ def _light(rec: FrameRecord) -> FrameRecord:
 
 
 class _ObjectState:
-    __slots__ = ("pose", "prev_segment", "since_init", "initialised", "steps", "tracked", "spent")
+    __slots__ = ("pose", "prev_segment", "since_init", "initialised", "steps", "tracked", "spent", "p_lost")
 
     def __init__(self):
         self.pose: np.ndarray | None = None
@@ -58,6 +60,8 @@ class _ObjectState:
         """Frames tracked since the first initialisation (a ``+budget:N`` policy's credit)."""
         self.spent = 0
         """Reinits the policy's triggers made (scheduled or lost), against that credit."""
+        self.p_lost: list[float] = []
+        """The loss detector's probabilities since the last reinit (the ``learned`` window)."""
 
 
 class TrackingLoop:
@@ -65,8 +69,13 @@ class TrackingLoop:
 
     def __init__(self, models: dict[int, ObjectModel], updater: PoseUpdater,
                  policy: ReinitPolicy, source: ReinitSource | None = None,
-                 config: TrackerConfig | None = None, renderer=None):
+                 config: TrackerConfig | None = None, renderer=None, detector: LossDetector | None = None):
+        if policy.uses_detector and detector is None:
+            raise ValueError(f"reinit policy {policy} needs a loss detector (trackagent.track.detector)")
         self.models = models
+        self.detector = detector
+        """Gives each updated object a probability of being lost (None: no detector)."""
+        self._surfaces = SurfaceIndex()
         self.updater = updater
         self.policy = policy
         self.source = source or GtSource()
@@ -81,7 +90,8 @@ class TrackingLoop:
         """Everything that determines a run, for saving beside results."""
         return {"tracker": self.updater.name, "reinit": str(self.policy),
                 "init": self.source.name, **asdict(self.config),
-                "updater": self.updater.config_dict()}
+                "updater": self.updater.config_dict(),
+                **({"detector": self.detector.path} if self.detector is not None else {})}
 
     def _get_renderer(self, width: int, height: int):
 
@@ -110,10 +120,18 @@ class TrackingLoop:
             return None
         return float(np.mean(st.steps[-n:]))
 
+    def _p_lost_average(self, st: _ObjectState) -> float | None:
+        """Mean of the last ``detector_window`` loss probabilities (None until the window is full)."""
+        n = self.policy.detector_window or 1
+        if len(st.p_lost) < n:
+            return None
+        return float(np.mean(st.p_lost[-n:]))
+
     def _scheduled_reinit(self, st: _ObjectState) -> str:
         if not st.initialised:
             return "init"
-        return self._budgeted(st, self.policy.scheduled(st.since_init, self._step_average(st)))
+        return self._budgeted(st, self.policy.scheduled(st.since_init, self._step_average(st),
+                                                        self._p_lost_average(st)))
 
     def _budgeted(self, st: _ObjectState, reason: str) -> str:
         """``reason`` when the policy's budget allows a triggered reinit now, else ``""`` (the
@@ -266,6 +284,17 @@ class TrackingLoop:
             pose = st.pose if st.pose is not None else np.full((4, 4), np.nan)
             start = start_poses[oid] if start_poses[oid] is not None else pose
             add_mm, adi_mm = pose_errors_mm(self.models[oid], pose, gt.get(oid))
+            signals, p_lost = {}, None
+            if res is not None:
+                with section("quality"):
+                    quality = pose_quality(self.models[oid], pose, start, segments[oid], depth, frame.K,
+                                           n_points[oid], int(masks[oid].sum()), self._surfaces)
+                    recent = st.steps[-STEP_WINDOW:] if res.step_size is not None else []
+                    signals = detector_signals(vis[oid][0], res.step_size,
+                                               float(np.mean(recent)) if recent else None, n_points[oid], quality)
+                if self.detector is not None:
+                    p_lost = self.detector.probability(signals)
+                    st.p_lost.append(p_lost)
             obj_records.append(ObjectFrameRecord(
                 obj_id=oid, cam_from_model=pose.copy(), cam_from_model_init=start,
                 cam_from_model_gt=gt.get(oid), visibility=vis[oid][0], n_points=n_points[oid],
@@ -275,7 +304,7 @@ class TrackingLoop:
                 iterations=res.iterations if res is not None else (),
                 info=res.info if res is not None else {},
                 step_size=res.step_size if res is not None else None, step_size_avg=step_avg,
-                add_mm=add_mm, adi_mm=adi_mm))
+                add_mm=add_mm, adi_mm=adi_mm, signals=signals, p_lost=p_lost))
 
         with section("id_images"):
             rendered_ids = np.zeros(depth.shape, dtype=np.int16)
@@ -302,6 +331,7 @@ class TrackingLoop:
         st.since_init = 0
         st.initialised = True
         st.steps = []
+        st.p_lost = []
         if reason not in ("init", "external"):
             st.spent += 1
         reasons[oid] = reason

@@ -10,6 +10,9 @@ budget, ``POLICY+budget:N`` (e.g. ``auto+budget:30``): each object earns one tri
 per N tracked frames and a trigger that fires without a credit is deferred, so the policy never
 reinits more often than ``every:N`` and spends its reinits where its triggers say the object is
 lost (the fair comparison with ``every:N``: the same number of GT reinits, placed by the trigger).
+``learned:P_MIN[,WINDOW]`` reinits when a learned loss detector (``trackagent.track.detector``)
+gives the object a probability of being lost above P_MIN, averaged over the last WINDOW frames
+(default 1); plain ``learned`` is ``DEFAULT_LEARNED``.
 Standard library only: the CLI checks ``--reinit`` with it before loading anything heavy.
 """
 
@@ -28,8 +31,11 @@ on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and o
 (median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
 "The agent: ..."); the visibility part as before."""
 
-__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "EveryN", "VisibilityTrigger", "AutoTrigger",
-           "parse_reinit_policy"]
+DEFAULT_LEARNED = "learned:0.5,1"
+"""What plain ``learned`` means: reinit when the detector says lost is more likely than not."""
+
+__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
+           "AutoTrigger", "LearnedTrigger", "parse_reinit_policy"]
 
 
 @dataclass(frozen=True)
@@ -40,7 +46,7 @@ class ReinitPolicy:
 
     @property
     def kind(self) -> str:
-        """``none`` | ``every`` | ``visibility`` | ``auto``."""
+        """``none`` | ``every`` | ``visibility`` | ``auto`` | ``learned``."""
         return "none"
 
     @property
@@ -69,11 +75,22 @@ class ReinitPolicy:
         """Frames over which the updater's final step size is averaged (0: not used)."""
         return 0
 
-    def scheduled(self, since_init: int, step_average: float | None) -> str:
+    @property
+    def uses_detector(self) -> bool:
+        """True when the policy reads a learned loss detector's probabilities."""
+        return False
+
+    @property
+    def detector_window(self) -> int:
+        """Frames over which the detector's probability is averaged (0: not used)."""
+        return 0
+
+    def scheduled(self, since_init: int, step_average: float | None, p_lost: float | None = None) -> str:
         """The reason to reinit an initialised object before this frame is tracked (``""``:
         none): ``since_init`` tracked frames since its last (re)init, ``step_average`` the
         updater's final step size averaged over ``step_window`` (None until the window is
-        full or when the updater has none)."""
+        full or when the updater has none), ``p_lost`` the loss detector's probability
+        averaged over ``detector_window`` (None until the window is full or without a detector)."""
         return ""
 
     def within_budget(self, tracked: int, spent: int) -> bool:
@@ -105,7 +122,7 @@ class EveryN(ReinitPolicy):
     def kind(self) -> str:
         return "every"
 
-    def scheduled(self, since_init: int, step_average: float | None) -> str:
+    def scheduled(self, since_init: int, step_average: float | None, p_lost: float | None = None) -> str:
         return f"every:{self.interval}" if since_init >= self.interval else ""
 
     def __str__(self) -> str:
@@ -171,7 +188,7 @@ class AutoTrigger(VisibilityTrigger):
     def step_window(self) -> int:
         return self.window
 
-    def scheduled(self, since_init: int, step_average: float | None) -> str:
+    def scheduled(self, since_init: int, step_average: float | None, p_lost: float | None = None) -> str:
         if step_average is not None and step_average > self.step_max:
             return f"step {step_average:.3g}>{self.step_max:g}"
         return ""
@@ -180,21 +197,56 @@ class AutoTrigger(VisibilityTrigger):
         return f"auto:{self.tau * 1000:g},{self.min_fraction:g},{self.window},{self.step_max:g}{self._budget_text}"
 
 
+@dataclass(frozen=True)
+class LearnedTrigger(ReinitPolicy):
+    """``learned:P_MIN[,WINDOW]``: reinit when the loss detector's probability that the object
+    is lost, averaged over the last ``window`` frames, exceeds ``p_min``."""
+
+    p_min: float = 0.5
+    window: int = 1
+    budget: int = 0
+    """Tracked frames per triggered reinit an object may spend (``+budget:N``; 0: no budget)."""
+
+    @property
+    def kind(self) -> str:
+        return "learned"
+
+    @property
+    def uses_detector(self) -> bool:
+        return True
+
+    @property
+    def detector_window(self) -> int:
+        return self.window
+
+    def within_budget(self, tracked: int, spent: int) -> bool:
+        return self.budget <= 0 or spent < tracked // self.budget
+
+    def scheduled(self, since_init: int, step_average: float | None, p_lost: float | None = None) -> str:
+        if p_lost is not None and p_lost > self.p_min:
+            return f"p_lost {p_lost:.2f}>{self.p_min:g}"
+        return ""
+
+    def __str__(self) -> str:
+        budget = f"+budget:{self.budget}" if self.budget > 0 else ""
+        return f"learned:{self.p_min:g},{self.window}{budget}"
+
+
 def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
     """Parse ``none`` | ``every:N`` | ``visibility:TAU_MM,MIN_FRACTION`` | ``visibility`` |
-    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto``, the triggers optionally with
+    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto`` | ``learned:P_MIN[,WINDOW]`` | ``learned``, the triggers optionally with
     ``+budget:N`` (a policy passes through); ValueError explains. ``str(policy)`` gives the text back."""
     if isinstance(text, ReinitPolicy):
         return text
     text = text.strip().lower()
     usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
              f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
-             f"or auto (= {DEFAULT_AUTO}); a trigger may end with +budget:N (e.g. auto+budget:30)")
+             f"auto (= {DEFAULT_AUTO}), learned:P_MIN[,WINDOW] or learned (= {DEFAULT_LEARNED}); a trigger may end with +budget:N (e.g. auto+budget:30)")
     text, plus, budget_text = text.partition("+")
     budget = 0
     if plus:
         name, _, n = budget_text.partition(":")
-        if name != "budget" or not n.isdigit() or int(n) < 1 or text.partition(":")[0] not in ("visibility", "auto"):
+        if name != "budget" or not n.isdigit() or int(n) < 1 or text.partition(":")[0] not in ("visibility", "auto", "learned"):
             raise ValueError(f"bad reinit policy {text + plus + budget_text!r}: {usage}")
         budget = int(n)
     if text == "none":
@@ -203,6 +255,8 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
         text = DEFAULT_VISIBILITY
     if text == "auto":
         text = DEFAULT_AUTO
+    if text == "learned":
+        text = DEFAULT_LEARNED
     kind, _, arg = text.partition(":")
     try:
         if kind == "every":
@@ -221,6 +275,12 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
             if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1 or n < 1 or not step > 0:
                 raise ValueError
             return AutoTrigger(tau=tau_mm / 1000.0, min_fraction=frac, window=n, step_max=step, budget=budget)
+        if kind == "learned":
+            p_text, _, w_text = arg.partition(",")
+            p, n = float(p_text), int(w_text or 1)
+            if not 0 <= p < 1 or n < 1:
+                raise ValueError
+            return LearnedTrigger(p_min=p, window=n, budget=budget)
     except ValueError:
         pass
     raise ValueError(f"bad reinit policy {text!r}: {usage}")

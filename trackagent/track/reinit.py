@@ -13,16 +13,18 @@ from trackagent.data.bop import read_results_csv
 from trackagent.data.frame import Frame
 from trackagent.track.policies import (
     DEFAULT_AUTO,
+    DEFAULT_LEARNED,
     DEFAULT_VISIBILITY,
     AutoTrigger,
     EveryN,
+    LearnedTrigger,
     ReinitPolicy,
     VisibilityTrigger,
     parse_reinit_policy,
 )
 
-__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "ReinitPolicy", "EveryN", "VisibilityTrigger", "AutoTrigger",
-           "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource", "InitPoseSource",
+__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
+           "AutoTrigger", "LearnedTrigger", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource", "InitPoseSource",
            "parse_reinit_source"]
 
 

@@ -86,6 +86,11 @@ class ObjectFrameRecord:
     table, the summaries and the viewer."""
     adi_mm: float = math.nan
     """ADI (ADD-S) error, mm, likewise."""
+    signals: dict = field(default_factory=dict)
+    """The loss detector's inputs after the update (``trackagent.score.quality.SIGNALS``; empty
+    when the updater did not update the object)."""
+    p_lost: float | None = None
+    """The loss detector's probability that the object is lost after this frame (None without a detector)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,5 +197,6 @@ def rows_from_records(records: Iterable[FrameRecord]) -> list[RecordRow]:
                                   o.reinit_reason, o.event, o.visibility, o.n_points, o.add_mm, o.adi_mm,
                                   t["render"], t["preprocess"], t["update"], t["total"],
                                   o.cam_from_model, o.cam_from_model_gt,
-                                  math.nan if o.step_size_avg is None else float(o.step_size_avg)))
+                                  math.nan if o.step_size_avg is None else float(o.step_size_avg),
+                                  dict(o.signals), math.nan if o.p_lost is None else float(o.p_lost)))
     return rows

@@ -1,0 +1,57 @@
+"""Pose-quality signals (trackagent.score.quality) on the tiny rendered box scene."""
+
+import math
+
+import numpy as np
+from conftest import K, frames_of
+
+from trackagent.geometry import depth_to_points, make_transform, rotation_from_axis_angle
+from trackagent.score.quality import SIGNALS, SurfaceIndex, detector_signals, pose_quality
+from trackagent.track.icp import IcpUpdater
+from trackagent.track.loop import TrackingLoop
+from trackagent.track.reinit import parse_reinit_policy
+
+
+def _segment(model, pose, depth):
+    """The observed points of the box (those within 2 cm of the model at ``pose``)."""
+    pts = depth_to_points(depth, K)
+    local = (pts - pose[:3, 3]) @ pose[:3, :3]
+    inside = np.all(np.abs(local) < np.asarray(model.vertices).max(0) + 0.005, axis=1)
+    return pts[inside]
+
+
+def test_true_pose_explains_the_depth_and_a_wrong_one_does_not(moving_box):
+    model, poses, depths = moving_box
+    T, depth = poses[3], depths[3]
+    seg = _segment(model, T, depth)
+    index = SurfaceIndex()
+    good = pose_quality(model, T, T, seg, depth, K, len(seg), len(seg), index)
+    wrong = make_transform(T[:3, :3] @ rotation_from_axis_angle([0, 0, 0.6]), T[:3, 3] + [0.02, 0, -0.03])
+    bad = pose_quality(model, wrong, T, seg, depth, K, len(seg), len(seg), index)
+    assert good["fit_5mm"] > 0.9 and good["fit_median_mm"] < 3.0
+    assert bad["fit_5mm"] < 0.6 and bad["fit_median_mm"] > good["fit_median_mm"] + 3
+    assert good["proj_front"] < 0.02  # the true pose lies on or behind the observed surface
+    assert bad["proj_front"] > 0.2  # 3 cm towards the camera: in front of what the sensor saw
+    assert good["proj_consistent"] > bad["proj_consistent"]
+    assert good["jump_deg"] == 0.0 and good["jump_mm"] == 0.0
+    assert math.isclose(bad["jump_deg"], np.degrees(0.6), rel_tol=1e-6)
+    assert math.isclose(bad["jump_mm"], np.hypot(20, 30), rel_tol=1e-6)
+
+
+def test_signals_have_every_name_and_nan_where_missing():
+    s = detector_signals(0.8, None, None, 99, {"fit_5mm": 0.5})
+    assert set(s) == set(SIGNALS)
+    assert math.isnan(s["step"]) and math.isnan(s["proj_front"])
+    assert s["fit_5mm"] == 0.5 and math.isclose(s["log_n_points"], math.log(100))
+
+
+def test_loop_records_signals(moving_box):
+    """Every updated object carries the signals (ICP: no step size); no detector, no probability."""
+    model, poses, depths = moving_box
+    recs = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("none")).track(frames_of(poses, depths), [1])
+    for r in recs:
+        sig = r.objects[0].signals
+        assert set(sig) == set(SIGNALS)
+        assert sig["fit_5mm"] > 0.8 and sig["proj_front"] < 0.1  # tracked well (silhouette points may fall on the wall)
+        assert math.isnan(sig["step"])  # ICP reports no step size
+        assert r.objects[0].p_lost is None  # no detector

@@ -1,0 +1,126 @@
+"""How well a pose explains the observed depth after a frame's update: the per-(frame, object)
+signals a loss detector reads (``trackagent.track.detector``), computed by the tracking loop for
+every updater and kept in the records (``q_*`` columns).
+
+All are cheap (one nearest-neighbour query of the sampled segment against the model's surface
+points, one projection of those surface points into the depth image) and do not touch the loop's
+random stream, so poses are the same with or without them:
+
+- ``fit_5mm``, ``fit_median_mm``: the fraction of the sampled segment points within 5 mm of the
+  model surface at the new pose, and their median distance (mm, clipped at 100);
+- ``proj_consistent``, ``proj_front``: of the model's surface points at the new pose that project
+  into the image onto valid depth, the fraction within ``CONSISTENT_M`` of the observed depth, and
+  the fraction lying more than ``FRONT_M`` in front of it (the sensor would have seen the object
+  there: free-space violations, which a tracked object cannot have; self-occluded points lie
+  behind the observed surface and count in neither);
+- ``proj_inside``: the fraction of those surface points that project into the image onto valid depth;
+- ``jump_deg``, ``jump_mm``: the rotation angle and translation of this frame's update;
+- ``seg_ratio``: observed segment pixels over rendered mask pixels at the start pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from trackagent.data.objects import ObjectModel
+from trackagent.geometry import invert_transform, rotation_angle, transform_points
+
+__all__ = ["QUALITY_FEATURES", "CONSISTENT_M", "FRONT_M", "STEP_WINDOW", "SIGNALS", "SurfaceIndex", "pose_quality",
+           "empty_quality", "detector_signals"]
+
+QUALITY_FEATURES = ("fit_5mm", "fit_median_mm", "proj_consistent", "proj_front", "proj_inside",
+                    "jump_deg", "jump_mm", "seg_ratio")
+"""The signals ``pose_quality`` returns, in this order (the records' ``q_<name>`` columns)."""
+
+CONSISTENT_M = 0.01
+"""Metres: a projected surface point agrees with the observed depth within this."""
+FRONT_M = 0.02
+"""Metres: a projected surface point this far in front of the observed depth is a free-space violation."""
+
+
+STEP_WINDOW = 5
+"""Frames over which the ``step_avg`` signal averages the updater's final step size."""
+
+SIGNALS = ("visibility", "step", "step_avg", "log_n_points", "fit_5mm", "log_fit_median_mm",
+           "proj_consistent", "proj_front", "proj_inside", "log_jump_deg", "log_jump_mm", "seg_ratio")
+"""What a loss detector may read of one (frame, object), from ``detector_signals`` (the records'
+``sig_<name>`` columns): the visibility score at the start pose, the updater's final step size
+and its mean over the last ``STEP_WINDOW`` frames since the last reinit, log(1 + segment
+pixels), and the pose-quality signals (mm and degree ones log-scaled)."""
+
+
+class SurfaceIndex:
+    """Nearest-neighbour queries against each model's surface points, built once per object."""
+
+    def __init__(self):
+        self._trees: dict[int, object] = {}
+
+    def distances(self, model: ObjectModel, pts_in_model: np.ndarray) -> np.ndarray:
+        """(N,) distance (metres) of each point to the nearest of the model's surface points."""
+        tree = self._trees.get(model.obj_id)
+        if tree is None:
+            from scipy.spatial import cKDTree  # local: scipy.spatial costs ~1 s to import; only tracking needs it
+
+            tree = self._trees[model.obj_id] = cKDTree(model.points)
+        d, _ = tree.query(pts_in_model, k=1)
+        return np.asarray(d, dtype=np.float64)
+
+
+def empty_quality() -> dict[str, float]:
+    """The signals of an object the updater did not update (all NaN)."""
+    return {k: math.nan for k in QUALITY_FEATURES}
+
+
+def pose_quality(model: ObjectModel, pose: np.ndarray, start: np.ndarray, segment: np.ndarray,
+                 depth: np.ndarray, K: np.ndarray, n_points: int, mask_pixels: int,
+                 index: SurfaceIndex) -> dict[str, float]:
+    """The signals of one updated object (see the module docstring): ``pose`` the new
+    cam_from_model, ``start`` the pose the frame started from, ``segment`` the (N, 3) sampled
+    observed points (camera frame, metres), ``depth`` the (H, W) observed depth (metres, 0 =
+    none), ``n_points`` / ``mask_pixels`` the segment's and the rendered mask's pixel counts."""
+    q = empty_quality()
+    if not np.isfinite(pose).all():
+        return q
+    if len(segment):
+        d = index.distances(model, transform_points(invert_transform(pose), segment))
+        q["fit_5mm"] = float((d < 0.005).mean())
+        q["fit_median_mm"] = float(min(np.median(d) * 1000.0, 100.0))
+    cam = transform_points(pose, model.points)
+    z = cam[:, 2]
+    front = z > 1e-3
+    h, w = depth.shape
+    u = np.full(len(cam), -1, dtype=np.int64)
+    v = np.full(len(cam), -1, dtype=np.int64)
+    u[front] = np.floor(K[0, 0] * cam[front, 0] / z[front] + K[0, 2] + 0.5).astype(np.int64)
+    v[front] = np.floor(K[1, 1] * cam[front, 1] / z[front] + K[1, 2] + 0.5).astype(np.int64)
+    inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    obs = np.zeros(len(cam))
+    obs[inside] = depth[v[inside], u[inside]]
+    valid = inside & (obs > 0)
+    q["proj_inside"] = float(valid.mean())
+    if valid.any():
+        dz = obs[valid] - z[valid]
+        q["proj_consistent"] = float((np.abs(dz) < CONSISTENT_M).mean())
+        q["proj_front"] = float((dz > FRONT_M).mean())
+    delta = invert_transform(start) @ pose
+    q["jump_deg"] = float(np.degrees(rotation_angle(delta[:3, :3])))
+    q["jump_mm"] = float(np.linalg.norm(pose[:3, 3] - start[:3, 3]) * 1000.0)
+    q["seg_ratio"] = float(n_points / mask_pixels) if mask_pixels > 0 else math.nan
+    return q
+
+
+def detector_signals(visibility: float, step: float | None, step_avg: float | None, n_points: int,
+                     quality: dict[str, float]) -> dict[str, float]:
+    """The loss detector's inputs of one (frame, object) (``SIGNALS``): NaN where the loop has no value."""
+    def num(v):
+        return math.nan if v is None else float(v)
+
+    q = {k: num(quality.get(k)) for k in QUALITY_FEATURES}
+    return {"visibility": num(visibility), "step": num(step), "step_avg": num(step_avg),
+            "log_n_points": math.log1p(max(int(n_points), 0)),
+            "fit_5mm": q["fit_5mm"], "log_fit_median_mm": math.log1p(q["fit_median_mm"]),
+            "proj_consistent": q["proj_consistent"], "proj_front": q["proj_front"],
+            "proj_inside": q["proj_inside"], "log_jump_deg": math.log1p(q["jump_deg"]),
+            "log_jump_mm": math.log1p(q["jump_mm"]), "seg_ratio": q["seg_ratio"]}
