@@ -24,10 +24,11 @@ SCENE, FRAMES, SIZE, OBJECTS = 48, 8, (320, 240), (1, 6)
 INIT_NOISE = TrackerConfig(init_noise_deg=5.0, init_noise_mm=10.0, seed=0)
 """One init (reinit none), perturbed by 5 deg / 10 mm with a fixed seed."""
 
-PINNED_ADD_AUC = 92.85
-"""Measured with the shipped trackagent_hybrid.pt on the development machine (CPU, 1 torch
-thread): ``pytest tests/test_checkpoint_accuracy.py -s`` prints it (ADI AUC 98.21; per object
-90.73 / 94.97). Untrained networks of the same config measured 67.85 (seed 0) and 27.05 (seed 1)."""
+PINNED_ADD_AUC = 91.50
+"""Measured with the shipped trackagent_hybrid.pt (BC only, seed 0) on the development machine
+(CPU, 1 torch thread): ``pytest tests/test_checkpoint_accuracy.py -s`` prints it (the BC + PPO
+checkpoint that was the default before, now trackagent_hybrid_ppo.pt, measured 92.85 here).
+Untrained networks of the same config measured 67.85 (seed 0) and 27.05 (seed 1)."""
 TOLERANCE = 3.0
 """AUC points either way: room for float differences across CPUs and torch builds, not for a
 different network."""
