@@ -2,7 +2,9 @@
 recall of lost (frame, object) samples for the ``auto`` policy's two signals — the updater's
 final step size averaged over the last WINDOW frames since the last (re)init, and the
 visibility score — read from the records table of an eval or track run that used any reinit
-policy (the signals are recomputed from the recorded step sizes and visibilities).
+policy (the signals are recomputed from the recorded step sizes and visibilities), and for
+the learned loss detector (``--detector FILE``: its probability recomputed from the records'
+``sig_*`` columns, fired above ``--p-min``; runs without those columns are skipped for it).
 
 A sample is *lost* when its ADD after the frame exceeds ``--lost-mm`` (default 50 mm). A signal
 *fires* on a sample when it would have triggered a reinit before the next frame. Reinit frames
@@ -25,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from trackagent.score.records import read_records
+from trackagent.track.detector import LossDetector
 from trackagent.track.reinit import DEFAULT_AUTO, parse_reinit_policy
 
 
@@ -34,7 +37,7 @@ def samples(rows, window: int) -> dict[str, np.ndarray]:
     by_track = defaultdict(list)
     for r in rows:
         by_track[(r.scene_id, r.obj_id)].append(r)
-    add, step, vis = [], [], []
+    add, step, vis, sig = [], [], [], []
     for track in by_track.values():
         track.sort(key=lambda r: r.index)
         steps: list[float] = []
@@ -48,7 +51,9 @@ def samples(rows, window: int) -> dict[str, np.ndarray]:
             add.append(r.add_mm)
             step.append(float(np.mean(steps[-window:])) if len(steps) >= window else np.nan)
             vis.append(r.visibility)
-    return {"add_mm": np.asarray(add, float), "step": np.asarray(step, float), "visibility": np.asarray(vis, float)}
+            sig.append(r.signals)
+    return {"add_mm": np.asarray(add, float), "step": np.asarray(step, float), "visibility": np.asarray(vis, float),
+            "signals": sig}
 
 
 def precision_recall(fired: np.ndarray, lost: np.ndarray) -> dict:
@@ -57,7 +62,8 @@ def precision_recall(fired: np.ndarray, lost: np.ndarray) -> dict:
             "precision": tp / max(int(fired.sum()), 1), "recall": tp / max(int(lost.sum()), 1)}
 
 
-def detection_report(rows, policy: str = DEFAULT_AUTO, lost_mm: float = 50.0) -> dict:
+def detection_report(rows, policy: str = DEFAULT_AUTO, lost_mm: float = 50.0, detector=None,
+                     p_min: float = 0.5) -> dict:
     p = parse_reinit_policy(policy)
     s = samples(rows, p.step_window or 1)
     lost = s["add_mm"] > lost_mm
@@ -69,9 +75,15 @@ def detection_report(rows, policy: str = DEFAULT_AUTO, lost_mm: float = 50.0) ->
     for q in np.linspace(0.05, 0.95, 19):
         t = float(np.quantile(finite, q)) if len(finite) else float("nan")
         sweep.append({"step_max": t, **precision_recall(np.nan_to_num(s["step"], nan=-np.inf) > t, lost)})
-    return {"policy": str(p), "lost_mm": lost_mm, "samples": int(len(lost)), "lost_fraction": float(lost.mean()),
-            "step": precision_recall(fired_step, lost), "visibility": precision_recall(fired_vis, lost),
-            "either": precision_recall(fired_step | fired_vis, lost), "step_sweep": sweep}
+    out = {"policy": str(p), "lost_mm": lost_mm, "samples": int(len(lost)), "lost_fraction": float(lost.mean()),
+           "step": precision_recall(fired_step, lost), "visibility": precision_recall(fired_vis, lost),
+           "either": precision_recall(fired_step | fired_vis, lost), "step_sweep": sweep}
+    if detector is not None and s["signals"] and all(s["signals"]):
+        p_lost = np.array([detector.probability(x) for x in s["signals"]])
+        out["learned"] = {"p_min": p_min, **precision_recall(p_lost > p_min, lost)}
+        out["learned_sweep"] = [{"p_min": float(t), **precision_recall(p_lost > t, lost)}
+                                for t in np.linspace(0.1, 0.9, 9)]
+    return out
 
 
 def main() -> None:
@@ -79,13 +91,17 @@ def main() -> None:
     ap.add_argument("records", type=Path, nargs="+", help="records CSV(s) of eval/track runs")
     ap.add_argument("--policy", default=DEFAULT_AUTO, help="the auto policy whose signals are scored")
     ap.add_argument("--lost-mm", type=float, default=50.0)
+    ap.add_argument("--detector", type=Path, help="a loss detector file to score as well (trackagent train-detector)")
+    ap.add_argument("--p-min", type=float, default=0.5, help="the detector's firing threshold")
     ap.add_argument("--json", type=Path, default=Path("runs/loss_detection.json"))
     a = ap.parse_args()
+    detector = LossDetector.load(a.detector) if a.detector else None
     out = {"machine": platform.processor() or platform.machine(), "runs": {}}
     for path in a.records:
-        rep = detection_report(read_records(path), a.policy, a.lost_mm)
+        rep = detection_report(read_records(path), a.policy, a.lost_mm, detector, a.p_min)
         out["runs"][str(path)] = rep
-        print(path, json.dumps({k: rep[k] for k in ("samples", "lost_fraction", "step", "visibility", "either")}))
+        print(path, json.dumps({k: rep[k] for k in ("samples", "lost_fraction", "step", "visibility", "either", "learned")
+                                if k in rep}))
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {a.json}")

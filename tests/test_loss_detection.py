@@ -43,3 +43,19 @@ def test_window_restarts_at_a_reinit():
     rows = [_row(0, 1, 0.5, reinit=True), _row(1, 1, 0.5), _row(2, 1, 0.01, reinit=True), _row(3, 1, 0.01)]
     s = loss_detection.samples(rows, window=2)
     assert s["step"][0] == 0.5 and s["step"][1] == 0.01  # frame 3 averages only steps since the reinit
+
+
+def test_learned_detector_scored_from_the_signal_columns():
+    from dataclasses import replace
+
+    from trackagent.track.detector import LossDetector
+
+    det = LossDetector(("fit_5mm",), (0.5,), (0.1,), (-10.0,), 0.0, 30.0)  # lost when fit_5mm < 0.5
+    fits = [0.9, 0.9, 0.2, 0.3, 0.9]
+    adds = [1, 1, 80, 5, 70]
+    rows = [replace(_row(i, a, 0.05, reinit=(i == 0)), signals={"fit_5mm": f}) for i, (a, f) in enumerate(zip(adds, fits))]
+    rep = loss_detection.detection_report(rows, "auto:10,0.3,2,0.1", lost_mm=50, detector=det, p_min=0.5)
+    assert rep["learned"] == {"p_min": 0.5, "fired": 2, "lost": 2, "true_positives": 1, "precision": 0.5, "recall": 0.5}
+    assert len(rep["learned_sweep"]) == 9
+    plain = loss_detection.detection_report([replace(r, signals={}) for r in rows], "auto:10,0.3,2,0.1", detector=det)
+    assert "learned" not in plain  # records without signal columns: nothing to score
