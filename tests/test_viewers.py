@@ -30,10 +30,10 @@ def texts(data):
     return [t for v in data["/events"]["TextLog:text"] for t in (v if isinstance(v, list) else [v])]
 
 
-def record(tmp_path, model, frames, updater, policy="every:4", level="frame"):
+def record(tmp_path, model, frames, updater, policy="every:4", level="frame", detector=None):
     path = tmp_path / "run.rrd"
     tracer = RerunTracer("test", save=path, level=level)
-    TrackingLoop({1: model}, updater, parse_reinit_policy(policy)).track(frames, [1], tracer)
+    TrackingLoop({1: model}, updater, parse_reinit_policy(policy), detector=detector).track(frames, [1], tracer)
     tracer.rec.disconnect()
     return read_rrd(path)
 
@@ -87,6 +87,18 @@ def test_visibility_threshold_series_and_reinit_text(moving_box, tmp_path):
     thr = data["/plots/visibility/threshold"]["Scalars:scalars"]
     assert len(thr) == 6 and all(v[0] == 0.5 for v in thr)
     assert any("reinit (visibility 0.00<0.5)" in x for x in texts(data))
+
+
+def test_loss_probability_series_and_threshold(moving_box, tmp_path):
+    from trackagent.track.detector import LossDetector
+
+    model, poses, depths = moving_box
+    det = LossDetector(("fit_5mm",), (0.5,), (0.1,), (-1.0,), 0.0, 30.0)  # well tracked: low probability
+    data = record(tmp_path, model, frames_of(poses[:5], depths[:5]), IcpUpdater(), policy="learned:0.7",
+                  detector=det)
+    p = [v[0] for v in data["/plots/p_lost/1"]["Scalars:scalars"]]
+    assert len(p) == 5 and all(0 < x < 0.7 for x in p)
+    assert all(v[0] == 0.7 for v in data["/plots/p_lost/threshold"]["Scalars:scalars"])
 
 
 class FakeAgent(PoseUpdater):

@@ -11,7 +11,7 @@ Entity layout (3D in the camera frame under ``world/camera``, OpenCV RDF)::
     world/camera/objects/<id>/iteration   estimate after each iteration (level "iteration")
     actions/<id>/<rotation|translation>/<x|y|z>  BarChart of the action distribution per axis
     plots/visibility/<id>, plots/visibility/threshold, plots/visibility/reinit/<id> (markers),
-    plots/step_size/<id>, plots/error/add_mm/<id>, plots/error/adi_mm/<id>
+    plots/step_size/<id>, plots/p_lost/<id> (the loss detector's probability), plots/error/add_mm/<id>, plots/error/adi_mm/<id>
     events                                TextLog: reinits with trigger and values, events
     events/sequence                       static: tracker, objects, resolved config
 
@@ -71,6 +71,7 @@ def blueprint(obj_ids, level: str = "frame") -> rrb.Blueprint:
     series = rrb.Tabs(rrb.TimeSeriesView(origin="plots/visibility", name="visibility + reinits"),
                       rrb.TimeSeriesView(origin="plots/error", name="ADD / ADI error (mm)"),
                       rrb.TimeSeriesView(origin="plots/step_size", name="step size"),
+                      rrb.TimeSeriesView(origin="plots/p_lost", name="loss probability"),
                       name="time series")
     right = [rrb.Spatial2DView(origin="world/camera/image", name="depth + masks"), series,
              rrb.TextLogView(origin="events", name="events")]
@@ -125,6 +126,7 @@ class RerunTracer:
         policy = info.policy
         self._vis_threshold = policy.visibility_threshold if policy is not None else None
         self._step_threshold = policy.step_threshold if policy is not None else None
+        self._p_threshold = policy.detector_threshold if policy is not None else None
         rec.log("world", rr.ViewCoordinates.RDF, static=True)
         rec.log("world/camera/image/rendered", rr.AnnotationContext(
             [(oid, f"{oid}: {getattr(m, 'name', oid)}", tuple(int(c) for c in _color(oid)))
@@ -152,6 +154,9 @@ class RerunTracer:
         if self._step_threshold is not None:
             rec.log("plots/step_size/threshold", rr.SeriesLines(colors=[255, 0, 0], widths=1.0,
                                                                 names="step threshold"), static=True)
+        if self._p_threshold is not None:
+            rec.log("plots/p_lost/threshold", rr.SeriesLines(colors=[255, 0, 0], widths=1.0,
+                                                             names="reinit threshold"), static=True)
 
     def end_sequence(self) -> None:
         self.rec.flush()
@@ -187,6 +192,8 @@ class RerunTracer:
             rec.log("plots/visibility/threshold", rr.Scalars([self._vis_threshold]))
         if self._step_threshold is not None:
             rec.log("plots/step_size/threshold", rr.Scalars([self._step_threshold]))
+        if self._p_threshold is not None:
+            rec.log("plots/p_lost/threshold", rr.Scalars([self._p_threshold]))
         for o in record.objects:
             self._log_object(record, o)
 
@@ -220,6 +227,8 @@ class RerunTracer:
         step = o.step_size_avg
         if step is not None:
             rec.log(f"plots/step_size/{oid}", rr.Scalars([float(step)]))
+        if o.p_lost is not None:
+            rec.log(f"plots/p_lost/{oid}", rr.Scalars([float(o.p_lost)]))
         if o.reinit:
             rec.log(f"plots/visibility/reinit/{oid}", rr.Scalars([o.visibility if np.isfinite(o.visibility) else 0.0]))
             level = "INFO" if o.reinit_reason == "init" else "WARN"

@@ -85,6 +85,11 @@ class ReinitPolicy:
         """Frames over which the detector's probability is averaged (0: not used)."""
         return 0
 
+    @property
+    def detector_threshold(self) -> float | None:
+        """The averaged loss probability above which this policy reinits (None: it never looks)."""
+        return None
+
     def scheduled(self, since_init: int, step_average: float | None, p_lost: float | None = None) -> str:
         """The reason to reinit an initialised object before this frame is tracked (``""``:
         none): ``since_init`` tracked frames since its last (re)init, ``step_average`` the
@@ -218,6 +223,10 @@ class LearnedTrigger(ReinitPolicy):
     @property
     def detector_window(self) -> int:
         return self.window
+
+    @property
+    def detector_threshold(self) -> float | None:
+        return self.p_min
 
     def within_budget(self, tracked: int, spent: int) -> bool:
         return self.budget <= 0 or spent < tracked // self.budget
