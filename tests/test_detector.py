@@ -128,3 +128,32 @@ def test_learned_policy_needs_a_detector(moving_box):
     model, _, _ = moving_box
     with pytest.raises(ValueError, match="needs a loss detector"):
         TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("learned"))
+
+
+def test_spin_ambiguity_tells_bodies_of_revolution_from_boxes():
+    import trimesh
+
+    from trackagent.data.objects import _make_model
+    from trackagent.score.quality import spin_ambiguity
+
+    can = trimesh.creation.cylinder(radius=0.04, height=0.1, sections=64)
+    box = trimesh.creation.box(extents=(0.08, 0.06, 0.1))
+    s_can = spin_ambiguity(_make_model(1, "can", np.asarray(can.vertices), np.asarray(can.faces), True))
+    s_box = spin_ambiguity(_make_model(2, "box", np.asarray(box.vertices), np.asarray(box.faces), False))
+    assert s_can < 0.2 < s_box
+
+
+def test_spin_ambiguous_objects_keep_the_schedule(moving_box):
+    """With SPIN above the box's ambiguity, the box is reinitialised every budget frames although
+    the detector never fires; with SPIN 0 the detector alone decides (never here)."""
+    model, poses, depths = moving_box
+    frames = list(frames_of(poses, depths))
+
+    def run(policy):
+        recs = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy(policy), detector=_constant(0.1)).track(frames, [1])
+        return [i for i, r in enumerate(recs) if r.objects[0].reinit], recs
+
+    assert run("learned:0.5+budget:4")[0] == [0]
+    spun, recs = run("learned:0.5,1,0.99+budget:4")
+    assert spun == [0, 4, 8] and recs[4].objects[0].reinit_reason == "every:4 (spin)"
+    assert str(parse_reinit_policy("learned:0.5,1,0.99+budget:4")) == "learned:0.5,1,0.99+budget:4"

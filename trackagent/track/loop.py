@@ -21,7 +21,7 @@ from trackagent.data.objects import ObjectModel, decimated_mesh
 from trackagent.geometry import depth_to_points, perturb_transform, sample_points
 from trackagent.render import Renderer
 from trackagent.score.metrics import pose_errors_mm
-from trackagent.score.quality import STEP_WINDOW, SurfaceIndex, detector_signals, pose_quality
+from trackagent.score.quality import STEP_WINDOW, SurfaceIndex, detector_signals, pose_quality, spin_ambiguity
 from trackagent.timing import section
 from trackagent.track.config import TrackerConfig
 from trackagent.track.detector import LossDetector
@@ -76,6 +76,9 @@ class TrackingLoop:
         self.detector = detector
         """Gives each updated object a probability of being lost (None: no detector)."""
         self._surfaces = SurfaceIndex()
+        spin = getattr(policy, "spin", 0.0)
+        self._spin_scheduled = {oid for oid, m in models.items() if spin > 0 and spin_ambiguity(m) < spin}
+        """Objects a ``learned:...,SPIN`` policy reinitialises on its schedule, not by the detector."""
         self.updater = updater
         self.policy = policy
         self.source = source or GtSource()
@@ -127,9 +130,11 @@ class TrackingLoop:
             return None
         return float(np.mean(st.p_lost[-n:]))
 
-    def _scheduled_reinit(self, st: _ObjectState) -> str:
+    def _scheduled_reinit(self, oid: int, st: _ObjectState) -> str:
         if not st.initialised:
             return "init"
+        if oid in self._spin_scheduled:
+            return self._budgeted(st, self.policy.spin_scheduled(st.since_init))
         return self._budgeted(st, self.policy.scheduled(st.since_init, self._step_average(st),
                                                         self._p_lost_average(st)))
 
@@ -199,7 +204,7 @@ class TrackingLoop:
         held: dict[int, str] = {}  # triggers that fired without a pose to reinit from (pose held)
         for oid in obj_ids:
             st = states[oid]
-            reason = self._scheduled_reinit(st) or ("external" if self.source.requested(oid) else "")
+            reason = self._scheduled_reinit(oid, st) or ("external" if self.source.requested(oid) else "")
             if reason:
                 self._apply_reinit(frame, oid, st, reason, reasons, events, held)
 

@@ -10,9 +10,12 @@ budget, ``POLICY+budget:N`` (e.g. ``auto+budget:30``): each object earns one tri
 per N tracked frames and a trigger that fires without a credit is deferred, so the policy never
 reinits more often than ``every:N`` and spends its reinits where its triggers say the object is
 lost (the fair comparison with ``every:N``: the same number of GT reinits, placed by the trigger).
-``learned:P_MIN[,WINDOW]`` reinits when a learned loss detector (``trackagent.track.detector``)
+``learned:P_MIN[,WINDOW[,SPIN]]`` reinits when a learned loss detector (``trackagent.track.detector``)
 gives the object a probability of being lost above P_MIN, averaged over the last WINDOW frames
-(default 1); plain ``learned`` is ``DEFAULT_LEARNED``.
+(default 1); objects whose spin a depth sensor cannot see (``trackagent.score.quality.spin_ambiguity``
+below SPIN, default 0: none) are reinitialised on a schedule instead, every N tracked frames (N
+the budget, else 30), since no depth signal can tell that they turned. Plain ``learned`` is
+``DEFAULT_LEARNED``.
 Standard library only: the CLI checks ``--reinit`` with it before loading anything heavy.
 """
 
@@ -209,12 +212,24 @@ class LearnedTrigger(ReinitPolicy):
 
     p_min: float = 0.5
     window: int = 1
+    spin: float = 0.0
+    """Objects with a spin ambiguity below this are reinitialised every ``spin_interval`` frames
+    instead of by the detector (0: none)."""
     budget: int = 0
     """Tracked frames per triggered reinit an object may spend (``+budget:N``; 0: no budget)."""
 
     @property
     def kind(self) -> str:
         return "learned"
+
+    @property
+    def spin_interval(self) -> int:
+        """Tracked frames between the scheduled reinits of a spin-ambiguous object."""
+        return self.budget or 30
+
+    def spin_scheduled(self, since_init: int) -> str:
+        """The reason to reinit a spin-ambiguous object now (``""``: none)."""
+        return f"every:{self.spin_interval} (spin)" if since_init >= self.spin_interval else ""
 
     @property
     def uses_detector(self) -> bool:
@@ -238,19 +253,20 @@ class LearnedTrigger(ReinitPolicy):
 
     def __str__(self) -> str:
         budget = f"+budget:{self.budget}" if self.budget > 0 else ""
-        return f"learned:{self.p_min:g},{self.window}{budget}"
+        spin = f",{self.spin:g}" if self.spin > 0 else ""
+        return f"learned:{self.p_min:g},{self.window}{spin}{budget}"
 
 
 def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
     """Parse ``none`` | ``every:N`` | ``visibility:TAU_MM,MIN_FRACTION`` | ``visibility`` |
-    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto`` | ``learned:P_MIN[,WINDOW]`` | ``learned``, the triggers optionally with
+    ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` | ``auto`` | ``learned:P_MIN[,WINDOW[,SPIN]]`` | ``learned``, the triggers optionally with
     ``+budget:N`` (a policy passes through); ValueError explains. ``str(policy)`` gives the text back."""
     if isinstance(text, ReinitPolicy):
         return text
     text = text.strip().lower()
     usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
              f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
-             f"auto (= {DEFAULT_AUTO}), learned:P_MIN[,WINDOW] or learned (= {DEFAULT_LEARNED}); a trigger may end with +budget:N (e.g. auto+budget:30)")
+             f"auto (= {DEFAULT_AUTO}), learned:P_MIN[,WINDOW[,SPIN]] or learned (= {DEFAULT_LEARNED}); a trigger may end with +budget:N (e.g. auto+budget:30)")
     text, plus, budget_text = text.partition("+")
     budget = 0
     if plus:
@@ -285,11 +301,14 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
                 raise ValueError
             return AutoTrigger(tau=tau_mm / 1000.0, min_fraction=frac, window=n, step_max=step, budget=budget)
         if kind == "learned":
-            p_text, _, w_text = arg.partition(",")
-            p, n = float(p_text), int(w_text or 1)
-            if not 0 <= p < 1 or n < 1:
+            parts = arg.split(",")
+            if len(parts) > 3:
                 raise ValueError
-            return LearnedTrigger(p_min=p, window=n, budget=budget)
+            p, n = float(parts[0]), int(parts[1]) if len(parts) > 1 else 1
+            spin = float(parts[2]) if len(parts) > 2 else 0.0
+            if not 0 <= p < 1 or n < 1 or not 0 <= spin < 1:
+                raise ValueError
+            return LearnedTrigger(p_min=p, window=n, spin=spin, budget=budget)
     except ValueError:
         pass
     raise ValueError(f"bad reinit policy {text!r}: {usage}")
