@@ -300,3 +300,25 @@ def test_agent_errors_are_one_line(tiny, tmp_path):
                    "bad.pt is corrupt")
     res = invoke("eval", "--dataset", tiny, "--trackers", "icp", "--reinit", "auto:5,0.5,x,1")
     assert res.exit_code == 2 and "bad reinit policy" in res.output
+
+
+def test_train_detector_and_track_with_it(tracked, tiny, tmp_path):
+    from trackagent.score.records import read_records
+
+    run, _, _ = tracked
+    adds = sorted(r.add_mm for r in read_records(run))
+    det = tmp_path / "det.json"
+    res = invoke("train-detector", run, "--lost-mm", (adds[4] + adds[5]) / 2, "--out", det)
+    assert res.exit_code == 0, res.output
+    assert "10 samples (5 lost" in res.output and det.is_file()
+    assert "step" not in json.loads(det.read_text())["signals"]  # ICP reports no step size
+    out = tmp_path / "learned"
+    res = invoke("track", "48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "4",
+                 "--objects", "1", "--reinit", "learned:0.5+budget:2", "--detector", det, "--out", out)
+    assert res.exit_code == 0, res.output
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["reinit"] == "learned:0.5,1+budget:2" and cfg["detector"] == str(det.resolve()) and cfg["detector_sha256"]
+    rows = read_records(out)
+    assert all(0 <= r.p_lost <= 1 for r in rows)
+    one_error_line(invoke("track", "48", "--dataset", tiny, "--tracker", "icp", "--reinit", "learned",
+                          "--detector", tmp_path / "none.json", "--out", tmp_path / "x"), "no loss detector at")
