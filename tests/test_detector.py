@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import frames_of
+from conftest import H, K, W, box_model, frames_of
 
 from trackagent.errors import EvalError
 from trackagent.score.quality import SIGNALS
@@ -157,3 +157,36 @@ def test_spin_ambiguous_objects_keep_the_schedule(moving_box):
     spun, recs = run("learned:0.5,1,0.99+budget:4")
     assert spun == [0, 4, 8] and recs[4].objects[0].reinit_reason == "every:4 (spin)"
     assert str(parse_reinit_policy("learned:0.5,1,0.99+budget:4")) == "learned:0.5,1,0.99+budget:4"
+
+
+def test_pooled_budget_lets_one_object_spend_anothers_credit(egl_renderer_cls):
+    """A box and a can side by side; the detector never fires; the can (spin-ambiguous) is due
+    every 2 frames. With a per-object budget of 4 it gets its own credits only (frames 4, 8);
+    pooled, the box's unspent credits pay too (4, 6, 8, 10) — never more than the two objects'
+    credits together."""
+    import trimesh
+
+    from trackagent.data.frame import CameraInfo, Frame, ObjectAnnotation
+    from trackagent.data.objects import _make_model
+    from trackagent.geometry import make_transform
+
+    can_mesh = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=48)
+    box = box_model(1)
+    can = _make_model(2, "can", np.asarray(can_mesh.vertices), np.asarray(can_mesh.faces), True)
+    r = egl_renderer_cls(W, H)
+    r.add_mesh(1, box.vertices, box.faces)
+    r.add_mesh(2, can.vertices, can.faces)
+    frames = []
+    for i in range(12):
+        t1 = make_transform(np.eye(3), [-0.06 + 0.002 * i, 0.0, 0.7])
+        t2 = make_transform(np.eye(3), [0.06, 0.002 * i, 0.7])
+        depth = r.render(K, [(1, t1), (2, t2)]).depth
+        frames.append(Frame(0, i + 1, CameraInfo(K, 0.1), depth, (ObjectAnnotation(1, t1), ObjectAnnotation(2, t2))))
+
+    def reinits(policy):
+        recs = TrackingLoop({1: box, 2: can}, IcpUpdater(), parse_reinit_policy(policy),
+                            detector=_constant(0.1)).track(frames, [1, 2])
+        return [[i for i, rec in enumerate(recs) if rec.objects[k].reinit] for k in range(2)]
+
+    assert reinits("learned:0.5,1,0.2,2+budget:4") == [[0], [0, 4, 8]]
+    assert reinits("learned:0.5,1,0.2,2+pool:4") == [[0], [0, 4, 6, 8, 10]]

@@ -76,6 +76,7 @@ class TrackingLoop:
         self.detector = detector
         """Gives each updated object a probability of being lost (None: no detector)."""
         self._surfaces = SurfaceIndex()
+        self._states: dict[int, _ObjectState] = {}
         spin = getattr(policy, "spin", 0.0)
         self._spin_scheduled = {oid for oid, m in models.items() if spin > 0 and spin_ambiguity(m) < spin}
         """Objects a ``learned:...,SPIN`` policy reinitialises on its schedule, not by the detector."""
@@ -140,10 +141,18 @@ class TrackingLoop:
 
     def _budgeted(self, st: _ObjectState, reason: str) -> str:
         """``reason`` when the policy's budget allows a triggered reinit now, else ``""`` (the
-        trigger is deferred, and a later frame's trigger spends the credit once earned)."""
-        if reason and not self.policy.within_budget(st.tracked, st.spent):
+        trigger is deferred, and a later frame's trigger spends the credit once earned). A
+        pooled budget adds up the credits every object has earned (whole credits each, so the
+        sequence never exceeds the sum of ``every:N`` 's per-object counts) and the reinits of all."""
+        if not reason:
             return ""
-        return reason
+        if self.policy.pooled:
+            n = self.policy.budget
+            tracked = n * sum(s.tracked // n for s in self._states.values())
+            spent = sum(s.spent for s in self._states.values())
+        else:
+            tracked, spent = st.tracked, st.spent
+        return reason if self.policy.within_budget(tracked, spent) else ""
 
     def start(self, obj_ids: Sequence[int], tracer: Tracer | None = None,
               resume: dict[int, tuple[np.ndarray, int]] | None = None, start_index: int = 0) -> "TrackingSession":
@@ -198,6 +207,7 @@ class TrackingLoop:
 
     def _track_frame(self, frame: Frame, index: int, obj_ids, states) -> FrameRecord:
         t0 = time.perf_counter()
+        self._states = states  # a pooled budget reads every object's counts
         depth = frame.depth  # float32 metres, 0 = no depth (``Frame`` validated it)
         reasons: dict[int, str] = {}
         events: dict[int, str] = {}

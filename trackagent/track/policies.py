@@ -14,8 +14,11 @@ lost (the fair comparison with ``every:N``: the same number of GT reinits, place
 gives the object a probability of being lost above P_MIN, averaged over the last WINDOW frames
 (default 1); objects whose spin a depth sensor cannot see (``trackagent.score.quality.spin_ambiguity``
 below SPIN, default 0: none) are reinitialised on a schedule instead, every N tracked frames (N
-the budget, else 30), since no depth signal can tell that they turned. Plain ``learned`` is
-``DEFAULT_LEARNED``.
+the budget, else 30; ``learned:P_MIN,WINDOW,SPIN,SPIN_EVERY``: every SPIN_EVERY), since no depth
+signal can tell that they turned. ``learned...+pool:N`` shares the budget between the objects
+of a sequence: together they earn one reinit per N tracked frames of any of them, so the
+sequence never reinits more often than ``every:N`` would in all, and a well-tracked object's
+unspent credit pays for another's reinits. Plain ``learned`` is ``DEFAULT_LEARNED``.
 Standard library only: the CLI checks ``--reinit`` with it before loading anything heavy.
 """
 
@@ -100,6 +103,12 @@ class ReinitPolicy:
         full or when the updater has none), ``p_lost`` the loss detector's probability
         averaged over ``detector_window`` (None until the window is full or without a detector)."""
         return ""
+
+    @property
+    def pooled(self) -> bool:
+        """True when the objects of a sequence share one budget (``+pool:N``): ``within_budget``
+        is then asked with the sums over all objects."""
+        return False
 
     def within_budget(self, tracked: int, spent: int) -> bool:
         """True when an object tracked for ``tracked`` frames since its first initialisation,
@@ -215,8 +224,16 @@ class LearnedTrigger(ReinitPolicy):
     spin: float = 0.0
     """Objects with a spin ambiguity below this are reinitialised every ``spin_interval`` frames
     instead of by the detector (0: none)."""
+    spin_every: int = 0
+    """Frames between the scheduled reinits of a spin-ambiguous object (0: the budget, else 30)."""
     budget: int = 0
     """Tracked frames per triggered reinit an object may spend (``+budget:N``; 0: no budget)."""
+    pool: bool = False
+    """The budget is shared by the objects of a sequence (``+pool:N``)."""
+
+    @property
+    def pooled(self) -> bool:
+        return self.pool and self.budget > 0
 
     @property
     def kind(self) -> str:
@@ -225,7 +242,7 @@ class LearnedTrigger(ReinitPolicy):
     @property
     def spin_interval(self) -> int:
         """Tracked frames between the scheduled reinits of a spin-ambiguous object."""
-        return self.budget or 30
+        return self.spin_every or self.budget or 30
 
     def spin_scheduled(self, since_init: int) -> str:
         """The reason to reinit a spin-ambiguous object now (``""``: none)."""
@@ -252,8 +269,9 @@ class LearnedTrigger(ReinitPolicy):
         return ""
 
     def __str__(self) -> str:
-        budget = f"+budget:{self.budget}" if self.budget > 0 else ""
-        spin = f",{self.spin:g}" if self.spin > 0 else ""
+        budget = f"+{'pool' if self.pool else 'budget'}:{self.budget}" if self.budget > 0 else ""
+        spin = f",{self.spin:g}" if self.spin > 0 or self.spin_every else ""
+        spin += f",{self.spin_every}" if self.spin_every else ""
         return f"learned:{self.p_min:g},{self.window}{spin}{budget}"
 
 
@@ -266,14 +284,16 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
     text = text.strip().lower()
     usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
              f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
-             f"auto (= {DEFAULT_AUTO}), learned:P_MIN[,WINDOW[,SPIN]] or learned (= {DEFAULT_LEARNED}); a trigger may end with +budget:N (e.g. auto+budget:30)")
+             f"auto (= {DEFAULT_AUTO}), learned:P_MIN[,WINDOW[,SPIN[,SPIN_EVERY]]] or learned (= {DEFAULT_LEARNED}); a trigger may end with +budget:N (e.g. auto+budget:30), learned also with +pool:N")
     text, plus, budget_text = text.partition("+")
-    budget = 0
+    budget, pool = 0, False
     if plus:
         name, _, n = budget_text.partition(":")
-        if name != "budget" or not n.isdigit() or int(n) < 1 or text.partition(":")[0] not in ("visibility", "auto", "learned"):
+        kind = text.partition(":")[0]
+        ok = (name == "budget" and kind in ("visibility", "auto", "learned")) or (name == "pool" and kind == "learned")
+        if not ok or not n.isdigit() or int(n) < 1:
             raise ValueError(f"bad reinit policy {text + plus + budget_text!r}: {usage}")
-        budget = int(n)
+        budget, pool = int(n), name == "pool"
     if text == "none":
         return ReinitPolicy()
     if text == "visibility":
@@ -302,13 +322,14 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
             return AutoTrigger(tau=tau_mm / 1000.0, min_fraction=frac, window=n, step_max=step, budget=budget)
         if kind == "learned":
             parts = arg.split(",")
-            if len(parts) > 3:
+            if len(parts) > 4:
                 raise ValueError
             p, n = float(parts[0]), int(parts[1]) if len(parts) > 1 else 1
             spin = float(parts[2]) if len(parts) > 2 else 0.0
-            if not 0 <= p < 1 or n < 1 or not 0 <= spin < 1:
+            every = int(parts[3]) if len(parts) > 3 else 0
+            if not 0 <= p < 1 or n < 1 or not 0 <= spin < 1 or every < 0:
                 raise ValueError
-            return LearnedTrigger(p_min=p, window=n, spin=spin, budget=budget)
+            return LearnedTrigger(p_min=p, window=n, spin=spin, spin_every=every, budget=budget, pool=pool)
     except ValueError:
         pass
     raise ValueError(f"bad reinit policy {text!r}: {usage}")
