@@ -126,3 +126,57 @@ def test_nan_update_is_rejected(moving_box):
     recs = tr.track(frames_of(poses[:3], depths[:3]), [1])
     assert all(r.objects[0].event == "nan_pose" for r in recs)
     assert np.allclose(recs[2].objects[0].cam_from_model, poses[0])
+
+
+class _Collect:
+    """A records-only tracer: keeps every record it is sent."""
+
+    def __init__(self, wants: bool | None):
+        if wants is not None:
+            self.wants_id_images = wants
+        self.records = []
+
+    def start_sequence(self, info, models):
+        pass
+
+    def log_frame(self, frame, record):
+        self.records.append(record)
+
+    def end_sequence(self):
+        pass
+
+
+def test_id_images_only_for_a_tracer_that_wants_them_and_poses_identical(moving_box):
+    """The instance-id images are built only when the tracer asks (a viewer) or the history
+    keeps arrays; with or without them every record is the same, poses bitwise."""
+    from trackagent.track.tracing import NullTracer, TracerList, wants_id_images
+
+    model, poses, depths = moving_box
+    cfg = TrackerConfig(points_per_segment=300, init_noise_deg=4.0, init_noise_mm=5.0, seed=3)
+    runs = {}
+    for wants in (None, False, True):
+        tracer = _Collect(wants)
+        TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("visibility"), config=cfg).track(
+            frames_of(poses, depths), [1], tracer)
+        runs[wants] = tracer.records
+    for wants in (None, False):
+        assert all(r.rendered_ids is None and r.visible_ids is None for r in runs[wants])
+    with_ids = runs[True]
+    assert all(r.rendered_ids is not None and r.rendered_ids.shape == depths[0].shape for r in with_ids)
+    assert all(r.visible_ids is not None for r in with_ids)
+    assert (with_ids[0].rendered_ids == 1).any() and (with_ids[0].visible_ids == 1).any()
+    for a, b in zip(runs[None], with_ids, strict=True):
+        for oa, ob in zip(a.objects, b.objects, strict=True):
+            assert np.array_equal(oa.cam_from_model, ob.cam_from_model)  # bitwise
+            assert np.array_equal(oa.cam_from_model_init, ob.cam_from_model_init)
+            assert (oa.visibility, oa.n_points, oa.reinit_reason, oa.event, oa.add_mm, oa.adi_mm) == \
+                (ob.visibility, ob.n_points, ob.reinit_reason, ob.event, ob.add_mm, ob.adi_mm)
+            assert np.array_equal(oa.segment, ob.segment)
+    # the default tracer and the records-only ones do not ask; a list asks when one member does
+    assert not wants_id_images(NullTracer()) and not wants_id_images(_Collect(None))
+    assert wants_id_images(TracerList([NullTracer(), _Collect(True)]))
+    assert not wants_id_images(TracerList([NullTracer(), _Collect(False)]))
+    # history_arrays keeps them in the returned history whatever the tracer
+    recs = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("none"),
+                        config=TrackerConfig(history_arrays=True)).track(frames_of(poses[:2], depths[:2]), [1])
+    assert recs[0].rendered_ids is not None and recs[0].visible_ids is not None

@@ -129,3 +129,22 @@ def test_icp_iteration_trace(moving_box, tmp_path):
 def test_bad_level():
     with pytest.raises(ValueError, match="frame"):
         RerunTracer("x", level="pixel")
+
+
+def test_rerun_tracer_gets_the_id_images(moving_box, tmp_path):
+    """The loop builds the instance-id images only for a tracer that asks: the Rerun tracer does."""
+    model, poses, depths = moving_box
+    tracer = RerunTracer("ids", save=tmp_path / "ids.rrd")
+    assert tracer.wants_id_images
+    seen = []
+    log_frame = tracer.log_frame
+    tracer.log_frame = lambda frame, rec: (seen.append(rec), log_frame(frame, rec))
+    TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("none")).track(frames_of(poses[:3], depths[:3]),
+                                                                                [1], tracer)
+    tracer.rec.disconnect()
+    assert len(seen) == 3
+    assert all(r.rendered_ids is not None and (r.rendered_ids == 1).any() for r in seen)
+    assert all(r.visible_ids is not None for r in seen)
+    data = read_rrd(tmp_path / "ids.rrd")
+    assert len(data["/world/camera/image/rendered"]["frame"]) == 3
+    assert len(data["/world/camera/image/visible"]["frame"]) == 3

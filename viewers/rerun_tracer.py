@@ -91,6 +91,9 @@ class RerunTracer:
     (estimate, action distributions, step size).
     """
 
+    wants_id_images = True
+    """The loop builds the frames' instance-id images for it (drawn as segmentation images)."""
+
     def __init__(self, name: str = "trackagent", save: str | Path | None = None, viz: bool = False,
                  level: str = "frame", recording: rr.RecordingStream | None = None,
                  serve: ServeConfig | None = None):

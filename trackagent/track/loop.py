@@ -30,6 +30,7 @@ from trackagent.track.tracing import (
     ObjectFrameRecord,
     SequenceInfo,
     Tracer,
+    wants_id_images,
 )
 from trackagent.track.updater import PoseUpdater, UpdateRequest
 
@@ -173,7 +174,9 @@ class TrackingLoop:
         ok = mask & (observed > 0) & (out.depth <= observed + tau)
         return float(ok.sum()) / n, ok
 
-    def _track_frame(self, frame: Frame, index: int, obj_ids, states) -> FrameRecord:
+    def _track_frame(self, frame: Frame, index: int, obj_ids, states, id_images: bool = True) -> FrameRecord:
+        """Track one frame. ``id_images``: also build the record's ``rendered_ids`` /
+        ``visible_ids`` images (only a viewer draws them; they never change a pose)."""
         t0 = time.perf_counter()
         depth = frame.depth  # float32 metres, 0 = no depth (``Frame`` validated it)
         reasons: dict[int, str] = {}
@@ -277,13 +280,15 @@ class TrackingLoop:
                 step_size=res.step_size if res is not None else None, step_size_avg=step_avg,
                 add_mm=add_mm, adi_mm=adi_mm))
 
-        with section("id_images"):
-            rendered_ids = np.zeros(depth.shape, dtype=np.int16)
-            visible_ids = np.zeros(depth.shape, dtype=np.int16)
-            for oid, mask in masks.items():
-                rendered_ids[mask] = oid
-                if vis[oid][1] is not None:
-                    visible_ids[vis[oid][1]] = oid
+        rendered_ids = visible_ids = None
+        if id_images:
+            with section("id_images"):
+                rendered_ids = np.zeros(depth.shape, dtype=np.int16)
+                visible_ids = np.zeros(depth.shape, dtype=np.int16)
+                for oid, mask in masks.items():
+                    rendered_ids[mask] = oid
+                    if vis[oid][1] is not None:
+                        visible_ids[vis[oid][1]] = oid
         total_ms = (time.perf_counter() - t0) * 1000
         return FrameRecord(
             scene_id=frame.scene_id, im_id=frame.im_id, index=index, objects=tuple(obj_records),
@@ -323,6 +328,9 @@ class TrackingSession:
                 st.tracked = int(since)  # a budget's credit restarts from the saved frame count
         self.index = start_index
         self._started = False
+        self.id_images = wants_id_images(tracer) or tracker.config.history_arrays
+        """Build the frames' instance-id images: only when the tracer draws them (a viewer) or
+        the returned history keeps arrays; otherwise the records carry None there."""
 
     def step(self, frame: Frame) -> FrameRecord:
         """Track one frame; returns its full record (arrays included) and streams it to the tracer."""
@@ -334,7 +342,7 @@ class TrackingSession:
                              t.policy),
                 {oid: t.models[oid] for oid in self.obj_ids})
             self._started = True
-        rec = t._track_frame(frame, self.index, self.obj_ids, self.states)
+        rec = t._track_frame(frame, self.index, self.obj_ids, self.states, self.id_images)
         self.tracer.log_frame(frame, rec)
         self.index += 1
         return rec

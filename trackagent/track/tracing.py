@@ -24,6 +24,7 @@ __all__ = [
     "NullTracer",
     "TracerList",
     "FrameCounter",
+    "wants_id_images",
 ]
 
 
@@ -101,9 +102,11 @@ class FrameRecord:
     """``render``, ``preprocess``, ``update``, ``total``."""
     rendered_ids: np.ndarray | None = field(default=None, repr=False)
     """(H, W) int16 object id rendered at each pixel under the start poses, 0 = none
-    (the propagated masks)."""
+    (the propagated masks). Built only for a tracer whose ``wants_id_images`` is true (a
+    viewer) or with ``TrackerConfig.history_arrays``; None otherwise."""
     visible_ids: np.ndarray | None = field(default=None, repr=False)
-    """(H, W) int16 object id where the rendered pixel counts as visible, 0 elsewhere."""
+    """(H, W) int16 object id where the rendered pixel counts as visible, 0 elsewhere (built
+    when ``rendered_ids`` is)."""
 
 
 @dataclass(frozen=True)
@@ -123,7 +126,13 @@ class SequenceInfo:
 
 @runtime_checkable
 class Tracer(Protocol):
-    """Receives the tracker's records as they are produced."""
+    """Receives the tracker's records as they are produced.
+
+    A tracer may also have a ``wants_id_images`` attribute (optional, read once per
+    sequence through ``wants_id_images(tracer)``): true asks the loop for the frames'
+    instance-id images (``FrameRecord.rendered_ids`` / ``visible_ids``), which cost a few
+    milliseconds per frame and only a viewer draws; without it, or false, they are None.
+    """
 
     def start_sequence(self, info: SequenceInfo, models: dict) -> None: ...
 
@@ -132,8 +141,16 @@ class Tracer(Protocol):
     def end_sequence(self) -> None: ...
 
 
+def wants_id_images(tracer) -> bool:
+    """Whether ``tracer`` asks for the frames' instance-id images (its optional
+    ``wants_id_images`` attribute; False when it has none)."""
+    return bool(getattr(tracer, "wants_id_images", False))
+
+
 class NullTracer:
     """A tracer that ignores everything (the default)."""
+
+    wants_id_images = False
 
     def start_sequence(self, info: SequenceInfo, models: dict) -> None:
         pass
@@ -151,6 +168,11 @@ class TracerList:
     def __init__(self, tracers):
         self.tracers = list(tracers)
 
+    @property
+    def wants_id_images(self) -> bool:
+        """True when any of the tracers asks for the id images."""
+        return any(wants_id_images(t) for t in self.tracers)
+
     def start_sequence(self, info: SequenceInfo, models: dict) -> None:
         for t in self.tracers:
             t.start_sequence(info, models)
@@ -166,6 +188,8 @@ class TracerList:
 
 class FrameCounter:
     """Calls ``callback(frames_so_far)`` after every frame (progress bars); ignores the records."""
+
+    wants_id_images = False
 
     def __init__(self, callback):
         self.callback = callback
