@@ -8,6 +8,7 @@ import json
 import pytest
 import torch
 
+from trackagent.agent.gn import GnConfig
 from trackagent.agent.network import AgentConfig, AgentNet
 from trackagent.agent.updater import AgentUpdater
 from trackagent.eval.profile import ProfileConfig, run_profile
@@ -16,6 +17,8 @@ from trackagent.track.icp import IcpUpdater
 
 AGENT_STAGES = {"render", "segment", "sampling", "update", "grid_lookup", "nearest", "plane_terms", "solve",
                 "gauss_newton", "mlp", "seg_head", "policy_head", "loop_other"}
+GN_STAGES = {"render", "segment", "sampling", "update", "inputs", "grid_lookup", "plane_terms", "solve",
+             "gauss_newton", "action", "outputs", "loop_other"}
 
 
 @pytest.mark.usefixtures("egl_renderer_cls")
@@ -23,18 +26,20 @@ def test_profile_writes_stage_keys(tmp_path):
     cfg = AgentConfig(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=2,
                       encoder="geo", gn_state=True, model_grid=8)
     torch.manual_seed(0)
-    updaters = {"trackagent": AgentUpdater(AgentNet(cfg)), "icp": IcpUpdater()}
-    res = run_profile(ProfileConfig(trackers=("trackagent", "icp"), objects=(1, 2), frames=2, warmup=1),
+    gn = GnConfig(source_points=32, target_points=32, model_grid=8, iterations=2).build()
+    updaters = {"trackagent": AgentUpdater(AgentNet(cfg)), "icp": IcpUpdater(), "gn": gn}
+    res = run_profile(ProfileConfig(trackers=("trackagent", "icp", "gn"), objects=(1, 2), frames=2, warmup=1),
                       updaters.__getitem__)
     path = tmp_path / "profile.json"
     write_json(path, res)
     res = json.loads(path.read_text())
     assert {"device", "threads", "config", "runs"} <= set(res)
     runs = {(r["tracker"], r["objects"], r["load"]): r for r in res["runs"]}
-    assert set(runs) == {(t, n, x) for t in ("trackagent", "icp") for n in (1, 2) for x in ("idle", "loaded")}
+    assert set(runs) == {(t, n, x) for t in ("trackagent", "icp", "gn") for n in (1, 2) for x in ("idle", "loaded")}
     for (tracker, _, _), r in runs.items():
         stages = set(r["stages_mean_ms"])
-        assert (AGENT_STAGES if tracker == "trackagent" else {"render", "segment", "open3d_icp"}) <= stages
+        assert {"trackagent": AGENT_STAGES, "gn": GN_STAGES, "icp": {"render", "segment", "open3d_icp"}}[tracker] <= stages
+        assert "id_images" not in stages  # no viewer: the loop builds no instance-id images
         assert all(v >= 0 for v in r["stages_mean_ms"].values())
         # self times: the stages add up to the frame (loop_other takes the rest)
         assert sum(r["stages_mean_ms"].values()) == pytest.approx(r["ms_per_frame_mean"], rel=0.02)
@@ -42,6 +47,7 @@ def test_profile_writes_stage_keys(tmp_path):
     ops = runs[("trackagent", 1, "idle")]["torch_ops"]
     assert ops["ops"] > 0 and ops["ops_ms"] > 0 and "icp" not in {k for k in ops}
     assert "torch_ops" not in runs[("icp", 1, "idle")]
+    assert runs[("gn", 1, "idle")]["torch_ops"]["ops"] > 0
     from trackagent.viewers.plots import plot_profile
 
     assert plot_profile(res, tmp_path / "p.png").stat().st_size > 5000

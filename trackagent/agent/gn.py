@@ -31,6 +31,7 @@ from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_
 from trackagent.agent.checkpoint import load_checkpoint
 from trackagent.agent.geo import icp_step, plane_terms, robust_weights
 from trackagent.agent.network import AgentConfig
+from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
 
@@ -105,7 +106,8 @@ def gn_step(src: torch.Tensor, target, gn_iterations: int = 3,
     apply about the source centroid (``motion_transform``); quantised to action values or not."""
     x = gn_motion(src, target, gn_iterations)
     if quantise:
-        return values_of(largest_step_classes(x[:, :3])), values_of(largest_step_classes(x[:, 3:]))
+        with section("action"):
+            return values_of(largest_step_classes(x[:, :3])), values_of(largest_step_classes(x[:, 3:]))
     return x[:, :3], x[:, 3:]
 
 
@@ -160,22 +162,25 @@ class GnUpdater:
         if not requests:
             return []
         c = self.config
-        src0, target, norms = self._inputs(requests)
+        with section("inputs"):
+            src0, target, norms = self._inputs(requests)
         B = len(requests)
         A = torch.eye(4, device=self.device).repeat(B, 1, 1)
         traces: list[list[IterationRecord]] = [[] for _ in range(B)]
         step = torch.zeros(B, device=self.device)
         for k in range(c.iterations):
-            src = apply_transform(A, src0)
-            rot, trans = gn_step(src, target, c.gn_iterations, c.quantise)
-            A = motion_transform(rot, trans, src.mean(1)) @ A
-            step = rot.abs().sum(-1) + trans.abs().sum(-1)
+            with section("gauss_newton"):  # the motions; the solve's own stages nest inside
+                src = apply_transform(A, src0)
+                rot, trans = gn_step(src, target, c.gn_iterations, c.quantise)
+                A = motion_transform(rot, trans, src.mean(1)) @ A
+                step = rot.abs().sum(-1) + trans.abs().sum(-1)
             if self.trace_iterations:
                 self._trace(traces, k, requests, norms, A, rot, trans, step)
-        # the points the solve relied on, at the final pose: its robust median-distance weights
-        inliers = (robust_weights(plane_terms(apply_transform(A, src0), target)[3]) > 0).cpu().numpy()
-        step_np = step.cpu().numpy()
-        A_np = A.double().cpu().numpy()
+        with section("outputs"):
+            # the points the solve relied on, at the final pose: its robust median-distance weights
+            inliers = (robust_weights(plane_terms(apply_transform(A, src0), target)[3]) > 0).cpu().numpy()
+            step_np = step.cpu().numpy()
+            A_np = A.double().cpu().numpy()
         return [UpdateResult(refined_pose(r.cam_from_model, norms[b], A_np[b]), tuple(traces[b]),
                              {"inlier_fraction": float(inliers[b].mean())}, inliers[b],
                              step_size=float(step_np[b]))

@@ -10,9 +10,10 @@ mark records its *self* time, so a frame's stages add up to its wall time; what 
 covers is ``loop_other``. "loaded" runs the same frames while one other CPU-bound process (a
 Python busy loop started here) competes for the cores.
 
-For an agent, one more frame runs under ``torch.profiler``: the number of torch operations
-per frame and the time spent inside them; the rest of the updater's time is Python and
-dispatch overhead.
+For a torch updater (an agent, ``gn``), one more frame runs under ``torch.profiler``: the
+number of torch operations per frame and the time spent inside them; the rest of the
+updater's time is Python and dispatch overhead (an updater without torch ops, ICP, reports
+none).
 """
 
 from __future__ import annotations
@@ -59,7 +60,8 @@ class ProfileConfig:
     seed: int = 0
     """Scene seed."""
     torch_ops: bool = True
-    """Also profile one frame of each agent with ``torch.profiler`` (op count, time in ops)."""
+    """Also profile one frame of each torch updater (agents, ``gn``) with ``torch.profiler``
+    (op count, time in ops)."""
 
     def __post_init__(self):
         bad = [x for x in self.loads if x not in LOADS]
@@ -111,7 +113,9 @@ def _profile_one(updater, n: int, frames: list, obj_ids, warmup: int, torch_ops:
             ms["loop_other"] = max(fr.timings_ms["total"] - sum(ms.values()), 0.0)
             per_frame.append(ms)
             totals.append(fr.timings_ms["total"])
-        ops = _torch_ops(session, frames[-1]) if torch_ops and hasattr(updater, "net") else None
+        ops = _torch_ops(session, frames[-1]) if torch_ops else None
+        if ops is not None and ops["ops"] == 0:  # no torch in this updater (ICP)
+            ops = None
     finally:
         session.close()
     paths = sorted({p for f in per_frame for p in f})
