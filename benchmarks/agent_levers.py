@@ -10,6 +10,7 @@ through all frames with every variant and reports the largest pose difference of
     python benchmarks/agent_levers.py --objects 1,5 --frames 8 --rounds 5 --load idle,loaded --sequence \
         --json docs/levers.json
     python benchmarks/agent_levers.py --profile docs/profile.json --load idle,loaded   # + docs/profile.png
+    python benchmarks/agent_levers.py --variants +fast_euler,+compiled --sequence --json docs/levers_compile.json
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ VARIANTS = {
     "+lean_per_encoder": ("per_encoder", True, False),
     "+joint_solve": ("joint", True, False),
     "+fast_euler": ("joint", True, True),
+    "+compiled": ("compiled", True, True),  # the joint solve under torch.compile (TRACKAGENT_SOLVER=compiled)
 }
 
 FAST_EULER = actions.euler_to_matrix
@@ -76,6 +78,9 @@ class Variant:
     def reset(self):
         self.inner.reset()
 
+    def config_dict(self) -> dict:
+        return {**self.inner.config_dict(), "variant": self.variant}
+
     def update(self, requests):
         return configure(self.inner, self.variant).update(requests)
 
@@ -89,6 +94,9 @@ class Recorder:
 
     def reset(self):
         self.inner.reset()
+
+    def config_dict(self) -> dict:
+        return self.inner.config_dict()
 
     def update(self, requests):
         self.requests.append(list(requests))
@@ -169,6 +177,7 @@ def measure(args, updater, names, load) -> dict:
         TrackingLoop(models, rec, ReinitPolicy(), GtSource()).track(frames, obj_ids)
         reqs = rec.requests[1:]  # frame 0 is the init (no previous segment)
         times = {v: [] for v in names}
+        first_ms = {}
         ref = {}
         diffs = {v: {"rot": 0.0, "trans_m": 0.0} for v in names}
         loadavg = [os.getloadavg()[0]]
@@ -180,8 +189,10 @@ def measure(args, updater, names, load) -> dict:
                     t0 = time.perf_counter()
                     res = updater.update(q)
                     dt = (time.perf_counter() - t0) * 1000
-                    if rnd:  # round 0 warms every variant up
+                    if rnd:  # round 0 warms every variant up (and compiles +compiled's shapes)
                         times[v].append(dt)
+                    else:
+                        first_ms.setdefault(v, dt)
                     p = poses(res)
                     if v == names[0]:
                         ref.setdefault(k, p)
@@ -189,7 +200,8 @@ def measure(args, updater, names, load) -> dict:
                     diffs[v] = {key: max(diffs[v][key], d[key]) for key in d}
             loadavg.append(os.getloadavg()[0])
         row = {v: {"update_ms_median": statistics.median(times[v]), "update_ms_min": min(times[v]),
-                   "calls": len(times[v]), "max_pose_diff_one_frame": diffs[v]} for v in names}
+                   "calls": len(times[v]), "first_call_ms": first_ms[v],
+                   "max_pose_diff_one_frame": diffs[v]} for v in names}
         if args.sequence:
             tracks = {}
             for v in names:
@@ -200,7 +212,8 @@ def measure(args, updater, names, load) -> dict:
         print(f"{n} object(s), {load}, load avg {min(loadavg):.2f}-{max(loadavg):.2f}:")
         for v in names:
             r = row[v]
-            print(f"  {v:22s} update {r['update_ms_median']:7.1f} ms (min {r['update_ms_min']:.1f})  "
+            print(f"  {v:22s} update {r['update_ms_median']:7.1f} ms (min {r['update_ms_min']:.1f}, "
+                  f"first call {r['first_call_ms']:.0f})  "
                   f"pose diff one frame {r['max_pose_diff_one_frame']}"
                   + (f" sequence {r['max_pose_diff_sequence']}" if "max_pose_diff_sequence" in r else ""))
     return out

@@ -17,6 +17,7 @@ learns on top of them.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +28,7 @@ from trackagent.timing import section
 
 __all__ = ["GEO_FEATURES", "GN_FEATURES", "GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
            "correspondences", "plane_terms", "solve_terms", "gauss_newton_step", "robust_weights", "icp_step",
-           "icp_step_joint", "gn_features"]
+           "icp_step_joint", "compiled_icp_step_joint", "gn_features"]
 
 GRID_EXTENT = 1.5
 """Half-size of the surface grid's cube in the normalised model frame (the object lies within
@@ -37,6 +38,12 @@ GEO_FEATURES = 19
 """Per-point encoder inputs of ``plane_terms``."""
 GN_FEATURES = 12
 """Global features of one Gauss-Newton step (``gn_features``)."""
+
+
+def _mark(name: str):
+    """``section(name)``, or nothing while ``torch.compile`` traces the code (it cannot enter
+    the marks' context managers; a compiled solve is timed as one stage by its caller)."""
+    return contextlib.nullcontext() if torch.compiler.is_compiling() else section(name)
 
 
 def nearest(src: torch.Tensor, tgt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -119,10 +126,10 @@ def correspondences(src: torch.Tensor, target) -> tuple[torch.Tensor, torch.Tens
     """Nearest target point and normal of every source point: (B, N, 3) source against a
     (B, M, 6) cloud with normals (exact) or a ``GridTarget``; (q (B, N, 3), n (B, N, 3))."""
     if isinstance(target, GridTarget):
-        with section("grid_lookup"):
+        with _mark("grid_lookup"):
             qn = target.lookup(src)
         return qn[..., :3], qn[..., 3:]
-    with section("nearest"):
+    with _mark("nearest"):
         _, idx = nearest(src, target[..., :3])
         qn = _gather(target, idx)
     return qn[..., :3], qn[..., 3:]
@@ -256,10 +263,10 @@ def icp_step_joint(src: torch.Tensor, targets: list, weights: torch.Tensor, iter
         if k == 0 and firsts is not None:
             parts = firsts
         else:
-            with section("plane_terms"):
+            with _mark("plane_terms"):
                 parts = [solve_terms(cur[e * B:(e + 1) * B], tgt) for e, tgt in enumerate(targets)]
         J, r, dist = (torch.cat(x) for x in zip(*parts)) if E > 1 else parts[0]
-        with section("solve"):
+        with _mark("solve"):
             x = gauss_newton_step(J, r, w * robust_weights(dist))
         R = euler_to_matrix(x[:, :3])
         c = cur.mean(1)
@@ -274,6 +281,22 @@ def icp_step_joint(src: torch.Tensor, targets: list, weights: torch.Tensor, iter
         return [torch.zeros(B, 6, dtype=src.dtype, device=src.device) for _ in targets]
     trans = (R_acc @ c0.unsqueeze(-1)).squeeze(-1) + t_acc - c0
     return list(torch.cat([matrix_to_euler(R_acc), trans], -1).split(B))
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def compiled_icp_step_joint(backend: str = "inductor"):
+    """``icp_step_joint`` under ``torch.compile`` (one graph, ``fullgraph``; made on first use):
+    the ~200 small torch ops of a solve fused into a few C++ kernels (inductor needs a C++
+    compiler). Each new input shape (objects in the batch, objects in the grid bank) compiles
+    once, ~30-60 s on the 2-core dev machine; after that a frame's update took ~20-30 % less
+    time there, with the same poses (docs/results.md, "torch.compile"). ``backend="eager"``
+    traces without compiling (the tests)."""
+    fn = _COMPILED.get(backend)
+    if fn is None:
+        fn = _COMPILED[backend] = torch.compile(icp_step_joint, backend=backend, fullgraph=True, dynamic=False)
+    return fn
 
 
 def gn_features(step: torch.Tensor) -> torch.Tensor:

@@ -32,6 +32,7 @@ from trackagent.agent.geo import (
     GN_FEATURES,
     GridTarget,
     gn_features,
+    compiled_icp_step_joint,
     icp_step,
     icp_step_joint,
     knn_normals,
@@ -39,7 +40,10 @@ from trackagent.agent.geo import (
 )
 from trackagent.timing import section
 
-__all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
+__all__ = ["FUSIONS", "SOLVERS", "AgentConfig", "AgentNet", "PolicyOutput"]
+
+SOLVERS = ("joint", "compiled", "per_encoder", "reference")
+"""The values of ``AgentNet.solver``."""
 
 class PointEncoder(nn.Module):
     """Shared per-point MLP (ReLU), returning (first-layer features, last-layer features)."""
@@ -206,9 +210,10 @@ class AgentNet(nn.Module):
         self.solver = "joint"
         """How the geo encoders' Gauss-Newton steps (``gn_state``) are solved: ``joint`` (all
         encoders' alignments of a batch in one batch of systems, ``icp_step_joint``),
-        ``per_encoder`` (the same solve, one call per encoder) or ``reference`` (``icp_step``
-        per encoder: the original code). The same steps to float rounding; a runtime choice,
-        not part of the checkpoint."""
+        ``compiled`` (the joint solve under ``torch.compile``: ``compiled_icp_step_joint``; each
+        new batch shape compiles first, ~30-60 s), ``per_encoder`` (the same solve, one call per
+        encoder) or ``reference`` (``icp_step`` per encoder: the original code). The same steps
+        to float rounding; a runtime choice, not part of the checkpoint."""
         if c.fusion == "late":
             self.heads = nn.ModuleList(PolicyHead(state_per_encoder, c.head_width, c.separate_trunks) for _ in names)
         else:
@@ -223,8 +228,9 @@ class AgentNet(nn.Module):
         w = inliers.to(source.dtype)
         its = self.config.gn_iterations
         with section("gauss_newton"):
-            if self.solver == "joint":
-                return icp_step_joint(source, [jr[1] for _, _, jr in locals_], w, its, [jr[2] for _, _, jr in locals_])
+            if self.solver in ("joint", "compiled"):
+                solve = icp_step_joint if self.solver == "joint" else compiled_icp_step_joint()
+                return solve(source, [jr[1] for _, _, jr in locals_], w, its, [jr[2] for _, _, jr in locals_])
             return [icp_step_joint(source, [jr[1]], w, its, [jr[2]])[0] for _, _, jr in locals_]
 
     def embed_targets(self, prev: torch.Tensor, model: torch.Tensor, grid: GridTarget | None = None):

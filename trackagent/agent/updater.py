@@ -3,6 +3,7 @@ network together, 10 iterations, argmax actions; per-iteration records for the t
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Sequence
 
@@ -18,7 +19,7 @@ from trackagent.agent.actions import (
 from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_pose
 from trackagent.agent.geo import plane_terms, robust_weights
 from trackagent.agent.checkpoint import load_agent
-from trackagent.agent.network import AgentNet
+from trackagent.agent.network import SOLVERS, AgentNet
 from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
@@ -60,6 +61,11 @@ class AgentUpdater:
         self.bank = ObjectBank(net.config.target_points, net.config.model_grid, flat_grids=True)
         self.seed = seed
         self._rng = np.random.default_rng(seed)
+        solver = os.environ.get("TRACKAGENT_SOLVER", "").strip()
+        if solver:  # the switch of every entry point (CLI, API): e.g. TRACKAGENT_SOLVER=compiled
+            if solver not in SOLVERS:
+                raise ValueError(f"TRACKAGENT_SOLVER must be one of {', '.join(SOLVERS)}; got {solver!r}")
+            self.net.solver = solver
 
     def reset(self) -> None:
         """Start a new sequence: reseed the point resampling, so every sequence's result is
@@ -73,7 +79,9 @@ class AgentUpdater:
         return cls(net, name, trace_iterations, device, checkpoint=path)
 
     def config_dict(self) -> dict:
-        return {"checkpoint": self.checkpoint, **self.config.to_dict()}
+        solver = getattr(self.net, "solver", "joint")
+        return {"checkpoint": self.checkpoint, **self.config.to_dict(),
+                **({"solver": solver} if solver != "joint" else {})}
 
     def _inputs(self, requests: Sequence[UpdateRequest]):
         src, prev, model, norms = [], [], [], []
