@@ -72,3 +72,21 @@ def test_probe_sees_heavy_imports():
     assert code == 1 and "bad sequence 'foo'" in out
     code, modules, _ = cli_modules("inspect", "nowhere")
     assert "numpy" in modules
+
+
+def test_version_is_pyprojects_and_needs_no_metadata_scan():
+    """``trackagent.__version__`` is pyproject.toml's version, and ``--version`` prints it
+    without importing ``importlib.metadata`` (a scan of the installed distributions)."""
+    import tomllib
+    from pathlib import Path
+
+    import trackagent
+    from trackagent.runtime import package_version
+
+    pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert trackagent.__version__ == pyproject["project"]["version"] == package_version()
+    probe = ("import sys; sys.argv = ['trackagent', '--version']\nfrom trackagent.cli.main import run\n"
+             "try:\n    run()\nexcept SystemExit:\n    pass\nprint('metadata' if 'importlib.metadata' in sys.modules else 'none')")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120).stdout
+    assert f"trackagent {trackagent.__version__} (git " in out
+    assert out.strip().endswith("none"), out

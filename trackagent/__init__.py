@@ -12,7 +12,12 @@ The names are loaded on first use, so ``import trackagent`` (every CLI command) 
 
 import importlib
 
-__all__ = ["Tracker", "PoseEstimate", "sources"]
+__all__ = ["Tracker", "PoseEstimate", "sources", "__version__"]
+
+__version__ = "0.1.0"
+"""The package version: pyproject.toml's ``version``, kept equal to it by
+``tests/test_startup.py`` (read here, not from ``importlib.metadata``, which costs a scan of
+the installed distributions at every ``trackagent --version``)."""
 
 _LAZY = {"Tracker": ".api", "PoseEstimate": ".api", "sources": ".data.sources"}
 

@@ -8,8 +8,9 @@ import os
 import platform
 import subprocess
 import sys
-from importlib.metadata import version
 from pathlib import Path
+
+from trackagent import __version__
 
 __all__ = ["DEFAULT_THREADS", "set_threads", "usable_cores", "oversubscription", "check_parallelism",
            "package_version", "git_revision", "file_sha256", "provenance", "ThreadsError"]
@@ -66,12 +67,9 @@ def check_parallelism(workers: int, threads: int, cores: int | None = None) -> N
 
 
 def package_version() -> str:
-    """The installed ``trackagent`` version (``unknown`` when not installed)."""
-    try:
-
-        return version("trackagent")
-    except Exception:  # PackageNotFoundError, or broken metadata
-        return "unknown"
+    """The ``trackagent`` version (``trackagent.__version__``, equal to pyproject.toml's: no
+    ``importlib.metadata`` scan of the installed distributions)."""
+    return __version__
 
 
 def git_revision() -> str:
