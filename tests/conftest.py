@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +89,15 @@ def write_synth_bop(root: Path, frames: int, width: int, height: int) -> list[in
 
 
 @pytest.fixture(scope="session")
+def train_scene_cache(tmp_path_factory, egl_renderer_cls) -> Path:
+    """One training-scene cache (``train(..., cache_dir=...)``) for the session: the tiny
+    training runs of test_train, test_train_distributed and test_train_real_depth use the same
+    scenes (ids, seed, frames), so the first renders them and the others read them (rendering
+    them took ~26 s per test on the loaded 2-core dev machine)."""
+    return tmp_path_factory.mktemp("train_scenes")
+
+
+@pytest.fixture(scope="session")
 def ray_local():
     """A local Ray instance (2 CPUs) shared by the tests, or a skip when Ray is not installed."""
     ray = pytest.importorskip("ray")
@@ -115,6 +125,22 @@ def box_sources(moving_box, tmp_path_factory):
     write_depth_bag(root / "bag.bag", depths, K, fmt="ros1")
     (root / "init.json").write_text(json.dumps(poses[0].tolist()))
     return root, model, poses, depths
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _child_bytecode_cache(tmp_path_factory):
+    """Child processes (spawned training ranks, CLI probes, workers) share one bytecode cache
+    in the session's temporary folder when the environment forbids writing one
+    (``PYTHONDONTWRITEBYTECODE``, as on the dev machine, whose venv holds no .pyc): otherwise
+    every child compiles torch's sources again (``import torch, torch._dynamo``: 26-28 s
+    there against 8 s with the cache). Nothing is written into the source or install tree."""
+    if not os.environ.get("PYTHONDONTWRITEBYTECODE") or os.environ.get("PYTHONPYCACHEPREFIX"):
+        yield
+        return
+    with pytest.MonkeyPatch.context() as mp:
+        mp.delenv("PYTHONDONTWRITEBYTECODE")
+        mp.setenv("PYTHONPYCACHEPREFIX", str(tmp_path_factory.mktemp("pycache")))
+        yield
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 TINY_AGENT = replace(TRAIN_AGENT, widths=(8, 16, 32), head_width=32, source_points=32, target_points=32,
                      iterations=3, model_grid=16)  # the surface-grid path, 16^3 cells (the shipped 96^3: ~1 s per object)
-TINY = dict(agent=TINY_AGENT, trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
+TINY = dict(agent=TINY_AGENT, trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=6, epochs=1,
             batches_per_epoch=2, batch_size=2, val_trajectories=2, buffer_size=8, threads=1, probe_samples=3)
 
 
@@ -98,11 +98,10 @@ def test_rewards_gae_and_buffer():
     assert len(buf.drain().rot) == 5 and len(buf) == 0
 
 
-@pytest.mark.usefixtures("egl_renderer_cls")
-def test_train_runs_a_tiny_epoch_and_resumes(tmp_path):
+def test_train_runs_a_tiny_epoch_and_resumes(tmp_path, train_scene_cache):
     cfg = TrainConfig(**TINY)
     calls = []
-    final = train(cfg, tmp_path, progress=lambda *a: calls.append(a[0]))
+    final = train(cfg, tmp_path, progress=lambda *a: calls.append(a[0]), cache_dir=train_scene_cache)
     assert final.is_file() and (tmp_path / "last.pt").is_file() and {"scenes", "batches", "epoch"} <= set(calls)
     lines = [json.loads(ln) for ln in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert len(lines) == 1 and 0 <= lines[0]["val_add_auc"] <= 100 and "bc_loss" in lines[0]
@@ -119,15 +118,17 @@ def test_train_runs_a_tiny_epoch_and_resumes(tmp_path):
     last = load_checkpoint(tmp_path / "last.pt")
     flat = {k: v for k, v in cfg.settings().items() if k not in ("seg_width", "input_scale")}
     save_checkpoint(tmp_path / "last.pt", replace(last, train_config=flat))
-    cache = sorted((tmp_path / "cache").iterdir())
+    cache = sorted(train_scene_cache.iterdir())
+    assert sum(p.name.startswith("scene_") for p in cache) == 2  # the training and the validation scene
     mtimes = [p.stat().st_mtime for p in cache]
-    train(TrainConfig(**{**TINY, "epochs": 2}), tmp_path)
+    train(TrainConfig(**{**TINY, "epochs": 2}), tmp_path, cache_dir=train_scene_cache)
     lines = [json.loads(ln) for ln in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert [ln["epoch"] for ln in lines] == [1, 2] and lines[1]["batches"] == 4
     assert [p.stat().st_mtime for p in cache] == mtimes
     assert load_checkpoint(tmp_path / "last.pt").stats["epoch"] == 2
     with pytest.raises(TrainError, match=r"other settings \(fusion\)"):
-        train(TrainConfig(**{**TINY, "epochs": 3, "agent": replace(TINY_AGENT, fusion="reg")}), tmp_path)
+        train(TrainConfig(**{**TINY, "epochs": 3, "agent": replace(TINY_AGENT, fusion="reg")}), tmp_path,
+              cache_dir=train_scene_cache)
 
 
 def test_ppo_loss_stays_bounded_for_stale_log_probs():

@@ -15,7 +15,7 @@ from trackagent.train.distributed import launch
 
 TINY_AGENT = replace(TRAIN_AGENT, widths=(8, 16, 32), head_width=32, source_points=32, target_points=32,
                      iterations=3, model_grid=0)
-TINY = dict(agent=TINY_AGENT, trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=12, epochs=1,
+TINY = dict(agent=TINY_AGENT, trajectory_frames=3, max_stride=2, scenes=1, val_scenes=1, scene_frames=6, epochs=1,
             batches_per_epoch=1, batch_size=4, val_trajectories=2, buffer_size=8, buffer_fraction=0.5,
             threads=1, probe_samples=0)
 
@@ -25,11 +25,11 @@ def _rank_train(cfg: TrainConfig, out, cache) -> None:
     train(cfg, out, cache_dir=cache)
 
 
-def test_two_processes_same_weights_resume_and_single_process_load(egl_renderer_cls, tmp_path):
+def test_two_processes_same_weights_resume_and_single_process_load(train_scene_cache, tmp_path):
     from trackagent.agent.checkpoint import load_agent
 
     cfg = TrainConfig(**TINY)
-    run, cache = tmp_path / "run", tmp_path / "cache"
+    run, cache = tmp_path / "run", train_scene_cache  # the session's scenes (rendered by rank 0 if not yet there)
     launch(2, _rank_train, (cfg, run, cache))
     lines = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
     assert len(lines) == 1

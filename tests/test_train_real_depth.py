@@ -35,11 +35,11 @@ def test_shipped_agent_tracks_the_stand_in_and_the_net_stays_in_training_mode(bo
     assert untrained["real_samples"] == 2 * len(obj_ids)
 
 
-def test_training_logs_real_depth_every_epoch(bop_root, tmp_path):
+def test_training_logs_real_depth_every_epoch(bop_root, tmp_path, train_scene_cache):
     from test_train import TINY
 
     root, obj_ids = bop_root
-    train(TrainConfig(**TINY, real_depth=str(root), real_depth_frames=2), tmp_path)
+    train(TrainConfig(**TINY, real_depth=str(root), real_depth_frames=2), tmp_path, cache_dir=train_scene_cache)
     line = json.loads((tmp_path / "log.jsonl").read_text().splitlines()[-1])
     assert line["real_samples"] == 2 * len(obj_ids) and 0 <= line["real_add_auc"] <= 100
 
