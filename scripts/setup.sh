@@ -84,7 +84,8 @@ run env -u PYTHONDONTWRITEBYTECODE .venv/bin/python -c "
 import importlib
 for m in ('trackagent.cli.main', 'trackagent.eval.evaluate', 'trackagent.eval.executors', 'trackagent.train.trainer',
           'trackagent.track.icp', 'trackagent.agent.updater', 'trackagent.render', 'trackagent.viewers.rerun_tracer',
-          'trackagent.viewers.plots', 'open3d', 'moderngl', 'rerun', 'torch', 'torch.distributed', 'ray'):
+          'trackagent.viewers.plots', 'open3d', 'moderngl', 'rerun', 'torch', 'torch.distributed', 'torch.optim',
+          'torch._dynamo', 'scipy.spatial', 'ray'):
     try:
         importlib.import_module(m)
     except ImportError:
