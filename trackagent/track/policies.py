@@ -128,6 +128,11 @@ class ReinitPolicy:
         return "none"
 
 
+def _within_budget(budget: int, tracked: int, spent: int) -> bool:
+    """One triggered reinit per ``budget`` tracked frames (always, without a budget)."""
+    return budget <= 0 or spent < tracked // budget
+
+
 @dataclass(frozen=True)
 class EveryN(ReinitPolicy):
     """``every:N``: reinit after N tracked frames (the paper's fixed-interval baseline)."""
@@ -171,7 +176,7 @@ class VisibilityTrigger(ReinitPolicy):
         return self.tau
 
     def within_budget(self, tracked: int, spent: int) -> bool:
-        return self.budget <= 0 or spent < tracked // self.budget
+        return _within_budget(self.budget, tracked, spent)
 
     @property
     def _budget_text(self) -> str:
@@ -261,7 +266,7 @@ class LearnedTrigger(ReinitPolicy):
         return self.p_min
 
     def within_budget(self, tracked: int, spent: int) -> bool:
-        return self.budget <= 0 or spent < tracked // self.budget
+        return _within_budget(self.budget, tracked, spent)
 
     def scheduled(self, since_init: int, step_average: float | None, p_lost: float | None = None) -> str:
         if p_lost is not None and p_lost > self.p_min:
