@@ -87,7 +87,7 @@ def test_detector_file_errors_name_the_file(tmp_path):
         LossDetector(("nosuch",), (0.0,), (1.0,), (1.0,), 0.0, 30.0)
 
 
-@pytest.mark.parametrize("text,p,window,budget", [("learned", 0.5, 1, 0), ("learned:0.7", 0.7, 1, 0),
+@pytest.mark.parametrize("text,p,window,budget", [("learned", 0.5, 1, 30), ("learned:0.7", 0.7, 1, 0),
                                                   ("learned:0.6,3+budget:30", 0.6, 3, 30)])
 def test_learned_policy_round_trips(text, p, window, budget):
     pol = parse_reinit_policy(text)

@@ -37,8 +37,12 @@ on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and o
 (median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
 "The agent: ..."); the visibility part as before."""
 
-DEFAULT_LEARNED = "learned:0.5,1"
-"""What plain ``learned`` means: reinit when the detector says lost is more likely than not."""
+DEFAULT_LEARNED = "learned:0.5,1,0.2,15+pool:30"
+"""What plain ``learned`` means: reinit when the detector says lost is more likely than not; the
+bodies of revolution (spin ambiguity < 0.2) every 15 frames; all paid from a credit pooled over
+the sequence's objects, one per 30 tracked frames of each, so never more GT reinits than
+``every:30``. Measured on the YCB-V replica of 48-53 with the shipped agent (docs/results.md,
+"The learned loss detector"): 83.7 ADD AUC with 159 reinits against every:30's 81.2 with 183."""
 
 __all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
            "AutoTrigger", "LearnedTrigger", "parse_reinit_policy"]
