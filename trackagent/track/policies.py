@@ -37,7 +37,8 @@ on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and o
 (median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
 "The agent: ..."); the visibility part as before."""
 
-DEFAULT_LEARNED = "learned:0.5,1,0.2,15+pool:30"
+_LEARNED_ARGS = "0.5,1,0.2,15"
+DEFAULT_LEARNED = f"learned:{_LEARNED_ARGS}+pool:30"
 """What plain ``learned`` means: reinit when the detector says lost is more likely than not; the
 bodies of revolution (spin ambiguity < 0.2) every 15 frames; all paid from a credit pooled over
 the sequence's objects, one per 30 tracked frames of each, so never more GT reinits than
@@ -291,6 +292,8 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
     if isinstance(text, ReinitPolicy):
         return text
     text = text.strip().lower()
+    if text == "learned":
+        text = DEFAULT_LEARNED
     usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
              f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
              f"auto (= {DEFAULT_AUTO}), learned:P_MIN[,WINDOW[,SPIN[,SPIN_EVERY]]] or learned (= {DEFAULT_LEARNED}); a trigger may end with +budget:N (e.g. auto+budget:30), learned also with +pool:N")
@@ -309,8 +312,8 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
         text = DEFAULT_VISIBILITY
     if text == "auto":
         text = DEFAULT_AUTO
-    if text == "learned":
-        text = DEFAULT_LEARNED
+    if text == "learned":  # learned+budget:N / +pool:N: the default's arguments, the given budget
+        text = f"learned:{_LEARNED_ARGS}"
     kind, _, arg = text.partition(":")
     try:
         if kind == "every":
