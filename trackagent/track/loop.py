@@ -77,8 +77,7 @@ class TrackingLoop:
         self.detector = detector
         """Gives each updated object a probability of being lost (None: no detector)."""
         self._surfaces = SurfaceIndex()
-        self._states: dict[int, _ObjectState] = {}
-        spin = getattr(policy, "spin", 0.0)
+        spin = policy.spin_threshold
         self._spin_scheduled = {oid for oid, m in models.items() if spin > 0 and spin_ambiguity(m) < spin}
         """Objects a ``learned:...,SPIN`` policy reinitialises on its schedule, not by the detector."""
         self.updater = updater
@@ -132,15 +131,16 @@ class TrackingLoop:
             return None
         return float(np.mean(st.p_lost[-n:]))
 
-    def _scheduled_reinit(self, oid: int, st: _ObjectState) -> str:
+    def _scheduled_reinit(self, oid: int, states: dict[int, _ObjectState]) -> str:
+        st = states[oid]
         if not st.initialised:
             return "init"
         if oid in self._spin_scheduled:
-            return self._budgeted(st, self.policy.spin_scheduled(st.since_init))
-        return self._budgeted(st, self.policy.scheduled(st.since_init, self._step_average(st),
-                                                        self._p_lost_average(st)))
+            return self._budgeted(oid, states, self.policy.spin_scheduled(st.since_init))
+        return self._budgeted(oid, states, self.policy.scheduled(st.since_init, self._step_average(st),
+                                                                 self._p_lost_average(st)))
 
-    def _budgeted(self, st: _ObjectState, reason: str) -> str:
+    def _budgeted(self, oid: int, states: dict[int, _ObjectState], reason: str) -> str:
         """``reason`` when the policy's budget allows a triggered reinit now, else ``""`` (the
         trigger is deferred, and a later frame's trigger spends the credit once earned). A
         pooled budget adds up the credits every object has earned (whole credits each, so the
@@ -149,10 +149,10 @@ class TrackingLoop:
             return ""
         if self.policy.pooled:
             n = self.policy.budget
-            tracked = n * sum(s.tracked // n for s in self._states.values())
-            spent = sum(s.spent for s in self._states.values())
+            tracked = n * sum(s.tracked // n for s in states.values())
+            spent = sum(s.spent for s in states.values())
         else:
-            tracked, spent = st.tracked, st.spent
+            tracked, spent = states[oid].tracked, states[oid].spent
         return reason if self.policy.within_budget(tracked, spent) else ""
 
     def start(self, obj_ids: Sequence[int], tracer: Tracer | None = None,
@@ -210,14 +210,13 @@ class TrackingLoop:
         """Track one frame. ``id_images``: also build the record's ``rendered_ids`` /
         ``visible_ids`` images (only a viewer draws them; they never change a pose)."""
         t0 = time.perf_counter()
-        self._states = states  # a pooled budget reads every object's counts
         depth = frame.depth  # float32 metres, 0 = no depth (``Frame`` validated it)
         reasons: dict[int, str] = {}
         events: dict[int, str] = {}
         held: dict[int, str] = {}  # triggers that fired without a pose to reinit from (pose held)
         for oid in obj_ids:
             st = states[oid]
-            reason = self._scheduled_reinit(oid, st) or ("external" if self.source.requested(oid) else "")
+            reason = self._scheduled_reinit(oid, states) or ("external" if self.source.requested(oid) else "")
             if reason:
                 self._apply_reinit(frame, oid, st, reason, reasons, events, held)
 
@@ -233,7 +232,7 @@ class TrackingLoop:
         has_depth = bool(valid.any())  # a sensor dropout is not a loss: no visibility trigger
         if self.policy.uses_visibility and has_depth:
             lost = {oid: why for oid in obj_ids if oid not in reasons and states[oid].pose is not None
-                    and (why := self._budgeted(states[oid], self.policy.lost(vis[oid][0])))}
+                    and (why := self._budgeted(oid, states, self.policy.lost(vis[oid][0])))}
             for oid, why in lost.items():
                 self._apply_reinit(frame, oid, states[oid], why, reasons, events, held)
             if lost:

@@ -101,6 +101,16 @@ class ReinitPolicy:
         """The averaged loss probability above which this policy reinits (None: it never looks)."""
         return None
 
+    @property
+    def spin_threshold(self) -> float:
+        """Objects whose spin ambiguity lies below this are reinitialised on ``spin_scheduled``'s
+        schedule instead of by the policy's triggers (0: none)."""
+        return 0.0
+
+    def spin_scheduled(self, since_init: int) -> str:
+        """The reason to reinit a spin-ambiguous object now (``""``: none)."""
+        return ""
+
     def scheduled(self, since_init: int, step_average: float | None, p_lost: float | None = None) -> str:
         """The reason to reinit an initialised object before this frame is tracked (``""``:
         none): ``since_init`` tracked frames since its last (re)init, ``step_average`` the
@@ -254,8 +264,11 @@ class LearnedTrigger(ReinitPolicy):
         """Tracked frames between the scheduled reinits of a spin-ambiguous object."""
         return self.spin_every or self.budget or 30
 
+    @property
+    def spin_threshold(self) -> float:
+        return self.spin
+
     def spin_scheduled(self, since_init: int) -> str:
-        """The reason to reinit a spin-ambiguous object now (``""``: none)."""
         return f"every:{self.spin_interval} (spin)" if since_init >= self.spin_interval else ""
 
     @property
