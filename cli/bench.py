@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
-from trackagent.cli.options import deprecated_option, renamed
+from trackagent.cli.options import config_option, deprecated_option, renamed
+from trackagent.track.config import TrackerConfig
 
 
 @friendly
@@ -33,12 +34,13 @@ def bench_cmd(
                                       "e.g. trackagent,icp) and --load."),
     load: str = typer.Option("idle,loaded", "--load", metavar="idle,loaded",
                              help="--profile: idle, and/or loaded (one CPU-bound busy loop started beside it)."),
+    mask_scale: int = config_option(TrackerConfig(), "mask_scale", "--mask-scale", min=1, metavar="N"),
 ):
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
     warn_oversubscribed(threads)
     if profile:
         return _profile(renamed(n_objects, old_objects), json_out, plot, tracker, checkpoint,
-                        renamed(n_frames, old_frames), warmup, threads, load)
+                        renamed(n_frames, old_frames), warmup, threads, load, mask_scale)
     from trackagent.data.catalog import parse_ids
     from trackagent.eval.bench import BenchConfig, run_bench
     from trackagent.files import write_json
@@ -57,7 +59,8 @@ def bench_cmd(
     if plot:
         check_output_file(plot, "--plot", ".png")
     set_threads(threads)
-    cfg = BenchConfig(objects=counts, frames=renamed(n_frames, old_frames), warmup=warmup, threads=threads, device=device)
+    cfg = BenchConfig(objects=counts, frames=renamed(n_frames, old_frames), warmup=warmup, threads=threads, device=device,
+                      mask_scale=mask_scale)
     updater = make_updater(tracker, checkpoint=checkpoint, device=device)  # checked before the first frame
     make = lambda: updater  # noqa: E731
     with progress_bar() as bar:
@@ -78,7 +81,7 @@ def bench_cmd(
     console.print(f"wrote {json_out}")
 
 
-def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threads, load):
+def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threads, load, mask_scale):
     from trackagent.data.catalog import parse_ids
     from trackagent.eval.profile import ProfileConfig, run_profile
     from trackagent.files import write_json
@@ -93,7 +96,7 @@ def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threa
     try:
         cfg = ProfileConfig(trackers=tuple(t.strip() for t in tracker.split(",") if t.strip()),
                             objects=tuple(parse_ids(objects)), loads=tuple(x.strip() for x in load.split(",")),
-                            frames=frames, warmup=warmup, threads=threads)
+                            frames=frames, warmup=warmup, threads=threads, mask_scale=mask_scale)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--load") from None
     updaters = {t: make_updater(t, checkpoint=checkpoint if t != "icp" else None) for t in cfg.trackers}

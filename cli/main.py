@@ -71,7 +71,7 @@ def _check_trackers(names, hint: str) -> None:
 
 
 def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
-                checkpoint=None, detector=None):
+                checkpoint=None, detector=None, mask_scale=1):
     """The RunConfig of track / eval; a malformed option is a usage error, raised before any
     dataset is generated or heavy module imported."""
     from trackagent.data.ids import parse_ids
@@ -88,7 +88,7 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
         policy = parse_reinit_policy(reinit)  # parsed once, here at the edge; RunConfig keeps the object
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
-    tc = TrackerConfig(points_per_segment=points, init_noise_deg=deg, init_noise_mm=mm)
+    tc = TrackerConfig(points_per_segment=points, init_noise_deg=deg, init_noise_mm=mm, mask_scale=mask_scale)
     return RunConfig(tracker=tracker, checkpoint=str(checkpoint) if checkpoint else None,
                      reinit=policy, detector=str(detector) if detector else None, init=init, frames=frames,
                      max_frames=max_frames, objects=tuple(parse_ids(objects)) if objects else None,
@@ -119,6 +119,7 @@ _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
                                f"{config_help(_RUN, 'tracker_config.init_noise_mm')}")
 _OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", metavar="N",
                             help="(The agent's size is recorded in config.json.)")
+_OPT_MASK_SCALE = config_option(_RUN, "tracker_config.mask_scale", "--mask-scale", min=1, metavar="N")
 _OPT_OVERWRITE = typer.Option(False, "--overwrite", help="Replace an earlier run in --out (its files are removed).")
 _OPT_BIND = bind_option()
 _OPT_SERVE = typer.Option(False, "--serve", help="With --viz: keep serving the web viewer after tracking, also "
@@ -156,6 +157,7 @@ def track(
     keyframes: Optional[Path] = _OPT_KEYS,
     init_noise: Optional[str] = _OPT_NOISE,
     points: int = _OPT_POINTS,
+    mask_scale: int = _OPT_MASK_SCALE,
     model: Optional[List[str]] = typer.Option(
         None, "--model", metavar="MESH|ID=MESH", help="Mesh of your object (PLY/OBJ/STL), or ID=PATH; repeat for "
         "several objects (ids 1, 2, ... in order). On a dataset: one, with one --objects id."),
@@ -211,6 +213,7 @@ def track(
                      checkpoint=checkpoint, reinit=reinit or "auto", init=None if init == "gt" else init,
                      init_pose=init_pose, on_lost=on_lost, intrinsics=intrinsics, depth_scale=depth_scale,
                      depth_topic=depth_topic, info_topic=info_topic, max_frames=max_frames, points=points,
+                     mask_scale=mask_scale,
                      viz=viz, save=save, viz_level=viz_level, out=out, overwrite=overwrite, poses_out=poses_out,
                      jsonl=jsonl, threads=threads, serve_cfg=_serve_config(viz, bind) if viz else None,
                      serve=True if (serve or serve_seconds) else None, serve_seconds=serve_seconds,
@@ -225,7 +228,7 @@ def track(
 
     scene_id = parse_scene(seq)
     cfg = _run_config(tracker, reinit or _RUN.reinit, init, frames, max_frames, objects, keyframes, init_noise,
-                      points, checkpoint, detector)
+                      points, checkpoint, detector, mask_scale)
     # the options are checked: now the library (numpy, the renderer; torch for the agent)
     from trackagent.data.catalog import open_dataset
     from trackagent.data.objects import load_mesh_object
@@ -327,6 +330,7 @@ def eval_(
     keyframes: Optional[Path] = _OPT_KEYS,
     init_noise: Optional[str] = _OPT_NOISE,
     points: int = _OPT_POINTS,
+    mask_scale: int = _OPT_MASK_SCALE,
     out: Path = typer.Option(Path("runs/eval"), "--out", metavar="DIR", help="Output directory."),
     overwrite: bool = _OPT_OVERWRITE,
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted eval or sweep in --out: finished "
@@ -364,7 +368,7 @@ def eval_(
         _check_trackers(names, "--trackers")
         protocol = dict(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
                         run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
-                                        init_noise, points, detector=detector),
+                                        init_noise, points, detector=detector, mask_scale=mask_scale),
                         checkpoints=_checkpoints(checkpoint or [], names))
     from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
     from trackagent.eval.executors import check_executor, executor_option

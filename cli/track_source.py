@@ -39,7 +39,7 @@ def parse_models(specs: List[str]) -> dict[int, Path]:
 def track_source(source: str, *, models: List[str], model_units: str, force: bool, tracker: str,
                  checkpoint: Optional[Path], reinit: str, init: Optional[str], init_pose: Optional[Path], on_lost: str,
                  intrinsics: Optional[Path], depth_scale: Optional[float], depth_topic: Optional[str],
-                 info_topic: Optional[str], max_frames: Optional[int], points: int, viz: bool,
+                 info_topic: Optional[str], max_frames: Optional[int], points: int, mask_scale: int, viz: bool,
                  save: Optional[Path], viz_level: str, out: Optional[Path], overwrite: bool,
                  poses_out: Optional[Path], jsonl: bool, threads: int, serve_cfg, serve: Optional[bool],
                  serve_seconds: Optional[float], make_tracer) -> None:
@@ -108,7 +108,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         tracer = make_tracer(viz, save, f"track_{name}", viz_level, serve_cfg)
         records = RecordsStream(out / "records.csv")
         trk = Tracker(objects, updater, init_pose=poses, init=None if init_pose is not None else init,
-                      reinit=reinit, on_lost=on_lost, config=TrackerConfig(points_per_segment=points),
+                      reinit=reinit, on_lost=on_lost, config=TrackerConfig(points_per_segment=points, mask_scale=mask_scale),
                       tracer=TracerList([records] + ([tracer] if tracer else [])), keep_records=False)
         config = {"kind": "track", **trk.resolved_config(), "source": src.description,
                   "source_arg": source, "objects": {k: str(Path(v).resolve()) for k, v in paths.items()},

@@ -180,3 +180,41 @@ def test_id_images_only_for_a_tracer_that_wants_them_and_poses_identical(moving_
     recs = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("none"),
                         config=TrackerConfig(history_arrays=True)).track(frames_of(poses[:2], depths[:2]), [1])
     assert recs[0].rendered_ids is not None and recs[0].visible_ids is not None
+
+
+def test_reduced_resolution_masks_line_up_and_track(moving_box):
+    """``mask_scale`` renders the masks at 1/N resolution (N need not divide the image size)
+    and upsamples them: the silhouettes stay centred on the full-resolution ones (no
+    half-pixel shift from the intrinsics) and ICP tracks as well as at full resolution."""
+    import pytest
+
+    model, poses, depths = moving_box
+
+    class Hold(PoseUpdater):  # every frame is rendered at its GT pose (reinit every frame)
+        name = "hold"
+
+        def update(self, requests):
+            return [UpdateResult(r.cam_from_model) for r in requests]
+
+    def masks(s):
+        recs = TrackingLoop({1: model}, Hold(), parse_reinit_policy("every:1"),
+                            config=TrackerConfig(mask_scale=s, history_arrays=True)).track(frames_of(poses, depths), [1])
+        return [r.rendered_ids == 1 for r in recs]
+
+    full = masks(1)
+    for s in (2, 3):
+        shift = []
+        for ma, mb in zip(full, masks(s), strict=True):
+            assert mb.shape == depths[0].shape
+            assert (ma & mb).sum() / (ma | mb).sum() > 0.85
+            (ya, xa), (yb, xb) = np.nonzero(ma), np.nonzero(mb)
+            shift.append((xb.mean() - xa.mean(), yb.mean() - ya.mean()))
+        # a centre-less scaling (c / N) would shift them by (N - 1) / 2 px
+        assert np.all(np.abs(np.mean(shift, axis=0)) < 0.2), (s, np.mean(shift, axis=0))
+    cfg = dict(points_per_segment=400, init_noise_deg=8.0, init_noise_mm=10.0, seed=1)
+    for s in (1, 2, 3):
+        recs = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("none"),
+                            config=TrackerConfig(**cfg, mask_scale=s)).track(frames_of(poses, depths), [1])
+        assert max(errors(recs, model)) < 0.004
+    with pytest.raises(ValueError, match="mask_scale"):
+        TrackerConfig(mask_scale=0)

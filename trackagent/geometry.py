@@ -1,4 +1,4 @@
-"""SE(3) helpers, back-projection, projection and point sampling.
+"""SE(3) helpers, back-projection, projection, point sampling and intrinsics scaling.
 
 Conventions (DESIGN.md): metres, radians, OpenCV camera (x right, y down, z forward),
 4x4 homogeneous transforms named ``target_from_source``.
@@ -19,6 +19,7 @@ __all__ = [
     "depth_to_points",
     "project_points",
     "sample_points",
+    "scale_intrinsics",
 ]
 
 
@@ -111,3 +112,14 @@ def sample_points(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarr
         return np.zeros((0, 3))
     idx = rng.choice(m, size=n, replace=m < n)
     return pts[idx]
+
+
+def scale_intrinsics(K: np.ndarray, src_size: tuple[int, int], dst_size: tuple[int, int]) -> np.ndarray:
+    """(3, 3) intrinsics for an image resized from ``src_size`` to ``dst_size`` (w, h)
+    pixels, keeping OpenCV's integer pixel centres: c' = (c + 0.5) s - 0.5."""
+    sx, sy = dst_size[0] / src_size[0], dst_size[1] / src_size[1]
+    K = np.asarray(K, dtype=np.float64)
+    out = np.eye(3)
+    out[0] = [K[0, 0] * sx, K[0, 1] * sx, (K[0, 2] + 0.5) * sx - 0.5]
+    out[1] = [0.0, K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5]
+    return out

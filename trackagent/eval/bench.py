@@ -19,7 +19,7 @@ import torch
 from trackagent.data.frame import Frame
 from trackagent.data.objects import ycbv_object
 from trackagent.data.synth import SynthConfig, synth_scene_frames
-from trackagent.track.loop import TrackingLoop
+from trackagent.track.loop import TrackerConfig, TrackingLoop
 from trackagent.track.reinit import GtSource, ReinitPolicy
 from trackagent.track.tracing import FrameCounter
 
@@ -42,6 +42,8 @@ class BenchConfig:
     """Torch device of the network."""
     seed: int = 0
     """Scene seed."""
+    mask_scale: int = 1
+    """``TrackerConfig.mask_scale``: masks rendered at 1/N resolution."""
 
 
 def device_name(device: str) -> str:
@@ -74,13 +76,14 @@ def run_bench(cfg: BenchConfig, make_updater, progress=None) -> dict:
 
     torch.set_num_threads(cfg.threads)
     updater = make_updater()
-    out = {"device": device_name(cfg.device), "threads": cfg.threads,
+    out = {"device": device_name(cfg.device), "threads": cfg.threads, "mask_scale": cfg.mask_scale,
            "iterations": int(getattr(getattr(updater, "config", None), "iterations", 0)), "objects": {}}
     total = len(cfg.objects) * (cfg.frames + cfg.warmup)
     done = 0
     for n in cfg.objects:
         obj_ids, frames = _scene(n, cfg.frames + cfg.warmup, cfg.seed)
-        tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy(), GtSource())
+        tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy(), GtSource(),
+                               config=TrackerConfig(mask_scale=cfg.mask_scale))
         times = {"total": [], "preprocess": [], "render": [], "update": []}
         tracked = []
         base = done

@@ -33,7 +33,7 @@ from torch.profiler import ProfilerActivity, profile
 from trackagent.data.objects import ycbv_object
 from trackagent.eval.bench import _scene, device_name
 from trackagent.timing import Sections, record
-from trackagent.track.loop import TrackingLoop
+from trackagent.track.loop import TrackerConfig, TrackingLoop
 from trackagent.track.reinit import GtSource, ReinitPolicy
 
 __all__ = ["ProfileConfig", "run_profile", "busy_process", "LOADS"]
@@ -59,6 +59,8 @@ class ProfileConfig:
     """Torch CPU threads."""
     seed: int = 0
     """Scene seed."""
+    mask_scale: int = 1
+    """``TrackerConfig.mask_scale``: masks rendered at 1/N resolution."""
     torch_ops: bool = True
     """Also profile one frame of each torch updater (agents, ``gn``) with ``torch.profiler``
     (op count, time in ops)."""
@@ -97,8 +99,9 @@ def _torch_ops(session, frame) -> dict:
             "top_ops": {k: {"calls": n, "ms": ms} for k, (n, ms) in top}}
 
 
-def _profile_one(updater, n: int, frames: list, obj_ids, warmup: int, torch_ops: bool) -> dict:
-    tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy(), GtSource())
+def _profile_one(updater, n: int, frames: list, obj_ids, warmup: int, torch_ops: bool, mask_scale: int) -> dict:
+    tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy(), GtSource(),
+                           config=TrackerConfig(mask_scale=mask_scale))
     session = tracker.start(obj_ids)
     per_frame: list[dict[str, float]] = []
     totals: list[float] = []
@@ -153,7 +156,7 @@ def run_profile(cfg: ProfileConfig, make_updater: Callable[[str], object],
                 for n in cfg.objects:
                     obj_ids, frames = scenes[n]
                     before = os.getloadavg()
-                    res = _profile_one(updater, n, frames, obj_ids, cfg.warmup, cfg.torch_ops)
+                    res = _profile_one(updater, n, frames, obj_ids, cfg.warmup, cfg.torch_ops, cfg.mask_scale)
                     out["runs"].append({"tracker": name, "objects": n, "load": load,
                                         "loadavg_before": [round(x, 2) for x in before],
                                         "loadavg_after": [round(x, 2) for x in os.getloadavg()], **res})

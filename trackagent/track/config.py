@@ -28,6 +28,14 @@ class TrackerConfig:
     render_faces: int | None = 4000
     """Triangles per object mesh for mask rendering (quadric-decimated copy, ~1 % of the
     silhouette pixels differ); None renders the full mesh."""
+    mask_scale: int = 1
+    """Render the propagated masks at 1/N of the depth image's width and height and upsample
+    them (nearest) to full size: N = 2 draws a quarter of the pixels (the render stage is
+    the loop's largest after the update). 1 = full resolution."""
     history_arrays: bool = False
     """Keep segments and images in the returned history too (the tracer always sees them);
     off keeps a long sequence's history small."""
+
+    def __post_init__(self):
+        if not isinstance(self.mask_scale, int) or self.mask_scale < 1:
+            raise ValueError(f"mask_scale must be an integer >= 1, got {self.mask_scale!r}")

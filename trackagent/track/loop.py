@@ -18,8 +18,8 @@ import numpy as np
 
 from trackagent.data.frame import Frame
 from trackagent.data.objects import ObjectModel, decimated_mesh
-from trackagent.geometry import depth_to_points, perturb_transform, sample_points
-from trackagent.render import Renderer
+from trackagent.geometry import depth_to_points, perturb_transform, sample_points, scale_intrinsics
+from trackagent.render import Renderer, RenderOutput
 from trackagent.score.metrics import pose_errors_mm
 from trackagent.score.quality import STEP_WINDOW, SurfaceIndex, detector_signals, pose_quality, spin_ambiguity
 from trackagent.timing import section
@@ -45,6 +45,11 @@ def _light(rec: FrameRecord) -> FrameRecord:
     """The record without its arrays (segments, images)."""
     objs = tuple(replace(o, segment=None, segment_inliers=None, prev_segment=None) for o in rec.objects)
     return replace(rec, objects=objs, rendered_ids=None, visible_ids=None)
+
+
+def _upsample(image: np.ndarray, s: int, h: int, w: int) -> np.ndarray:
+    """Nearest-neighbour upsampling by the integer factor ``s``, cropped to (h, w)."""
+    return np.repeat(np.repeat(image, s, axis=0), s, axis=1)[:h, :w]
 
 
 class _ObjectState:
@@ -190,9 +195,14 @@ class TrackingLoop:
         """Render all posed objects in one pass; returns the output and each object's
         rendered (propagated) mask, (H, W) bool, for the objects that have a pose."""
         h, w = frame.depth.shape
-        renderer = self._get_renderer(w, h)
+        s = self.config.mask_scale
+        rw, rh = -(-w // s), -(-h // s)  # ceil: the low-resolution image covers the full one
+        renderer = self._get_renderer(rw, rh)
         keyed = [(oid, states[oid].pose) for oid in obj_ids if states[oid].pose is not None]
-        out = renderer.render(frame.K, keyed)
+        K = frame.K if s == 1 else scale_intrinsics(frame.K, (rw * s, rh * s), (rw, rh))
+        out = renderer.render(K, keyed)
+        if s > 1:
+            out = RenderOutput(depth=_upsample(out.depth, s, h, w), instance=_upsample(out.instance, s, h, w))
         return out, {oid: out.instance == k for k, (oid, _) in enumerate(keyed)}
 
     def _visibility(self, out, mask: np.ndarray | None, observed: np.ndarray, tau: float):

@@ -1,4 +1,4 @@
-"""Cameras: intrinsics scaling, the hand-held orbit of synthetic scenes, keyframe gaps and
+"""Cameras: the hand-held orbit of synthetic scenes, keyframe gaps and
 real trajectories read from TUM files."""
 
 from __future__ import annotations
@@ -10,23 +10,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from trackagent.data.bop import BopError
-from trackagent.geometry import invert_transform, make_transform
+from trackagent.geometry import invert_transform, make_transform, scale_intrinsics
 
 if TYPE_CHECKING:
     from trackagent.data.synth.config import SynthConfig
 
 __all__ = ["scale_intrinsics", "camera_path", "read_tum_path"]
-
-
-def scale_intrinsics(K: np.ndarray, src_size: tuple[int, int], dst_size: tuple[int, int]) -> np.ndarray:
-    """(3, 3) intrinsics for an image resized from ``src_size`` to ``dst_size`` (w, h)
-    pixels, keeping OpenCV's integer pixel centres: c' = (c + 0.5) s - 0.5."""
-    sx, sy = dst_size[0] / src_size[0], dst_size[1] / src_size[1]
-    K = np.asarray(K, dtype=np.float64)
-    out = np.eye(3)
-    out[0] = [K[0, 0] * sx, K[0, 1] * sx, (K[0, 2] + 0.5) * sx - 0.5]
-    out[1] = [0.0, K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5]
-    return out
 
 
 def _k_matrix(fx_fy_cx_cy: Sequence[float]) -> np.ndarray:
