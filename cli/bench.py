@@ -17,7 +17,8 @@ def bench_cmd(
                                   help="Numbers of objects tracked together, e.g. 1,2,4,8,12."),
     json_out: Path = typer.Option(Path("runs/bench.json"), "--json", metavar="FILE.json",
                                   help="Write the medians here (JSON)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also write a stacked-bar plot (PNG)."),
+    plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also write a stacked-bar plot (PNG); with --profile also FILE_vs_objects.png "
+                                "(ms per frame against objects, idle and loaded)."),
     tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME",
                                 help="Tracker to time (an agent tracker, gn, ...)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE",
@@ -116,7 +117,8 @@ def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threa
             print(f"  torch ops per frame {ops['ops']}, {ops['ops_ms']:.1f} ms inside them of "
                   f"{ops['update_ms_profiled']:.1f} ms update (under torch.profiler)")
     if plot:
-        from trackagent.viewers.plots import plot_profile
+        from trackagent.viewers.plots import plot_profile, plot_runtime
 
         console.print(f"wrote {plot_profile(result, plot)}")
+        console.print(f"wrote {plot_runtime(result, plot.with_name(plot.stem + '_vs_objects.png'))}")
     console.print(f"wrote {json_out}")

@@ -27,6 +27,7 @@ def train_cmd(
     encoder: str = _opt("agent.encoder", "--encoder", metavar="geo|pointnet"),
     gn_iterations: int = _opt("agent.gn_iterations", "--gn-iterations", min=0, metavar="N"),
     model_grid: int = _opt("agent.model_grid", "--model-grid", min=0, metavar="N"),
+    dense_prev: int = _opt("agent.dense_prev", "--dense-prev", min=0, metavar="N"),
     separate_trunks: bool = _opt("agent.separate_trunks", "--separate-trunks/--shared-trunk"),
     final_relu: bool = _opt("agent.final_relu", "--final-relu/--linear-last-layer"),
     widths: str = _opt("agent.widths", "--widths", metavar="W1,W2,...", default=",".join(map(str, _C.agent.widths))),
@@ -86,6 +87,7 @@ def train_cmd(
         # --model-grid is a geo setting (stored as 0 for pointnet)
         agent = replace(_C.agent, fusion=fusion, encoder=encoder, gn_state=geo and gn_iterations > 0,
                         gn_iterations=gn_iterations, model_grid=model_grid if geo else 0,
+                        dense_prev=dense_prev,
                         separate_trunks=separate_trunks, final_relu=final_relu, widths=width_tuple,
                         source_points=renamed(segment_points, old_points), target_points=model_points,
                         iterations=iterations)

@@ -104,6 +104,7 @@ def test_moments_are_weighted_centroid_and_covariance():
 
 @pytest.mark.parametrize("switches", [dict(encoder="geo", gn_state=True, gn_iterations=2),
                                       dict(encoder="geo", separate_trunks=True, final_relu=False),
+                                      dict(encoder="geo", gn_state=True, dense_prev=48),
                                       dict(separate_trunks=True), dict(final_relu=False)])
 def test_every_network_switch_round_trips_in_a_checkpoint(tmp_path, switches):
     cfg = AgentConfig(**SMALL, **switches)

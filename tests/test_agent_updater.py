@@ -67,3 +67,40 @@ def test_agent_tracks_a_tiny_scene_with_auto_reinit(moving_box):
     assert objs[0].reinit_reason == "init" and not objs[1].reinit
     assert objs[2].reinit_reason.startswith("step ") and not objs[3].reinit
     assert objs[4].reinit_reason.startswith("step ")
+
+
+def test_dense_previous_segment_reaches_a_dense_agent_only(moving_box):
+    """With ``dense_prev`` the loop hands the agent the previous frame's points with their
+    pixel-grid normals (none after the init), and the agent's P_{t-1} is that cloud in the
+    normalised frame, normals unit length; other updaters get nothing and track as before."""
+    from dataclasses import replace
+
+    from trackagent.agent.align import clouds, norm_from_model, to_normalised
+
+    model, poses, depths = moving_box
+    torch.manual_seed(0)
+    up = AgentUpdater(AgentNet(replace(CFG, encoder="geo", gn_state=True, dense_prev=48)))
+    assert up.dense_prev_points == 48
+    seen, inner = [], up.update
+    up.update = lambda reqs: (seen.append(reqs[0]), inner(reqs))[1]
+    TrackingLoop({1: model}, up, parse_reinit_policy("every:3")).track(frames_of(poses[:6], depths[:6]), [1])
+    assert [r.prev_dense is None for r in seen] == [True, False, False, True, False, False]
+    req = seen[1]
+    assert req.prev_dense.shape == (48, 6)
+    assert np.allclose(np.linalg.norm(req.prev_dense[:, 3:], axis=1), 1.0)
+    assert (req.prev_dense[:, 3:] * req.prev_dense[:, :3]).sum(1).max() < 0  # facing the camera
+    e = up.bank.get(model)
+    _, prev = clouds(e, req.cam_from_model, req.segment, req.prev_segment, 64, np.random.default_rng(0), 48,
+                     req.prev_dense)
+    assert prev.shape == (48, 6)
+    assert np.allclose(prev[:, :3], to_normalised(norm_from_model(model), req.cam_from_model, req.prev_dense[:, :3]))
+    assert np.allclose(np.linalg.norm(prev[:, 3:], axis=1), 1.0)
+    # the box's faces: in the model frame every normal is (close to) an axis
+    assert np.abs(prev[:, 3:]).max(1).min() > 0.9
+    _, first = clouds(e, req.cam_from_model, req.segment, None, 64, np.random.default_rng(0), 48, None)
+    assert first.shape == (48, 6)  # after a (re)init: O_t's points and mesh normals
+    plain = []
+    inner_plain = (p := _updater()).update
+    p.update = lambda reqs: (plain.append(reqs[0]), inner_plain(reqs))[1]
+    TrackingLoop({1: model}, p, parse_reinit_policy("none")).track(frames_of(poses[:3], depths[:3]), [1])
+    assert p.dense_prev_points == 0 and all(r.prev_dense is None for r in plain)

@@ -51,3 +51,13 @@ def test_profile_writes_stage_keys(tmp_path):
     from trackagent.viewers.plots import plot_profile
 
     assert plot_profile(res, tmp_path / "p.png").stat().st_size > 5000
+    from trackagent.viewers.plots import plot_runtime, runtime_figure
+
+    ax = runtime_figure(res).axes[0]
+    labels = [ln.get_label() for ln in ax.lines]
+    assert {f"{t} ({x})" for t in ("trackagent", "icp", "gn") for x in ("idle", "loaded")} <= set(labels)
+    line = ax.lines[labels.index("gn (loaded)")]
+    assert list(line.get_xdata()) == [1, 2] and line.get_linestyle() == "--"
+    assert list(line.get_ydata()) == [runs[("gn", n, "loaded")]["ms_per_frame"] for n in (1, 2)]
+    assert plot_runtime(res, tmp_path / "r.png").stat().st_size > 5000
+    assert res["config"]["mask_scale"] == 1

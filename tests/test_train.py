@@ -58,6 +58,50 @@ def test_sampler_draws_foreground_and_background():
         TrajectorySampler([_pools(T=2)], length=3, points=20)
 
 
+def test_dense_draws_with_normals_leave_the_segments_unchanged():
+    """With ``dense_points`` each frame also gets a (M, 6) draw with the pools' normals, at the
+    same foreground share; the segments are the ones drawn without it."""
+    pools = _pools()
+    pools.fg_normals = np.tile([0.0, 0.0, -1.0], (*pools.fg.shape[:3], 1)).astype(np.float32)
+    pools.bg_normals = np.tile([1.0, 0.0, 0.0], (*pools.bg.shape[:3], 1)).astype(np.float32)
+    plain = TrajectorySampler([pools], length=3, points=20, max_stride=2).sample(np.random.default_rng(1), 4)
+    dense = TrajectorySampler([pools], length=3, points=20, max_stride=2, dense_points=50).sample(
+        np.random.default_rng(1), 4)
+    assert np.array_equal(plain.segments, dense.segments) and plain.dense is None
+    assert dense.dense.shape == (4, 3, 50, 6)
+    assert (dense.dense[..., 5] == -1).sum(-1).tolist() == [[40] * 3] * 4  # 80 % foreground, their normals
+    assert np.allclose(dense.dense[:, :, 40:, 3:], [1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="normals"):
+        TrajectorySampler([_pools()], length=3, points=20, dense_points=50)
+
+
+def test_pools_keep_pixel_normals_and_round_trip(tmp_path, moving_box):
+    """``PoolConfig(normals=True)``: every pool point gets its depth pixel's normal (the
+    rendered box: unit, facing the camera); the cache file keeps them, an older file loads
+    without."""
+    from conftest import K, frames_of
+
+    from trackagent.data.bop import SceneFrame
+    from trackagent.data.frame import CameraInfo
+    from trackagent.train.data import PoolConfig, frame_pools
+
+    model, poses, depths = moving_box
+    frames = [SceneFrame(f.im_id, CameraInfo(K, 0.1), f.depth, f.gt, ((f.depth > 0) & (f.depth < 0.9),))
+              for f in frames_of(poses[:2], depths[:2])]
+    p = frame_pools(1, [1], frames, 2, PoolConfig(normals=True, fg_points=64, bg_points=16),
+                    np.random.default_rng(0))
+    assert p.fg_normals.shape == (2, 1, 64, 3)
+    assert np.allclose(np.linalg.norm(p.fg_normals, axis=-1), 1.0, atol=1e-3)
+    assert ((p.fg_normals * p.fg).sum(-1) < 0).all()
+    p.save(tmp_path / "p.npz")
+    back = ScenePools.load(tmp_path / "p.npz")
+    assert np.allclose(back.fg_normals, p.fg_normals, atol=1e-3)
+    q = frame_pools(1, [1], frames, 2, PoolConfig(fg_points=64, bg_points=16), np.random.default_rng(0))
+    assert np.array_equal(q.fg, p.fg)  # the same points, drawn the same way
+    q.save(tmp_path / "q.npz")
+    assert ScenePools.load(tmp_path / "q.npz").fg_normals is None
+
+
 def test_test_scene_ids_are_refused():
     from trackagent.data.synth import SynthConfig
     from trackagent.train.data import PoolConfig

@@ -17,6 +17,8 @@ __all__ = [
     "perturb_transform",
     "random_rotation",
     "depth_to_points",
+    "depth_normals",
+    "depth_points_normals",
     "project_points",
     "sample_points",
     "scale_intrinsics",
@@ -96,6 +98,62 @@ def depth_to_points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = 
     x = (u - K[0, 2]) * z / K[0, 0]
     y = (v - K[1, 2]) * z / K[1, 1]
     return np.stack([x, y, z], axis=1)
+
+
+def depth_normals(depth: np.ndarray, K: np.ndarray, max_jump: float = 0.02) -> np.ndarray:
+    """(H, W, 3) unit surface normals of a depth image from its pixel grid: the cross product of
+    the back-projected neighbours' differences along the row and the column (central where both
+    neighbours are valid, else one-sided), oriented towards the camera. Zero where a pixel has
+    no valid neighbour in a direction, or its neighbours lie more than ``max_jump`` metres from
+    it in depth (a silhouette: no surface to take a tangent of)."""
+    z = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float64)
+    h, w = z.shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    P = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], -1)
+    ok = z > 0
+
+    def tangent(axis: int) -> np.ndarray:
+        fwd, bwd = np.zeros_like(P), np.zeros_like(P)
+        okf, okb = np.zeros_like(ok), np.zeros_like(ok)
+        sl = [slice(None)] * 2
+        a, b = list(sl), list(sl)
+        a[axis], b[axis] = slice(0, -1), slice(1, None)
+        a, b = tuple(a), tuple(b)
+        fwd[a] = P[b] - P[a]
+        okf[a] = ok[a] & ok[b] & (np.abs(z[b] - z[a]) <= max_jump)
+        bwd[b] = P[b] - P[a]
+        okb[b] = okf[a]
+        both = okf & okb
+        t = np.where(both[..., None], 0.5 * (fwd + bwd), np.where(okf[..., None], fwd, bwd))
+        return t, okf | okb
+
+    tu, ok_u = tangent(1)
+    tv, ok_v = tangent(0)
+    n = np.cross(tu, tv)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    good = ok & ok_u & ok_v & (norm[..., 0] > 0)
+    n = np.where(good[..., None], n / np.where(norm > 0, norm, 1.0), 0.0)
+    flip = (n * P).sum(-1) > 0  # face the camera: the normal points against the viewing ray
+    n[flip] *= -1
+    return n
+
+
+def depth_points_normals(depth: np.ndarray, K: np.ndarray, mask: np.ndarray, max_jump: float = 0.02) -> np.ndarray:
+    """(N, 6) camera points and pixel-grid normals (``depth_normals``) of the pixels of ``mask``
+    with valid depth and a valid normal; the normals are computed over the mask's bounding box
+    grown by one pixel only."""
+    v, u = np.nonzero(mask)
+    if not len(v):
+        return np.zeros((0, 6))
+    v0, v1 = max(v.min() - 1, 0), min(v.max() + 2, depth.shape[0])
+    u0, u1 = max(u.min() - 1, 0), min(u.max() + 2, depth.shape[1])
+    Kc = np.array(K, dtype=np.float64)
+    Kc[0, 2] -= u0
+    Kc[1, 2] -= v0
+    crop = depth[v0:v1, u0:u1]
+    n = depth_normals(crop, Kc, max_jump)
+    keep = mask[v0:v1, u0:u1] & (np.abs(n).sum(-1) > 0)
+    return np.concatenate([depth_to_points(crop, Kc, keep), n[keep]], 1)
 
 
 def project_points(pts_in_cam: np.ndarray, K: np.ndarray) -> np.ndarray:

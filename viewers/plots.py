@@ -361,3 +361,41 @@ def plot_profile(result: dict, out_png: str | Path) -> Path:
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
     return _save(fig, out_png)
+
+
+RUNTIME_TARGETS_MS = {1: 25.0, 5: 60.0}
+"""Per-frame targets of issue 17 (objects tracked: ms): a 30 Hz depth sensor with margin."""
+
+
+def runtime_figure(result: dict) -> Figure:
+    """The paper's Fig. 4 analog from a ``run_profile`` result: ms per frame (median) against
+    objects tracked, one line per tracker, solid idle and dashed with one other CPU-bound
+    job (the ``loaded`` runs), the per-frame targets as crosses and the sensor's 33 ms."""
+    runs = result["runs"]
+    fig = Figure(figsize=(6.5, 4))
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    colours = {}
+    for tracker in dict.fromkeys(r["tracker"] for r in runs):
+        colour = colours.setdefault(tracker, f"C{len(colours)}")
+        for load, style in (("idle", "-"), ("loaded", "--")):
+            pts = sorted((r["objects"], r["ms_per_frame"]) for r in runs if r["tracker"] == tracker and r["load"] == load)
+            if pts:
+                n, ms = zip(*pts)
+                ax.plot(n, ms, style, marker="o", color=colour, label=f"{tracker} ({load})")
+    ax.axhline(1000 / 30, color="k", ls=":", lw=0.8, label="33 ms (30 Hz sensor)")
+    ax.plot(list(RUNTIME_TARGETS_MS), list(RUNTIME_TARGETS_MS.values()), "rx", ms=9, mew=2, ls="none",
+            label="targets (25 ms x1, 60 ms x5)")
+    ax.set_xlabel("objects tracked together")
+    ax.set_ylabel("ms per frame (median)")
+    ax.set_yscale("log")
+    ax.set_title(f"{result['device']}, {result['threads']} thread(s)", fontsize=8)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return fig
+
+
+def plot_runtime(result: dict, out_png: str | Path) -> Path:
+    """Write ``runtime_figure(result)`` as a PNG; returns its path."""
+    return _save(runtime_figure(result), out_png)

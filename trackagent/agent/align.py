@@ -152,13 +152,26 @@ def _resample(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def clouds(entry: ObjectEntry, est: np.ndarray, segment: np.ndarray, prev_segment: np.ndarray | None,
-           source_points: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The agent's inputs for one object under the start pose ``est`` (4, 4): P_t and P_{t-1},
-    each (source_points, 3), in the normalised model frame. Without a previous segment (after
-    a (re)init) P_{t-1} is a subsample of the model's own points: registration against O_t.
-    (The network estimates P_{t-1}'s normals from its neighbourhoods, so it must not hold
-    repeated points beyond what the segment itself repeats.)"""
+           source_points: int, rng: np.random.Generator, dense_points: int = 0,
+           prev_dense: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The agent's inputs for one object under the start pose ``est`` (4, 4): P_t
+    (source_points, 3) and P_{t-1}, in the normalised model frame.
+
+    P_{t-1} is a (source_points, 3) resample of ``prev_segment`` (the network estimates its
+    normals from its neighbourhoods, so it must not hold repeated points beyond what the
+    segment itself repeats); with ``dense_points`` (``AgentConfig.dense_prev``) it is
+    (dense_points, 6): ``prev_dense``, the previous frame's points with pixel-grid normals,
+    resampled. Without a previous segment (after a (re)init) it is the model's own points
+    (with their mesh normals when dense): registration against O_t."""
     src = to_normalised(entry.norm, est, _resample(segment, source_points, rng))
+    if dense_points:
+        if prev_dense is None or not len(prev_dense):
+            pn = entry.points_normals
+            return src, pn[:dense_points] if len(pn) >= dense_points else _resample(pn, dense_points, rng)
+        pn = _resample(prev_dense, dense_points, rng)
+        normals = pn[:, 3:] @ est[:3, :3] @ entry.norm[:3, :3].T  # camera -> model -> normalised (a rotation x scale)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        return src, np.concatenate([to_normalised(entry.norm, est, pn[:, :3]), normals], 1)
     if prev_segment is None or not len(prev_segment):
         pts = entry.points
         return src, pts[:source_points] if len(pts) >= source_points else _resample(pts, source_points, rng)

@@ -54,6 +54,11 @@ class AgentConfig:
     """geo: O_t for the refinement encoder as a surface grid of this many cells per axis over
     all the model's surface points (``trackagent.agent.geo.surface_grid``); 0: exact nearest
     neighbours among ``target_points`` samples."""
+    dense_prev: int = 0
+    """geo: P_{t-1} as a dense target of this many points of the previous frame's observed
+    segment with normals from its depth image's pixel grid (``geometry.depth_points_normals``;
+    after a (re)init: as many of O_t's points with their mesh normals); 0: a ``source_points``
+    resample of the previous segment, normals from its k nearest neighbours."""
     separate_trunks: bool = False
     """Separate rotation and translation trunks (state -> head_width -> head_width/2 each, value
     on both outputs), as in ReAgent / SporeAgent; False: one shared trunk."""
@@ -73,6 +78,8 @@ class AgentConfig:
                              "iteration (0: no solve in the state, gn_state=False)")
         if self.model_grid and self.encoder != "geo":
             raise ValueError("model_grid needs encoder='geo'")
+        if self.dense_prev and (self.encoder != "geo" or self.dense_prev < 16):
+            raise ValueError(f"dense_prev {self.dense_prev}: needs encoder='geo' and at least 16 points (0: off)")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -48,6 +48,9 @@ class AgentUpdater:
         self.checkpoint = str(checkpoint) if checkpoint else None
         self.points_per_segment = net.config.source_points
         """The tracker samples this many points per segment: exactly what the network sees."""
+        self.dense_prev_points = net.config.dense_prev
+        """The tracker passes this many of the previous frame's points with pixel-grid normals
+        (``UpdateRequest.prev_dense``; 0: none, the loop computes nothing)."""
         self.bank = ObjectBank(net.config.target_points, net.config.model_grid, flat_grids=True)
         self.seed = seed
         self._rng = np.random.default_rng(seed)
@@ -77,7 +80,8 @@ class AgentUpdater:
         src, prev, model, norms = [], [], [], []
         for r in requests:
             e = self.bank.get(r.model)
-            s, p = clouds(e, r.cam_from_model, r.segment, r.prev_segment, self.config.source_points, self._rng)
+            s, p = clouds(e, r.cam_from_model, r.segment, r.prev_segment, self.config.source_points, self._rng,
+                          self.config.dense_prev, r.prev_dense)
             src.append(s)
             prev.append(p)
             model.append(e.points_normals)

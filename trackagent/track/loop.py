@@ -18,7 +18,13 @@ import numpy as np
 
 from trackagent.data.frame import Frame
 from trackagent.data.objects import ObjectModel, decimated_mesh
-from trackagent.geometry import depth_to_points, perturb_transform, sample_points, scale_intrinsics
+from trackagent.geometry import (
+    depth_points_normals,
+    depth_to_points,
+    perturb_transform,
+    sample_points,
+    scale_intrinsics,
+)
 from trackagent.render import Renderer, RenderOutput
 from trackagent.score.metrics import pose_errors_mm
 from trackagent.score.quality import STEP_WINDOW, SurfaceIndex, detector_signals, pose_quality, spin_ambiguity
@@ -47,17 +53,26 @@ def _light(rec: FrameRecord) -> FrameRecord:
     return replace(rec, objects=objs, rendered_ids=None, visible_ids=None)
 
 
+def _dense_sample(pn: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray | None:
+    """``n`` rows of (M, 6) points + normals (None when there are none)."""
+    if not len(pn):
+        return None
+    return pn[rng.choice(len(pn), size=n, replace=len(pn) < n)]
+
+
 def _upsample(image: np.ndarray, s: int, h: int, w: int) -> np.ndarray:
     """Nearest-neighbour upsampling by the integer factor ``s``, cropped to (h, w)."""
     return np.repeat(np.repeat(image, s, axis=0), s, axis=1)[:h, :w]
 
 
 class _ObjectState:
-    __slots__ = ("pose", "prev_segment", "since_init", "initialised", "steps", "tracked", "spent", "p_lost")
+    __slots__ = ("pose", "prev_segment", "prev_dense", "since_init", "initialised", "steps", "tracked", "spent", "p_lost")
 
     def __init__(self):
         self.pose: np.ndarray | None = None
         self.prev_segment: np.ndarray | None = None
+        self.prev_dense: np.ndarray | None = None
+        """(M, 6) the last segment's points with pixel-grid normals (a dense-P_{t-1} updater only)."""
         self.since_init = 0
         self.initialised = False
         self.steps: list[float] = []
@@ -94,6 +109,9 @@ class TrackingLoop:
             self.config = replace(self.config, points_per_segment=int(fixed))
         self._renderer = renderer
         self._rng = np.random.default_rng(self.config.seed)
+        self._dense_points = int(getattr(updater, "dense_prev_points", 0) or 0)
+        """Points of the dense P_{t-1} the updater asks for (0: none, nothing computed)."""
+        self._dense_rng = np.random.default_rng([self.config.seed, 1])  # the segments' draws stay as without
 
     def resolved_config(self) -> dict:
         """Everything that determines a run, for saving beside results."""
@@ -252,7 +270,7 @@ class TrackingLoop:
                 vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
 
         t_p = time.perf_counter()
-        requests, req_ids, segments, n_points = [], [], {}, {}
+        requests, req_ids, segments, n_points, dense = [], [], {}, {}, {}
         if not has_depth:  # a sensor dropout: every object holds its pose
             for oid in obj_ids:
                 events.setdefault(oid, "no_depth")
@@ -268,13 +286,17 @@ class TrackingLoop:
             n_points[oid] = len(pts)
             if len(pts) < self.config.min_segment_points:
                 events.setdefault(oid, "empty_segment")
-                st.prev_segment = None
+                st.prev_segment = st.prev_dense = None
                 continue
             with section("sampling"):
                 seg = sample_points(pts, self.config.points_per_segment, self._rng)
             segments[oid] = seg
+            if self._dense_points:
+                with section("dense_prev"):
+                    dense[oid] = _dense_sample(depth_points_normals(depth, frame.K, mask & valid),
+                                               self._dense_points, self._dense_rng)
             requests.append(UpdateRequest(self.models[oid], seg, st.prev_segment, st.pose.copy(),
-                                          oid in reasons))
+                                          oid in reasons, st.prev_dense))
             req_ids.append(oid)
         preprocess_ms = (time.perf_counter() - t_p) * 1000
 
@@ -305,6 +327,7 @@ class TrackingLoop:
                     log.warning("scene %d image %d object %d: updater returned a non-finite pose; held",
                                 frame.scene_id, frame.im_id, oid)
                 st.prev_segment = segments[oid]
+                st.prev_dense = dense.get(oid)
             if st.pose is not None:
                 st.since_init += 1
                 st.tracked += 1
@@ -356,7 +379,7 @@ class TrackingLoop:
             held[oid] = reason
             return
         st.pose = pose
-        st.prev_segment = None
+        st.prev_segment = st.prev_dense = None
         st.since_init = 0
         st.initialised = True
         st.steps = []

@@ -28,6 +28,10 @@ class UpdateRequest:
     """(4, 4) start pose of this frame."""
     reinit: bool
     """True when the start pose is a fresh (re)initialisation."""
+    prev_dense: np.ndarray | None = None
+    """(M, 6) the previous frame's observed points with their pixel-grid normals, camera frame
+    (``geometry.depth_points_normals``): only for an updater whose ``dense_prev_points`` > 0
+    (None after a (re)init, or when the updater does not ask)."""
 
 
 @dataclass(frozen=True, eq=False)

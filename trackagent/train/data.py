@@ -22,7 +22,7 @@ from scipy import ndimage
 from trackagent.data.bop import BopScene, SceneFrame
 from trackagent.data.synth import SynthConfig, read_tum_path, synth_scene_frames
 from trackagent.files import atomic_path
-from trackagent.geometry import depth_to_points
+from trackagent.geometry import depth_normals, depth_to_points
 
 __all__ = ["PoolConfig", "ScenePools", "build_pools", "frame_pools", "bop_scene_pools", "TrajectorySampler",
            "TEST_SCENES"]
@@ -47,6 +47,9 @@ class PoolConfig:
     """Background points come from the mask's bounding box grown by this many pixels."""
     min_points: int = 40
     """Objects with fewer visible observed pixels are not kept for that frame."""
+    normals: bool = False
+    """Also keep every pool point's normal from the depth image's pixel grid
+    (``geometry.depth_normals``): the dense P_{t-1} of ``AgentConfig.dense_prev``."""
 
 
 @dataclass
@@ -66,21 +69,30 @@ class ScenePools:
     """(T, O) valid foreground rows (0: object not usable in that frame)."""
     n_bg: np.ndarray
     """(T, O) valid background rows."""
+    fg_normals: np.ndarray | None = None
+    """(T, O, F, 3) pixel-grid normals of ``fg`` (``PoolConfig.normals``; zero: none there)."""
+    bg_normals: np.ndarray | None = None
+    """(T, O, G, 3) pixel-grid normals of ``bg``."""
 
     def save(self, path: Path) -> None:
+        normals = {} if self.fg_normals is None else {"fg_normals": self.fg_normals.astype(np.float16),
+                                                      "bg_normals": self.bg_normals.astype(np.float16)}
         with atomic_path(path) as tmp:
             np.savez(tmp, scene_id=self.scene_id, obj_ids=self.obj_ids, gt=self.gt, fg=self.fg.astype(np.float32),
-                     bg=self.bg.astype(np.float32), n_fg=self.n_fg, n_bg=self.n_bg)
+                     bg=self.bg.astype(np.float32), n_fg=self.n_fg, n_bg=self.n_bg, **normals)
 
     @classmethod
     def load(cls, path: Path) -> "ScenePools":
         with np.load(path) as z:
-            return cls(int(z["scene_id"]), z["obj_ids"], z["gt"], z["fg"], z["bg"], z["n_fg"], z["n_bg"])
+            normals = (z["fg_normals"].astype(np.float32), z["bg_normals"].astype(np.float32)) \
+                if "fg_normals" in z.files else (None, None)
+            return cls(int(z["scene_id"]), z["obj_ids"], z["gt"], z["fg"], z["bg"], z["n_fg"], z["n_bg"], *normals)
 
 
 def _pick(rng: np.random.Generator, pts: np.ndarray, n: int) -> tuple[np.ndarray, int]:
+    """``n`` rows of ``pts`` (any width; zeros when there are none) and how many are distinct."""
     if len(pts) == 0:
-        return np.zeros((n, 3)), 0
+        return np.zeros((n, pts.shape[1] if pts.ndim == 2 else 3)), 0
     idx = rng.choice(len(pts), size=n, replace=len(pts) < n)
     return pts[idx], min(len(pts), n)
 
@@ -109,25 +121,43 @@ def frame_pools(scene_id: int, obj_ids: Sequence[int], frames: Iterable[SceneFra
     bg = np.zeros((T, O, cfg.bg_points, 3), np.float32)
     n_fg = np.zeros((T, O), np.int32)
     n_bg = np.zeros((T, O), np.int32)
+    nf = np.zeros((T, O, cfg.fg_points, 3), np.float32) if cfg.normals else None
+    nb = np.zeros((T, O, cfg.bg_points, 3), np.float32) if cfg.normals else None
     for t, frame in enumerate(frames):
         depth, K = frame.depth, frame.camera.K
         valid = depth > 0
+        normals = depth_normals(depth, K) if cfg.normals else None
         if [a.obj_id for a in frame.gt] != list(obj_ids):
             raise ValueError(f"scene {scene_id}, image {frame.im_id}: GT objects {[a.obj_id for a in frame.gt]} "
                              f"differ from the scene's {list(obj_ids)}")
         for o, (ann, mask) in enumerate(zip(frame.gt, frame.masks_visib)):
             gt[t, o] = ann.cam_from_model
-            pts = depth_to_points(depth, K, mask & valid)
+            pts = _with_normals(depth, K, mask & valid, normals)
             if len(pts) < cfg.min_points:
                 continue
-            fg[t, o], n_fg[t, o] = _pick(rng, pts, cfg.fg_points)
+            picked, n_fg[t, o] = _pick(rng, pts, cfg.fg_points)
+            fg[t, o] = picked[:, :3]
+            if normals is not None:
+                nf[t, o] = picked[:, 3:]
             v, u = np.nonzero(mask)
             m = cfg.bg_margin_px
             box = np.zeros_like(mask)
             box[max(v.min() - m, 0):v.max() + m + 1, max(u.min() - m, 0):u.max() + m + 1] = True
             ring = box & ~ndimage.binary_dilation(mask, iterations=2) & valid
-            bg[t, o], n_bg[t, o] = _pick(rng, depth_to_points(depth, K, ring), cfg.bg_points)
-    return ScenePools(scene_id, np.asarray(obj_ids), gt, fg, bg, n_fg, n_bg)
+            picked, n_bg[t, o] = _pick(rng, _with_normals(depth, K, ring, normals), cfg.bg_points)
+            bg[t, o] = picked[:, :3]
+            if normals is not None:
+                nb[t, o] = picked[:, 3:]
+    return ScenePools(scene_id, np.asarray(obj_ids), gt, fg, bg, n_fg, n_bg, nf, nb)
+
+
+def _with_normals(depth: np.ndarray, K: np.ndarray, mask: np.ndarray, normals: np.ndarray | None) -> np.ndarray:
+    """(N, 3) back-projected pixels of ``mask``, or (N, 6) with their rows of ``normals``."""
+    pts = depth_to_points(depth, K, mask)
+    if normals is None:
+        return pts
+    keep = mask & np.isfinite(depth) & (depth > 0)  # depth_to_points' pixels, in the same order
+    return np.concatenate([pts, normals[keep]], 1)
 
 
 def bop_scene_pools(scene: BopScene, cfg: PoolConfig, seed: int = 0, max_frames: int | None = None) -> ScenePools:
@@ -148,7 +178,7 @@ def build_pools(cache_dir: str | Path, scene_ids: Sequence[int], synth: SynthCon
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
     out = []
-    tag = f"s{synth.seed}_f{synth.frames}_{'real' if camera_paths else 'synth'}"
+    tag = f"s{synth.seed}_f{synth.frames}_{'real' if camera_paths else 'synth'}{'_n' if cfg.normals else ''}"
     for k, sid in enumerate(scene_ids):
         path = cache / f"scene_{sid:06d}_{tag}.npz"
         if path.is_file():
@@ -184,6 +214,9 @@ class TrajectoryBatch:
     """(B, L, N, 3) sampled observed segments."""
     labels: np.ndarray
     """(B, L, N) bool, True = foreground (object) point."""
+    dense: np.ndarray | None = None
+    """(B, L, M, 6) a second, denser draw of each frame's segment with pixel-grid normals (the
+    dense P_{t-1} of the next frame; ``dense_points`` of the sampler), or None."""
 
 
 class TrajectorySampler:
@@ -191,9 +224,15 @@ class TrajectorySampler:
     observable, with segments of ``points`` points, ``fg_fraction`` of them foreground."""
 
     def __init__(self, pools: Sequence[ScenePools], length: int, points: int, fg_fraction: float = 0.8,
-                 max_stride: int = 4):
+                 max_stride: int = 4, dense_points: int = 0):
         self.pools = list(pools)
         self.length, self.points, self.fg_fraction, self.max_stride = length, points, fg_fraction, max_stride
+        self.dense_points = dense_points
+        """With > 0, each frame also gets a ``dense`` draw of this many points with normals
+        (the pools must hold normals: ``PoolConfig.normals``); it uses its own generator, so
+        the segments are the same as without."""
+        if dense_points and any(p.fg_normals is None for p in self.pools):
+            raise ValueError("dense_points needs pools with normals (PoolConfig(normals=True))")
         self._starts = []  # (scene index, object index, stride, start frame)
         for si, p in enumerate(self.pools):
             ok = p.n_fg > 0
@@ -228,4 +267,22 @@ class TrajectorySampler:
                 labels[b, j, :N - nb] = True
                 if nb:
                     segs[b, j, N - nb:] = p.bg[t, o, rng.integers(0, p.n_bg[t, o], nb)]
-        return TrajectoryBatch(ids, gts, segs, labels)
+        dense = self._dense(picks, np.random.default_rng(rng.integers(2**63))) if self.dense_points else None
+        return TrajectoryBatch(ids, gts, segs, labels, dense)
+
+    def _dense(self, picks, rng: np.random.Generator) -> np.ndarray:
+        """(B, L, M, 6) points + normals of every frame of ``picks``, ``fg_fraction`` foreground."""
+        L, M = self.length, self.dense_points
+        m_fg = int(round(self.fg_fraction * M))
+        out = np.zeros((len(picks), L, M, 6), np.float32)
+        for b, (si, o, stride, t0) in enumerate(picks):
+            p = self.pools[si]
+            for j in range(L):
+                t = t0 + j * stride
+                nb = M - m_fg if p.n_bg[t, o] > 0 else 0
+                fi = rng.integers(0, p.n_fg[t, o], M - nb)
+                out[b, j, :M - nb, :3], out[b, j, :M - nb, 3:] = p.fg[t, o, fi], p.fg_normals[t, o, fi]
+                if nb:
+                    bi = rng.integers(0, p.n_bg[t, o], nb)
+                    out[b, j, M - nb:, :3], out[b, j, M - nb:, 3:] = p.bg[t, o, bi], p.bg_normals[t, o, bi]
+        return out

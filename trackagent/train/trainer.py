@@ -87,7 +87,7 @@ _RESUMABLE = {"epochs", "device", "threads", "snapshot_every", "probe_samples", 
 
 def _pools(cfg: TrainConfig, cache: Path, progress):
     synth = SynthConfig(split="train", frames=cfg.scene_frames, seed=cfg.seed)
-    pool_cfg = PoolConfig(frames=cfg.scene_frames)
+    pool_cfg = PoolConfig(frames=cfg.scene_frames, normals=cfg.agent.dense_prev > 0)
     paths = None
     if cfg.camera_paths:
         paths = sorted(Path(cfg.camera_paths).glob("*.txt"))
@@ -112,13 +112,14 @@ class _Rollout:
     def tensor(self, a) -> torch.Tensor:
         return torch.as_tensor(np.stack(a), dtype=torch.float32, device=self.device)
 
-    def frame(self, obj_ids, est, gt, seg, prev_seg, rng):
+    def frame(self, obj_ids, est, gt, seg, prev_seg, rng, dense_points: int = 0, prev_dense=None):
         src, prev, model, dbase = [], [], [], []
         objs = [ycbv_object(int(oid)) for oid in obj_ids]
         grid = self.bank.grid_target(objs, self.device)
         for b, obj in enumerate(objs):
             e = self.bank.get(obj)
-            s, p = clouds(e, est[b], seg[b], None if prev_seg is None else prev_seg[b], len(seg[b]), rng)
+            s, p = clouds(e, est[b], seg[b], None if prev_seg is None else prev_seg[b], len(seg[b]), rng,
+                          dense_points, None if prev_dense is None else prev_dense[b])
             src.append(s)
             prev.append(p)
             model.append(e.points_normals)
@@ -203,7 +204,9 @@ class _Trainer:
                                                   rng.uniform(0, cfg.frame_trans_m), rng) for e in est])
             seg = traj.segments[:, j]
             t_prep = time.perf_counter()
-            src0, prev, model, dbase, grid = self.roll.frame(traj.obj_ids, est, traj.gt[:, j], seg, prev_seg, rng)
+            src0, prev, model, dbase, grid = self.roll.frame(
+                traj.obj_ids, est, traj.gt[:, j], seg, prev_seg, rng, cfg.agent.dense_prev,
+                traj.dense[:, j - 1] if j > 0 and traj.dense is not None else None)
             slots = grid.slots if grid is not None else torch.zeros(B, dtype=torch.long, device=dev)
             _tick(acc, "time_prep", t_prep)
             t_roll = time.perf_counter()
@@ -296,7 +299,8 @@ def validate(net: AgentNet, sampler: TrajectorySampler, n: int, seed: int, devic
     was_training = net.training
     net.eval()
     for j in range(traj.segments.shape[1]):
-        reqs = [UpdateRequest(models[b], traj.segments[b, j].astype(np.float64), prev[b], est[b], j == 0)
+        reqs = [UpdateRequest(models[b], traj.segments[b, j].astype(np.float64), prev[b], est[b], j == 0,
+                              traj.dense[b, j - 1].astype(np.float64) if j > 0 and traj.dense is not None else None)
                 for b in range(n)]
         res = updater.update(reqs)
         for b in range(n):
@@ -404,8 +408,11 @@ def _train(cfg: TrainConfig, out: Path, progress: Callable | None, restart: bool
     cache = Path(cache_dir) if cache_dir else out / "cache"
     train_pools, val_pools = _rank0_first(ddp, lambda: _pools(
         cfg, cache, (lambda s, d, n: progress(s, d, n, {})) if progress else None))
-    sampler = TrajectorySampler(train_pools, cfg.trajectory_frames, cfg.agent.source_points, max_stride=cfg.max_stride)
-    val_sampler = TrajectorySampler(val_pools, cfg.trajectory_frames, cfg.agent.source_points, max_stride=cfg.max_stride)
+    dense = cfg.agent.dense_prev
+    sampler = TrajectorySampler(train_pools, cfg.trajectory_frames, cfg.agent.source_points, max_stride=cfg.max_stride,
+                                dense_points=dense)
+    val_sampler = TrajectorySampler(val_pools, cfg.trajectory_frames, cfg.agent.source_points,
+                                    max_stride=cfg.max_stride, dense_points=dense)
     if ckpt is None:
         stats["data_seconds"] = time.perf_counter() - t_data
     probe_cfg = ProbeConfig(samples=cfg.probe_samples)
