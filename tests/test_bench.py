@@ -17,8 +17,8 @@ def test_bench_json_shape(tmp_path):
     torch.manual_seed(0)
     net = AgentNet(cfg)
     res = run_bench(BenchConfig(objects=(1, 3), frames=2, warmup=1, threads=1), lambda: AgentUpdater(net))
-    assert set(res) == {"device", "threads", "iterations", "objects"}
-    assert res["threads"] == 1 and res["iterations"] == 2 and res["device"].startswith("cpu")
+    assert set(res) == {"device", "threads", "iterations", "mask_scale", "objects"}
+    assert res["threads"] == 1 and res["mask_scale"] == 1 and res["iterations"] == 2 and res["device"].startswith("cpu")
     assert set(res["objects"]) == {"1", "3"}
     for r in res["objects"].values():
         assert {"ms_per_frame", "preprocess_ms", "render_ms", "network_ms"} <= set(r)

@@ -75,5 +75,6 @@ def test_load_prints_the_data_folder(monkeypatch, tmp_path):
     monkeypatch.setenv("TRACKAGENT_DATA", str(tmp_path / "store"))
     res = CliRunner().invoke(app, ["load", "ycbv", "--source", str(tmp_path / "missing.zip")], env={"COLUMNS": "300"})
     assert res.exit_code == 1, res.output
-    assert f"dataset folder: {tmp_path / 'store' / 'ycbv'}" in _flat(res.output)
+    squeeze = lambda s: _flat(s).replace(" ", "")  # noqa: E731 (a long path may wrap anywhere)
+    assert squeeze(f"dataset folder: {tmp_path / 'store' / 'ycbv'}") in squeeze(res.output)
     assert not Path("data").exists()  # nothing in the working directory
