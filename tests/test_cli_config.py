@@ -21,7 +21,7 @@ runner = CliRunner()
 
 TRAIN_FLAGS = {
     "--fusion": "agent.fusion", "--encoder": "agent.encoder", "--gn-iterations": "agent.gn_iterations",
-    "--model-grid": "agent.model_grid", "--separate-trunks": "agent.separate_trunks",
+    "--model-grid": "agent.model_grid", "--dense-prev": "agent.dense_prev", "--separate-trunks": "agent.separate_trunks",
     "--final-relu": "agent.final_relu", "--widths": "agent.widths", "--segment-points": "agent.source_points",
     "--model-points": "agent.target_points", "--iterations": "agent.iterations", "--epochs": "epochs",
     "--batches-per-epoch": "batches_per_epoch", "--batch-size": "batch_size", "--n-scenes": "scenes",
