@@ -189,7 +189,7 @@ def test_ppo_loss_stays_bounded_for_stale_log_probs():
     assert torch.isfinite(loss) and abs(info["ppo_policy"]) < 5
 
 
-SHIPPED = ["trackagent_hybrid.pt", "trackagent_early.pt"]
+SHIPPED = ["trackagent_hybrid.pt", "trackagent_early_pointnet.pt"]
 
 
 @pytest.mark.parametrize("name", SHIPPED)
