@@ -133,13 +133,20 @@ def _child_bytecode_cache(tmp_path_factory):
     in the session's temporary folder when the environment forbids writing one
     (``PYTHONDONTWRITEBYTECODE``, as on the dev machine, whose venv holds no .pyc): otherwise
     every child compiles torch's sources again (``import torch, torch._dynamo``: 26-28 s
-    there against 8 s with the cache). Nothing is written into the source or install tree."""
+    there against 8 s with the cache). Nothing is written into the source or install tree.
+    Under pytest-xdist the workers share the one cache of the run (its common temporary
+    folder; CPython writes each .pyc atomically)."""
     if not os.environ.get("PYTHONDONTWRITEBYTECODE") or os.environ.get("PYTHONPYCACHEPREFIX"):
         yield
         return
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        cache = tmp_path_factory.getbasetemp().parent / "pycache"
+        cache.mkdir(exist_ok=True)
+    else:
+        cache = tmp_path_factory.mktemp("pycache")
     with pytest.MonkeyPatch.context() as mp:
         mp.delenv("PYTHONDONTWRITEBYTECODE")
-        mp.setenv("PYTHONPYCACHEPREFIX", str(tmp_path_factory.mktemp("pycache")))
+        mp.setenv("PYTHONPYCACHEPREFIX", str(cache))
         yield
 
 
