@@ -297,8 +297,8 @@ def plot_bench(result: dict, out_png: str | Path) -> Path:
 
 def bench_figure(result: dict) -> Figure:
     """Stacked per-stage medians (preprocess, render, network) against objects tracked, with
-    the runtime targets (33 ms for one object, 100 ms for five: a 30 Hz depth sensor) as
-    dashed lines."""
+    the runtime targets (``RUNTIME_TARGETS_MS``: 25 ms for one object, 60 ms for five) and a
+    30 Hz sensor's 33 ms as dashed lines."""
     ns = sorted(result["objects"], key=int)
     x = np.arange(len(ns))
     fig = Figure(figsize=(6.5, 4))
@@ -310,8 +310,9 @@ def bench_figure(result: dict) -> Figure:
         ax.bar(x, vals, bottom=bottom, color=colour, label=key.replace("_ms", ""))
         bottom += vals
     ax.plot(x, [result["objects"][n]["ms_per_frame"] for n in ns], "k.-", label="frame total")
-    ax.axhline(33, color="tab:red", ls="--", lw=1, label="33 ms (1 object target)")
-    ax.axhline(100, color="tab:purple", ls="--", lw=1, label="100 ms (5 objects target)")
+    ax.axhline(1000 / 30, color="k", ls=":", lw=0.8, label="33 ms (30 Hz sensor)")
+    for (n, ms), colour in zip(RUNTIME_TARGETS_MS.items(), ("tab:red", "tab:purple")):
+        ax.axhline(ms, color=colour, ls="--", lw=1, label=f"{ms:.0f} ms ({n} object{'s' if n > 1 else ''} target)")
     ax.set_xticks(x, ns)
     ax.set_xlabel("objects tracked together")
     ax.set_ylabel("ms per frame (median)")
