@@ -164,7 +164,7 @@ def project_points(pts_in_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def sample_points(pts: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Sample exactly ``n`` rows of (M, 3) ``pts`` (without replacement when M >= n)."""
+    """Sample exactly ``n`` rows of (M, C) ``pts`` (without replacement when M >= n)."""
     m = len(pts)
     if m == 0:
         return np.zeros((0, 3))

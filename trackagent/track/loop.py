@@ -53,13 +53,6 @@ def _light(rec: FrameRecord) -> FrameRecord:
     return replace(rec, objects=objs, rendered_ids=None, visible_ids=None)
 
 
-def _dense_sample(pn: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray | None:
-    """``n`` rows of (M, 6) points + normals (None when there are none)."""
-    if not len(pn):
-        return None
-    return pn[rng.choice(len(pn), size=n, replace=len(pn) < n)]
-
-
 def _upsample(image: np.ndarray, s: int, h: int, w: int) -> np.ndarray:
     """Nearest-neighbour upsampling by the integer factor ``s``, cropped to (h, w)."""
     return np.repeat(np.repeat(image, s, axis=0), s, axis=1)[:h, :w]
@@ -293,8 +286,8 @@ class TrackingLoop:
             segments[oid] = seg
             if self._dense_points:
                 with section("dense_prev"):
-                    dense[oid] = _dense_sample(depth_points_normals(depth, frame.K, mask & valid),
-                                               self._dense_points, self._dense_rng)
+                    pn = depth_points_normals(depth, frame.K, mask & valid)
+                    dense[oid] = sample_points(pn, self._dense_points, self._dense_rng) if len(pn) else None
             requests.append(UpdateRequest(self.models[oid], seg, st.prev_segment, st.pose.copy(),
                                           oid in reasons, st.prev_dense))
             req_ids.append(oid)
