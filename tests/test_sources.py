@@ -188,6 +188,21 @@ def test_realsense_recording_plays_back(tmp_path):
     assert [f.stamp for f in frames] == pytest.approx([i / 30 for i in range(5)], abs=1e-6)
 
 
+def test_realsense_db3_is_read_whole_without_the_sdk(tmp_path, monkeypatch):
+    """Every recorded frame, in order (the SDK's pipeline playback sometimes dropped the last)."""
+    pytest.importorskip("pyrealsense2")
+    from trackagent.data.sources.realsense import read_db3_recording, write_realsense_recording
+
+    ds = depths(12, 24, 32)
+    path = write_realsense_recording(tmp_path / "rec.db3", ds, K)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)
+    rows = list(read_db3_recording(path))
+    assert [r[4] for r in rows] == list(range(12))
+    assert all(r[1] == pytest.approx(0.001) for r in rows)
+    np.testing.assert_allclose(rows[0][2], K)
+    assert_frames(list(open_source(f"realsense:{path}")), ds, tol=1e-6)
+
+
 def test_realsense_not_connected_or_not_installed(monkeypatch):
     rs = pytest.importorskip("pyrealsense2")
     if len(rs.context().query_devices()):

@@ -1,6 +1,7 @@
 """Intel RealSense depth through ``pyrealsense2`` (the optional extra ``.[realsense]``): a live
-camera (``realsense`` / ``realsense:SERIAL``) or an SDK recording (``realsense:FILE.db3`` /
-``.bag``), played back frame by frame through the same pipeline code.
+camera (``realsense`` / ``realsense:SERIAL``) or an SDK recording: a ROS 1 ``.bag`` is played
+back through the SDK's pipeline, a rosbag2 ``.db3`` (what SDK 2.59 records) is read directly from
+its tables (every frame, no SDK needed; see ``read_db3_recording``).
 
 Depth-stream intrinsics (``get_intrinsics``: fx, fy, ppx, ppy) and depth units
 (``get_depth_scale``, metres per unit) come from the device or the recording. librealsense
@@ -47,17 +48,79 @@ def frame_from_realsense(index: int, depth_frame, units_m: float, K: np.ndarray)
                       stamp=float(depth_frame.get_timestamp()) / 1000.0, depth_scale_mm=units_m * 1000.0)
 
 
+def _metadata_fields(text: str) -> dict[str, str]:
+    return dict(part.split("=", 1) for part in text.split(";") if "=" in part)
+
+
+def read_db3_recording(path: str | Path) -> Iterator[tuple[np.ndarray, float, np.ndarray, float, int]]:
+    """The depth frames of an SDK rosbag2 recording (``.db3``), read from its sqlite tables without
+    the SDK: ``(z16 image, metres per unit, K, stamp in s, frame number)`` in recording order.
+
+    Layout as SDK 2.59 writes it (librealsense's rosbag format, read back here with ``rosbags``
+    for the CDR messages and Pillow for the images): ``.../Depth_0/image/data/compressedDepth``
+    holds ``sensor_msgs/CompressedImage`` with a 12-byte compressedDepth header before a 16-bit
+    PNG; ``.../image/camera_info`` the ``CameraInfo`` (K); ``.../image/metadata`` a
+    ``key=value;`` string with the frame number and its timestamp (ms);
+    ``.../option/Depth_Units/value`` the units. The SDK's ``pipeline`` playback of such a file
+    dropped its last frame in 3 of 20 plays here; this reader returns every recorded frame."""
+    import io
+    import sqlite3  # local: only for recordings
+
+    from PIL import Image
+
+    from trackagent.data.sources.rosbag import _typestore
+
+    ts = _typestore()
+    con = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    try:
+        topics = {name: (tid, typ) for tid, name, typ in con.execute("SELECT id, name, type FROM topics")}
+
+        def messages(suffix: str):
+            found = [(tid, typ) for name, (tid, typ) in topics.items() if name.endswith(suffix)]
+            if not found:
+                return {}
+            tid, typ = found[0]
+            rows = con.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY timestamp", (tid,))
+            return {t: ts.deserialize_cdr(bytes(data), typ) for t, data in rows}
+
+        images = messages("/image/data/compressedDepth")
+        if not images:
+            raise SourceError(f"RealSense recording {path}: no depth images (compressedDepth) in it")
+        infos, metas = messages("/image/camera_info"), messages("/image/metadata")
+        units_msg = list(messages("/option/Depth_Units/value").values())
+        units = float(units_msg[0].data) if units_msg else 0.001
+        K = None
+        for t, msg in images.items():
+            if t in infos:
+                K = np.asarray(infos[t].k, dtype=np.float64).reshape(3, 3)
+            if K is None:
+                raise SourceError(f"RealSense recording {path}: a depth image without camera_info")
+            meta = _metadata_fields(metas[t].data) if t in metas else {}
+            raw = np.asarray(Image.open(io.BytesIO(bytes(msg.data[12:]))), dtype=np.uint16)
+            stamp_ms = float(meta.get("timestamp", msg.header.stamp.sec * 1e3 + msg.header.stamp.nanosec * 1e-6))
+            yield raw, float(meta.get("depth_units", units)), K, stamp_ms / 1000.0, int(meta.get("Frame number", -1))
+    finally:
+        con.close()
+
+
 class RealSenseSource:
     """Depth frames of a RealSense pipeline. ``target``: None (the first camera), a serial
     number, or a recording file. The device (or file) is opened and checked here, before any
     frame is tracked; frames are read as the iterator is consumed."""
 
     def __init__(self, target: str | None = None, intrinsics: str | Path | None = None, timeout_ms: int = 5000):
-        rs = self._rs = _rs()
         self.timeout_ms = timeout_ms
         self._K_file = read_intrinsics(intrinsics) if intrinsics is not None else None
         self.recording = target is not None and (Path(target).suffix.lower() in _RECORDING_SUFFIXES
                                                  or Path(target).is_file())
+        self._pipe, self._db3 = None, None
+        if self.recording and Path(target).suffix.lower() == ".db3":
+            if not Path(target).is_file():
+                raise SourceError(f"RealSense recording not found: {target}")
+            self._db3 = Path(target)
+            self.description = f"RealSense recording {target}"
+            return
+        rs = self._rs = _rs()
         cfg = rs.config()
         if self.recording:
             if not Path(target).is_file():
@@ -76,7 +139,6 @@ class RealSenseSource:
             cfg.enable_stream(rs.stream.depth)
             self.description = f"RealSense camera {target or serials[0]} (live)"
         self._cfg = cfg
-        self._pipe = None
 
     def _start(self):
         rs = self._rs
@@ -95,6 +157,12 @@ class RealSenseSource:
         return pipe, units, K
 
     def __iter__(self) -> Iterator[Frame]:
+        if self._db3 is not None:
+            for index, (raw, units, K, stamp, _) in enumerate(read_db3_recording(self._db3)):
+                K = self._K_file if self._K_file is not None else K
+                yield make_frame(index, raw.astype(np.float32) * np.float32(units), K, stamp=stamp,
+                                 depth_scale_mm=units * 1000.0)
+            return
         pipe, units, K = self._start()
         try:
             index, last = 0, None
