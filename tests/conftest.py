@@ -127,6 +127,14 @@ def box_sources(moving_box, tmp_path_factory):
     return root, model, poses, depths
 
 
+def _install_has_bytecode() -> bool:
+    """torch's package bytecode is next to its source (the install was byte-compiled)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("torch")
+    return bool(spec and spec.origin and os.path.exists(importlib.util.cache_from_source(spec.origin)))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _child_bytecode_cache(tmp_path_factory):
     """Child processes (spawned training ranks, CLI probes, workers) share one bytecode cache
@@ -135,8 +143,14 @@ def _child_bytecode_cache(tmp_path_factory):
     every child compiles torch's sources again (``import torch, torch._dynamo``: 26-28 s
     there against 8 s with the cache). Nothing is written into the source or install tree.
     Under pytest-xdist the workers share the one cache of the run (its common temporary
-    folder; CPython writes each .pyc atomically)."""
-    if not os.environ.get("PYTHONDONTWRITEBYTECODE") or os.environ.get("PYTHONPYCACHEPREFIX"):
+    folder; CPython writes each .pyc atomically).
+
+    Where the install already holds bytecode (``scripts/setup.sh`` compiles what the commands
+    import, as on CI), no prefix is set: a prefix hides that bytecode, and every run's first
+    children compiled torch again (the distributed-training test: 76 s against 41 s outside
+    pytest, measured on a fresh CI clone)."""
+    if (not os.environ.get("PYTHONDONTWRITEBYTECODE") or os.environ.get("PYTHONPYCACHEPREFIX")
+            or _install_has_bytecode()):
         yield
         return
     if os.environ.get("PYTEST_XDIST_WORKER"):

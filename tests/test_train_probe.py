@@ -36,15 +36,18 @@ def probe_set(egl_renderer_cls, tmp_path_factory):
 
 
 def test_fewer_samples_than_objects_render_only_what_they_need(egl_renderer_cls, monkeypatch):
-    """One sample of objects (2, 3): object 2's, from the scenes up to object 2's first
-    appearance (3001-3004 of this SynthConfig; object 3 first shows in 3009)."""
+    """One sample of objects (2, 3): object 2's, from the one scene that first shows object 2
+    (3004 of this SynthConfig; in order, 3001-3004 are the scenes up to it, and object 3
+    first shows in 3009): the scenes without a needed object are not rendered."""
     import trackagent.train.probe as probe
 
     real, rendered = probe.scene_pools, []
     monkeypatch.setattr(probe, "scene_pools", lambda sid, *a, **k: rendered.append(sid) or real(sid, *a, **k))
     ps = build_probe_set(ProbeConfig(samples=1, scene_frames=2, max_scenes=30), 24, None, objects=(2, 3), synth=SYNTH)
     assert ps.obj_ids.tolist() == [2]
-    assert rendered == probe._probe_scene_ids(SYNTH, (2,), 30) == [3001, 3002, 3003, 3004]
+    assert rendered == probe._probe_scene_ids(SYNTH, (2,), 30, cover_only=True) == [3004]
+    assert probe._probe_scene_ids(SYNTH, (2,), 30) == [3001, 3002, 3003, 3004]
+    assert probe._probe_scene_ids(SYNTH, (2, 3), 30, cover_only=True) == [3004, 3009]
 
 
 def test_probe_set_is_balanced_and_perturbed(probe_set: ProbeSet):

@@ -110,13 +110,20 @@ class ProbeSet:
             return cls(z["obj_ids"], z["gt"], z["start"], z["segments"], z["labels"])
 
 
-def _probe_scene_ids(synth: SynthConfig, objects: tuple[int, ...], max_scenes: int) -> list[int]:
+def _probe_scene_ids(synth: SynthConfig, objects: tuple[int, ...], max_scenes: int,
+                     cover_only: bool = False) -> list[int]:
+    """The probe scenes in order until every object in ``objects`` has appeared. ``cover_only``
+    (a smoke run's few objects): only the scenes that show an object not seen yet, so that
+    ``--probe-samples 3`` renders 2 scenes, not the 9 its first three objects took in order."""
     seen: set[int] = set()
     ids = []
     for k in range(1, max_scenes + 1):
         sid = PROBE_SCENE_BASE + k
+        shown = set(int(o) for o in _synth_plan(synth, sid).obj_ids)
+        if cover_only and not (shown & set(objects)) - seen:
+            continue
         ids.append(sid)
-        seen |= set(int(o) for o in _synth_plan(synth, sid).obj_ids)
+        seen |= shown
         if seen >= set(objects):
             break
     return ids
@@ -133,11 +140,13 @@ def build_probe_set(cfg: ProbeConfig, points: int, cache_dir: str | Path | None 
     """Render (or load from ``cache_dir``) the probe set with segments of ``points`` points.
     Fewer samples than objects (a smoke run's ``--probe-samples 3``) draw one sample each from
     the first ``cfg.samples`` objects, so only the scenes those objects need are rendered."""
+    cover_only = cfg.samples < len(objects)
     objects = tuple(objects)[:max(cfg.samples, 1)]
     synth = synth or SynthConfig(split="train", frames=cfg.scene_frames, seed=cfg.seed)
     path = None
     if cache_dir is not None:
-        tag = f"probe_s{cfg.seed}_n{cfg.samples}_p{points}_r{cfg.rot_deg:g}_t{cfg.trans_m:g}_o{len(objects)}"
+        tag = (f"probe_s{cfg.seed}_n{cfg.samples}_p{points}_r{cfg.rot_deg:g}_t{cfg.trans_m:g}_o{len(objects)}"
+               + ("_cover" if cover_only else ""))
         path = Path(cache_dir) / f"{tag}_{synth.width}x{synth.height}_{_config_tag(synth)}.npz"
         if path.is_file():
             try:
@@ -145,7 +154,7 @@ def build_probe_set(cfg: ProbeConfig, points: int, cache_dir: str | Path | None 
             except (OSError, ValueError, KeyError):
                 log.warning("re-rendering the probe set: %s unreadable", path)
     pools = [scene_pools(sid, synth, PoolConfig(frames=cfg.scene_frames))
-             for sid in _probe_scene_ids(synth, objects, cfg.max_scenes)]
+             for sid in _probe_scene_ids(synth, objects, cfg.max_scenes, cover_only)]
     ps = _probe_samples(pools, cfg, points, objects)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
