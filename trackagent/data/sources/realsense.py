@@ -10,16 +10,20 @@ Python API: https://intelrealsense.github.io/librealsense/python_docs/
 
 from __future__ import annotations
 
+import io
 import logging
+import sqlite3
 import time
 from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
+from PIL import Image
 
 from trackagent.data.frame import Frame
 from trackagent.data.sources.base import SourceError, make_frame
 from trackagent.data.sources.intrinsics import read_intrinsics
+from trackagent.data.sources.rosbag import _typestore
 
 __all__ = ["RealSenseSource", "frame_from_realsense", "write_realsense_recording"]
 
@@ -63,13 +67,6 @@ def read_db3_recording(path: str | Path) -> Iterator[tuple[np.ndarray, float, np
     ``key=value;`` string with the frame number and its timestamp (ms);
     ``.../option/Depth_Units/value`` the units. The SDK's ``pipeline`` playback of such a file
     dropped its last frame in 3 of 20 plays here; this reader returns every recorded frame."""
-    import io
-    import sqlite3  # local: only for recordings
-
-    from PIL import Image
-
-    from trackagent.data.sources.rosbag import _typestore
-
     ts = _typestore()
     con = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
     try:
