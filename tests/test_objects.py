@@ -69,3 +69,22 @@ def test_decimated_mesh_keeps_shape():
     assert np.allclose(v.min(0), m.vertices.min(0), atol=2e-3) and np.allclose(v.max(0), m.vertices.max(0), atol=2e-3)
     assert decimated_mesh(m, 2000)[1] is f  # cached
     assert decimated_mesh(m, 10**6)[1] is m.faces
+
+
+def test_decimated_mesh_is_kept_on_disk_for_the_next_process(tmp_path, monkeypatch):
+    """A second process (here: the memory cache cleared, open3d made unimportable) reads the
+    decimated copy from the data folder, bit for bit the same as the one computed."""
+    import sys
+
+    from trackagent.data.objects import decimated_mesh
+
+    monkeypatch.setenv("TRACKAGENT_DATA", str(tmp_path))
+    m = ycbv_object(3)
+    decimated_mesh.cache_clear()
+    v, f = decimated_mesh(m, 1500)
+    assert [p.name.endswith("_1500.npz") for p in (tmp_path / "cache" / "meshes").iterdir()] == [True]
+    decimated_mesh.cache_clear()
+    monkeypatch.setitem(sys.modules, "open3d", None)
+    v2, f2 = decimated_mesh(m, 1500)
+    assert np.array_equal(v, v2) and np.array_equal(f, f2) and f2.dtype == f.dtype
+    decimated_mesh.cache_clear()
