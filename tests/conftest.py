@@ -166,9 +166,17 @@ def _child_bytecode_cache(tmp_path_factory):
 
 @pytest.fixture(scope="session", autouse=True)
 def _session_data_root(tmp_path_factory):
-    """Session fixtures too never write named datasets into the real per-user cache."""
+    """Session fixtures too never write named datasets into the real per-user cache. The
+    arrays derived from meshes (``TRACKAGENT_CACHE``: decimated meshes, surface grids,
+    symmetries; each file a pure function of its name's hash) go to one folder of the run,
+    shared by the xdist workers and every child process, never the user's: built once per run,
+    not once per test (a 96^3 grid took ~2.3 s per object here)."""
+    base = tmp_path_factory.getbasetemp()
+    derived = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "derived_cache"
+    derived.mkdir(exist_ok=True)
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("TRACKAGENT_DATA", str(tmp_path_factory.mktemp("session_data")))
+        mp.setenv("TRACKAGENT_CACHE", str(derived))
         yield
 
 

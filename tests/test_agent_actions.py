@@ -103,3 +103,16 @@ def test_euler_to_matrix_is_scipys_extrinsic_xyz():
     for dtype, tol in ((torch.float64, 1e-12), (torch.float32, 1e-6)):
         R = euler_to_matrix(a.to(dtype)).double().numpy()
         assert np.abs(R - Rotation.from_euler("xyz", a.numpy()).as_matrix()).max() < tol
+
+
+def test_symmetries_are_kept_on_disk_for_the_next_process(tmp_path, monkeypatch):
+    import trackagent.agent.symmetry as symmetry
+
+    monkeypatch.setenv("TRACKAGENT_CACHE", str(tmp_path / "cache"))
+    box = box_model(5, (0.1, 0.06, 0.04), symmetric=True)
+    found = symmetry_transforms(box)
+    assert len(found) == 4 and len(list((tmp_path / "cache" / "symmetries").glob("*.npz"))) == 1
+    symmetry._cached.cache_clear()
+    monkeypatch.setattr(symmetry, "_search", lambda *a: pytest.fail("searched again"))
+    assert np.array_equal(symmetry_transforms(box), found)
+    symmetry._cached.cache_clear()

@@ -257,3 +257,22 @@ def test_solver_switch_from_the_environment(monkeypatch):
     monkeypatch.setenv("TRACKAGENT_SOLVER", "fast")
     with pytest.raises(ValueError, match="TRACKAGENT_SOLVER"):
         AgentUpdater(net)
+
+
+def test_surface_grids_are_kept_on_disk_for_the_next_process(tmp_path, monkeypatch):
+    """A second process (the in-memory grids cleared, building made impossible) reads the
+    object's grid from the data folder, bit for bit the one built; another resolution builds."""
+    from conftest import box_model
+    from trackagent.agent import align
+
+    monkeypatch.setenv("TRACKAGENT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(align, "_GRIDS", {})
+    model = box_model(7)
+    grid = align._model_grid(model, 8)
+    assert grid.shape == (8 ** 3, 6) and len(list((tmp_path / "cache" / "grids").glob("*.npz"))) == 1
+    monkeypatch.setattr(align, "_GRIDS", {})
+    monkeypatch.setattr(align, "surface_grid", lambda *a: pytest.fail("built again"))
+    again = align._model_grid(model, 8)
+    assert again.dtype == grid.dtype and np.array_equal(again, grid)
+    monkeypatch.setattr(align, "surface_grid", lambda p, n, r: np.zeros((r ** 3, 6), np.float16))
+    assert align._model_grid(model, 4).shape == (64, 6)

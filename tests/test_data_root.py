@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from trackagent.cli.main import app
 from trackagent.data.catalog import resolve_dataset
-from trackagent.data.paths import data_root
+from trackagent.data.paths import cache_root, data_root
 
 
 @pytest.fixture
@@ -28,6 +28,13 @@ def test_trackagent_data_wins(no_env, monkeypatch):
     monkeypatch.setenv("TRACKAGENT_DATA", str(no_env / "mine"))
     assert data_root() == no_env / "mine"
     assert resolve_dataset("ycbv-replica") == no_env / "mine" / "ycbv-replica"
+
+
+def test_derived_arrays_cache_beside_the_data_unless_moved(no_env, monkeypatch):
+    monkeypatch.delenv("TRACKAGENT_CACHE", raising=False)
+    assert cache_root() == no_env / "home" / ".cache" / "trackagent" / "cache"
+    monkeypatch.setenv("TRACKAGENT_CACHE", str(no_env / "derived"))
+    assert cache_root() == no_env / "derived"
 
 
 def test_tilde_in_trackagent_data_is_the_home(no_env, monkeypatch):

@@ -78,11 +78,11 @@ def test_decimated_mesh_is_kept_on_disk_for_the_next_process(tmp_path, monkeypat
 
     from trackagent.data.objects import decimated_mesh
 
-    monkeypatch.setenv("TRACKAGENT_DATA", str(tmp_path))
+    monkeypatch.setenv("TRACKAGENT_CACHE", str(tmp_path / "cache"))
     m = ycbv_object(3)
     decimated_mesh.cache_clear()
     v, f = decimated_mesh(m, 1500)
-    assert [p.name.endswith("_1500.npz") for p in (tmp_path / "cache" / "meshes").iterdir()] == [True]
+    assert [p.suffix == ".npz" for p in (tmp_path / "cache" / "meshes").iterdir()] == [True]
     decimated_mesh.cache_clear()
     monkeypatch.setitem(sys.modules, "open3d", None)
     v2, f2 = decimated_mesh(m, 1500)

@@ -4,6 +4,7 @@ where the shipped files (checkpoints, loss detectors) are."""
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
 import os
@@ -12,7 +13,8 @@ from typing import Iterator
 
 import numpy as np
 
-__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json", "SHIPPED_DIRS", "shipped_path"]
+__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json", "SHIPPED_DIRS", "shipped_path",
+           "cached_arrays"]
 
 _PACKAGE = Path(__file__).resolve().parent
 SHIPPED_DIRS = (_PACKAGE / "checkpoints", _PACKAGE.parent / "data" / "checkpoints")
@@ -80,3 +82,25 @@ def _json_default(o):
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def cached_arrays(folder: str | Path, key: bytes, compute) -> dict[str, np.ndarray]:
+    """Arrays computed once per machine and kept in ``folder`` (named by a SHA-1 of ``key``):
+    the stored ones when readable, else ``compute()`` (a dict of arrays), stored (a per-process
+    temporary file renamed into place, so concurrent processes never see half a file; an
+    unwritable folder only skips the storing) and returned."""
+    path = Path(folder) / f"{hashlib.sha1(key).hexdigest()[:20]}.npz"
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, KeyError, ValueError, EOFError):
+        pass  # not stored yet (or unreadable): compute
+    arrays = compute()
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+    return arrays

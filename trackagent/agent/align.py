@@ -15,13 +15,15 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from trackagent.agent.geo import GridTarget, surface_grid
+from trackagent.agent.geo import GRID_EXTENT, GridTarget, surface_grid
 from trackagent.agent.symmetry import (
     closest_symmetric_pose,
     symmetry_axis,
     symmetry_transforms,
 )
 from trackagent.data.objects import ObjectModel, model_point_normals
+from trackagent.data.paths import cache_root
+from trackagent.files import cached_arrays
 
 __all__ = ["norm_from_model", "ObjectBank", "apply_transform", "to_normalised", "refined_pose", "clouds"]
 
@@ -65,16 +67,24 @@ class ObjectEntry:
 
 
 _GRIDS: dict[tuple, np.ndarray] = {}
-"""Surface grids by (object id, name, vertex count, resolution): built once per process
-(about a second per object), shared by every updater and trainer."""
+"""Surface grids by (object id, name, vertex count, resolution): built once per process,
+shared by every updater and trainer."""
 
 
 def _model_grid(model: ObjectModel, resolution: int) -> np.ndarray:
+    """The object's surface grid, kept on disk under ``cache_root()/grids`` (keyed by the
+    normalised points, normals, resolution and extent): a 96^3 grid took ~2.7 s per object to
+    build (13.7 s for a synthetic scene's five on this 2-core machine, paid by every `track`
+    start), reading it back ~10 ms (10.6 MB per object)."""
     key = (model.obj_id, model.name, len(model.vertices), resolution)
     if key not in _GRIDS:
         N = norm_from_model(model)
         pts = model.points @ N[:3, :3].T + N[:3, 3]
-        _GRIDS[key] = surface_grid(pts, model_point_normals(model), resolution)
+        normals = model_point_normals(model)
+        content = (f"surface grid {resolution} {GRID_EXTENT} ".encode()
+                   + np.ascontiguousarray(pts, np.float64).tobytes() + np.ascontiguousarray(normals, np.float64).tobytes())
+        _GRIDS[key] = cached_arrays(cache_root() / "grids", content,
+                                    lambda: {"grid": surface_grid(pts, normals, resolution)})["grid"]
     return _GRIDS[key]
 
 

@@ -16,6 +16,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from trackagent.data.objects import ObjectModel, _surface_points
+from trackagent.data.paths import cache_root
+from trackagent.files import cached_arrays
 from trackagent.geometry import make_transform, rotation_angle, rotation_from_axis_angle
 
 __all__ = ["symmetry_transforms", "symmetry_axis", "closest_symmetric_pose"]
@@ -43,6 +45,16 @@ def _self_fit(model: ObjectModel, tolerance: float):
 
 @functools.lru_cache(maxsize=64)
 def _cached(obj_id: int, key: int, tolerance: float, model: ObjectModel) -> np.ndarray:
+    """The search, kept on disk under ``cache_root()/symmetries`` (keyed by the mesh, its
+    points and the tolerance): 3.5 s for a synthetic scene's four symmetric objects, paid by
+    every `track` start before."""
+    content = (f"symmetries {obj_id} {tolerance!r} {_ORDERS} ".encode()
+               + b"".join(np.ascontiguousarray(a, np.float64).tobytes() for a in (model.points, model.vertices, model.faces)))
+    return cached_arrays(cache_root() / "symmetries", content,
+                         lambda: {"transforms": _search(model, tolerance)})["transforms"]
+
+
+def _search(model: ObjectModel, tolerance: float) -> np.ndarray:
     fits = _self_fit(model, tolerance)
     centre = model.center
     found = [np.eye(4)]

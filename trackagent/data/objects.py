@@ -10,16 +10,15 @@ YCB-V ``models_info.json``).
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
-import os
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from trackagent.data.paths import data_root
+from trackagent.data.paths import cache_root
+from trackagent.files import cached_arrays
 
 __all__ = [
     "ObjectModel",
@@ -214,30 +213,21 @@ def decimated_mesh(model: ObjectModel, faces: int) -> tuple[np.ndarray, np.ndarr
     ``(vertices (V, 3) m, faces (F, 3))``. Rendering cost on llvmpipe scales with triangles;
     silhouettes of a 2-4k-face copy differ from the 16k-face mesh by about 1 % of the pixels.
 
-    Copies are kept on disk under ``data_root()/cache/meshes`` (named by a hash of the mesh and
+    Copies are kept on disk under ``cache_root()/meshes`` (named by a hash of the mesh and
     ``faces``): a new process reads them instead of importing open3d and decimating again
     (2.7 s for a synthetic scene's five objects, measured). Unwritable there: computed each time."""
     if len(model.faces) <= faces:
         return model.vertices, model.faces
-    digest = hashlib.sha1(np.ascontiguousarray(model.vertices, np.float64).tobytes()
-                          + np.ascontiguousarray(model.faces, np.int64).tobytes()).hexdigest()[:16]
-    path = data_root() / "cache" / "meshes" / f"{digest}_{faces}.npz"
-    try:
-        with np.load(path) as z:
-            return z["vertices"], z["faces"]
-    except (OSError, KeyError, ValueError):
-        pass  # not cached yet (or unreadable): decimate
+    key = (f"decimated {faces} ".encode() + np.ascontiguousarray(model.vertices, np.float64).tobytes()
+           + np.ascontiguousarray(model.faces, np.int64).tobytes())
+    out = cached_arrays(cache_root() / "meshes", key, lambda: _decimate(model, faces))
+    return out["vertices"], out["faces"]
+
+
+def _decimate(model: ObjectModel, faces: int) -> dict[str, np.ndarray]:
     import open3d as o3d  # local: open3d (~1 s to import) only for ICP and a first decimation
 
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(model.vertices),
                                      o3d.utility.Vector3iVector(model.faces))
     low = mesh.simplify_quadric_decimation(target_number_of_triangles=faces)
-    vertices, tris = np.asarray(low.vertices), np.asarray(low.triangles).astype(np.int32)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(tmp, vertices=vertices, faces=tris)
-        os.replace(tmp, path)  # readers see the whole file or none
-    except OSError:
-        tmp.unlink(missing_ok=True)
-    return vertices, tris
+    return {"vertices": np.asarray(low.vertices), "faces": np.asarray(low.triangles).astype(np.int32)}

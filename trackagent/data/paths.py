@@ -21,3 +21,15 @@ def data_root() -> Path:
     xdg = os.environ.get("XDG_CACHE_HOME")
     cache = Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".cache"
     return cache / "trackagent"
+
+
+CACHE_ENV = "TRACKAGENT_CACHE"
+"""The environment variable that moves the cache of derived arrays."""
+
+
+def cache_root() -> Path:
+    """Where arrays derived from meshes are kept between processes (decimated meshes, surface
+    grids, symmetries; each file named by a hash of what it was computed from, so any process
+    may share it): ``$TRACKAGENT_CACHE`` when set, else ``data_root()/cache``."""
+    env = os.environ.get(CACHE_ENV)
+    return Path(env).expanduser() if env else data_root() / "cache"
