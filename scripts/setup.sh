@@ -80,7 +80,13 @@ fi
 # above is false where PYTHONDONTWRITEBYTECODE is set (many containers and CI images), and then
 # every process recompiles torch, open3d & co. (~9 s of CPU per `trackagent` start, measured;
 # trimesh with the networkx and scipy modules it pulls in: 2 s more per scene-rendering process).
+# Once per install (its own stamp, ~12 s): a second `make test` or `make demo` skips it.
+compiled="${stamp/.installed-/.compiled-}"
+if [ -f "$compiled" ] && [ -f "$stamp" ]; then
+  step "imports already checked and byte-compiled for this install ($compiled): skipped"
+else
 step "checking the imports (trackagent, open3d, moderngl, rerun, torch) and byte-compiling what the commands import"
+[ -n "$DRY" ] || rm -f .venv/.compiled-*
 run env -u PYTHONDONTWRITEBYTECODE .venv/bin/python -c "
 import importlib
 for m in ('trackagent.cli.main', 'trackagent.eval.evaluate', 'trackagent.eval.executors', 'trackagent.train.trainer',
@@ -94,4 +100,6 @@ for m in ('trackagent.cli.main', 'trackagent.eval.evaluate', 'trackagent.eval.ex
     except ImportError:
         if m != 'ray': raise  # ray: the optional cluster extra
 "
+[ -n "$DRY" ] || touch "$compiled"
+fi
 step "done in $SECONDS s${DRY:+ (dry run: nothing changed)}: .venv/bin/trackagent --help"
