@@ -73,9 +73,9 @@ shared by every updater and trainer."""
 
 def _model_grid(model: ObjectModel, resolution: int) -> np.ndarray:
     """The object's surface grid, kept on disk under ``cache_root()/grids`` (keyed by the
-    normalised points, normals, resolution and extent): a 96^3 grid took ~2.7 s per object to
-    build (13.7 s for a synthetic scene's five on this 2-core machine, paid by every `track`
-    start), reading it back ~10 ms (10.6 MB per object)."""
+    normalised points, normals, resolution and extent): a 96^3 grid took 2.3 s to build for
+    one YCB-V object (13.7 s for a synthetic scene's five on this 2-core machine, paid by every
+    `track` start), 24 ms to read back (10.6 MB per object)."""
     key = (model.obj_id, model.name, len(model.vertices), resolution)
     if key not in _GRIDS:
         N = norm_from_model(model)
