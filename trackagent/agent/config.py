@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-__all__ = ["FUSIONS", "ENCODERS", "AgentConfig"]
+__all__ = ["FUSIONS", "ENCODERS", "KERNEL_FUSIONS", "AgentConfig", "kernel_supports", "use_kernel"]
 
 FUSIONS = ("hybrid", "reg", "ref", "early", "late")
 ENCODERS = ("pointnet", "geo")
@@ -89,3 +89,25 @@ class AgentConfig:
         d = dict(d)
         d["widths"] = tuple(d.get("widths", cls.widths))
         return cls(**d)
+
+
+KERNEL_FUSIONS = ("hybrid", "reg", "ref", "early")
+"""The fusions whose inference ``trackagent.agent.kernel`` computes (one policy head)."""
+
+
+def kernel_supports(config: AgentConfig) -> bool:
+    """Whether the compiled kernel computes this agent's forward: the ``geo`` encoder with the
+    Gauss-Newton state and one policy head (``KERNEL_FUSIONS``)."""
+    return config.encoder == "geo" and config.gn_state and config.fusion in KERNEL_FUSIONS
+
+
+def use_kernel(device, supported: bool = True) -> bool:
+    """Whether an updater runs its frames in the compiled kernel: on the CPU, where numba is
+    installed, unless ``TRACKAGENT_SOLVER`` names a torch solver (``joint``, ...; ``kernel`` or
+    unset: the kernel)."""
+    import importlib.util
+    import os
+
+    solver = os.environ.get("TRACKAGENT_SOLVER", "").strip()
+    return (supported and str(device) == "cpu" and solver in ("", "kernel")
+            and importlib.util.find_spec("numba") is not None)

@@ -29,6 +29,7 @@ import torch
 from trackagent.agent.actions import largest_step_classes, motion_transform, values_of
 from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_pose
 from trackagent.agent.checkpoint import load_checkpoint
+from trackagent.agent.config import use_kernel
 from trackagent.agent.geo import icp_step_joint, plane_terms, robust_weights
 from trackagent.agent.network import AgentConfig
 from trackagent.timing import section
@@ -129,7 +130,10 @@ class GnUpdater:
         """The agent checkpoint the settings were read from (None: the defaults); no weights are used."""
         self.points_per_segment = self.config.source_points
         """The tracker samples this many points per segment."""
-        self.bank = ObjectBank(self.config.target_points, self.config.model_grid)
+        self.kernel = use_kernel(self.device)
+        """Run each frame's steps in the compiled kernel (``trackagent.agent.kernel.gn_frame``);
+        False (``TRACKAGENT_SOLVER=joint`` or another torch solver): the torch solve."""
+        self.bank = ObjectBank(self.config.target_points, self.config.model_grid, flat_grids=self.kernel)
         self.seed = seed
         self._rng = np.random.default_rng(seed)
 
@@ -145,7 +149,7 @@ class GnUpdater:
         self._rng = np.random.default_rng(self.seed)
 
     def config_dict(self) -> dict:
-        return {"checkpoint": self.checkpoint, **self.config.to_dict()}
+        return {"checkpoint": self.checkpoint, **self.config.to_dict(), **({"solver": "kernel"} if self.kernel else {})}
 
     def _inputs(self, requests: Sequence[UpdateRequest]):
         src, norms = [], []
@@ -168,6 +172,8 @@ class GnUpdater:
         c = self.config
         with section("inputs"):
             src0, target, norms = self._inputs(requests)
+        if self.kernel:
+            return self._kernel_update(requests, src0, target, norms)
         B = len(requests)
         A = torch.eye(4, device=self.device).repeat(B, 1, 1)
         traces: list[list[IterationRecord]] = [[] for _ in range(B)]
@@ -188,6 +194,26 @@ class GnUpdater:
         return [UpdateResult(refined_pose(r.cam_from_model, norms[b], A_np[b]), tuple(traces[b]),
                              {"inlier_fraction": float(inliers[b].mean())}, inliers[b],
                              step_size=float(step_np[b]))
+                for b, r in enumerate(requests)]
+
+    def _kernel_update(self, requests, src0, target, norms) -> list[UpdateResult]:
+        """``update`` through ``kernel.run_gn``: the same steps, one compiled call."""
+        from trackagent.agent.kernel import run_gn
+
+        c = self.config
+        with section("kernel"):
+            A, steps, size, inliers = run_gn(src0.numpy(), target, c.iterations, c.gn_iterations, c.quantise)
+        with section("outputs"):
+            A_np = A.astype(np.float64)
+            traces: list[list[IterationRecord]] = [[] for _ in requests]
+            if self.trace_iterations:
+                for k in range(c.iterations):
+                    for b, r in enumerate(requests):
+                        traces[b].append(IterationRecord(k, refined_pose(r.cam_from_model, norms[b], A_np[k, b]), {
+                            "action": [round(float(a), 5) for a in steps[k, b]]},
+                            step_size=float(np.abs(steps[k, b]).sum())))
+        return [UpdateResult(refined_pose(r.cam_from_model, norms[b], A_np[-1, b]), tuple(traces[b]),
+                             {"inlier_fraction": float(inliers[b].mean())}, inliers[b], step_size=float(size[b]))
                 for b, r in enumerate(requests)]
 
     def _trace(self, traces, k, requests, norms, A, rot, trans, step) -> None:

@@ -19,6 +19,7 @@ from trackagent.agent.actions import (
 from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_pose
 from trackagent.agent.geo import plane_terms, robust_weights
 from trackagent.agent.checkpoint import load_agent
+from trackagent.agent.config import kernel_supports, use_kernel
 from trackagent.agent.network import SOLVERS, AgentNet
 from trackagent.files import shipped_path
 from trackagent.timing import section
@@ -54,10 +55,13 @@ class AgentUpdater:
         self.bank = ObjectBank(net.config.target_points, net.config.model_grid, flat_grids=True)
         self.seed = seed
         self._rng = np.random.default_rng(seed)
+        self.kernel = use_kernel(self.device, kernel_supports(net.config))
+        """Run each frame's steps in the compiled kernel (``trackagent.agent.kernel``); False: the
+        torch forward with ``net.solver`` (``TRACKAGENT_SOLVER``)."""
         solver = os.environ.get("TRACKAGENT_SOLVER", "").strip()
-        if solver:  # the switch of every entry point (CLI, API): e.g. TRACKAGENT_SOLVER=compiled
+        if solver and solver != "kernel":  # the switch of every entry point (CLI, API): e.g. TRACKAGENT_SOLVER=joint
             if solver not in SOLVERS:
-                raise ValueError(f"TRACKAGENT_SOLVER must be one of {', '.join(SOLVERS)}; got {solver!r}")
+                raise ValueError(f"TRACKAGENT_SOLVER must be one of kernel, {', '.join(SOLVERS)}; got {solver!r}")
             self.net.solver = solver
 
     def reset(self) -> None:
@@ -72,7 +76,7 @@ class AgentUpdater:
         return cls(net, name, trace_iterations, device, checkpoint=path)
 
     def config_dict(self) -> dict:
-        solver = getattr(self.net, "solver", "joint")
+        solver = "kernel" if self.kernel else getattr(self.net, "solver", "joint")
         return {"checkpoint": self.checkpoint, **self.config.to_dict(),
                 **({"solver": solver} if solver != "joint" else {})}
 
@@ -98,6 +102,8 @@ class AgentUpdater:
             grid = self.bank.grid_target([r.model for r in requests], self.device)
         with section("targets"):
             targets = self.net.embed_targets(prev, model, grid)
+        if self.kernel:
+            return self._kernel_update(requests, src0, targets, norms)
         B = len(requests)
         A = torch.eye(4, device=self.device).repeat(B, 1, 1)
         traces: list[list[IterationRecord]] = [[] for _ in range(B)]
@@ -121,6 +127,34 @@ class AgentUpdater:
                 results.append(UpdateResult(pose, tuple(traces[b]), {"inlier_fraction": float(inliers[b].mean())},
                                             inliers[b], step_size=float(step[b])))
         return results
+
+    def _kernel_update(self, requests, src0, targets, norms) -> list[UpdateResult]:
+        """``update`` through ``kernel.run_agent``: the same steps, one compiled call."""
+        from trackagent.agent.kernel import run_agent
+
+        K, B = self.config.iterations, len(requests)
+        with section("kernel"):
+            A, rot, trans, value, seg = run_agent(self.net, src0.cpu().numpy(), targets, K)
+        with section("outputs"):
+            rot_lp = torch.log_softmax(torch.from_numpy(rot).view(K, B, 3, -1), -1)
+            trans_lp = torch.log_softmax(torch.from_numpy(trans).view(K, B, 3, -1), -1)
+            steps = expected_step_size(rot_lp.flatten(0, 1).exp(), trans_lp.flatten(0, 1).exp()).view(K, B).numpy()
+            A_np = A.astype(np.float64)
+            inliers = seg[-1] > 0
+            traces: list[list[IterationRecord]] = [[] for _ in range(B)]
+            if self.trace_iterations:
+                rp, tp = rot_lp.exp().numpy(), trans_lp.exp().numpy()
+                action = np.concatenate([STEP_VALUES[rp.argmax(-1)], STEP_VALUES[tp.argmax(-1)]], -1)
+                for k in range(K):
+                    for b, r in enumerate(requests):
+                        traces[b].append(IterationRecord(k, refined_pose(r.cam_from_model, norms[b], A_np[k, b]), {
+                            "action": [round(float(a), 5) for a in action[k, b]],
+                            "rotation_probs": rp[k, b], "translation_probs": tp[k, b],
+                            "rotation_steps": STEP_VALUES, "translation_steps": STEP_VALUES,
+                            "value": float(value[k, b])}, step_size=float(steps[k, b])))
+            return [UpdateResult(refined_pose(r.cam_from_model, norms[b], A_np[-1, b]), tuple(traces[b]),
+                                 {"inlier_fraction": float(inliers[b].mean())}, inliers[b], step_size=float(steps[-1, b]))
+                    for b, r in enumerate(requests)]
 
     @torch.inference_mode()
     def inlier_masks(self, requests: Sequence[UpdateRequest]) -> tuple[np.ndarray, np.ndarray]:
