@@ -102,4 +102,18 @@ for m in ('trackagent.cli.main', 'trackagent.eval.evaluate', 'trackagent.eval.ex
 "
 [ -n "$DRY" ] || touch "$compiled"
 fi
+# The alignment kernel (trackagent/agent/kernel.py, numba): its machine code is built once and
+# cached beside the module (~70 s for the shipped agent's and gn's; after that a process loads
+# it in under a second). Built here so that no `track`, `eval` or test process compiles it;
+# again only when kernel.py changes (its own stamp).
+kfile=trackagent/agent/kernel.py
+kstamp=".venv/.kernel-$( [ -f "$kfile" ] && sha256sum "$kfile" | cut -c1-12 || echo none)"
+if [ -f "$kstamp" ]; then
+  step "alignment kernel already built for this kernel.py ($kstamp): skipped"
+else
+  step "building the alignment kernel (numba; about a minute, once)"
+  [ -n "$DRY" ] || rm -f .venv/.kernel-*
+  run .venv/bin/python -c "from trackagent.agent.kernel import warm_up; warm_up()"
+  [ -n "$DRY" ] || touch "$kstamp"
+fi
 step "done in $SECONDS s${DRY:+ (dry run: nothing changed)}: .venv/bin/trackagent --help"

@@ -205,3 +205,36 @@ def _isolated_cwd(tmp_path_factory, monkeypatch):
     cwd = tmp_path_factory.mktemp("cwd")
     monkeypatch.chdir(cwd)
     monkeypatch.setenv("TRACKAGENT_DATA", str(cwd / "data"))
+
+
+def solve_batch(B=3, N=48, seed=0):
+    """A tiny batch: B box segments (with noise and a few outliers) slightly misaligned against
+    an exact cloud target and a surface-grid target of two boxes."""
+    import torch
+
+    from trackagent.agent.actions import euler_to_matrix
+    from trackagent.agent.geo import GridTarget, surface_grid
+    from trackagent.data.objects import model_point_normals
+
+    rng = np.random.default_rng(seed)
+    models = [box_model(1), box_model(2, extents=(0.05, 0.09, 0.07))]
+    clouds, grids = [], []
+    for m in models:
+        pts = (m.points - m.center) / (m.diameter / 2)
+        normals = model_point_normals(m)
+        clouds.append(np.c_[pts, normals][rng.choice(len(pts), 96)])
+        grids.append(surface_grid(pts, normals, 16))
+    slots = np.arange(B) % 2
+    src = []
+    for b in range(B):
+        p = clouds[slots[b]][rng.choice(96, N), :3] + rng.normal(scale=0.005, size=(N, 3))
+        p[:4] += rng.normal(scale=0.3, size=(4, 3))  # outliers
+        R = euler_to_matrix(torch.as_tensor(rng.normal(scale=0.03, size=(1, 3)), dtype=torch.float32))[0].numpy()
+        src.append(p @ R.T + rng.normal(scale=0.02, size=3))
+    src = torch.as_tensor(np.stack(src), dtype=torch.float32)
+    exact = torch.as_tensor(np.stack([clouds[s] for s in slots]), dtype=torch.float32)
+    stack = torch.as_tensor(np.stack(grids))
+    grid = GridTarget(stack, torch.as_tensor(slots))
+    flat = GridTarget(stack, torch.as_tensor(slots), stack.reshape(-1, 6).float().contiguous())
+    weights = torch.as_tensor(rng.uniform(size=(B, N)) > 0.2, dtype=torch.float32)
+    return src, exact, grid, flat, weights

@@ -16,6 +16,8 @@ from trackagent.agent.geo import (
 from trackagent.agent.network import FUSIONS, AgentConfig, AgentNet
 from trackagent.data.objects import model_point_normals
 
+from conftest import solve_batch
+
 SMALL = dict(widths=(8, 16, 32), head_width=32, seg_width=8, source_points=24, target_points=40)
 
 
@@ -151,38 +153,8 @@ def test_surface_grid_lookup_matches_exact_nearest_neighbours():
     assert torch.allclose(n_grid.norm(dim=-1), torch.ones(2, 64), atol=2e-3)
 
 
-def _solve_batch(B=3, N=48, seed=0):
-    """A tiny batch: B box segments (with noise and a few outliers) slightly misaligned against
-    an exact cloud target and a surface-grid target of two boxes."""
-    from tests.conftest import box_model
-    from trackagent.agent.geo import GridTarget, surface_grid
-
-    rng = np.random.default_rng(seed)
-    models = [box_model(1), box_model(2, extents=(0.05, 0.09, 0.07))]
-    clouds, grids = [], []
-    for m in models:
-        pts = (m.points - m.center) / (m.diameter / 2)
-        normals = model_point_normals(m)
-        clouds.append(np.c_[pts, normals][rng.choice(len(pts), 96)])
-        grids.append(surface_grid(pts, normals, 16))
-    slots = np.arange(B) % 2
-    src = []
-    for b in range(B):
-        p = clouds[slots[b]][rng.choice(96, N), :3] + rng.normal(scale=0.005, size=(N, 3))
-        p[:4] += rng.normal(scale=0.3, size=(4, 3))  # outliers
-        R = euler_to_matrix(torch.as_tensor(rng.normal(scale=0.03, size=(1, 3)), dtype=torch.float32))[0].numpy()
-        src.append(p @ R.T + rng.normal(scale=0.02, size=3))
-    src = torch.as_tensor(np.stack(src), dtype=torch.float32)
-    exact = torch.as_tensor(np.stack([clouds[s] for s in slots]), dtype=torch.float32)
-    stack = torch.as_tensor(np.stack(grids))
-    grid = GridTarget(stack, torch.as_tensor(slots))
-    flat = GridTarget(stack, torch.as_tensor(slots), stack.reshape(-1, 6).float().contiguous())
-    weights = torch.as_tensor(rng.uniform(size=(B, N)) > 0.2, dtype=torch.float32)
-    return src, exact, grid, flat, weights
-
-
 def test_flat_float32_grid_lookup_is_the_float16_lookup():
-    src, _, grid, flat, _ = _solve_batch()
+    src, _, grid, flat, _ = solve_batch()
     assert torch.equal(grid.lookup(src), flat.lookup(src))
 
 
@@ -191,7 +163,7 @@ def test_joint_batched_solve_agrees_with_per_object_solves():
     each object's own ``icp_step`` (batch of one, one target at a time) to 1e-6."""
     from trackagent.agent.geo import icp_step, icp_step_joint
 
-    src, exact, grid, flat, w = _solve_batch()
+    src, exact, grid, flat, w = solve_batch()
     firsts = [plane_terms(src, t)[1:] for t in (exact, flat)]
     joint = icp_step_joint(src, [exact, flat], w, 3, firsts)
     no_firsts = icp_step_joint(src, [exact, flat], w, 3)
@@ -211,7 +183,7 @@ def test_agent_solvers_give_the_same_actions():
 
     torch.manual_seed(0)
     net = AgentNet(AgentConfig(encoder="geo", gn_state=True, model_grid=16, **SMALL)).eval()
-    src, exact, grid, flat, _ = _solve_batch(N=24)
+    src, exact, grid, flat, _ = solve_batch(N=24)
     prev = exact[:, :40]
     outs = {}
     for solver in ("reference", "per_encoder", "joint"):
@@ -233,7 +205,7 @@ def test_compiled_joint_solve_traces_in_one_graph_and_agrees():
     from trackagent.agent.geo import compiled_icp_step_joint, icp_step_joint
     from trackagent.timing import record
 
-    src, exact, grid, flat, w = _solve_batch()
+    src, exact, grid, flat, w = solve_batch()
     firsts = [plane_terms(src, t)[1:] for t in (exact, flat)]
     eager = icp_step_joint(src, [exact, flat], w, 3, firsts)
     torch._dynamo.reset()
@@ -250,10 +222,11 @@ def test_solver_switch_from_the_environment(monkeypatch):
     from trackagent.agent.updater import AgentUpdater
 
     net = AgentNet(AgentConfig(encoder="geo", gn_state=True, model_grid=8, **SMALL))
-    assert AgentUpdater(net).net.solver == "joint" and "solver" not in AgentUpdater(net).config_dict()
+    monkeypatch.delenv("TRACKAGENT_SOLVER", raising=False)
+    assert AgentUpdater(net, kernel=False).net.solver == "joint" and "solver" not in AgentUpdater(net, kernel=False).config_dict()
     monkeypatch.setenv("TRACKAGENT_SOLVER", "compiled")
     up = AgentUpdater(net)
-    assert up.net.solver == "compiled" and up.config_dict()["solver"] == "compiled"
+    assert up.net.solver == "compiled" and up.config_dict()["solver"] == "compiled" and not up.kernel
     monkeypatch.setenv("TRACKAGENT_SOLVER", "fast")
     with pytest.raises(ValueError, match="TRACKAGENT_SOLVER"):
         AgentUpdater(net)

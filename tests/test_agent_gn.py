@@ -66,13 +66,17 @@ def test_defaults_are_the_shipped_agents_settings():
 def test_gn_tracks_like_gnpolicy_as_ref(moving_box):
     """Same poses, frame by frame, as GNPolicy through the agent's updater on a rendered scene
     from a perturbed start (float32 both; the one-hot policy's step size differs by < 1e-6)."""
-    ours, ref = _track(GnUpdater(SMALL), moving_box), _track(_oracle(SMALL), moving_box)
-    assert len(ours) == len(ref) == 12
-    for a, b in zip(ours, ref):
-        oa, ob = a.objects[0], b.objects[0]
-        assert oa.event == ob.event == ""
+    ours, ref = _track(GnUpdater(SMALL, kernel=False), moving_box), _track(_oracle(SMALL), moving_box)
+    fast = _track(GnUpdater(SMALL, kernel=True), moving_box)
+    assert len(ours) == len(ref) == len(fast) == 12
+    for a, b, c in zip(ours, ref, fast):
+        oa, ob, oc = a.objects[0], b.objects[0], c.objects[0]
+        assert oa.event == ob.event == oc.event == ""
         np.testing.assert_allclose(oa.cam_from_model, ob.cam_from_model, atol=1e-9)
         assert oa.step_size == pytest.approx(ob.step_size, rel=1e-5, abs=1e-7)
+        # the compiled kernel: the same steps, to float32 rounding
+        np.testing.assert_allclose(oc.cam_from_model, oa.cam_from_model, atol=1e-5)
+        assert oc.step_size == pytest.approx(oa.step_size, rel=1e-5, abs=1e-7)
     # and it tracks: the perturbed start is pulled in
     pts = moving_box[0].points
     o0 = ours[0].objects[0]
@@ -92,10 +96,13 @@ def test_gn_batch_matches_gnpolicy_with_the_default_grid_and_cloud_targets():
         seg = m.points[rng.choice(len(m.points), 90)] @ gt[:3, :3].T + gt[:3, 3]  # fewer than source_points
         reqs.append(UpdateRequest(m, seg, None, start, True))
     for cfg in (GnConfig(model_grid=32), GnConfig(model_grid=0, source_points=64, iterations=4)):
-        ours, ref = GnUpdater(cfg).update(reqs), _oracle(cfg).update(reqs)
-        for x, y in zip(ours, ref):
+        ours, ref = GnUpdater(cfg, kernel=False).update(reqs), _oracle(cfg).update(reqs)
+        fast = GnUpdater(cfg, kernel=True).update(reqs)
+        for x, y, z in zip(ours, ref, fast):
             np.testing.assert_allclose(x.cam_from_model, y.cam_from_model, atol=1e-9)
-            assert x.inliers.shape == (cfg.source_points,) and 0 < x.info["inlier_fraction"] <= 1
+            np.testing.assert_allclose(z.cam_from_model, x.cam_from_model, atol=1e-5)  # the kernel: to rounding
+            assert x.inliers.shape == z.inliers.shape == (cfg.source_points,) and 0 < x.info["inlier_fraction"] <= 1
+            assert (z.inliers == x.inliers).mean() > 0.95
 
 
 def test_unquantised_changes_the_result_and_its_steps(moving_box):

@@ -8,7 +8,7 @@ import json
 import pytest
 import torch
 
-from trackagent.agent.gn import GnConfig
+from trackagent.agent.gn import GnConfig, GnUpdater
 from trackagent.agent.network import AgentConfig, AgentNet
 from trackagent.agent.updater import AgentUpdater
 from trackagent.eval.profile import ProfileConfig, run_profile
@@ -26,8 +26,9 @@ def test_profile_writes_stage_keys(tmp_path):
     cfg = AgentConfig(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=2,
                       encoder="geo", gn_state=True, model_grid=8)
     torch.manual_seed(0)
-    gn = GnConfig(source_points=32, target_points=32, model_grid=8, iterations=2).build()
-    updaters = {"trackagent": AgentUpdater(AgentNet(cfg)), "icp": IcpUpdater(), "gn": gn}
+    gn = GnUpdater(GnConfig(source_points=32, target_points=32, model_grid=8, iterations=2), kernel=False)
+    # the torch updaters: their stages are marked one by one (the kernel's frame is one stage)
+    updaters = {"trackagent": AgentUpdater(AgentNet(cfg), kernel=False), "icp": IcpUpdater(), "gn": gn}
     res = run_profile(ProfileConfig(trackers=("trackagent", "icp", "gn"), objects=(1, 2), frames=2, warmup=1),
                       updaters.__getitem__)
     path = tmp_path / "profile.json"
@@ -61,3 +62,18 @@ def test_profile_writes_stage_keys(tmp_path):
     assert list(line.get_ydata()) == [runs[("gn", n, "loaded")]["ms_per_frame"] for n in (1, 2)]
     assert plot_runtime(res, tmp_path / "r.png").stat().st_size > 5000
     assert res["config"]["mask_scale"] == 1
+
+
+@pytest.mark.usefixtures("egl_renderer_cls")
+def test_profile_of_the_kernel_updaters_counts_their_frame_as_one_stage():
+    cfg = AgentConfig(widths=(8, 16, 32), head_width=32, source_points=32, target_points=32, iterations=2,
+                      encoder="geo", gn_state=True, model_grid=8)
+    torch.manual_seed(0)
+    updaters = {"trackagent": AgentUpdater(AgentNet(cfg), kernel=True),
+                "gn": GnUpdater(GnConfig(source_points=32, target_points=32, model_grid=8, iterations=2), kernel=True)}
+    res = run_profile(ProfileConfig(trackers=("trackagent", "gn"), objects=(1,), loads=("idle",), frames=1, warmup=1,
+                                    torch_ops=False), updaters.__getitem__)
+    for r in res["runs"]:
+        stages = set(r["stages_mean_ms"])
+        assert {"render", "segment", "update", "kernel", "inputs", "outputs"} <= stages
+        assert not stages & {"plane_terms", "solve", "mlp"}  # inside the kernel

@@ -121,7 +121,8 @@ class GnUpdater:
     module docstring). No checkpoint, no network; ``torch`` on the CPU (or ``device``)."""
 
     def __init__(self, config: GnConfig | None = None, name: str | None = None, trace_iterations: bool = False,
-                 device: str = "cpu", checkpoint: str | Path | None = None, seed: int = 0):
+                 device: str = "cpu", checkpoint: str | Path | None = None, seed: int = 0,
+                 kernel: bool | None = None):
         self.config = config or GnConfig()
         self.name = name or ("gn" if self.config.quantise else "gn-unquantised")
         self.trace_iterations = trace_iterations
@@ -130,9 +131,10 @@ class GnUpdater:
         """The agent checkpoint the settings were read from (None: the defaults); no weights are used."""
         self.points_per_segment = self.config.source_points
         """The tracker samples this many points per segment."""
-        self.kernel = use_kernel(self.device)
+        self.kernel = use_kernel(self.device) if kernel is None else bool(kernel)
         """Run each frame's steps in the compiled kernel (``trackagent.agent.kernel.gn_frame``);
-        False (``TRACKAGENT_SOLVER=joint`` or another torch solver): the torch solve."""
+        False (``kernel=False``, or ``TRACKAGENT_SOLVER=joint`` or another torch solver): the
+        torch solve."""
         self.bank = ObjectBank(self.config.target_points, self.config.model_grid, flat_grids=self.kernel)
         self.seed = seed
         self._rng = np.random.default_rng(seed)

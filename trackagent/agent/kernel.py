@@ -31,7 +31,9 @@ the ``geo`` encoder with ``gn_state`` and one policy head (fusions ``hybrid``, `
 
 from __future__ import annotations
 
+import logging
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -40,7 +42,9 @@ from numba import njit
 from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
 from trackagent.agent.geo import GRID_EXTENT
 
-__all__ = ["agent_frame", "gn_frame", "network_weights", "run_agent", "run_gn"]
+__all__ = ["agent_frame", "gn_frame", "network_weights", "run_agent", "run_gn", "warm_up"]
+
+log = logging.getLogger("trackagent")
 
 _STEPS = np.asarray(STEPS, dtype=np.float32)
 _VALUES = np.asarray(STEP_VALUES, dtype=np.float32)
@@ -87,11 +91,21 @@ def _centroid(P):
 def _motion(rot, trans, centroid):
     """(4, 4) step: rotate by Euler ``rot`` about ``centroid``, then translate (``motion_transform``)."""
     R = _euler_to_matrix(rot[0], rot[1], rot[2])
-    S = np.eye(4, dtype=np.float32)
-    S[:3, :3] = R
+    S = _eye(4)
     for a in range(3):
+        for k in range(3):
+            S[a, k] = R[a, k]
         S[a, 3] = centroid[a] - (R[a, 0] * centroid[0] + R[a, 1] * centroid[1] + R[a, 2] * centroid[2]) + trans[a]
     return S
+
+
+@njit(cache=True)
+def _eye(n):
+    """(n, n) float32 identity (loops: numpy's constructors cost seconds of compile time each)."""
+    E = np.zeros((n, n), dtype=np.float32)
+    for a in range(n):
+        E[a, a] = 1.0
+    return E
 
 
 @njit(cache=True)
@@ -129,8 +143,10 @@ def _apply(A, P):
 
 @njit(cache=True)
 def _correspond(P, kind, cloud, grid, base, R, q, n):
-    """Nearest target point q and normal n of every point of P: ``kind`` 0 = the (M, 6) cloud
-    (exact, ``geo.nearest``), 1 = the flat float32 surface grid from row ``base`` (``GridTarget.lookup``)."""
+    """Nearest target point q and normal n of every point of P: ``kind`` 0 = the (M, 6) cloud,
+    its rows sorted by x (``_by_x``; exact, as ``geo.nearest``: each point's search runs outwards
+    from its own x and stops where the x distance alone exceeds the best, 4-5x fewer distances
+    than all pairs), 1 = the flat float32 surface grid from row ``base`` (``GridTarget.lookup``)."""
     N = P.shape[0]
     if kind == 1:
         scale = _F32(R / (2 * GRID_EXTENT))
@@ -147,17 +163,38 @@ def _correspond(P, kind, cloud, grid, base, R, q, n):
                 n[i, a] = grid[idx, 3 + a]
         return
     M = cloud.shape[0]
-    cx, cy, cz = cloud[:, 0].copy(), cloud[:, 1].copy(), cloud[:, 2].copy()  # contiguous: the loop vectorises
-    d = np.empty(M, dtype=np.float32)
     for i in range(N):
         p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
-        for j in range(M):
-            d0, d1, d2 = cx[j] - p0, cy[j] - p1, cz[j] - p2
-            d[j] = d0 * d0 + d1 * d1 + d2 * d2
-        best, arg = d[0], 0
-        for j in range(1, M):
-            if d[j] < best:
-                best, arg = d[j], j
+        lo, hi = 0, M  # binary search: the first x >= p0 (the rows are sorted by x)
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if cloud[mid, 0] < p0:
+                lo = mid + 1
+            else:
+                hi = mid
+        lo = hi - 1
+        best, arg = np.inf, 0
+        while lo >= 0 or hi < M:
+            if hi < M:
+                dx = cloud[hi, 0] - p0
+                if dx * dx > best:
+                    hi = M
+                else:
+                    d1, d2 = cloud[hi, 1] - p1, cloud[hi, 2] - p2
+                    d = dx * dx + d1 * d1 + d2 * d2
+                    if d < best:
+                        best, arg = d, hi
+                    hi += 1
+            if lo >= 0:
+                dx = cloud[lo, 0] - p0
+                if dx * dx > best:
+                    lo = -1
+                else:
+                    d1, d2 = cloud[lo, 1] - p1, cloud[lo, 2] - p2
+                    d = dx * dx + d1 * d1 + d2 * d2
+                    if d < best:
+                        best, arg = d, lo
+                    lo -= 1
         for a in range(3):
             q[i, a] = cloud[arg, a]
             n[i, a] = cloud[arg, 3 + a]
@@ -200,8 +237,30 @@ def _row(cloud, b):
 
 @njit(cache=True)
 def _lower_median(x):
-    """torch.median's value: the lower of the two middle values for an even count."""
-    return np.sort(x)[(x.shape[0] - 1) // 2]
+    """torch.median's value: the lower of the two middle values for an even count (quickselect
+    on a copy)."""
+    a = x.copy()
+    k = (a.shape[0] - 1) // 2
+    lo, hi = 0, a.shape[0] - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
 
 
 @njit(cache=True)
@@ -264,7 +323,7 @@ def _icp(src, w_in, J, r, dist, kind, cloud, grid, base, R, iterations, out):
     N = src.shape[0]
     cur = src
     c0 = _centroid(src)
-    R_acc = np.eye(3, dtype=np.float32)
+    R_acc = _eye(3)
     t_acc = np.zeros(3, dtype=np.float32)
     w = np.empty(N, dtype=np.float32)
     empty = np.empty((0, 19), dtype=np.float32)
@@ -304,9 +363,11 @@ def _dense(x, Wt, b, relu):
 
 
 @njit(cache=True)
-def _vec(x, Wt, b, relu):
-    """x (I,) @ Wt (I, O) + b, ReLU or not."""
-    return _dense(x.reshape(1, -1), Wt, b, relu)[0]
+def _layer(x, weights, layout, k, relu):
+    """Dense layer k of the buffer: ``layout[k]`` = (offset, inputs, outputs); the weights
+    transposed (inputs, outputs), then the bias."""
+    o, I, O = layout[k, 0], layout[k, 1], layout[k, 2]
+    return _dense(x, weights[o:o + I * O].reshape(I, O), weights[o + I * O:o + I * O + O], relu)
 
 
 @njit(cache=True)
@@ -324,18 +385,19 @@ def _argmax_classes(logits):
 
 
 @njit(cache=True)
-def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, enc_W, enc_b, layers, final_relu,
-                seg_W, seg_b, head_W, head_b, separate, iterations, gn_iterations):
+def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, layers, final_relu, separate,
+                iterations, gn_iterations, stop_early=True):
     """The geo agent's steps of one frame for B objects.
 
     src0 (B, N, 3) P_t in the normalised frame; ``kinds`` (E,) each encoder's target: 0 =
     ``cloud0`` (B, M0, 6), 2 = ``cloud1`` (B, M1, 6), 1 = the surface ``grid`` (T, 6) float32
-    from row ``bases[b]`` of object b, ``R`` cells per axis. ``enc_W`` / ``enc_b``: the E
-    encoders' ``layers`` dense layers in order (weights transposed, (in, out)); ``seg_W`` / ``seg_b``:
-    fc1 of the local features, fc1 of the global feature (its bias zero), fc2; ``head_W`` /
-    ``head_b``: trunk 1, trunk 2 (2 each, then the ``separate`` translation trunk's 2), rot,
-    trans, value. Returns (A (K, B, 4, 4) after each step, rot logits (K, B, 33), trans
-    logits (K, B, 33), value (K, B), segmentation logits (K, B, N))."""
+    from row ``bases[b]`` of object b, ``R`` cells per axis. ``weights`` / ``layout``: the dense
+    layers in one float32 buffer (``network_weights``): the E encoders' ``layers`` layers, the
+    segmentation head's fc1 of the local features, of the global feature, fc2, then the policy
+    head's trunk (2 layers; the ``separate`` translation trunk's 2), rot, trans, value. The objects still moving go through each layer together (one matrix product
+    for all their points). Returns (A (K, B, 4, 4) after each step, rot logits (K, B, 33),
+    trans logits (K, B, 33), value (K, B), segmentation logits (K, B, N)). ``stop_early``: an
+    object whose step is zero takes no more steps (the module docstring)."""
     B, N = src0.shape[0], src0.shape[1]
     E = kinds.shape[0]
     A_out = np.empty((iterations, B, 4, 4), dtype=np.float32)
@@ -343,74 +405,113 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, enc_W, enc_b, layer
     trans_out = np.empty((iterations, B, 33), dtype=np.float32)
     val_out = np.empty((iterations, B), dtype=np.float32)
     seg_out = np.empty((iterations, B, N), dtype=np.float32)
-    F = enc_W[layers - 1].shape[1]
-    J = np.empty((E, N, 6), dtype=np.float32)
-    r = np.empty((E, N), dtype=np.float32)
-    dist = np.empty((E, N), dtype=np.float32)
-    feats = np.empty((N, 19), dtype=np.float32)
-    step = np.empty(6, dtype=np.float32)
+    F = layout[layers - 1, 2]
+    width = 2 * F + 12
+    seg0 = E * layers
+    head0 = seg0 + 3
+    A = np.empty((B, 4, 4), dtype=np.float32)
     for b in range(B):
-        A = np.eye(4, dtype=np.float32)
-        for it in range(iterations):
-            src = _apply(A, src0[b])
-            lasts = np.empty((E, N, F), dtype=np.float32)
-            first = np.empty((0, 0), dtype=np.float32)
+        A[b] = _eye(4)
+    moving = np.ones(B, dtype=np.bool_)
+    step = np.empty(6, dtype=np.float32)
+    for it in range(iterations):
+        Ba = 0
+        act = np.empty(B, dtype=np.int64)
+        for b in range(B):
+            if moving[b]:
+                act[Ba] = b
+                Ba += 1
+        if Ba == 0:
+            break
+        src = np.empty((Ba, N, 3), dtype=np.float32)
+        J = np.empty((E, Ba, N, 6), dtype=np.float32)
+        r = np.empty((E, Ba, N), dtype=np.float32)
+        dist = np.empty((E, Ba, N), dtype=np.float32)
+        feats = np.empty((E, Ba * N, 19), dtype=np.float32)
+        for i in range(Ba):
+            b = act[i]
+            src[i] = _apply(A[b], src0[b])
             for e in range(E):
                 cloud = _row(cloud0, b) if kinds[e] == 0 else _row(cloud1, b)
-                _terms(src, 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R, J[e], r[e], dist[e], feats)
-                x = feats
-                for l in range(layers):
-                    x = _dense(x, enc_W[e * layers + l], enc_b[e * layers + l], l + 1 < layers or final_relu)
-                    if l == 0 and e == 0:
-                        first = x
-                lasts[e] = x
-            g = np.empty(F, dtype=np.float32)
-            for j in range(F):
-                g[j] = lasts[0, :, j].max()
-            h = _dense(first, seg_W[0], seg_b[0] + _vec(g, seg_W[1], seg_b[1], False), True)
-            logits = _dense(h, seg_W[2], seg_b[2], False)[:, 0].copy()
-            seg_out[it, b] = logits
-            w = (logits > 0).astype(np.float32)
+                _terms(src[i], 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R, J[e, i], r[e, i], dist[e, i],
+                       feats[e, i * N:(i + 1) * N])
+        lasts = np.empty((E, Ba * N, F), dtype=np.float32)
+        first = np.empty((0, 0), dtype=np.float32)
+        for e in range(E):
+            x = feats[e]
+            for l in range(layers):
+                x = _layer(x, weights, layout, e * layers + l, l + 1 < layers or final_relu)
+                if l == 0 and e == 0:
+                    first = x
+            lasts[e] = x
+        glob = np.empty((Ba, F), dtype=np.float32)
+        for i in range(Ba):
+            glob[i] = lasts[0, i * N]
+            for n in range(1, N):
+                row = lasts[0, i * N + n]
+                for j in range(F):
+                    glob[i, j] = max(glob[i, j], row[j])
+        gproj = _layer(glob, weights, layout, seg0 + 1, False)  # fc1's global part (with fc1's bias), per object
+        h = _layer(first, weights, layout, seg0, False)
+        for i in range(Ba):
+            for n in range(N):
+                for j in range(h.shape[1]):
+                    h[i * N + n, j] = max(h[i * N + n, j] + gproj[i, j], _F32(0.0))
+        logits = _layer(h, weights, layout, seg0 + 2, False)[:, 0].copy()
+        state = np.empty((Ba, E * width), dtype=np.float32)
+        for i in range(Ba):
+            b = act[i]
+            lg = logits[i * N:(i + 1) * N]
+            seg_out[it, b] = lg
+            w = (lg > 0).astype(np.float32)
             if w.sum() == 0:
                 w[:] = 1.0
-            state = np.empty(E * (2 * F + 12), dtype=np.float32)
             cnt = w.sum()
             for e in range(E):
-                o = e * (2 * F + 12)
-                for j in range(F):
-                    s, m = _F32(0.0), -np.inf
-                    for i in range(N):
-                        if w[i] > 0:
-                            v = lasts[e, i, j]
-                            s += v
-                            m = max(m, v)
-                    state[o + j] = s / cnt
-                    state[o + F + j] = m
-                _icp(src, w, J[e], r[e], dist[e], 1 if kinds[e] == 1 else 0,
-                     _row(cloud0, b) if kinds[e] == 0 else _row(cloud1, b), grid, bases[b], R, gn_iterations, step)
+                o = e * width
+                sm = np.zeros(F, dtype=np.float32)
+                mx = np.full(F, -np.inf, dtype=np.float32)
+                for n in range(N):
+                    if w[n] > 0:
+                        row = lasts[e, i * N + n]
+                        for j in range(F):
+                            sm[j] += row[j]
+                            mx[j] = max(mx[j], row[j])
+                state[i, o:o + F] = sm / cnt
+                state[i, o + F:o + 2 * F] = mx
+                cloud = _row(cloud0, b) if kinds[e] == 0 else _row(cloud1, b)
+                _icp(src[i], w, J[e, i], r[e, i], dist[e, i], 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R,
+                     gn_iterations, step)
                 for a in range(6):
-                    state[o + 2 * F + a] = _F32(20.0) * step[a]
-                    state[o + 2 * F + 6 + a] = math.asinh(step[a] / _F32(0.002))
-            hr = _vec(_vec(state, head_W[0], head_b[0], True), head_W[1], head_b[1], True)
-            k = 2
-            ht = hr
-            if separate:
-                ht = _vec(_vec(state, head_W[2], head_b[2], True), head_W[3], head_b[3], True)
-                k = 4
-            rot = _vec(hr, head_W[k], head_b[k], False)
-            trans = _vec(ht, head_W[k + 1], head_b[k + 1], False)
-            hv = np.concatenate((hr, ht)) if separate else hr
-            val_out[it, b] = _vec(hv, head_W[k + 2], head_b[k + 2], False)[0]
-            rot_out[it, b] = rot
-            trans_out[it, b] = trans
-            rv, tv = _argmax_classes(rot), _argmax_classes(trans)
-            A = _mm(_motion(rv, tv, _centroid(src)), A)
-            A_out[it, b] = A
-            if not (rv.any() or tv.any()):  # no move: every later step sees the same source
+                    state[i, o + 2 * F + a] = _F32(20.0) * step[a]
+                    state[i, o + 2 * F + 6 + a] = math.asinh(step[a] / _F32(0.002))
+        hr = _layer(_layer(state, weights, layout, head0, True), weights, layout, head0 + 1, True)
+        k = head0 + 2
+        ht = hr
+        if separate:
+            ht = _layer(_layer(state, weights, layout, k, True), weights, layout, k + 1, True)
+            k += 2
+        rot = _layer(hr, weights, layout, k, False)
+        trans = _layer(ht, weights, layout, k + 1, False)
+        hv = hr
+        if separate:
+            hv = np.empty((Ba, hr.shape[1] + ht.shape[1]), dtype=np.float32)
+            hv[:, :hr.shape[1]] = hr
+            hv[:, hr.shape[1]:] = ht
+        value = _layer(hv, weights, layout, k + 2, False)
+        for i in range(Ba):
+            b = act[i]
+            val_out[it, b] = value[i, 0]
+            rot_out[it, b] = rot[i]
+            trans_out[it, b] = trans[i]
+            rv, tv = _argmax_classes(rot[i]), _argmax_classes(trans[i])
+            A[b] = _mm(_motion(rv, tv, _centroid(src[i])), A[b])
+            A_out[it, b] = A[b]
+            if stop_early and not (rv.any() or tv.any()):  # no move: every later step sees the same source
+                moving[b] = False
                 for later in range(it + 1, iterations):
-                    A_out[later, b], rot_out[later, b], trans_out[later, b] = A, rot, trans
-                    val_out[later, b], seg_out[later, b] = val_out[it, b], seg_out[it, b]
-                break
+                    A_out[later, b], rot_out[later, b], trans_out[later, b] = A[b], rot[i], trans[i]
+                    val_out[later, b], seg_out[later, b] = value[i, 0], seg_out[it, b]
     return A_out, rot_out, trans_out, val_out, seg_out
 
 
@@ -428,11 +529,11 @@ def _quantise(v):
 
 
 @njit(cache=True)
-def gn_frame(src0, kind, cloud, grid, bases, R, iterations, gn_iterations, quantise):
+def gn_frame(src0, kind, cloud, grid, bases, R, iterations, gn_iterations, quantise, stop_early=True):
     """The ``gn`` tracker's steps of one frame for B objects: src0 (B, N, 3), the target as in
     ``agent_frame`` (``kind`` 0: ``cloud`` (B, M, 6), 1: the grid). Returns (A (K, B, 4, 4) after
     each step, the steps (K, B, 6) as applied, the final step sizes (B,), the robust inliers at
-    the final pose (B, N))."""
+    the final pose (B, N)). ``stop_early``: as ``agent_frame`` 's (quantised steps only)."""
     B, N = src0.shape[0], src0.shape[1]
     A_out = np.empty((iterations, B, 4, 4), dtype=np.float32)
     steps = np.empty((iterations, B, 6), dtype=np.float32)
@@ -445,7 +546,7 @@ def gn_frame(src0, kind, cloud, grid, bases, R, iterations, gn_iterations, quant
     ones = np.ones(N, dtype=np.float32)
     x = np.empty(6, dtype=np.float32)
     for b in range(B):
-        A = np.eye(4, dtype=np.float32)
+        A = _eye(4)
         for it in range(iterations):
             src = _apply(A, src0[b])
             _terms(src, kind, _row(cloud, b), grid, bases[b], R, J, r, dist, none)
@@ -455,7 +556,7 @@ def gn_frame(src0, kind, cloud, grid, bases, R, iterations, gn_iterations, quant
             A_out[it, b] = A
             steps[it, b, :3], steps[it, b, 3:] = rot, trans
             size[b] = np.abs(rot).sum() + np.abs(trans).sum()
-            if quantise and size[b] == 0:  # no move: every later step sees the same source
+            if stop_early and quantise and size[b] == 0:  # no move: every later step sees the same source
                 for later in range(it + 1, iterations):
                     A_out[later, b], steps[later, b] = A, steps[it, b]
                 break
@@ -477,28 +578,39 @@ def _linear(layer) -> tuple[np.ndarray, np.ndarray]:
     return _t(layer.weight.T), _t(layer.bias)
 
 
-def network_weights(net) -> dict:
-    """The weights of an ``AgentNet`` as ``agent_frame`` takes them (transposed, float32); read
-    at every call, so a network that is still training is always current (~0.1 ms)."""
+def network_weights(net) -> tuple[np.ndarray, np.ndarray]:
+    """The dense layers of an ``AgentNet`` as ``agent_frame`` takes them: one float32 buffer of
+    each layer's transposed weights and bias, and the (L, 3) layout (offset, inputs, outputs);
+    one compiled kernel serves every network shape. Read at every call, so a network that is
+    still training is always current (~0.1 ms)."""
     c = net.config
-    enc = [_linear(layer) for n in net.encoder_names for layer in net.encoders[n].mlp.layers]
+    mats = [_linear(layer) for n in net.encoder_names for layer in net.encoders[n].mlp.layers]
     F0 = c.widths[0]
     fc1_w, fc1_b = _linear(net.seg.fc1)
-    seg = [(np.ascontiguousarray(fc1_w[:F0]), fc1_b), (np.ascontiguousarray(fc1_w[F0:]), np.zeros_like(fc1_b)),
-           _linear(net.seg.fc2)]
+    mats += [(fc1_w[:F0], np.zeros_like(fc1_b)), (fc1_w[F0:], fc1_b), _linear(net.seg.fc2)]
     head = net.heads[0]
     parts = [head.trunk[0], head.trunk[2]]
     if head.trunk_trans is not None:
         parts += [head.trunk_trans[0], head.trunk_trans[2]]
-    hw = [_linear(x) for x in (*parts, head.rot, head.trans, head.value)]
-    return {"enc_W": tuple(w for w, _ in enc), "enc_b": tuple(b for _, b in enc), "layers": len(c.widths),
-            "final_relu": bool(c.final_relu), "seg_W": tuple(w for w, _ in seg), "seg_b": tuple(b for _, b in seg),
-            "head_W": tuple(w for w, _ in hw), "head_b": tuple(b for _, b in hw),
-            "separate": head.trunk_trans is not None}
+    mats += [_linear(x) for x in (*parts, head.rot, head.trans, head.value)]
+    layout, chunks, offset = [], [], 0
+    for w, b in mats:
+        layout.append((offset, w.shape[0], w.shape[1]))
+        chunks += [w.ravel(), b]
+        offset += w.size + b.size
+    return np.concatenate(chunks).astype(np.float32), np.asarray(layout, dtype=np.int64)
 
 
 _NO_CLOUD = np.zeros((1, 1, 6), dtype=np.float32)
 _NO_GRID = np.zeros((1, 6), dtype=np.float32)
+
+
+def _by_x(cloud) -> np.ndarray:
+    """(B, M, 6) cloud tensor -> float32 array, each object's rows sorted by x (the order of a
+    cloud's points changes no nearest point; ties between distinct points aside)."""
+    c = cloud.cpu().numpy().astype(np.float32)
+    order = np.argsort(c[..., 0], axis=1, kind="stable")
+    return np.ascontiguousarray(np.take_along_axis(c, order[..., None], 1))
 
 
 def grid_arrays(grid) -> tuple[np.ndarray, np.ndarray, int]:
@@ -523,7 +635,22 @@ def _limit_blas_threads() -> None:
         _BLAS_LIMIT[:] = [n, threadpool_limits(limits=n, user_api="blas")]
 
 
-def run_agent(net, src0: np.ndarray, targets: list, iterations: int) -> tuple[np.ndarray, ...]:
+def _announce(fn) -> None:
+    """One warning line before a kernel compiles in this process for want of a cached build
+    (the first use after an install or an update: ~45 s for ``agent_frame`` on the 2-core dev
+    machine; ``scripts/setup.sh`` builds the shipped agent's and ``gn`` 's at set-up)."""
+    if fn.signatures or fn.__name__ in _ANNOUNCED:
+        return
+    cached = list((Path(__file__).parent / "__pycache__").glob(f"kernel.{fn.__name__}-*.nbi"))
+    if not cached:
+        log.warning("compiling the alignment kernel (%s) for this install: about a minute, once", fn.__name__)
+    _ANNOUNCED.add(fn.__name__)
+
+
+_ANNOUNCED: set[str] = set()
+
+
+def run_agent(net, src0: np.ndarray, targets: list, iterations: int, stop_early: bool = True) -> tuple[np.ndarray, ...]:
     """``agent_frame`` for an ``AgentNet`` and its ``embed_targets`` (clouds as (B, M, 6) tensors,
     the grid as a ``GridTarget``)."""
     from trackagent.agent.geo import GridTarget
@@ -535,25 +662,45 @@ def run_agent(net, src0: np.ndarray, targets: list, iterations: int) -> tuple[np
             grid, bases, R = grid_arrays(t)
             kinds.append(1)
         else:
-            clouds.append(np.ascontiguousarray(t.cpu().numpy(), dtype=np.float32))
+            clouds.append(_by_x(t))
             kinds.append(0 if len(clouds) == 1 else 2)
     clouds += [_NO_CLOUD] * (2 - len(clouds))
-    w = network_weights(net)
+    weights, layout = network_weights(net)
     _limit_blas_threads()
+    _announce(agent_frame)
     return agent_frame(np.ascontiguousarray(src0, dtype=np.float32), np.asarray(kinds, dtype=np.int64),
-                       clouds[0], clouds[1], grid, bases, R, w["enc_W"], w["enc_b"], w["layers"], w["final_relu"],
-                       w["seg_W"], w["seg_b"], w["head_W"], w["head_b"], w["separate"], iterations,
-                       net.config.gn_iterations)
+                       clouds[0], clouds[1], grid, bases, R, weights, layout, len(net.config.widths),
+                       bool(net.config.final_relu), net.heads[0].trunk_trans is not None, iterations,
+                       net.config.gn_iterations, stop_early)
 
 
-def run_gn(src0: np.ndarray, target, iterations: int, gn_iterations: int, quantise: bool):
+def run_gn(src0: np.ndarray, target, iterations: int, gn_iterations: int, quantise: bool, stop_early: bool = True):
     """``gn_frame`` against a ``GridTarget`` or a (B, M, 6) cloud tensor."""
     from trackagent.agent.geo import GridTarget
 
     src0 = np.ascontiguousarray(src0, dtype=np.float32)
+    _announce(gn_frame)
     if isinstance(target, GridTarget):
         grid, bases, R = grid_arrays(target)
-        return gn_frame(src0, 1, _NO_CLOUD, grid, bases, R, iterations, gn_iterations, quantise)
-    cloud = np.ascontiguousarray(target.cpu().numpy(), dtype=np.float32)
+        return gn_frame(src0, 1, _NO_CLOUD, grid, bases, R, iterations, gn_iterations, quantise, stop_early)
+    cloud = _by_x(target)
     return gn_frame(src0, 0, cloud, _NO_GRID, np.zeros(len(src0), dtype=np.int64), 0, iterations,
-                    gn_iterations, quantise)
+                    gn_iterations, quantise, stop_early)
+
+
+def warm_up() -> None:
+    """Build (or load) the kernels the shipped agent and ``gn`` run, on a tiny input: what
+    ``scripts/setup.sh`` calls so that no command compiles them later."""
+    from trackagent.agent.checkpoint import load_agent
+    from trackagent.agent.geo import GridTarget
+    from trackagent.agent.updater import default_checkpoint
+
+    net, _ = load_agent(default_checkpoint())
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(1, 8, 3)).astype(np.float32)
+    cloud = torch.as_tensor(rng.normal(size=(1, 8, 6)), dtype=torch.float32)
+    table = torch.as_tensor(rng.normal(size=(8, 6)), dtype=torch.float32)
+    grid = GridTarget(table.view(1, 8, 6).half(), torch.zeros(1, dtype=torch.long), table)
+    run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
+    run_gn(src, grid, 2, 2, True)
+    run_gn(src, cloud, 2, 2, False)

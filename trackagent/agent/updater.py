@@ -40,7 +40,8 @@ class AgentUpdater:
     """TrackAgent pose updates for a batch of objects (see ``trackagent.agent.network``)."""
 
     def __init__(self, net: AgentNet, name: str | None = None, trace_iterations: bool = False,
-                 device: str = "cpu", checkpoint: str | Path | None = None, seed: int = 0):
+                 device: str = "cpu", checkpoint: str | Path | None = None, seed: int = 0,
+                 kernel: bool | None = None):
         self.net = net.to(device).eval()
         self.config = net.config
         self.name = name or ("trackagent" if net.config.fusion == "hybrid" else net.config.fusion)
@@ -55,9 +56,11 @@ class AgentUpdater:
         self.bank = ObjectBank(net.config.target_points, net.config.model_grid, flat_grids=True)
         self.seed = seed
         self._rng = np.random.default_rng(seed)
-        self.kernel = use_kernel(self.device, kernel_supports(net.config))
+        supported = kernel_supports(net.config) and type(net) is AgentNet
+        self.kernel = use_kernel(self.device, supported) if kernel is None else bool(kernel) and supported
         """Run each frame's steps in the compiled kernel (``trackagent.agent.kernel``); False: the
-        torch forward with ``net.solver`` (``TRACKAGENT_SOLVER``)."""
+        torch forward with ``net.solver`` (``TRACKAGENT_SOLVER``), and always for a subclass of
+        ``AgentNet`` (its own ``forward``). ``kernel``: None = where ``use_kernel`` says."""
         solver = os.environ.get("TRACKAGENT_SOLVER", "").strip()
         if solver and solver != "kernel":  # the switch of every entry point (CLI, API): e.g. TRACKAGENT_SOLVER=joint
             if solver not in SOLVERS:

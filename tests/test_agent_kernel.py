@@ -1,0 +1,158 @@
+"""The compiled alignment kernel (``trackagent.agent.kernel``) against the torch code it replaces
+at inference: the same network outputs, steps and poses to float rounding."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import frames_of, solve_batch
+
+pytest.importorskip("numba")
+
+from trackagent.agent import kernel  # noqa: E402
+from trackagent.agent.actions import STEPS, step_transform  # noqa: E402
+from trackagent.agent.align import apply_transform  # noqa: E402
+from trackagent.agent.geo import icp_step_joint, nearest, plane_terms, robust_weights  # noqa: E402
+from trackagent.agent.gn import GnConfig, GnUpdater  # noqa: E402
+from trackagent.agent.network import AgentConfig, AgentNet  # noqa: E402
+from trackagent.agent.updater import AgentUpdater  # noqa: E402
+from trackagent.track.loop import TrackingLoop  # noqa: E402
+from trackagent.track.reinit import GtSource, parse_reinit_policy  # noqa: E402
+
+SMALL = dict(widths=(8, 16, 32), head_width=32, seg_width=8, source_points=48, target_points=96,
+             encoder="geo", gn_state=True, model_grid=16)
+
+
+def _net(seed=0, **kw) -> AgentNet:
+    torch.manual_seed(seed)
+    return AgentNet(AgentConfig(**{**SMALL, **kw})).eval()
+
+
+def _torch_frame(net, src0, targets, iterations):
+    """The torch updater's steps: (A after each step, rot / trans log-probs, seg logits, value)."""
+    A = torch.eye(4).repeat(len(src0), 1, 1)
+    out = []
+    with torch.no_grad():
+        for _ in range(iterations):
+            src = apply_transform(A, src0)
+            o = net(src, targets)
+            A = step_transform(o.rot_logits.argmax(-1), o.trans_logits.argmax(-1), src.mean(1)) @ A
+            out.append((A.clone(), o))
+    return out
+
+
+@pytest.mark.parametrize("fusion,separate,grid", [("hybrid", True, True), ("hybrid", False, False),
+                                                  ("ref", True, True), ("early", False, False)])
+def test_agent_frame_is_the_torch_forward(fusion, separate, grid):
+    """Every step's logits, segmentation logits, value and transform agree with ``AgentNet`` to
+    float rounding (one compiled kernel for every network shape and fusion)."""
+    net = _net(fusion=fusion, separate_trunks=separate)
+    src, exact, _, flat, _ = solve_batch(N=48)
+    targets = net.embed_targets(exact[:, :40], exact, flat if grid else None)
+    A, rot, trans, value, seg = kernel.run_agent(net, src.numpy(), targets, 4)
+    ref = _torch_frame(net, src, targets, 4)
+    for k, (A_t, o) in enumerate(ref):
+        assert torch.allclose(torch.log_softmax(torch.from_numpy(rot[k]).view(-1, 3, 11), -1), o.rot_logits, atol=1e-4)
+        assert torch.allclose(torch.log_softmax(torch.from_numpy(trans[k]).view(-1, 3, 11), -1), o.trans_logits, atol=1e-4)
+        assert np.allclose(seg[k], o.seg_logits.numpy(), atol=1e-4) and np.allclose(value[k], o.value.numpy(), atol=1e-4)
+        assert np.allclose(A[k], A_t.numpy(), atol=1e-5)
+    assert np.abs(A[-1] - np.eye(4)).max() > 1e-3  # it moved
+
+
+def test_batched_and_per_object_frames_agree():
+    """Objects go through the kernel's layers together; alone, each gets the same result (1e-6)."""
+    net = _net()
+    src, exact, _, flat, _ = solve_batch(B=3, N=48)
+    targets = net.embed_targets(exact[:, :40], exact, flat)
+    together = kernel.run_agent(net, src.numpy(), targets, 5)
+    for b in range(3):
+        one = type(flat)(flat.grids, flat.slots[b:b + 1], flat.flat)
+        alone = kernel.run_agent(net, src[b:b + 1].numpy(), [targets[0][b:b + 1], one], 5)
+        for x, y in zip(together, alone):
+            assert np.allclose(x[:, b], y[:, 0], atol=1e-6, rtol=0)
+
+
+def test_gn_frame_is_the_torch_solve():
+    """``gn_frame`` 's first step is ``icp_step_joint`` 's (grid and cloud targets, 1e-5) and its
+    final inliers are the robust weights at the final pose."""
+    src, exact, _, flat, _ = solve_batch(B=3, N=48)
+    ones = torch.ones(src.shape[:2])
+    for target in (flat, exact):
+        A, steps, size, inliers = kernel.run_gn(src.numpy(), target, 3, 3, quantise=False)
+        x = icp_step_joint(src, [target], ones, 3)[0]
+        assert np.allclose(steps[0], x.numpy(), atol=1e-5)
+        assert np.allclose(size, np.abs(steps[-1]).sum(-1), atol=1e-6)
+        final = apply_transform(torch.from_numpy(A[-1]), src)
+        dist = plane_terms(final, target)[3]
+        assert (inliers == (robust_weights(dist) > 0).numpy()).mean() > 0.97
+
+
+def test_early_stopping_never_changes_a_pose():
+    """An object whose step is zero stops; the poses are exactly those of all the steps."""
+    src, exact, _, flat, _ = solve_batch(B=3, N=48)
+    aligned = exact[:, :48, :3].clone()  # on the model's own surface: the solve's step rounds to 0
+    for s in (src, aligned):
+        stop = kernel.run_gn(s.numpy(), flat, 10, 3, True, stop_early=True)
+        full = kernel.run_gn(s.numpy(), flat, 10, 3, True, stop_early=False)
+        for x, y in zip(stop, full):
+            assert np.array_equal(x, y)
+    assert (kernel.run_gn(aligned.numpy(), exact, 10, 3, True)[2] == 0).any()  # a stop did happen
+    net = _net()
+    targets = net.embed_targets(exact[:, :40], exact, flat)
+    for x, y in zip(kernel.run_agent(net, src.numpy(), targets, 6, stop_early=True),
+                    kernel.run_agent(net, src.numpy(), targets, 6, stop_early=False)):
+        assert np.array_equal(x, y)
+    assert min(STEPS) > 0
+
+
+def test_nearest_points_and_median_match_torch():
+    """The kernel's x-sorted nearest-neighbour search (duplicated points included) and its
+    lower median are torch's."""
+    rng = np.random.default_rng(1)
+    cloud = rng.normal(size=(2, 60, 6)).astype(np.float32)
+    cloud[:, 30:40] = cloud[:, :10]  # repeated points, as a resampled segment has
+    pts = rng.normal(size=(2, 50, 3)).astype(np.float32)
+    sorted_ = kernel._by_x(torch.from_numpy(cloud))
+    d2, idx = nearest(torch.from_numpy(pts), torch.from_numpy(cloud[..., :3]))
+    for b in range(2):
+        q, n = np.empty((50, 3), np.float32), np.empty((50, 3), np.float32)
+        kernel._correspond(pts[b], 0, sorted_[b], np.zeros((1, 6), np.float32), 0, 0, q, n)
+        assert np.allclose(q, cloud[b, idx[b].numpy(), :3]) and np.allclose(n, cloud[b, idx[b].numpy(), 3:])
+    for n in (7, 8, 128):
+        x = rng.integers(0, 5, size=n).astype(np.float32)  # ties
+        assert kernel._lower_median(x) == torch.from_numpy(x).median().item()
+
+
+def test_updaters_track_alike_with_and_without_the_kernel(moving_box):
+    """A tracked sequence: the agent's and gn's poses with the kernel are the torch updaters'
+    to float rounding (the discrete actions are the same here)."""
+    model, poses, depths = moving_box
+    made = {"agent": lambda k: AgentUpdater(_net(source_points=64, iterations=4), kernel=k),
+            "gn": lambda k: GnUpdater(GnConfig(source_points=64, model_grid=16, iterations=4), kernel=k)}
+    for name, make in made.items():
+        recs = {}
+        for k in (False, True):
+            up = make(k)
+            assert up.kernel is k and (up.config_dict().get("solver") == "kernel") is k
+            loop = TrackingLoop({1: model}, up, parse_reinit_policy("none"), GtSource())
+            recs[k] = loop.track(frames_of(poses, depths), [1])
+        for a, b in zip(recs[False], recs[True]):
+            assert np.allclose(a.objects[0].cam_from_model, b.objects[0].cam_from_model, atol=1e-5), name
+            assert a.objects[0].step_size == pytest.approx(b.objects[0].step_size, rel=1e-4, abs=1e-6)
+
+
+def test_a_subclassed_network_keeps_its_own_forward():
+    class Custom(AgentNet):
+        pass
+
+    assert not AgentUpdater(Custom(AgentConfig(**SMALL))).kernel
+    assert AgentUpdater(_net(), kernel=True).kernel
+    assert not AgentUpdater(_net(encoder="pointnet", gn_state=False, model_grid=0), kernel=True).kernel  # unsupported: torch
+
+
+def test_environment_selects_the_torch_solve(monkeypatch):
+    monkeypatch.setenv("TRACKAGENT_SOLVER", "joint")
+    assert not AgentUpdater(_net()).kernel and not GnUpdater().kernel
+    monkeypatch.setenv("TRACKAGENT_SOLVER", "kernel")
+    assert AgentUpdater(_net()).kernel and GnUpdater().kernel

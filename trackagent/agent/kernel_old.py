@@ -1,0 +1,559 @@
+"""A frame's alignment as compiled loops: the geo agent's ten steps and the ``gn`` tracker's, in
+one call each (numba, https://numba.readthedocs.io).
+
+The torch code of ``trackagent.agent.network`` / ``geo`` runs a frame of the shipped agent as
+~4,700 small tensor operations at batch 1 (``trackagent bench --profile``: 82 of 139 ms of
+update inside them, the rest dispatch and Python); at 128 points per object the arithmetic
+itself is a few million multiply-adds. Here the same computation is plain loops over points,
+compiled once per install (``cache=True``: numba keeps the machine code beside this file, or in
+its user cache), with the per-point MLPs and the policy head as BLAS matrix products:
+
+* ``agent_frame``: per object and step, the point-to-plane terms of P_t against each encoder's
+  target (P_{t-1} with normals, exact nearest neighbours; O_t as a surface grid or a cloud),
+  the encoders' per-point MLPs, the segmentation head, each encoder's robust Gauss-Newton solve
+  (``geo.icp_step``: three iterations, correspondences re-found), the inlier mean + max pools,
+  the policy head (one or two trunks) and the argmax action, accumulated into the step
+  transform ``A`` (``actions.step_transform``).
+* ``gn_frame``: the ``gn`` tracker (``agent.gn``): the same solve as the step itself, quantised
+  to the action values or not, and its final robust inliers.
+
+Both stop an object's steps early once a step is zero (every action class "no move"; the
+quantised solve's step rounds to 0 on every axis): the source then does not move, so every
+later step would see the same input and take the same zero step — the remaining iterations'
+outputs are copies, the poses exactly those of all ten steps.
+
+The same formulas as the torch code in float32 (the 6x6 solves in float64): results agree to
+float rounding (``tests/test_agent_kernel.py``: logits, steps and transforms to 1e-4 against
+the torch forward), so a discrete action can differ where two logits tie to rounding. Supported:
+the ``geo`` encoder with ``gn_state`` and one policy head (fusions ``hybrid``, ``reg``, ``ref``,
+``early``); the updaters fall back to torch for anything else (``agent.config.kernel_supports``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from numba import njit
+
+from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
+from trackagent.agent.geo import GRID_EXTENT
+
+__all__ = ["agent_frame", "gn_frame", "network_weights", "run_agent", "run_gn"]
+
+_STEPS = np.asarray(STEPS, dtype=np.float32)
+_VALUES = np.asarray(STEP_VALUES, dtype=np.float32)
+_F32 = np.float32
+
+
+# -- rotations and transforms -------------------------------------------------------------------
+
+@njit(cache=True)
+def _euler_to_matrix(ax, ay, az):
+    """Extrinsic x-y-z Euler angles -> R = Rz Ry Rx (``actions.euler_to_matrix``)."""
+    cx, sx, cy, sy, cz, sz = math.cos(ax), math.sin(ax), math.cos(ay), math.sin(ay), math.cos(az), math.sin(az)
+    R = np.empty((3, 3), dtype=np.float32)
+    R[0, 0] = cz * cy
+    R[0, 1] = cz * sy * sx - sz * cx
+    R[0, 2] = cz * sy * cx + sz * sx
+    R[1, 0] = sz * cy
+    R[1, 1] = sz * sy * sx + cz * cx
+    R[1, 2] = sz * sy * cx - cz * sx
+    R[2, 0] = -sy
+    R[2, 1] = cy * sx
+    R[2, 2] = cy * cx
+    return R
+
+
+@njit(cache=True)
+def _matrix_to_euler(R, out):
+    """(3, 3) -> out[0:3] extrinsic x-y-z Euler angles (``actions.matrix_to_euler``)."""
+    out[1] = math.asin(min(max(-R[2, 0], -1.0), 1.0))
+    out[0] = math.atan2(R[2, 1], R[2, 2])
+    out[2] = math.atan2(R[1, 0], R[0, 0])
+
+
+@njit(cache=True)
+def _centroid(P):
+    c = np.zeros(3, dtype=np.float32)
+    for i in range(P.shape[0]):
+        for a in range(3):
+            c[a] += P[i, a]
+    return c / _F32(P.shape[0])
+
+
+@njit(cache=True)
+def _motion(rot, trans, centroid):
+    """(4, 4) step: rotate by Euler ``rot`` about ``centroid``, then translate (``motion_transform``)."""
+    R = _euler_to_matrix(rot[0], rot[1], rot[2])
+    S = np.eye(4, dtype=np.float32)
+    S[:3, :3] = R
+    for a in range(3):
+        S[a, 3] = centroid[a] - (R[a, 0] * centroid[0] + R[a, 1] * centroid[1] + R[a, 2] * centroid[2]) + trans[a]
+    return S
+
+
+@njit(cache=True)
+def _mm(X, Y):
+    """Small square matrix product (no BLAS call)."""
+    n = X.shape[0]
+    Z = np.zeros((n, n), dtype=np.float32)
+    for i in range(n):
+        for k in range(n):
+            for j in range(n):
+                Z[i, j] += X[i, k] * Y[k, j]
+    return Z
+
+
+@njit(cache=True)
+def _mv(X, v):
+    """(3, 3) @ (3,)."""
+    out = np.empty(3, dtype=np.float32)
+    for a in range(3):
+        out[a] = X[a, 0] * v[0] + X[a, 1] * v[1] + X[a, 2] * v[2]
+    return out
+
+
+@njit(cache=True)
+def _apply(A, P):
+    """(4, 4) transform applied to (N, 3) points."""
+    out = np.empty_like(P)
+    for i in range(P.shape[0]):
+        for a in range(3):
+            out[i, a] = A[a, 0] * P[i, 0] + A[a, 1] * P[i, 1] + A[a, 2] * P[i, 2] + A[a, 3]
+    return out
+
+
+# -- correspondences and point-to-plane terms ----------------------------------------------------
+
+@njit(cache=True)
+def _correspond(P, kind, cloud, grid, base, R, q, n):
+    """Nearest target point q and normal n of every point of P: ``kind`` 0 = the (M, 6) cloud
+    (exact, ``geo.nearest``), 1 = the flat float32 surface grid from row ``base`` (``GridTarget.lookup``)."""
+    N = P.shape[0]
+    if kind == 1:
+        scale = _F32(R / (2 * GRID_EXTENT))
+        for i in range(N):
+            idx = base
+            mul = R * R
+            for a in range(3):
+                c = int((P[i, a] + _F32(GRID_EXTENT)) * scale)
+                c = min(max(c, 0), R - 1)
+                idx += c * mul
+                mul //= R
+            for a in range(3):
+                q[i, a] = grid[idx, a]
+                n[i, a] = grid[idx, 3 + a]
+        return
+    M = cloud.shape[0]
+    cx, cy, cz = cloud[:, 0].copy(), cloud[:, 1].copy(), cloud[:, 2].copy()  # contiguous: the loop vectorises
+    d = np.empty(M, dtype=np.float32)
+    for i in range(N):
+        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
+        for j in range(M):
+            d0, d1, d2 = cx[j] - p0, cy[j] - p1, cz[j] - p2
+            d[j] = d0 * d0 + d1 * d1 + d2 * d2
+        best, arg = d[0], 0
+        for j in range(1, M):
+            if d[j] < best:
+                best, arg = d[j], j
+        for a in range(3):
+            q[i, a] = cloud[arg, a]
+            n[i, a] = cloud[arg, 3 + a]
+
+
+@njit(cache=True)
+def _terms(P, kind, cloud, grid, base, R, J, r, dist, feats):
+    """``geo.plane_terms`` of P (N, 3): J (N, 6), r (N,), dist (N,), and the 19 encoder features
+    (when ``feats`` has rows)."""
+    N = P.shape[0]
+    q = np.empty((N, 3), dtype=np.float32)
+    n = np.empty((N, 3), dtype=np.float32)
+    _correspond(P, kind, cloud, grid, base, R, q, n)
+    c = _centroid(P)
+    scale = _F32(10.0)
+    for i in range(N):
+        p0, p1, p2 = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
+        n0, n1, n2 = n[i, 0], n[i, 1], n[i, 2]
+        d0, d1, d2 = q[i, 0] - P[i, 0], q[i, 1] - P[i, 1], q[i, 2] - P[i, 2]
+        ri = d0 * n0 + d1 * n1 + d2 * n2
+        x0, x1, x2 = p1 * n2 - p2 * n1, p2 * n0 - p0 * n2, p0 * n1 - p1 * n0
+        J[i, 0], J[i, 1], J[i, 2], J[i, 3], J[i, 4], J[i, 5] = x0, x1, x2, n0, n1, n2
+        r[i] = ri
+        dist[i] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if feats.shape[0]:
+            rs = ri * scale
+            f = feats[i]
+            f[0], f[1], f[2], f[3], f[4], f[5] = p0, p1, p2, n0, n1, n2
+            f[6], f[7], f[8], f[9] = d0 * scale, d1 * scale, d2 * scale, rs
+            f[10], f[11], f[12] = x0, x1, x2
+            f[13], f[14], f[15] = rs * x0, rs * x1, rs * x2
+            f[16], f[17], f[18] = rs * n0, rs * n1, rs * n2
+
+
+@njit(cache=True)
+def _row(cloud, b):
+    """Object b's target cloud (row 0 of a placeholder when the target is the grid)."""
+    return cloud[min(b, cloud.shape[0] - 1)]
+
+
+@njit(cache=True)
+def _lower_median(x):
+    """torch.median's value: the lower of the two middle values for an even count."""
+    return np.sort(x)[(x.shape[0] - 1) // 2]
+
+
+@njit(cache=True)
+def _gauss_newton(J, r, w):
+    """``geo.gauss_newton_step``: the damped weighted 6x6 solve (Cholesky, float64)."""
+    N = J.shape[0]
+    H = np.zeros((6, 6))
+    g = np.zeros(6)
+    s = 0.0
+    for i in range(N):
+        wi = w[i]
+        if wi == 0:
+            continue
+        s += wi
+        for a in range(6):
+            ja = wi * J[i, a]
+            g[a] += ja * r[i]
+            for b in range(a + 1):
+                H[a, b] += ja * J[i, b]
+    s = max(s, 1.0)
+    for a in range(6):
+        g[a] /= s
+        for b in range(a + 1):
+            H[a, b] = H[a, b] / s + (1e-3 if a == b else 0.0)
+    L = np.zeros((6, 6))
+    for a in range(6):
+        for b in range(a + 1):
+            v = H[a, b]
+            for k in range(b):
+                v -= L[a, k] * L[b, k]
+            L[a, b] = math.sqrt(max(v, 1e-30)) if a == b else v / L[b, b]
+    y = np.zeros(6)
+    for a in range(6):
+        v = g[a]
+        for k in range(a):
+            v -= L[a, k] * y[k]
+        y[a] = v / L[a, a]
+    x = np.zeros(6, dtype=np.float32)
+    for a in range(5, -1, -1):
+        v = y[a]
+        for k in range(a + 1, 6):
+            v -= L[k, a] * x[k]
+        x[a] = v / L[a, a]
+    return x
+
+
+@njit(cache=True)
+def _robust(dist, w_in, w):
+    """w = w_in x ``geo.robust_weights(dist)``: the points within 3 x the median distance + 0.01."""
+    cut = _F32(3.0) * _lower_median(dist) + _F32(0.01)
+    for i in range(dist.shape[0]):
+        w[i] = w_in[i] if dist[i] < cut else _F32(0.0)
+
+
+@njit(cache=True)
+def _icp(src, w_in, J, r, dist, kind, cloud, grid, base, R, iterations, out):
+    """``geo.icp_step`` of one object: robust point-to-plane iterations from the terms (J, r,
+    dist) at ``src``; the accumulated motion as out[0:6] (Euler angles about the source
+    centroid, translation)."""
+    N = src.shape[0]
+    cur = src
+    c0 = _centroid(src)
+    R_acc = np.eye(3, dtype=np.float32)
+    t_acc = np.zeros(3, dtype=np.float32)
+    w = np.empty(N, dtype=np.float32)
+    empty = np.empty((0, 19), dtype=np.float32)
+    for k in range(iterations):
+        if k > 0:
+            _terms(cur, kind, cloud, grid, base, R, J, r, dist, empty)
+        _robust(dist, w_in, w)
+        x = _gauss_newton(J, r, w)
+        Rk = _euler_to_matrix(x[0], x[1], x[2])
+        c = _centroid(cur)
+        t = c - _mv(Rk, c) + x[3:]
+        if k + 1 < iterations:
+            nxt = np.empty_like(cur)
+            for i in range(N):
+                for a in range(3):
+                    nxt[i, a] = Rk[a, 0] * cur[i, 0] + Rk[a, 1] * cur[i, 1] + Rk[a, 2] * cur[i, 2] + t[a]
+            cur = nxt
+        R_acc = _mm(Rk, R_acc)
+        t_acc = _mv(Rk, t_acc) + t
+    _matrix_to_euler(R_acc, out)
+    tr = _mv(R_acc, c0) + t_acc - c0
+    out[3], out[4], out[5] = tr[0], tr[1], tr[2]
+
+
+# -- the network ------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _dense(x, Wt, b, relu):
+    """x (N, I) @ Wt (I, O) + b, ReLU or not (the product through BLAS: 5-10x faster than loops
+    here; ``run_agent`` keeps BLAS to the caller's thread count)."""
+    y = x @ Wt
+    for i in range(y.shape[0]):
+        for j in range(y.shape[1]):
+            v = y[i, j] + b[j]
+            y[i, j] = max(v, _F32(0.0)) if relu else v
+    return y
+
+
+@njit(cache=True)
+def _vec(x, Wt, b, relu):
+    """x (I,) @ Wt (I, O) + b, ReLU or not."""
+    return _dense(x.reshape(1, -1), Wt, b, relu)[0]
+
+
+@njit(cache=True)
+def _argmax_classes(logits):
+    """(33,) logits -> (3,) argmax class per axis, as signed step values."""
+    C = _VALUES.shape[0]
+    out = np.empty(3, dtype=np.float32)
+    for a in range(3):
+        best = 0
+        for k in range(1, C):
+            if logits[a * C + k] > logits[a * C + best]:
+                best = k
+        out[a] = _VALUES[best]
+    return out
+
+
+@njit(cache=True)
+def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, enc_W, enc_b, layers, final_relu,
+                seg_W, seg_b, head_W, head_b, separate, iterations, gn_iterations):
+    """The geo agent's steps of one frame for B objects.
+
+    src0 (B, N, 3) P_t in the normalised frame; ``kinds`` (E,) each encoder's target: 0 =
+    ``cloud0`` (B, M0, 6), 2 = ``cloud1`` (B, M1, 6), 1 = the surface ``grid`` (T, 6) float32
+    from row ``bases[b]`` of object b, ``R`` cells per axis. ``enc_W`` / ``enc_b``: the E
+    encoders' ``layers`` dense layers in order (weights transposed, (in, out)); ``seg_W`` / ``seg_b``:
+    fc1 of the local features, fc1 of the global feature (its bias zero), fc2; ``head_W`` /
+    ``head_b``: trunk 1, trunk 2 (2 each, then the ``separate`` translation trunk's 2), rot,
+    trans, value. Returns (A (K, B, 4, 4) after each step, rot logits (K, B, 33), trans
+    logits (K, B, 33), value (K, B), segmentation logits (K, B, N))."""
+    B, N = src0.shape[0], src0.shape[1]
+    E = kinds.shape[0]
+    A_out = np.empty((iterations, B, 4, 4), dtype=np.float32)
+    rot_out = np.empty((iterations, B, 33), dtype=np.float32)
+    trans_out = np.empty((iterations, B, 33), dtype=np.float32)
+    val_out = np.empty((iterations, B), dtype=np.float32)
+    seg_out = np.empty((iterations, B, N), dtype=np.float32)
+    F = enc_W[layers - 1].shape[1]
+    J = np.empty((E, N, 6), dtype=np.float32)
+    r = np.empty((E, N), dtype=np.float32)
+    dist = np.empty((E, N), dtype=np.float32)
+    feats = np.empty((N, 19), dtype=np.float32)
+    step = np.empty(6, dtype=np.float32)
+    for b in range(B):
+        A = np.eye(4, dtype=np.float32)
+        for it in range(iterations):
+            src = _apply(A, src0[b])
+            lasts = np.empty((E, N, F), dtype=np.float32)
+            first = np.empty((0, 0), dtype=np.float32)
+            for e in range(E):
+                cloud = _row(cloud0, b) if kinds[e] == 0 else _row(cloud1, b)
+                _terms(src, 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R, J[e], r[e], dist[e], feats)
+                x = feats
+                for l in range(layers):
+                    x = _dense(x, enc_W[e * layers + l], enc_b[e * layers + l], l + 1 < layers or final_relu)
+                    if l == 0 and e == 0:
+                        first = x
+                lasts[e] = x
+            g = np.empty(F, dtype=np.float32)
+            for j in range(F):
+                g[j] = lasts[0, :, j].max()
+            h = _dense(first, seg_W[0], seg_b[0] + _vec(g, seg_W[1], seg_b[1], False), True)
+            logits = _dense(h, seg_W[2], seg_b[2], False)[:, 0].copy()
+            seg_out[it, b] = logits
+            w = (logits > 0).astype(np.float32)
+            if w.sum() == 0:
+                w[:] = 1.0
+            state = np.empty(E * (2 * F + 12), dtype=np.float32)
+            cnt = w.sum()
+            for e in range(E):
+                o = e * (2 * F + 12)
+                for j in range(F):
+                    s, m = _F32(0.0), -np.inf
+                    for i in range(N):
+                        if w[i] > 0:
+                            v = lasts[e, i, j]
+                            s += v
+                            m = max(m, v)
+                    state[o + j] = s / cnt
+                    state[o + F + j] = m
+                _icp(src, w, J[e], r[e], dist[e], 1 if kinds[e] == 1 else 0,
+                     _row(cloud0, b) if kinds[e] == 0 else _row(cloud1, b), grid, bases[b], R, gn_iterations, step)
+                for a in range(6):
+                    state[o + 2 * F + a] = _F32(20.0) * step[a]
+                    state[o + 2 * F + 6 + a] = math.asinh(step[a] / _F32(0.002))
+            hr = _vec(_vec(state, head_W[0], head_b[0], True), head_W[1], head_b[1], True)
+            k = 2
+            ht = hr
+            if separate:
+                ht = _vec(_vec(state, head_W[2], head_b[2], True), head_W[3], head_b[3], True)
+                k = 4
+            rot = _vec(hr, head_W[k], head_b[k], False)
+            trans = _vec(ht, head_W[k + 1], head_b[k + 1], False)
+            hv = np.concatenate((hr, ht)) if separate else hr
+            val_out[it, b] = _vec(hv, head_W[k + 2], head_b[k + 2], False)[0]
+            rot_out[it, b] = rot
+            trans_out[it, b] = trans
+            rv, tv = _argmax_classes(rot), _argmax_classes(trans)
+            A = _mm(_motion(rv, tv, _centroid(src)), A)
+            A_out[it, b] = A
+            if not (rv.any() or tv.any()):  # no move: every later step sees the same source
+                for later in range(it + 1, iterations):
+                    A_out[later, b], rot_out[later, b], trans_out[later, b] = A, rot, trans
+                    val_out[later, b], seg_out[later, b] = val_out[it, b], seg_out[it, b]
+                break
+    return A_out, rot_out, trans_out, val_out, seg_out
+
+
+@njit(cache=True)
+def _quantise(v):
+    """``actions.largest_step_classes`` then ``values_of``: the largest action value not exceeding |v|."""
+    out = np.empty(3, dtype=np.float32)
+    for a in range(3):
+        k = 0
+        for s in _STEPS:
+            if abs(v[a]) >= s:
+                k += 1
+        out[a] = _VALUES[ZERO_CLASS + k if v[a] >= 0 else ZERO_CLASS - k]
+    return out
+
+
+@njit(cache=True)
+def gn_frame(src0, kind, cloud, grid, bases, R, iterations, gn_iterations, quantise):
+    """The ``gn`` tracker's steps of one frame for B objects: src0 (B, N, 3), the target as in
+    ``agent_frame`` (``kind`` 0: ``cloud`` (B, M, 6), 1: the grid). Returns (A (K, B, 4, 4) after
+    each step, the steps (K, B, 6) as applied, the final step sizes (B,), the robust inliers at
+    the final pose (B, N))."""
+    B, N = src0.shape[0], src0.shape[1]
+    A_out = np.empty((iterations, B, 4, 4), dtype=np.float32)
+    steps = np.empty((iterations, B, 6), dtype=np.float32)
+    size = np.zeros(B, dtype=np.float32)
+    inliers = np.zeros((B, N), dtype=np.bool_)
+    J = np.empty((N, 6), dtype=np.float32)
+    r = np.empty(N, dtype=np.float32)
+    dist = np.empty(N, dtype=np.float32)
+    none = np.empty((0, 19), dtype=np.float32)
+    ones = np.ones(N, dtype=np.float32)
+    x = np.empty(6, dtype=np.float32)
+    for b in range(B):
+        A = np.eye(4, dtype=np.float32)
+        for it in range(iterations):
+            src = _apply(A, src0[b])
+            _terms(src, kind, _row(cloud, b), grid, bases[b], R, J, r, dist, none)
+            _icp(src, ones, J, r, dist, kind, _row(cloud, b), grid, bases[b], R, gn_iterations, x)
+            rot, trans = (_quantise(x[:3]), _quantise(x[3:])) if quantise else (x[:3].copy(), x[3:].copy())
+            A = _mm(_motion(rot, trans, _centroid(src)), A)
+            A_out[it, b] = A
+            steps[it, b, :3], steps[it, b, 3:] = rot, trans
+            size[b] = np.abs(rot).sum() + np.abs(trans).sum()
+            if quantise and size[b] == 0:  # no move: every later step sees the same source
+                for later in range(it + 1, iterations):
+                    A_out[later, b], steps[later, b] = A, steps[it, b]
+                break
+        src = _apply(A, src0[b])
+        _terms(src, kind, _row(cloud, b), grid, bases[b], R, J, r, dist, none)
+        w = np.empty(N, dtype=np.float32)
+        _robust(dist, ones, w)
+        inliers[b] = w > 0
+    return A_out, steps, size, inliers
+
+
+# -- the updaters' side ---------------------------------------------------------------------------
+
+def _t(x) -> np.ndarray:
+    return np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)
+
+
+def _linear(layer) -> tuple[np.ndarray, np.ndarray]:
+    return _t(layer.weight.T), _t(layer.bias)
+
+
+def network_weights(net) -> dict:
+    """The weights of an ``AgentNet`` as ``agent_frame`` takes them (transposed, float32); read
+    at every call, so a network that is still training is always current (~0.1 ms)."""
+    c = net.config
+    enc = [_linear(layer) for n in net.encoder_names for layer in net.encoders[n].mlp.layers]
+    F0 = c.widths[0]
+    fc1_w, fc1_b = _linear(net.seg.fc1)
+    seg = [(np.ascontiguousarray(fc1_w[:F0]), fc1_b), (np.ascontiguousarray(fc1_w[F0:]), np.zeros_like(fc1_b)),
+           _linear(net.seg.fc2)]
+    head = net.heads[0]
+    parts = [head.trunk[0], head.trunk[2]]
+    if head.trunk_trans is not None:
+        parts += [head.trunk_trans[0], head.trunk_trans[2]]
+    hw = [_linear(x) for x in (*parts, head.rot, head.trans, head.value)]
+    return {"enc_W": tuple(w for w, _ in enc), "enc_b": tuple(b for _, b in enc), "layers": len(c.widths),
+            "final_relu": bool(c.final_relu), "seg_W": tuple(w for w, _ in seg), "seg_b": tuple(b for _, b in seg),
+            "head_W": tuple(w for w, _ in hw), "head_b": tuple(b for _, b in hw),
+            "separate": head.trunk_trans is not None}
+
+
+_NO_CLOUD = np.zeros((1, 1, 6), dtype=np.float32)
+_NO_GRID = np.zeros((1, 6), dtype=np.float32)
+
+
+def grid_arrays(grid) -> tuple[np.ndarray, np.ndarray, int]:
+    """A ``GridTarget`` with its flat float32 table as (table, (B,) first rows, cells per axis)."""
+    if grid.flat is None:
+        raise ValueError("the kernel needs the grids' flat float32 table (ObjectBank(flat_grids=True))")
+    R = grid.resolution
+    return (grid.flat.numpy(), np.ascontiguousarray(grid.slots.cpu().numpy().astype(np.int64) * R ** 3), R)
+
+
+_BLAS_LIMIT: list = [None, None]
+
+
+def _limit_blas_threads() -> None:
+    """Keep the BLAS libraries (the kernel's matrix products run in scipy's OpenBLAS) to torch's
+    thread count (``--threads``): at its default of one thread per core, OpenBLAS made a frame
+    of two objects 11x slower here (308 against 28 ms, idle 2-core machine), more so under load."""
+    n = torch.get_num_threads()
+    if _BLAS_LIMIT[0] != n:
+        from threadpoolctl import threadpool_limits
+
+        _BLAS_LIMIT[:] = [n, threadpool_limits(limits=n, user_api="blas")]
+
+
+def run_agent(net, src0: np.ndarray, targets: list, iterations: int) -> tuple[np.ndarray, ...]:
+    """``agent_frame`` for an ``AgentNet`` and its ``embed_targets`` (clouds as (B, M, 6) tensors,
+    the grid as a ``GridTarget``)."""
+    from trackagent.agent.geo import GridTarget
+
+    kinds, clouds = [], []
+    grid, bases, R = _NO_GRID, np.zeros(len(src0), dtype=np.int64), 0
+    for t in targets:
+        if isinstance(t, GridTarget):
+            grid, bases, R = grid_arrays(t)
+            kinds.append(1)
+        else:
+            clouds.append(np.ascontiguousarray(t.cpu().numpy(), dtype=np.float32))
+            kinds.append(0 if len(clouds) == 1 else 2)
+    clouds += [_NO_CLOUD] * (2 - len(clouds))
+    w = network_weights(net)
+    _limit_blas_threads()
+    return agent_frame(np.ascontiguousarray(src0, dtype=np.float32), np.asarray(kinds, dtype=np.int64),
+                       clouds[0], clouds[1], grid, bases, R, w["enc_W"], w["enc_b"], w["layers"], w["final_relu"],
+                       w["seg_W"], w["seg_b"], w["head_W"], w["head_b"], w["separate"], iterations,
+                       net.config.gn_iterations)
+
+
+def run_gn(src0: np.ndarray, target, iterations: int, gn_iterations: int, quantise: bool):
+    """``gn_frame`` against a ``GridTarget`` or a (B, M, 6) cloud tensor."""
+    from trackagent.agent.geo import GridTarget
+
+    src0 = np.ascontiguousarray(src0, dtype=np.float32)
+    if isinstance(target, GridTarget):
+        grid, bases, R = grid_arrays(target)
+        return gn_frame(src0, 1, _NO_CLOUD, grid, bases, R, iterations, gn_iterations, quantise)
+    cloud = np.ascontiguousarray(target.cpu().numpy(), dtype=np.float32)
+    return gn_frame(src0, 0, cloud, _NO_GRID, np.zeros(len(src0), dtype=np.int64), 0, iterations,
+                    gn_iterations, quantise)
