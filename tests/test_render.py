@@ -145,3 +145,33 @@ def test_egl_unavailable_is_one_clear_line(monkeypatch):
         render.Renderer(8, 8)
     msg = str(info.value)
     assert "\n" not in msg and "libegl1" in msg and "README" in msg
+
+
+def test_boxes_hold_the_masks_and_the_cropped_render_equals_the_full_one(renderer):
+    """``render`` clears, draws and reads only the union of the poses' pixel boxes: each
+    instance lies inside its box, and the images equal a render of the whole framebuffer
+    (forced by adding an off-screen pose that reaches the near plane: its box is the image)."""
+    renderer.resize(160, 120)
+    K = intrinsics(160, 120, 150.0)
+    rng = np.random.default_rng(5)
+    near_offscreen = ("box", make_transform(np.eye(3), [3.0, 0.0, 0.06]))
+    for trial in range(40):
+        poses = []
+        for _ in range(int(rng.integers(1, 4))):
+            z = rng.uniform(0.2, 1.5)
+            R = rotation_from_axis_angle(rng.normal(size=3))
+            poses.append((["box", "sphere"][trial % 2], make_transform(R, [rng.uniform(-0.8, 0.8) * z,
+                                                                          rng.uniform(-0.6, 0.6) * z, z])))
+        out = renderer.render(K, poses, incidence=True)
+        full = renderer.render(K, poses + [near_offscreen], incidence=True)
+        assert tuple(full.boxes[-1]) == (0, 0, 160, 120) and not (full.instance == len(poses)).any()
+        np.testing.assert_array_equal(out.depth, full.depth)
+        np.testing.assert_array_equal(out.instance, full.instance)
+        np.testing.assert_array_equal(out.incidence, full.incidence)
+        for i, (u0, v0, u1, v1) in enumerate(out.boxes):
+            inside = np.zeros(out.instance.shape, dtype=bool)
+            inside[v0:v1, u0:u1] = True
+            assert not ((out.instance == i) & ~inside).any()
+            assert u0 <= u1 and v0 <= v1 and u1 <= 160 and v1 <= 120
+    out = renderer.render(K, [("box", make_transform(np.eye(3), [5.0, 0, 0.7]))])  # outside the image
+    assert out.boxes.tolist() == [[0, 0, 0, 0]] and (out.instance == -1).all() and (out.depth == 0).all()

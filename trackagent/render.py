@@ -95,6 +95,12 @@ class RenderOutput:
     incidence: np.ndarray | None = None
     """(H, W) float32 |cos| of the angle between surface normal and viewing ray (1 where
     nothing was drawn); only with ``render(..., incidence=True)``."""
+    boxes: np.ndarray | None = None
+    """(N, 4) int ``(u0, v0, u1, v1)`` per pose: a pixel box (exclusive ends, inside the image)
+    holding every pixel the pose can cover, from its projected vertices (grown by a pixel;
+    the whole image for a mesh reaching near the near plane; empty, u0 == u1, when it misses
+    the image). Pixels of instance i lie in ``boxes[i]``, so per-object work can be cropped
+    to it. None: not known (the whole image)."""
 
 
 def gl_projection(K: np.ndarray, width: int, height: int, near: float, far: float) -> np.ndarray:
@@ -134,6 +140,7 @@ class Renderer:
         self.near, self.far = float(near), float(far)
         self.prog = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
         self._meshes: dict[Hashable, tuple] = {}
+        self._vertices: dict[Hashable, np.ndarray] = {}
         self._fbo_parts: tuple = ()
         self._query = None
         self.fbo = None
@@ -176,11 +183,13 @@ class Renderer:
         ibo = self.ctx.buffer(faces.astype(np.uint32).tobytes())
         vao = self.ctx.vertex_array(self.prog, [(vbo, "3f", "in_pos")], ibo, index_element_size=4)
         self._meshes[key] = (vao, vbo, ibo)
+        self._vertices[key] = vertices.astype(np.float64)
 
     def remove_mesh(self, key: Hashable) -> None:
         """Free the buffers of ``key`` (no-op when unknown)."""
         for obj in self._meshes.pop(key, ()):
             obj.release()
+        self._vertices.pop(key, None)
 
     def __contains__(self, key: Hashable) -> bool:
         return key in self._meshes
@@ -210,8 +219,8 @@ class Renderer:
 
     # -- rendering ---------------------------------------------------------------------
 
-    def _begin(self, K: np.ndarray, n_poses: int) -> np.ndarray:
-        """Check inputs, bind and clear the framebuffer; returns the (4, 4) projection."""
+    def _check(self, K: np.ndarray, n_poses: int) -> np.ndarray:
+        """``K`` as (3, 3) float64, after checking the renderer and the inputs."""
         if self.fbo is None:
             raise RuntimeError("Renderer was released")
         K = np.asarray(K, dtype=np.float64)
@@ -219,6 +228,13 @@ class Renderer:
             raise ValueError(f"K must be (3, 3), got {K.shape}")
         if n_poses > np.iinfo(np.int16).max:
             raise ValueError(f"too many poses for int16 instance ids: {n_poses}")
+        return K
+
+    def _begin(self, K: np.ndarray, n_poses: int, region: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """Check inputs, bind and clear the framebuffer (only ``region`` = (x, y, w, h) and
+        drawing restricted to it, when given); returns the (4, 4) projection."""
+        K = self._check(K, n_poses)
+        self.fbo.scissor = region
         self.fbo.use()
         self.ctx.viewport = (0, 0, self.width, self.height)
         self.ctx.disable(self.ctx.CULL_FACE)
@@ -226,7 +242,7 @@ class Renderer:
         self.ctx.depth_func = "<"
         self.fbo.depth_mask = True
         self.fbo.color_mask = ((True,) * 4,) * 3
-        self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=region)
         return gl_projection(K, self.width, self.height, self.near, self.far)
 
     def _draw(self, proj: np.ndarray, key: Hashable, cam_from_model: np.ndarray, instance: int) -> None:
@@ -237,6 +253,32 @@ class Renderer:
         self.prog["mv"].write(T.T.astype("f4").tobytes())
         self.prog["instance"].value = instance
         self._meshes[key][0].render()
+
+    def boxes(self, K: np.ndarray, poses: Sequence[tuple[Hashable, np.ndarray]]) -> np.ndarray:
+        """(N, 4) int pixel box ``(u0, v0, u1, v1)`` of each ``(key, cam_from_model)``: see
+        ``RenderOutput.boxes``. A pixel is drawn when its centre (u, v) lies in a projected
+        triangle, hence between its vertices' extreme u and v; one pixel of margin covers the
+        GPU's float32 rounding."""
+        K = np.asarray(K, dtype=np.float64)
+        out = np.zeros((len(poses), 4), dtype=np.int64)
+        for i, (key, T) in enumerate(poses):
+            if key not in self._vertices:
+                raise KeyError(f"mesh {key!r} was not added to the renderer (call add_mesh first)")
+            T = np.asarray(T, dtype=np.float64).reshape(4, 4)
+            cam = self._vertices[key] @ T[:3, :3].T + T[:3, 3]
+            if not len(cam):
+                continue
+            z = cam[:, 2]
+            if not z.min() > 2 * self.near:  # clipped at the near plane (or behind): anywhere
+                out[i] = (0, 0, self.width, self.height)
+                continue
+            u = (K[0, 0] * cam[:, 0] + K[0, 1] * cam[:, 1]) / z + K[0, 2]
+            v = K[1, 1] * cam[:, 1] / z + K[1, 2]
+            u0, u1 = np.clip([np.floor(u.min()) - 1, np.ceil(u.max()) + 2], 0, self.width)
+            v0, v1 = np.clip([np.floor(v.min()) - 1, np.ceil(v.max()) + 2], 0, self.height)
+            if u0 < u1 and v0 < v1:
+                out[i] = (u0, v0, u1, v1)
+        return out
 
     def pixel_counts(self, K: np.ndarray, poses: Sequence[tuple[Hashable, np.ndarray]]) -> np.ndarray:
         """(N,) int: pixels each ``(key, cam_from_model)`` covers when rendered alone, i.e.
@@ -275,18 +317,37 @@ class Renderer:
         ``K`` (3, 3) OpenCV intrinsics for the current size; ``cam_from_model`` (4, 4)
         metres (any affine map is accepted, e.g. scaled unit primitives). Returns depth
         (H, W) float32 metres, the instance index image (H, W) int16 and, when
-        ``incidence``, the (H, W) normal-vs-ray |cos| image.
+        ``incidence``, the (H, W) normal-vs-ray |cos| image, and the poses' pixel boxes.
+        Only the union of the boxes is cleared, drawn (scissor) and read back: the pixels
+        outside it are background in any case. Measured (2-core Xeon, llvmpipe, 640x480,
+        5 objects of 4,000 faces): the clear of the whole framebuffer alone cost 3 ms.
         """
-        proj = self._begin(K, len(poses))
-        for index, (key, cam_from_model) in enumerate(poses):
-            self._draw(proj, key, cam_from_model, index + 1)
-        fbo = self.fbo
+        K = self._check(K, len(poses))
+        boxes = self.boxes(K, poses)
+        drawn = boxes[boxes[:, 0] < boxes[:, 2]]
+        u0, v0 = drawn[:, :2].min(0) if len(drawn) else (0, 0)
+        u1, v1 = drawn[:, 2:].max(0) if len(drawn) else (0, 0)
+        region = (int(u0), int(v0), int(u1 - u0), int(v1 - v0))  # the union: cleared, drawn, read
         shape = (self.height, self.width)
-        depth = np.frombuffer(fbo.read(components=1, attachment=0, dtype="f4"), np.float32)
-        inst = np.frombuffer(fbo.read(components=1, attachment=1, dtype="i4"), np.int32)
-        inst = (inst.reshape(shape) - 1).astype(np.int16)
-        cos = None
-        if incidence:
-            cos = np.frombuffer(fbo.read(components=1, attachment=2, dtype="f4"), np.float32).reshape(shape).copy()
-            cos[inst < 0] = 1.0
-        return RenderOutput(depth=depth.reshape(shape).copy(), instance=inst, incidence=cos)
+        depth = np.zeros(shape, dtype=np.float32)
+        inst = np.full(shape, -1, dtype=np.int16)
+        cos = np.ones(shape, dtype=np.float32) if incidence else None
+        if not len(drawn):
+            return RenderOutput(depth=depth, instance=inst, incidence=cos, boxes=boxes)
+        proj = self._begin(K, len(poses), region)
+        for index, (key, cam_from_model) in enumerate(poses):
+            if boxes[index, 0] < boxes[index, 2]:  # else it misses the image
+                self._draw(proj, key, cam_from_model, index + 1)
+        fbo, crop = self.fbo, (slice(v0, v1), slice(u0, u1))
+        try:
+            def read(attachment: int, dtype: str) -> np.ndarray:
+                data = fbo.read(viewport=region, components=1, attachment=attachment, dtype=dtype)
+                return np.frombuffer(data, dtype).reshape(region[3], region[2])
+
+            depth[crop] = read(0, "f4")
+            inst[crop] = read(1, "i4") - 1
+            if incidence:
+                cos[crop] = np.where(inst[crop] < 0, np.float32(1.0), read(2, "f4"))
+        finally:
+            fbo.scissor = None
+        return RenderOutput(depth=depth, instance=inst, incidence=cos, boxes=boxes)
