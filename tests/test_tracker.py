@@ -218,3 +218,51 @@ def test_reduced_resolution_masks_line_up_and_track(moving_box):
         assert max(errors(recs, model)) < 0.004
     with pytest.raises(ValueError, match="mask_scale"):
         TrackerConfig(mask_scale=0)
+
+
+def test_cropped_per_object_work_equals_the_full_image(moving_box, egl_renderer_cls):
+    """The loop restricts each object's mask, visibility and back-projection to its rendered
+    pixel box: the records equal those computed on the whole image (a renderer without boxes),
+    for a box inside the image, touching each border, fully outside it and reaching the near plane."""
+    from conftest import H, W
+
+    from trackagent.render import RenderOutput
+
+    model, poses, depths = moving_box
+    shifts = [(0, 0, 0), (-0.19, 0, 0), (0.2, 0, 0), (0, -0.14, 0), (0.02, 0.15, 0), (0.6, 0, 0),
+              (0, 0, -0.66), (0.21, 0.15, 0)]
+    moved = [p.copy() for p in poses[:len(shifts)]]
+    for T, d in zip(moved, shifts):
+        T[:3, 3] += d
+
+    class Hold(PoseUpdater):  # tracks nothing: every frame starts at its (moved) GT pose
+        name = "hold"
+        dense_prev_points = 50  # the dense P_{t-1} path too
+
+        def update(self, requests):
+            return [UpdateResult(r.cam_from_model) for r in requests]
+
+    class WholeImage:  # the renderer, but no boxes: the loop works on the whole image
+        def __init__(self):
+            self.r = egl_renderer_cls(W, H)
+            self.r.add_mesh(1, model.vertices, model.faces)
+            self.width, self.height = W, H
+
+        def render(self, K, poses):
+            out = self.r.render(K, poses)
+            return RenderOutput(depth=out.depth, instance=out.instance)
+
+    def track(renderer):
+        cfg = TrackerConfig(points_per_segment=100, history_arrays=True, render_faces=None, seed=3)
+        return TrackingLoop({1: model}, Hold(), parse_reinit_policy("every:1"), config=cfg,
+                            renderer=renderer).track(frames_of(moved, depths), [1])
+
+    cropped, whole = track(None), track(WholeImage())
+    assert [r.objects[0].n_points for r in cropped][5] == 0 and max(r.objects[0].n_points for r in cropped) > 0
+    for a, b in zip(cropped, whole, strict=True):
+        oa, ob = a.objects[0], b.objects[0]
+        assert (oa.n_points, oa.event, oa.signals.keys()) == (ob.n_points, ob.event, ob.signals.keys())
+        np.testing.assert_equal([oa.visibility, *oa.signals.values()], [ob.visibility, *ob.signals.values()])
+        np.testing.assert_array_equal(oa.cam_from_model, ob.cam_from_model)
+        for x, y in ((oa.segment, ob.segment), (a.rendered_ids, b.rendered_ids), (a.visible_ids, b.visible_ids)):
+            assert (x is None) == (y is None) and (x is None or np.array_equal(x, y))

@@ -84,17 +84,23 @@ def perturb_transform(
     return out
 
 
-def depth_to_points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+def depth_to_points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None,
+                    origin: tuple[int, int] = (0, 0)) -> np.ndarray:
     """Back-project valid pixels of a (H, W) depth image (metres) into (N, 3) camera points.
 
     Pixels with zero, negative or non-finite depth are skipped; ``mask`` (H, W) bool
     restricts the pixels further. Pixel centres are at integer coordinates (OpenCV).
+    ``origin``: (u0, v0) of ``depth`` 's top-left pixel when it is a crop of the image ``K``
+    belongs to (``image[v0:, u0:]``): the same points, in the same (row-major) order, as the
+    whole image with the crop's mask.
     """
     valid = np.isfinite(depth) & (depth > 0)
     if mask is not None:
         valid &= mask
     v, u = np.nonzero(valid)
     z = depth[v, u].astype(np.float64)
+    if origin != (0, 0):
+        u, v = u + origin[0], v + origin[1]
     x = (u - K[0, 2]) * z / K[0, 0]
     y = (v - K[1, 2]) * z / K[1, 1]
     return np.stack([x, y, z], axis=1)
