@@ -156,3 +156,15 @@ def test_environment_selects_the_torch_solve(monkeypatch):
     assert not AgentUpdater(_net()).kernel and not GnUpdater().kernel
     monkeypatch.setenv("TRACKAGENT_SOLVER", "kernel")
     assert AgentUpdater(_net()).kernel and GnUpdater().kernel
+
+
+def test_packed_weights_follow_the_network():
+    """The kernel's copy of the weights is kept between frames and renewed when the network
+    changes (an optimiser step)."""
+    net = _net()
+    w0, _ = kernel.network_weights(net)
+    assert kernel.network_weights(net)[0] is w0
+    with torch.no_grad():
+        net.heads[0].rot.bias.add_(1.0)
+    w1, _ = kernel.network_weights(net)
+    assert w1 is not w0 and not np.array_equal(w0, w1)

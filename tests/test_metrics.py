@@ -160,27 +160,27 @@ def test_evaluation_points_are_fixed_and_not_the_tracker_points():
     assert len(m.points) == MODEL_POINTS and len(a) != MODEL_POINTS
 
 
-def test_pose_errors_cached_adi_equals_adi_error():
-    """``pose_errors_mm`` 's ADI (the per-model neighbour index, ``_AdiIndex``) equals
+def test_pose_errors_fast_adi_equals_adi_error():
+    """``pose_errors_mm`` 's ADI (the x-sorted exact search, ``_adi_sorted``) equals
     ``adi_error`` (a k-d tree of the estimate-posed points) to float rounding: small and large
     errors, estimates that are not quite orthonormal (float32 updaters), a point set with
     exact ties (a circle), and a degenerate estimate."""
     from trackagent.data.objects import ycbv_object
     from trackagent.geometry import perturb_transform
-    from trackagent.score.metrics import _AdiIndex, evaluation_points, pose_errors_mm
+    from trackagent.score.metrics import _adi_sorted, evaluation_points, pose_errors_mm
 
     rng = np.random.default_rng(7)
     model = ycbv_object(5)
     pts = evaluation_points(model)
     ang = np.linspace(0, 2 * np.pi, 300, endpoint=False)
     circle = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], 1) * 0.05
-    for points, index in ((pts, None), (circle, _AdiIndex(circle))):
+    for points in (pts, circle):
         for deg, mm in ((0.2, 0.2), (1, 2), (5, 10), (30, 50), (180, 400)):
             gt = make_transform(rotation_from_axis_angle(rng.normal(size=3)), [0.05, -0.02, 0.9])
             est = perturb_transform(gt, deg, mm / 1000, rng)
             est[:3, :3] *= 1 + rng.normal(size=(3, 3)) * 1e-5
             ref = adi_error(points, est, gt)
-            got = pose_errors_mm(model, est, gt)[1] / 1000 if index is None else index.adi(est, gt)
+            got = pose_errors_mm(model, est, gt)[1] / 1000 if points is pts else _adi_sorted(points, est, gt)
             assert got == pytest.approx(ref, rel=1e-12, abs=1e-15)
-    flat = np.diag([1.0, 1.0, 0.0, 1.0])  # singular 3x3 part: the plain adi_error
-    assert _AdiIndex(circle).adi(flat, np.eye(4)) == pytest.approx(adi_error(circle, flat, np.eye(4)))
+    flat = np.diag([1.0, 1.0, 0.0, 1.0])  # singular 3x3 part: every point on the plane z = 0
+    assert _adi_sorted(circle, flat, np.eye(4)) == pytest.approx(adi_error(circle, flat, np.eye(4)))

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import math
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,7 @@ from numba import njit
 
 from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
 from trackagent.agent.geo import GRID_EXTENT
+from trackagent.nearest import nearest_sorted, sort_by_x
 
 __all__ = ["agent_frame", "gn_frame", "network_weights", "run_agent", "run_gn", "warm_up"]
 
@@ -144,9 +146,8 @@ def _apply(A, P):
 @njit(cache=True)
 def _correspond(P, kind, cloud, grid, base, R, q, n):
     """Nearest target point q and normal n of every point of P: ``kind`` 0 = the (M, 6) cloud,
-    its rows sorted by x (``_by_x``; exact, as ``geo.nearest``: each point's search runs outwards
-    from its own x and stops where the x distance alone exceeds the best, 4-5x fewer distances
-    than all pairs), 1 = the flat float32 surface grid from row ``base`` (``GridTarget.lookup``)."""
+    its rows sorted by x (``_by_x``; exact, as ``geo.nearest``: ``trackagent.nearest``), 1 =
+    the flat float32 surface grid from row ``base`` (``GridTarget.lookup``)."""
     N = P.shape[0]
     if kind == 1:
         scale = _F32(R / (2 * GRID_EXTENT))
@@ -162,39 +163,8 @@ def _correspond(P, kind, cloud, grid, base, R, q, n):
                 q[i, a] = grid[idx, a]
                 n[i, a] = grid[idx, 3 + a]
         return
-    M = cloud.shape[0]
     for i in range(N):
-        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
-        lo, hi = 0, M  # binary search: the first x >= p0 (the rows are sorted by x)
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if cloud[mid, 0] < p0:
-                lo = mid + 1
-            else:
-                hi = mid
-        lo = hi - 1
-        best, arg = np.inf, 0
-        while lo >= 0 or hi < M:
-            if hi < M:
-                dx = cloud[hi, 0] - p0
-                if dx * dx > best:
-                    hi = M
-                else:
-                    d1, d2 = cloud[hi, 1] - p1, cloud[hi, 2] - p2
-                    d = dx * dx + d1 * d1 + d2 * d2
-                    if d < best:
-                        best, arg = d, hi
-                    hi += 1
-            if lo >= 0:
-                dx = cloud[lo, 0] - p0
-                if dx * dx > best:
-                    lo = -1
-                else:
-                    d1, d2 = cloud[lo, 1] - p1, cloud[lo, 2] - p2
-                    d = dx * dx + d1 * d1 + d2 * d2
-                    if d < best:
-                        best, arg = d, lo
-                    lo -= 1
+        arg = nearest_sorted(cloud, P[i, 0], P[i, 1], P[i, 2])[0]
         for a in range(3):
             q[i, a] = cloud[arg, a]
             n[i, a] = cloud[arg, 3 + a]
@@ -578,11 +548,24 @@ def _linear(layer) -> tuple[np.ndarray, np.ndarray]:
     return _t(layer.weight.T), _t(layer.bias)
 
 
+_PACKED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def network_weights(net) -> tuple[np.ndarray, np.ndarray]:
     """The dense layers of an ``AgentNet`` as ``agent_frame`` takes them: one float32 buffer of
     each layer's transposed weights and bias, and the (L, 3) layout (offset, inputs, outputs);
-    one compiled kernel serves every network shape. Read at every call, so a network that is
-    still training is always current (~0.1 ms)."""
+    one compiled kernel serves every network shape. Packed again whenever a parameter changed
+    (torch's version counters: an optimiser step, ``load_state_dict``), so a network that is
+    still training is always current; packing took 3.3 ms a frame before it was kept."""
+    key = tuple((id(p), p._version) for p in net.parameters())
+    kept = _PACKED.get(net)
+    if kept is not None and kept[0] == key:
+        return kept[1]
+    _PACKED[net] = (key, packed := _pack(net))
+    return packed
+
+
+def _pack(net) -> tuple[np.ndarray, np.ndarray]:
     c = net.config
     mats = [_linear(layer) for n in net.encoder_names for layer in net.encoders[n].mlp.layers]
     F0 = c.widths[0]
@@ -608,9 +591,7 @@ _NO_GRID = np.zeros((1, 6), dtype=np.float32)
 def _by_x(cloud) -> np.ndarray:
     """(B, M, 6) cloud tensor -> float32 array, each object's rows sorted by x (the order of a
     cloud's points changes no nearest point; ties between distinct points aside)."""
-    c = cloud.cpu().numpy().astype(np.float32)
-    order = np.argsort(c[..., 0], axis=1, kind="stable")
-    return np.ascontiguousarray(np.take_along_axis(c, order[..., None], 1))
+    return sort_by_x(cloud.cpu().numpy().astype(np.float32))
 
 
 def grid_arrays(grid) -> tuple[np.ndarray, np.ndarray, int]:

@@ -98,67 +98,17 @@ def pose_errors_mm(model, cam_from_model_est: np.ndarray, cam_from_model_gt: np.
         return math.inf, math.inf
     pts = evaluation_points(model)
     return (1000 * add_error(pts, cam_from_model_est, cam_from_model_gt),
-            1000 * _adi_index(model).adi(cam_from_model_est, cam_from_model_gt))
+            1000 * _adi_sorted(pts, cam_from_model_est, cam_from_model_gt))
 
 
-class _AdiIndex:
-    """``adi_error`` on one fixed point set, without building a k-d tree per call.
+def _adi_sorted(pts: np.ndarray, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray) -> float:
+    """``adi_error`` by the x-sorted exact search of ``trackagent.nearest`` (the same distances:
+    ``tests/test_metrics.py``): 2,620 points in ~0.5 ms, where the k-d tree took 5-7 ms with its
+    build (2-core dev machine), paid for every tracked object in every frame with ground truth."""
+    from trackagent.nearest import nearest_distances, sort_by_x  # local: numba loads on first use
 
-    Built once per model (``_adi_index``): a k-d tree of the model-frame points and each
-    point's ``K`` nearest neighbours. ``adi(est, gt)`` finds the nearest estimate-posed point
-    to each GT-posed point ``g_i`` among the estimate-posed neighbours of point i, and keeps
-    that distance when it is provably the minimum: with ``y_i = est^-1 g_i`` (model frame),
-    every point outside the neighbour ball of radius ``r_i`` lies at least
-    ``s_min (r_i - |y_i - p_i|)`` from ``g_i`` (``s_min`` the smallest singular value of the
-    estimate's 3x3 part: exact for poses that are not quite orthonormal). The others query the
-    model tree for their two nearest neighbours (kept when the first's camera-frame distance is
-    below ``s_min`` times the second's model-frame distance), the rare near-ties a brute-force
-    scan. Distances are always taken between the camera-frame points, so the result equals
-    ``adi_error`` to float rounding (``tests/test_metrics.py``).
-
-    Measured (2-core Xeon, 1 thread, 2,620 points): ``adi_error`` 4-7 ms per call (tree build
-    1.6 ms, query 4 ms); this 1.3-2.5 ms for errors of a few mm (all points certified by their
-    neighbours), about ``adi_error`` less the build when most points need the tree (errors of
-    tens of mm)."""
-
-    K = 16
-
-    def __init__(self, pts: np.ndarray):
-        from scipy.spatial import cKDTree  # local: see adi_error
-
-        self.pts = np.asarray(pts, dtype=np.float64)
-        self.tree = cKDTree(self.pts)
-        r, nb = self.tree.query(self.pts, k=min(self.K, len(self.pts)))
-        self.nb = np.ascontiguousarray(nb.reshape(len(self.pts), -1).T)  # (K, N): reductions over rows are fast
-        self.radius = r.reshape(len(self.pts), -1)[:, -1]
-
-    def adi(self, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray) -> float:
-        """ADI in metres, as ``adi_error(pts, est, gt)``."""
-        p, est = self.pts, np.asarray(cam_from_model_est, dtype=np.float64)
-        s_min = np.linalg.svd(est[:3, :3], compute_uv=False)[-1] * (1 - 1e-9)  # margin for rounding
-        if not s_min > 1e-6:  # (near) singular estimate: no model frame to search in
-            return adi_error(p, est, cam_from_model_gt)
-        E, G = transform_points(est, p), transform_points(cam_from_model_gt, p)
-        y = transform_points(np.linalg.inv(est) @ cam_from_model_gt, p)
-        d2 = 0.0
-        for c in range(3):
-            dc = E[:, c][self.nb] - G[:, c]
-            d2 = d2 + dc * dc
-        best = np.sqrt(d2.min(0))
-        todo = np.flatnonzero(~(best < s_min * (self.radius - np.linalg.norm(y - p, axis=1))))
-        if len(todo):
-            m, j = self.tree.query(y[todo], k=2)
-            d = np.linalg.norm(E[j] - G[todo, None, :], axis=2).min(1)
-            for i in np.flatnonzero(~(d < s_min * m[:, 1])):  # near-ties in the model frame
-                d[i] = np.linalg.norm(E - G[todo[i]], axis=1).min()
-            best[todo] = d
-        return float(best.mean())
-
-
-@functools.lru_cache(maxsize=128)
-def _adi_index(model) -> _AdiIndex:
-    """The ``_AdiIndex`` of a model's ``evaluation_points`` (cached per model)."""
-    return _AdiIndex(evaluation_points(model))
+    est = sort_by_x(transform_points(cam_from_model_est, pts))
+    return float(nearest_distances(transform_points(cam_from_model_gt, pts), est).mean())
 
 
 def _errors(errors) -> np.ndarray:
