@@ -102,13 +102,17 @@ def pose_errors_mm(model, cam_from_model_est: np.ndarray, cam_from_model_gt: np.
 
 
 def _adi_sorted(pts: np.ndarray, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray) -> float:
-    """``adi_error`` by the x-sorted exact search of ``trackagent.nearest`` (the same distances:
-    ``tests/test_metrics.py``): 2,620 points in ~0.5 ms, where the k-d tree took 5-7 ms with its
-    build (2-core dev machine), paid for every tracked object in every frame with ground truth."""
+    """``adi_error`` by the x-sorted exact search of ``trackagent.nearest``, each GT-posed point's
+    search bounded by the same point estimate-posed (the same distances: ``tests/test_metrics.py``).
+    Paid for every tracked object in every frame with ground truth: the k-d tree took 5-7 ms
+    with its build (2-core dev machine)."""
     from trackagent.nearest import nearest_distances, sort_by_x  # local: numba loads on first use
 
-    est = sort_by_x(transform_points(cam_from_model_est, pts))
-    return float(nearest_distances(transform_points(cam_from_model_gt, pts), est).mean())
+    est, gt = transform_points(cam_from_model_est, pts), transform_points(cam_from_model_gt, pts)
+    a = int(np.argmax(np.ptp(est, 0)))  # search along the longest axis: the thinnest slabs
+    order = [a, *(k for k in range(3) if k != a)]
+    est, gt = np.ascontiguousarray(est[:, order]), np.ascontiguousarray(gt[:, order])
+    return float(nearest_distances(gt, sort_by_x(est), est).mean())
 
 
 def _errors(errors) -> np.ndarray:
