@@ -113,7 +113,7 @@ if [ -f "$kstamp" ]; then
 else
   step "building the alignment kernel (numba; about a minute, once)"
   [ -n "$DRY" ] || rm -f .venv/.kernel-*
-  run .venv/bin/python -c "from trackagent.agent.kernel import warm_up; warm_up()"
+  run .venv/bin/python -c "from trackagent.agent.updater import warm_up_kernels; warm_up_kernels()"
   [ -n "$DRY" ] || touch "$kstamp"
 fi
 step "done in $SECONDS s${DRY:+ (dry run: nothing changed)}: .venv/bin/trackagent --help"

@@ -200,7 +200,7 @@ class GnUpdater:
 
     def _kernel_update(self, requests, src0, target, norms) -> list[UpdateResult]:
         """``update`` through ``kernel.run_gn``: the same steps, one compiled call."""
-        from trackagent.agent.kernel import run_gn
+        from trackagent.agent.kernel import run_gn  # local: numba (~0.5 s) only for a first kernel update
 
         c = self.config
         with section("kernel"):

@@ -41,10 +41,10 @@ import torch
 from numba import njit
 
 from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
-from trackagent.agent.geo import GRID_EXTENT
+from trackagent.agent.geo import GRID_EXTENT, GridTarget
 from trackagent.nearest import nearest_sorted, sort_by_x
 
-__all__ = ["agent_frame", "gn_frame", "network_weights", "run_agent", "run_gn", "warm_up"]
+__all__ = ["agent_frame", "gn_frame", "network_weights", "run_agent", "run_gn"]
 
 log = logging.getLogger("trackagent")
 
@@ -611,7 +611,7 @@ def _limit_blas_threads() -> None:
     of two objects 11x slower here (308 against 28 ms, idle 2-core machine), more so under load."""
     n = torch.get_num_threads()
     if _BLAS_LIMIT[0] != n:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import threadpool_limits  # local: only where the BLAS threads change
 
         _BLAS_LIMIT[:] = [n, threadpool_limits(limits=n, user_api="blas")]
 
@@ -619,7 +619,7 @@ def _limit_blas_threads() -> None:
 def _announce(fn) -> None:
     """One warning line before a kernel compiles in this process for want of a cached build
     (the first use after an install or an update: ~45 s for ``agent_frame`` on the 2-core dev
-    machine; ``scripts/setup.sh`` builds the shipped agent's and ``gn`` 's at set-up)."""
+    machine; ``scripts/setup.sh`` builds them at set-up: ``agent.updater.warm_up_kernels``)."""
     if fn.signatures or fn.__name__ in _ANNOUNCED:
         return
     cached = list((Path(__file__).parent / "__pycache__").glob(f"kernel.{fn.__name__}-*.nbi"))
@@ -634,8 +634,6 @@ _ANNOUNCED: set[str] = set()
 def run_agent(net, src0: np.ndarray, targets: list, iterations: int, stop_early: bool = True) -> tuple[np.ndarray, ...]:
     """``agent_frame`` for an ``AgentNet`` and its ``embed_targets`` (clouds as (B, M, 6) tensors,
     the grid as a ``GridTarget``)."""
-    from trackagent.agent.geo import GridTarget
-
     kinds, clouds = [], []
     grid, bases, R = _NO_GRID, np.zeros(len(src0), dtype=np.int64), 0
     for t in targets:
@@ -657,8 +655,6 @@ def run_agent(net, src0: np.ndarray, targets: list, iterations: int, stop_early:
 
 def run_gn(src0: np.ndarray, target, iterations: int, gn_iterations: int, quantise: bool, stop_early: bool = True):
     """``gn_frame`` against a ``GridTarget`` or a (B, M, 6) cloud tensor."""
-    from trackagent.agent.geo import GridTarget
-
     src0 = np.ascontiguousarray(src0, dtype=np.float32)
     _announce(gn_frame)
     if isinstance(target, GridTarget):
@@ -667,21 +663,3 @@ def run_gn(src0: np.ndarray, target, iterations: int, gn_iterations: int, quanti
     cloud = _by_x(target)
     return gn_frame(src0, 0, cloud, _NO_GRID, np.zeros(len(src0), dtype=np.int64), 0, iterations,
                     gn_iterations, quantise, stop_early)
-
-
-def warm_up() -> None:
-    """Build (or load) the kernels the shipped agent and ``gn`` run, on a tiny input: what
-    ``scripts/setup.sh`` calls so that no command compiles them later."""
-    from trackagent.agent.checkpoint import load_agent
-    from trackagent.agent.geo import GridTarget
-    from trackagent.agent.updater import default_checkpoint
-
-    net, _ = load_agent(default_checkpoint())
-    rng = np.random.default_rng(0)
-    src = rng.normal(size=(1, 8, 3)).astype(np.float32)
-    cloud = torch.as_tensor(rng.normal(size=(1, 8, 6)), dtype=torch.float32)
-    table = torch.as_tensor(rng.normal(size=(8, 6)), dtype=torch.float32)
-    grid = GridTarget(table.view(1, 8, 6).half(), torch.zeros(1, dtype=torch.long), table)
-    run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
-    run_gn(src, grid, 2, 2, True)
-    run_gn(src, cloud, 2, 2, False)

@@ -17,7 +17,7 @@ from trackagent.agent.actions import (
     values_of,
 )
 from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_pose
-from trackagent.agent.geo import plane_terms, robust_weights
+from trackagent.agent.geo import GridTarget, plane_terms, robust_weights
 from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.config import kernel_supports, use_kernel
 from trackagent.agent.network import SOLVERS, AgentNet
@@ -26,7 +26,7 @@ from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
 
-__all__ = ["AgentUpdater", "DEFAULT_CHECKPOINT", "default_checkpoint"]
+__all__ = ["AgentUpdater", "DEFAULT_CHECKPOINT", "default_checkpoint", "warm_up_kernels"]
 
 DEFAULT_CHECKPOINT = "trackagent_{fusion}.pt"
 """File name of the shipped checkpoint of a fusion variant in ``data/checkpoints``."""
@@ -133,7 +133,7 @@ class AgentUpdater:
 
     def _kernel_update(self, requests, src0, targets, norms) -> list[UpdateResult]:
         """``update`` through ``kernel.run_agent``: the same steps, one compiled call."""
-        from trackagent.agent.kernel import run_agent
+        from trackagent.agent.kernel import run_agent  # local: numba (~0.5 s) only for a first kernel update
 
         K, B = self.config.iterations, len(requests)
         with section("kernel"):
@@ -184,3 +184,20 @@ class AgentUpdater:
                 "rotation_probs": rp[b], "translation_probs": tp[b],
                 "rotation_steps": STEP_VALUES, "translation_steps": STEP_VALUES,
                 "value": float(out.value[b])}, step_size=float(step[b])))
+
+
+def warm_up_kernels() -> None:
+    """Build (or load) the compiled kernels the agent and ``gn`` run (``trackagent.agent.kernel``:
+    one build serves every network shape), on a tiny input: what ``scripts/setup.sh`` calls so
+    that no command compiles them later."""
+    from trackagent.agent.kernel import run_agent, run_gn  # local: numba (~0.5 s) only when asked
+
+    net, _ = load_agent(default_checkpoint())
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(1, 8, 3)).astype(np.float32)
+    cloud = torch.as_tensor(rng.normal(size=(1, 8, 6)), dtype=torch.float32)
+    table = torch.as_tensor(rng.normal(size=(8, 6)), dtype=torch.float32)
+    grid = GridTarget(table.view(1, 8, 6).half(), torch.zeros(1, dtype=torch.long), table)
+    run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
+    run_gn(src, grid, 2, 2, True)
+    run_gn(src, cloud, 2, 2, False)

@@ -106,7 +106,7 @@ def _adi_sorted(pts: np.ndarray, cam_from_model_est: np.ndarray, cam_from_model_
     search bounded by the same point estimate-posed (the same distances: ``tests/test_metrics.py``).
     Paid for every tracked object in every frame with ground truth: the k-d tree took 5-7 ms
     with its build (2-core dev machine)."""
-    from trackagent.nearest import nearest_distances, sort_by_x  # local: numba loads on first use
+    from trackagent.nearest import nearest_distances, sort_by_x  # local: numba (~0.5 s) not at the CLI's start
 
     est, gt = transform_points(cam_from_model_est, pts), transform_points(cam_from_model_gt, pts)
     a = int(np.argmax(np.ptp(est, 0)))  # search along the longest axis: the thinnest slabs
