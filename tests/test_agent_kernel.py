@@ -13,7 +13,7 @@ pytest.importorskip("numba")
 from trackagent.agent import kernel  # noqa: E402
 from trackagent.agent.actions import STEPS, step_transform  # noqa: E402
 from trackagent.agent.align import apply_transform  # noqa: E402
-from trackagent.agent.geo import icp_step_joint, nearest, plane_terms, robust_weights  # noqa: E402
+from trackagent.agent.geo import icp_step_joint, knn_normals, nearest, plane_terms, robust_weights  # noqa: E402
 from trackagent.agent.gn import GnConfig, GnUpdater  # noqa: E402
 from trackagent.agent.network import AgentConfig, AgentNet  # noqa: E402
 from trackagent.agent.updater import AgentUpdater  # noqa: E402
@@ -168,3 +168,14 @@ def test_packed_weights_follow_the_network():
         net.heads[0].rot.bias.add_(1.0)
     w1, _ = kernel.network_weights(net)
     assert w1 is not w0 and not np.array_equal(w0, w1)
+
+
+def test_previous_segment_normals_are_torch_s():
+    """The kernel's k-nearest-neighbour normals of P_{t-1} are ``geo.knn_normals`` (noisy
+    ellipsoid: same orientation, to float rounding)."""
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(2, 128, 3))
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    pts = (u * [0.8, 0.5, 0.3] + rng.normal(scale=0.003, size=u.shape)).astype(np.float32)
+    ours, ref = kernel.knn_normals(pts, 10), knn_normals(torch.from_numpy(pts)).numpy()
+    assert np.allclose(ours, ref, atol=1e-4)

@@ -44,7 +44,7 @@ from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
 from trackagent.agent.geo import GRID_EXTENT, GridTarget
 from trackagent.nearest import nearest_sorted, sort_by_x
 
-__all__ = ["agent_frame", "gn_frame", "network_weights", "run_agent", "run_gn"]
+__all__ = ["agent_frame", "gn_frame", "knn_normals", "network_weights", "run_agent", "run_gn"]
 
 log = logging.getLogger("trackagent")
 
@@ -316,6 +316,50 @@ def _icp(src, w_in, J, r, dist, kind, cloud, grid, base, R, iterations, out):
     _matrix_to_euler(R_acc, out)
     tr = _mv(R_acc, c0) + t_acc - c0
     out[3], out[4], out[5] = tr[0], tr[1], tr[2]
+
+
+@njit(cache=True)
+def knn_normals(pts, k):
+    """``geo.knn_normals`` of a (B, M, 3) float32 cloud: per point the smallest-eigenvalue eigenvector of
+    its k nearest neighbours' covariance (itself included), oriented away from the centroid."""
+    B, M = pts.shape[0], pts.shape[1]
+    k = min(k, M)
+    out = np.empty((B, M, 3), dtype=np.float32)
+    d = np.empty(M, dtype=np.float32)
+    idx = np.empty(k, dtype=np.int64)
+    for b in range(B):
+        P = pts[b]
+        c = _centroid(P)
+        for i in range(M):
+            for j in range(M):
+                d0, d1, d2 = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
+                d[j] = d0 * d0 + d1 * d1 + d2 * d2
+            best = np.full(k, np.inf, dtype=np.float32)  # the k smallest, ascending (insertion)
+            for j in range(M):
+                v = d[j]
+                if v < best[k - 1]:
+                    m = k - 1
+                    while m > 0 and best[m - 1] > v:
+                        best[m], idx[m] = best[m - 1], idx[m - 1]
+                        m -= 1
+                    best[m], idx[m] = v, j
+            mean = np.zeros(3, dtype=np.float32)
+            for m in range(k):
+                for a in range(3):
+                    mean[a] += P[idx[m], a]
+            mean /= _F32(k)
+            cov = np.zeros((3, 3), dtype=np.float32)
+            for m in range(k):
+                for a in range(3):
+                    for e in range(3):
+                        cov[a, e] += (P[idx[m], a] - mean[a]) * (P[idx[m], e] - mean[e])
+            for a in range(3):
+                cov[a, a] += _F32(1e-9)
+            n = np.linalg.eigh(cov)[1][:, 0]
+            if n[0] * (P[i, 0] - c[0]) + n[1] * (P[i, 1] - c[1]) + n[2] * (P[i, 2] - c[2]) < 0:
+                n = -n
+            out[b, i] = n
+    return out
 
 
 # -- the network ------------------------------------------------------------------------------

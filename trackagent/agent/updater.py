@@ -104,6 +104,10 @@ class AgentUpdater:
             src0, prev, model, norms = self._inputs(requests)
             grid = self.bank.grid_target([r.model for r in requests], self.device)
         with section("targets"):
+            if self.kernel and prev.shape[-1] == 3:  # P_{t-1}'s normals by the kernel too (2x faster)
+                from trackagent.agent.kernel import knn_normals  # local: numba (~0.5 s) only for a first kernel update
+
+                prev = torch.cat([prev, torch.from_numpy(knn_normals(prev.numpy(), 10))], -1)
             targets = self.net.embed_targets(prev, model, grid)
         if self.kernel:
             return self._kernel_update(requests, src0, targets, norms)
@@ -190,7 +194,7 @@ def warm_up_kernels() -> None:
     """Build (or load) the compiled kernels the agent and ``gn`` run (``trackagent.agent.kernel``:
     one build serves every network shape), on a tiny input: what ``scripts/setup.sh`` calls so
     that no command compiles them later."""
-    from trackagent.agent.kernel import run_agent, run_gn  # local: numba (~0.5 s) only when asked
+    from trackagent.agent.kernel import knn_normals, run_agent, run_gn  # local: numba (~0.5 s) only when asked
 
     net, _ = load_agent(default_checkpoint())
     rng = np.random.default_rng(0)
@@ -198,6 +202,7 @@ def warm_up_kernels() -> None:
     cloud = torch.as_tensor(rng.normal(size=(1, 8, 6)), dtype=torch.float32)
     table = torch.as_tensor(rng.normal(size=(8, 6)), dtype=torch.float32)
     grid = GridTarget(table.view(1, 8, 6).half(), torch.zeros(1, dtype=torch.long), table)
+    knn_normals(src, 10)
     run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
     run_gn(src, grid, 2, 2, True)
     run_gn(src, cloud, 2, 2, False)
