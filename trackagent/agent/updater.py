@@ -192,9 +192,10 @@ class AgentUpdater:
 
 def warm_up_kernels() -> None:
     """Build (or load) the compiled kernels the agent and ``gn`` run (``trackagent.agent.kernel``:
-    one build serves every network shape), on a tiny input: what ``scripts/setup.sh`` calls so
-    that no command compiles them later."""
+    one build serves every network shape) and ADI's nearest-neighbour search, on a tiny input:
+    what ``scripts/setup.sh`` calls so that no command compiles them later."""
     from trackagent.agent.kernel import knn_normals, run_agent, run_gn  # local: numba (~0.5 s) only when asked
+    from trackagent.nearest import nearest_distances, sort_by_x  # local: as above
 
     net, _ = load_agent(default_checkpoint())
     rng = np.random.default_rng(0)
@@ -203,6 +204,8 @@ def warm_up_kernels() -> None:
     table = torch.as_tensor(rng.normal(size=(8, 6)), dtype=torch.float32)
     grid = GridTarget(table.view(1, 8, 6).half(), torch.zeros(1, dtype=torch.long), table)
     knn_normals(src, 10)
+    pts = src[0].astype(np.float64)
+    nearest_distances(pts, sort_by_x(pts), pts)  # ADI's search (trackagent.score.metrics), float64
     run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
     run_gn(src, grid, 2, 2, True)
     run_gn(src, cloud, 2, 2, False)
