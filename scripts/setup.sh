@@ -105,11 +105,11 @@ fi
 # The alignment kernel (trackagent/agent/kernel.py, numba): its machine code is built once and
 # cached beside the module (~70 s for the shipped agent's and gn's; after that a process loads
 # it in under a second). Built here so that no `track`, `eval` or test process compiles it;
-# again only when kernel.py changes (its own stamp).
-kfile=trackagent/agent/kernel.py
-kstamp=".venv/.kernel-$( [ -f "$kfile" ] && sha256sum "$kfile" | cut -c1-12 || echo none)"
+# again only when kernel.py or the nearest-neighbour module it and the metrics use changes (its own stamp).
+kfiles="trackagent/agent/kernel.py trackagent/nearest.py"
+kstamp=".venv/.kernel-$(cat $kfiles 2>/dev/null | sha256sum | cut -c1-12)"
 if [ -f "$kstamp" ]; then
-  step "alignment kernel already built for this kernel.py ($kstamp): skipped"
+  step "alignment kernel already built for these sources ($kstamp): skipped"
 else
   step "building the alignment kernel (numba; about a minute, once)"
   [ -n "$DRY" ] || rm -f .venv/.kernel-*

@@ -161,13 +161,13 @@ def test_evaluation_points_are_fixed_and_not_the_tracker_points():
 
 
 def test_pose_errors_fast_adi_equals_adi_error():
-    """``pose_errors_mm`` 's ADI (the x-sorted exact search, ``_adi_sorted``) equals
-    ``adi_error`` (a k-d tree of the estimate-posed points) to float rounding: small and large
-    errors, estimates that are not quite orthonormal (float32 updaters), a point set with
-    exact ties (a circle), and a degenerate estimate."""
+    """``pose_errors_mm`` 's ADD and ADI (the neighbour table, then the x-sorted search) equal
+    ``add_error`` / ``adi_error`` (a k-d tree of the estimate-posed points) to float rounding:
+    small and large errors (both searches), estimates that are not quite orthonormal (float32
+    updaters), a point set with exact ties (a circle), and a degenerate estimate."""
     from trackagent.data.objects import ycbv_object
     from trackagent.geometry import perturb_transform
-    from trackagent.score.metrics import _adi_sorted, evaluation_points, pose_errors_mm
+    from trackagent.score.metrics import _indexed_errors, _point_index, evaluation_points, pose_errors_mm
 
     rng = np.random.default_rng(7)
     model = ycbv_object(5)
@@ -179,8 +179,25 @@ def test_pose_errors_fast_adi_equals_adi_error():
             gt = make_transform(rotation_from_axis_angle(rng.normal(size=3)), [0.05, -0.02, 0.9])
             est = perturb_transform(gt, deg, mm / 1000, rng)
             est[:3, :3] *= 1 + rng.normal(size=(3, 3)) * 1e-5
-            ref = adi_error(points, est, gt)
-            got = pose_errors_mm(model, est, gt)[1] / 1000 if points is pts else _adi_sorted(points, est, gt)
+            ref = add_error(points, est, gt), adi_error(points, est, gt)
+            got = (np.array(pose_errors_mm(model, est, gt)) / 1000 if points is pts
+                   else _indexed_errors(_point_index(points), est, gt))
             assert got == pytest.approx(ref, rel=1e-12, abs=1e-15)
     flat = np.diag([1.0, 1.0, 0.0, 1.0])  # singular 3x3 part: every point on the plane z = 0
-    assert _adi_sorted(circle, flat, np.eye(4)) == pytest.approx(adi_error(circle, flat, np.eye(4)))
+    assert _indexed_errors(_point_index(circle), flat, np.eye(4))[1] == pytest.approx(adi_error(circle, flat, np.eye(4)))
+
+
+def test_pose_errors_table_and_search_paths_both_run():
+    """The neighbour table settles every point at a tracking error and none at a 400 mm one
+    (the sorted search then does all), so the test above exercises both."""
+    from trackagent.data.objects import ycbv_object
+    from trackagent.geometry import perturb_transform
+    from trackagent.nearest import posed_errors
+    from trackagent.score.metrics import _error_index
+
+    rng = np.random.default_rng(3)
+    pts, table, reach = _error_index(ycbv_object(5))
+    gt = make_transform(rotation_from_axis_angle(rng.normal(size=3)), [0.05, -0.02, 0.9])
+    small, large = perturb_transform(gt, 1, 0.002, rng), perturb_transform(gt, 180, 0.4, rng)
+    assert not posed_errors(pts, small, gt, table, reach, 1.0)[2].any()
+    assert posed_errors(pts, large, gt, table, reach, 1.0)[2].all()

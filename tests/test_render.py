@@ -175,3 +175,47 @@ def test_boxes_hold_the_masks_and_the_cropped_render_equals_the_full_one(rendere
             assert u0 <= u1 and v0 <= v1 and u1 <= 160 and v1 <= 120
     out = renderer.render(K, [("box", make_transform(np.eye(3), [5.0, 0, 0.7]))])  # outside the image
     assert out.boxes.tolist() == [[0, 0, 0, 0]] and (out.instance == -1).all() and (out.depth == 0).all()
+
+
+def test_masks_without_incidence_equal_those_with_it(renderer):
+    """The loop's program (no incidence output, no screen-space derivatives) draws the same
+    depth and ids as the synthetic data's."""
+    renderer.resize(160, 120)
+    K = intrinsics(160, 120, 150.0)
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        poses = [(name, make_transform(rotation_from_axis_angle(rng.normal(size=3)),
+                                       [rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(0.4, 1.2)]))
+                 for name in ("box", "sphere", "box")]
+        a, b = renderer.render(K, poses), renderer.render(K, poses, incidence=True)
+        assert a.incidence is None and b.incidence is not None
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.instance, b.instance)
+
+
+def test_boxes_from_hull_vertices_equal_boxes_from_every_vertex(egl_renderer_cls):
+    """``add_mesh`` keeps only the convex hull's vertices for ``boxes``; the boxes are those of all
+    the vertices (a non-convex mesh with many interior vertices, many poses)."""
+    from trackagent.render import _extreme_vertices
+
+    mesh = trimesh.creation.annulus(r_min=0.03, r_max=0.08, height=0.05, sections=64)
+    v = np.concatenate([mesh.vertices, mesh.vertices * 0.5])  # the inner copy: never on the hull
+    kept = _extreme_vertices(v)
+    assert len(kept) < len(v)
+    K = intrinsics(160, 120, 150.0)
+    r = egl_renderer_cls(160, 120)
+    try:
+        r.add_mesh("hull", v, mesh.faces)
+        r2 = egl_renderer_cls(160, 120)
+        try:
+            r2.add_mesh("all", v, mesh.faces)
+            r2._vertices["all"] = v  # every vertex, as before the hull
+            rng = np.random.default_rng(9)
+            for _ in range(50):
+                T = make_transform(rotation_from_axis_angle(rng.normal(size=3)),
+                                   [rng.uniform(-0.5, 0.5), rng.uniform(-0.4, 0.4), rng.uniform(0.2, 1.0)])
+                np.testing.assert_array_equal(r.boxes(K, [("hull", T)]), r2.boxes(K, [("all", T)]))
+        finally:
+            r2.release()
+    finally:
+        r.release()

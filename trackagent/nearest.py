@@ -4,18 +4,26 @@ A query's search starts at its own x in the sorted cloud and runs outwards both 
 on a side where the x distance alone exceeds the best squared distance so far. For a surface
 sampled densely and a query near it, only the points in a thin slab around the query are
 visited. Used by the agent's kernel (P_{t-1} against P_t, 128 points: 4-5x fewer distances than
-all pairs) and by ADI (``trackagent.score.metrics``: 2,620 points against 2,620, each search
-bounded by the same model point under the other pose). Any float dtype; the comparisons are
-those of a brute-force scan, so the distances are exact (ties between distinct points aside,
-which change no distance).
+all pairs) and by the loop's pose-quality signals (the segment against the model's points).
+Any float dtype; the comparisons are those of a brute-force scan, so the distances are exact
+(ties between distinct points aside, which change no distance).
+
+ADD and ADI of one estimate (``posed_errors``, for ``trackagent.score.metrics``) run in the
+model frame, where the point set is fixed: each model point x_i, moved by the pose difference to
+q_i, is at d_i = |q_i - x_i| from its own copy (that is its ADD term), so its nearest point lies
+within 2 d_i of x_i; when 2 d_i is inside x_i's precomputed neighbourhood (``neighbour_table``),
+those neighbours are the only candidates. Otherwise the sorted search runs, bounded by d_i.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
-__all__ = ["sort_by_x", "nearest_sorted", "nearest_distances"]
+__all__ = ["sort_by_x", "nearest_sorted", "nearest_distances", "neighbour_table",
+           "posed_errors", "Grid", "grid_index", "grid_nearest", "grid_distances"]
 
 
 def sort_by_x(cloud: np.ndarray) -> np.ndarray:
@@ -74,3 +82,136 @@ def nearest_distances(queries, cloud, partners):
         d0, d1, d2 = partners[i, 0] - q0, partners[i, 1] - q1, partners[i, 2] - q2
         out[i] = np.sqrt(nearest_sorted(cloud, q0, q1, q2, d0 * d0 + d1 * d1 + d2 * d2)[1])
     return out
+
+
+class Grid(NamedTuple):
+    """A point set bucketed in cubic cells (``grid_index``), for searches around any query."""
+
+    points: np.ndarray
+    """(M, 3) float64, grouped by cell (row-major cell order)."""
+    starts: np.ndarray
+    """(C + 1,) int64: cell c's points are rows starts[c]:starts[c + 1]."""
+    origin: np.ndarray
+    """(3,) float64: the corner of cell (0, 0, 0)."""
+    dims: np.ndarray
+    """(3,) int64 cells per axis."""
+    cell: float
+    """Cell edge, the unit of the points."""
+
+
+def grid_index(points: np.ndarray, cell: float) -> Grid:
+    """Bucket (M, 3) ``points`` in cubic cells of edge ``cell`` (built once per fixed point set,
+    e.g. an object's model points; a cell about the points' spacing suits queries near them)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    origin = pts.min(0) if len(pts) else np.zeros(3)
+    ijk = np.floor((pts - origin) / cell).astype(np.int64)
+    dims = ijk.max(0) + 1 if len(pts) else np.ones(3, dtype=np.int64)
+    flat = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = np.argsort(flat, kind="stable")
+    starts = np.searchsorted(flat[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
+    return Grid(np.ascontiguousarray(pts[order]), starts, origin.astype(np.float64), dims.astype(np.int64), float(cell))
+
+
+@njit(cache=True)
+def _scan_cell(points, starts, c, q0, q1, q2, best, arg):
+    for r in range(starts[c], starts[c + 1]):
+        d0, d1, d2 = points[r, 0] - q0, points[r, 1] - q1, points[r, 2] - q2
+        d = d0 * d0 + d1 * d1 + d2 * d2
+        if d < best:
+            best, arg = d, r
+    return best, arg
+
+
+@njit(cache=True)
+def grid_nearest(points, starts, origin, dims, cell, q0, q1, q2, bound=np.inf):
+    """Row of a ``Grid`` 's points nearest to (q0, q1, q2) and its squared distance (row -1 when
+    none is closer than the squared ``bound``). Visits the cells in rings of growing Chebyshev
+    radius r about the query's cell (from the first ring that meets the grid) and stops once the
+    best squared distance is at most (r * cell)^2: every cell not visited is farther than that."""
+    n0, n1, n2 = dims[0], dims[1], dims[2]
+    c0 = int(np.floor((q0 - origin[0]) / cell))
+    c1 = int(np.floor((q1 - origin[1]) / cell))
+    c2 = int(np.floor((q2 - origin[2]) / cell))
+    r = max(0, -c0, c0 - n0 + 1, -c1, c1 - n1 + 1, -c2, c2 - n2 + 1)  # rings before it miss the grid
+    last = max(c0, n0 - 1 - c0, c1, n1 - 1 - c1, c2, n2 - 1 - c2)  # this ring covers the grid
+    best, arg = bound, -1
+    while r <= last:
+        if r > 0 and best <= ((r - 1) * cell) ** 2:  # not a ring earlier: r - 1 rings are done
+            break
+        for i in range(max(c0 - r, 0), min(c0 + r, n0 - 1) + 1):
+            for j in range(max(c1 - r, 0), min(c1 + r, n1 - 1) + 1):
+                base = (i * n1 + j) * n2
+                if abs(i - c0) == r or abs(j - c1) == r:  # a face of the ring: the whole k range
+                    for k in range(max(c2 - r, 0), min(c2 + r, n2 - 1) + 1):
+                        best, arg = _scan_cell(points, starts, base + k, q0, q1, q2, best, arg)
+                else:  # inside the i, j square: only the two k ends are on the ring
+                    if 0 <= c2 - r < n2:
+                        best, arg = _scan_cell(points, starts, base + c2 - r, q0, q1, q2, best, arg)
+                    if r > 0 and 0 <= c2 + r < n2:
+                        best, arg = _scan_cell(points, starts, base + c2 + r, q0, q1, q2, best, arg)
+        r += 1
+    return arg, best
+
+
+@njit(cache=True)
+def grid_distances(queries, points, starts, origin, dims, cell):
+    """(N,) distance from each of the (N, 3) ``queries`` to the nearest point of a ``Grid``."""
+    out = np.empty(queries.shape[0], dtype=np.float64)
+    for i in range(queries.shape[0]):
+        out[i] = np.sqrt(grid_nearest(points, starts, origin, dims, cell, queries[i, 0], queries[i, 1], queries[i, 2])[1])
+    return out
+
+
+def neighbour_table(points: np.ndarray, k: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """Each of the (M, 3) ``points`` ' ``k`` nearest others, nearest first: (M, k) int64 rows and
+    their (M, k) float64 distances (every point closer than a row's last is in the row). Built
+    once per point set (a k-d tree, ~10 ms for 2,620 points)."""
+    from scipy.spatial import cKDTree  # local: scipy.spatial costs ~1 s to import
+
+    k = min(int(k), len(points) - 1)
+    dist, idx = cKDTree(points).query(points, k=k + 1)  # column 0: the point itself
+    return np.ascontiguousarray(idx[:, 1:], dtype=np.int64), np.ascontiguousarray(dist[:, 1:], dtype=np.float64)
+
+
+@njit(cache=True)
+def posed_errors(points, est, gt, table, reach, scale):
+    """ADD and the ADI terms of the (N, 3) model ``points`` under the (4, 4) poses ``est`` and
+    ``gt`` (camera frame, as ``trackagent.score.metrics``): returns ADD (the mean of d_i =
+    |gt x_i - est x_i|), the (N,) distance from each gt-posed point to its nearest est-posed one
+    where the neighbour table settles it, (N,) bool where it does not (the caller searches
+    those), and the (N, 3) est- and gt-posed points.
+
+    ``table``, ``reach``: the ``neighbour_table`` of ``points``; ``scale``: the smallest singular
+    value of est's 3x3 part (1 for a rotation), so est keeps two points at least ``scale`` times
+    their model distance apart. The nearest to gt x_i lies within 2 d_i of est x_i, so the table
+    settles point i when 2 d_i <= scale * reach[i, -1]; a row is read nearest first and stops
+    where scale * reach - d_i reaches the best distance so far (no later neighbour is closer)."""
+    n = points.shape[0]
+    y = np.empty((n, 3))
+    g = np.empty((n, 3))
+    for i in range(n):
+        for a in range(3):
+            y[i, a] = est[a, 0] * points[i, 0] + est[a, 1] * points[i, 1] + est[a, 2] * points[i, 2] + est[a, 3]
+            g[i, a] = gt[a, 0] * points[i, 0] + gt[a, 1] * points[i, 1] + gt[a, 2] * points[i, 2] + gt[a, 3]
+    near = np.empty(n)
+    open_ = np.zeros(n, dtype=np.bool_)
+    add = 0.0
+    last = table.shape[1] - 1
+    for i in range(n):
+        e0, e1, e2 = g[i, 0] - y[i, 0], g[i, 1] - y[i, 1], g[i, 2] - y[i, 2]
+        own = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        add += own
+        if 2.0 * own > scale * reach[i, last]:
+            open_[i] = True
+            continue
+        best2, best = own * own, own
+        for k in range(last + 1):
+            if scale * reach[i, k] - own >= best:
+                break
+            j = table[i, k]
+            e0, e1, e2 = g[i, 0] - y[j, 0], g[i, 1] - y[j, 1], g[i, 2] - y[j, 2]
+            d = e0 * e0 + e1 * e1 + e2 * e2
+            if d < best2:
+                best2, best = d, np.sqrt(d)
+        near[i] = best
+    return add / n, near, open_, y, g

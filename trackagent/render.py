@@ -51,15 +51,42 @@ uniform int instance;
 in vec3 v_pos;
 layout(location = 0) out float out_z;
 layout(location = 1) out int out_instance;
+#ifdef INCIDENCE
 layout(location = 2) out float out_incidence;
+#endif
 void main() {
     out_z = v_pos.z;
     out_instance = instance;
+#ifdef INCIDENCE
     vec3 n = cross(dFdx(v_pos), dFdy(v_pos));
     float len_n = length(n);
     out_incidence = len_n > 0.0 ? abs(dot(n, v_pos)) / (len_n * length(v_pos)) : 1.0;
+#endif
 }
 """
+"""Two programs from it: with ``INCIDENCE`` defined (``render(..., incidence=True)``, the synthetic
+data's noise model) and without, for the tracking loop's masks: the same depth and ids, with
+no screen-space derivatives per pixel (5-10 % of a frame's render on llvmpipe)."""
+
+
+def _fragment_shader(incidence: bool) -> str:
+    head, rest = _FRAGMENT_SHADER.split("\n", 2)[1:]
+    return f"{head}\n{'#define INCIDENCE' if incidence else ''}\n{rest}"
+
+
+
+def _extreme_vertices(vertices: np.ndarray) -> np.ndarray:
+    """The vertices of the convex hull of (V, 3) ``vertices`` (all of them when the hull is flat
+    or there are few): a pinhole projection takes its extremes in u and v at hull vertices (seen
+    from in front), so ``Renderer.boxes`` projects these only (~15 % of a YCB mesh's)."""
+    if len(vertices) < 64:
+        return vertices
+    from scipy.spatial import ConvexHull, QhullError  # local: scipy.spatial costs ~1 s to import
+
+    try:
+        return vertices[np.sort(ConvexHull(vertices).vertices)]
+    except QhullError:  # flat or degenerate: no 3-D hull
+        return vertices
 
 
 class EGLUnavailableError(RuntimeError):
@@ -138,7 +165,8 @@ class Renderer:
             raise ValueError(f"need 0 < near < far, got near={near}, far={far}")
         self.ctx = _context()
         self.near, self.far = float(near), float(far)
-        self.prog = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
+        self.progs = {inc: self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_fragment_shader(inc))
+                      for inc in (False, True)}
         self._meshes: dict[Hashable, tuple] = {}
         self._vertices: dict[Hashable, np.ndarray] = {}
         self._fbo_parts: tuple = ()
@@ -181,9 +209,10 @@ class Renderer:
         self.remove_mesh(key)
         vbo = self.ctx.buffer(vertices.tobytes())
         ibo = self.ctx.buffer(faces.astype(np.uint32).tobytes())
-        vao = self.ctx.vertex_array(self.prog, [(vbo, "3f", "in_pos")], ibo, index_element_size=4)
-        self._meshes[key] = (vao, vbo, ibo)
-        self._vertices[key] = vertices.astype(np.float64)
+        vaos = tuple(self.ctx.vertex_array(self.progs[inc], [(vbo, "3f", "in_pos")], ibo, index_element_size=4)
+                     for inc in (False, True))
+        self._meshes[key] = (*vaos, vbo, ibo)
+        self._vertices[key] = _extreme_vertices(vertices.astype(np.float64))
 
     def remove_mesh(self, key: Hashable) -> None:
         """Free the buffers of ``key`` (no-op when unknown)."""
@@ -206,9 +235,9 @@ class Renderer:
         for key in list(self._meshes):
             self.remove_mesh(key)
         self._release_fbo()
-        if self.prog is not None:
-            self.prog.release()
-            self.prog = None
+        for prog in self.progs.values():
+            prog.release()
+        self.progs = {}
         self.width = self.height = 0
 
     def __enter__(self) -> Renderer:
@@ -245,14 +274,16 @@ class Renderer:
         self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=region)
         return gl_projection(K, self.width, self.height, self.near, self.far)
 
-    def _draw(self, proj: np.ndarray, key: Hashable, cam_from_model: np.ndarray, instance: int) -> None:
+    def _draw(self, proj: np.ndarray, key: Hashable, cam_from_model: np.ndarray, instance: int,
+              incidence: bool = True) -> None:
         if key not in self._meshes:
             raise KeyError(f"mesh {key!r} was not added to the renderer (call add_mesh first)")
         T = np.asarray(cam_from_model, dtype=np.float64).reshape(4, 4)
-        self.prog["mvp"].write((proj @ T).T.astype("f4").tobytes())
-        self.prog["mv"].write(T.T.astype("f4").tobytes())
-        self.prog["instance"].value = instance
-        self._meshes[key][0].render()
+        prog = self.progs[incidence]
+        prog["mvp"].write((proj @ T).T.astype("f4").tobytes())
+        prog["mv"].write(T.T.astype("f4").tobytes())
+        prog["instance"].value = instance
+        self._meshes[key][int(incidence)].render()
 
     def boxes(self, K: np.ndarray, poses: Sequence[tuple[Hashable, np.ndarray]]) -> np.ndarray:
         """(N, 4) int pixel box ``(u0, v0, u1, v1)`` of each ``(key, cam_from_model)``: see
@@ -337,7 +368,7 @@ class Renderer:
         proj = self._begin(K, len(poses), region)
         for index, (key, cam_from_model) in enumerate(poses):
             if boxes[index, 0] < boxes[index, 2]:  # else it misses the image
-                self._draw(proj, key, cam_from_model, index + 1)
+                self._draw(proj, key, cam_from_model, index + 1, incidence)
         fbo, crop = self.fbo, (slice(v0, v1), slice(u0, u1))
         try:
             def read(attachment: int, dtype: str) -> np.ndarray:

@@ -192,10 +192,11 @@ class AgentUpdater:
 
 def warm_up_kernels() -> None:
     """Build (or load) the compiled kernels the agent and ``gn`` run (``trackagent.agent.kernel``:
-    one build serves every network shape) and ADI's nearest-neighbour search, on a tiny input:
-    what ``scripts/setup.sh`` calls so that no command compiles them later."""
+    one build serves every network shape) and the nearest-neighbour searches of the loop's
+    metrics and quality signals, on a tiny input: what ``scripts/setup.sh`` calls so that no
+    command compiles them later."""
     from trackagent.agent.kernel import knn_normals, run_agent, run_gn  # local: numba (~0.5 s) only when asked
-    from trackagent.nearest import nearest_distances, sort_by_x  # local: as above
+    from trackagent.nearest import grid_distances, grid_index, nearest_distances, neighbour_table, posed_errors, sort_by_x  # local: as above
 
     net, _ = load_agent(default_checkpoint())
     rng = np.random.default_rng(0)
@@ -205,7 +206,9 @@ def warm_up_kernels() -> None:
     grid = GridTarget(table.view(1, 8, 6).half(), torch.zeros(1, dtype=torch.long), table)
     knn_normals(src, 10)
     pts = src[0].astype(np.float64)
-    nearest_distances(pts, sort_by_x(pts), pts)  # ADI's search (trackagent.score.metrics), float64
+    nearest_distances(pts, sort_by_x(pts), pts)  # ADI's fallback search (trackagent.score.metrics), float64
+    posed_errors(pts, np.eye(4), np.eye(4), *neighbour_table(pts, 4), 1.0)  # ADD / ADI
+    grid_distances(pts, *grid_index(pts, 0.5))  # the quality signals' search (trackagent.score.quality)
     run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
     run_gn(src, grid, 2, 2, True)
     run_gn(src, cloud, 2, 2, False)

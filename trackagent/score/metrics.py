@@ -91,28 +91,51 @@ def evaluation_points(model) -> np.ndarray:
 
 def pose_errors_mm(model, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray | None) -> tuple[float, float]:
     """(ADD, ADI) of one estimate in millimetres on the model's ``evaluation_points``: NaN
-    without ground truth, inf for a non-finite estimate (a lost track counts as a miss)."""
+    without ground truth, inf for a non-finite estimate (a lost track counts as a miss).
+    The same distances as ``add_error`` / ``adi_error`` (``tests/test_metrics.py``), searched
+    by ``_indexed_errors``."""
     if cam_from_model_gt is None:
         return math.nan, math.nan
     if not np.isfinite(cam_from_model_est).all():
         return math.inf, math.inf
-    pts = evaluation_points(model)
-    return (1000 * add_error(pts, cam_from_model_est, cam_from_model_gt),
-            1000 * _adi_sorted(pts, cam_from_model_est, cam_from_model_gt))
+    add, adi = _indexed_errors(_error_index(model), cam_from_model_est, cam_from_model_gt)
+    return 1000 * add, 1000 * adi
 
 
-def _adi_sorted(pts: np.ndarray, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray) -> float:
-    """``adi_error`` by the x-sorted exact search of ``trackagent.nearest``, each GT-posed point's
-    search bounded by the same point estimate-posed (the same distances: ``tests/test_metrics.py``).
-    Paid for every tracked object in every frame with ground truth: the k-d tree took 5-7 ms
-    with its build (2-core dev machine)."""
-    from trackagent.nearest import nearest_distances, sort_by_x  # local: numba (~0.5 s) not at the CLI's start
+@functools.lru_cache(maxsize=128)
+def _error_index(model):
+    """``_point_index`` of ``evaluation_points(model)`` (built once per model)."""
+    return _point_index(evaluation_points(model))
 
-    est, gt = transform_points(cam_from_model_est, pts), transform_points(cam_from_model_gt, pts)
-    a = int(np.argmax(np.ptp(est, 0)))  # search along the longest axis: the thinnest slabs
-    order = [a, *(k for k in range(3) if k != a)]
-    est, gt = np.ascontiguousarray(est[:, order]), np.ascontiguousarray(gt[:, order])
-    return float(nearest_distances(gt, sort_by_x(est), est).mean())
+
+def _point_index(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 3) points as float64 with their ``trackagent.nearest.neighbour_table``."""
+    from trackagent.nearest import neighbour_table  # local: numba (~0.5 s) not at the CLI's start
+
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
+    return (pts, *neighbour_table(pts))
+
+
+def _indexed_errors(index, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray) -> tuple[float, float]:
+    """(ADD, ADI) in metres of the points of a ``_point_index``. Paid for every tracked object
+    in every frame with ground truth, so searched, not brute-forced: ``nearest.posed_errors``
+    settles a point from the nearest of the 32 neighbours of its own copy when the pose error there is small
+    enough (all of them at tracking errors); the rest by the x-sorted search of the est-posed
+    points, bounded by the same point. 0.2-0.3 ms for 2,620 points at 1-2 degree / 2 mm errors,
+    where the k-d tree took 5-7 ms with its build (2-core dev machine)."""
+    from trackagent.nearest import nearest_distances, posed_errors, sort_by_x  # local: as above
+
+    pts, table, reach = index
+    est = np.ascontiguousarray(cam_from_model_est, dtype=np.float64)
+    gt = np.ascontiguousarray(cam_from_model_gt, dtype=np.float64)
+    smallest = float(np.linalg.svd(est[:3, :3], compute_uv=False)[-1])
+    add, near, open_, y, g = posed_errors(pts, est, gt, table, reach, smallest)
+    if open_.any():
+        a = int(np.argmax(np.ptp(y, 0)))  # search along the longest axis: the thinnest slabs
+        order = [a, *(k for k in range(3) if k != a)]
+        near[open_] = nearest_distances(np.ascontiguousarray(g[open_][:, order]), sort_by_x(y[:, order]),
+                                        np.ascontiguousarray(y[open_][:, order]))
+    return float(add), float(near.mean())
 
 
 def _errors(errors) -> np.ndarray:

@@ -76,20 +76,23 @@ def spin_ambiguity(model: ObjectModel) -> float:
 
 
 class SurfaceIndex:
-    """Nearest-neighbour queries against each model's surface points, built once per object."""
+    """Nearest-neighbour queries against each model's surface points, bucketed once per object in
+    a grid of 16 cells along its longest side (``trackagent.nearest.grid_index``)."""
+
+    CELLS = 16
 
     def __init__(self):
-        self._trees: dict[int, object] = {}
+        self._grids: dict[int, object] = {}
 
     def distances(self, model: ObjectModel, pts_in_model: np.ndarray) -> np.ndarray:
         """(N,) distance (metres) of each point to the nearest of the model's surface points."""
-        tree = self._trees.get(model.obj_id)
-        if tree is None:
-            from scipy.spatial import cKDTree  # local: scipy.spatial costs ~1 s to import; only tracking needs it
+        from trackagent.nearest import grid_distances, grid_index  # local: numba (~0.5 s) not at the CLI's start
 
-            tree = self._trees[model.obj_id] = cKDTree(model.points)
-        d, _ = tree.query(pts_in_model, k=1)
-        return np.asarray(d, dtype=np.float64)
+        grid = self._grids.get(model.obj_id)
+        if grid is None:
+            extent = float(np.ptp(model.points, 0).max()) if len(model.points) else 1.0
+            grid = self._grids[model.obj_id] = grid_index(model.points, max(extent, 1e-6) / self.CELLS)
+        return grid_distances(np.ascontiguousarray(pts_in_model, dtype=np.float64), *grid)
 
 
 def empty_quality() -> dict[str, float]:

@@ -1,0 +1,66 @@
+"""``trackagent.nearest``: the grid search and the neighbour table against brute force."""
+
+import numpy as np
+import pytest
+
+from trackagent.nearest import grid_distances, grid_index, grid_nearest, neighbour_table
+
+
+def _brute(queries, points):
+    d2 = ((queries[:, None, :] - points[None, :, :]) ** 2).sum(-1)
+    return np.sqrt(d2.min(1)), d2.argmin(1)
+
+
+def _shell(rng, n):
+    """Points on a flattened ellipsoid shell: a surface, as the models' points are."""
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True) * [0.06, 0.04, 0.02]
+
+
+@pytest.mark.parametrize("cell", [0.003, 0.01, 0.05, 1.0])
+def test_grid_distances_equal_brute_force(cell):
+    """Exact for queries on the surface, off it, far outside the grid (every side) and for one
+    cell holding every point (cell larger than the set)."""
+    rng = np.random.default_rng(0)
+    pts = _shell(rng, 500)
+    grid = grid_index(pts, cell)
+    queries = np.concatenate([pts[:50] + rng.normal(scale=0.002, size=(50, 3)),
+                              rng.uniform(-0.1, 0.1, size=(100, 3)),
+                              rng.normal(size=(20, 3)),  # mostly far outside the grid
+                              pts[50:60]])  # on points exactly: distance 0
+    np.testing.assert_allclose(grid_distances(queries, *grid), _brute(queries, pts)[0], rtol=0, atol=1e-15)
+
+
+def test_grid_nearest_row_and_bound():
+    """The row is the nearest point's (in the grid's own order); a bound that no point beats
+    gives row -1 and the bound back."""
+    rng = np.random.default_rng(1)
+    pts = _shell(rng, 300)
+    grid = grid_index(pts, 0.01)
+    q = np.array([0.07, 0.0, 0.0])
+    row, d2 = grid_nearest(*grid, *q)
+    ref_d, ref_i = _brute(q[None], pts)
+    assert np.sqrt(d2) == pytest.approx(ref_d[0], abs=1e-15)
+    np.testing.assert_array_equal(grid.points[row], pts[ref_i[0]])
+    row, d2 = grid_nearest(*grid, *q, 0.5 * ref_d[0] ** 2)
+    assert row == -1 and d2 == 0.5 * ref_d[0] ** 2
+
+
+def test_grid_index_buckets_every_point_once():
+    rng = np.random.default_rng(2)
+    pts = _shell(rng, 200)
+    grid = grid_index(pts, 0.007)
+    assert grid.starts[0] == 0 and grid.starts[-1] == len(pts) and np.all(np.diff(grid.starts) >= 0)
+    assert len(grid.starts) == np.prod(grid.dims) + 1
+    np.testing.assert_array_equal(np.sort(grid.points, axis=0), np.sort(pts, axis=0))
+
+
+def test_neighbour_table_rows_are_the_k_nearest_others():
+    rng = np.random.default_rng(3)
+    pts = _shell(rng, 120)
+    table, reach = neighbour_table(pts, 8)
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    np.testing.assert_array_equal(np.sort(table, 1), np.sort(np.argsort(d, 1)[:, :8], 1))
+    np.testing.assert_allclose(reach, np.sort(d, 1)[:, :8], rtol=1e-12)
+    assert np.all(np.diff(reach, axis=1) >= 0)
