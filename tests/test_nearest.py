@@ -64,3 +64,20 @@ def test_neighbour_table_rows_are_the_k_nearest_others():
     np.testing.assert_array_equal(np.sort(table, 1), np.sort(np.argsort(d, 1)[:, :8], 1))
     np.testing.assert_allclose(reach, np.sort(d, 1)[:, :8], rtol=1e-12)
     assert np.all(np.diff(reach, axis=1) >= 0)
+
+
+@pytest.mark.parametrize("spacing,band", [(2.0, 3.0), (1.0, 1.0), (4.0, 0.5)])
+def test_surface_distances_equal_brute_force(spacing, band):
+    """The cells' candidate lists hold each query's nearest point: queries on, near and off the
+    surface, inside the shell (cells away from it: the ring search) and far outside the grid."""
+    from trackagent.nearest import surface_distances, surface_grid
+
+    rng = np.random.default_rng(4)
+    pts = _shell(rng, 800)
+    sg = surface_grid(pts, spacing, band)
+    assert sg.starts[-1] == len(sg.rows) and (np.diff(sg.starts) >= 0).all()
+    queries = np.concatenate([pts[:100] + rng.normal(scale=0.002, size=(100, 3)),
+                              pts[100:120],
+                              rng.uniform(-0.07, 0.07, size=(300, 3)),
+                              rng.normal(scale=0.3, size=(30, 3))])
+    np.testing.assert_allclose(surface_distances(queries, sg), _brute(queries, pts)[0], rtol=0, atol=1e-15)

@@ -55,3 +55,37 @@ def test_loop_records_signals(moving_box):
         assert sig["fit_5mm"] > 0.8 and sig["proj_front"] < 0.1  # tracked well (silhouette points may fall on the wall)
         assert math.isnan(sig["step"])  # ICP reports no step size
         assert r.objects[0].p_lost is None  # no detector
+
+
+def test_projection_counts_equal_the_numpy_projection():
+    """The compiled projection of ``pose_quality`` counts what numpy's arrays give: points
+    behind the camera, outside the image, on missing depth, consistent and in front."""
+    from trackagent.geometry import make_transform, rotation_from_axis_angle, transform_points
+    from trackagent.score.kernels import projection_counts
+
+    rng = np.random.default_rng(11)
+    K = np.array([[500.0, 0, 160.3], [0, 505.0, 119.7], [0, 0, 1]])
+    behind = outside = 0
+    for trial in range(20):
+        pts = rng.normal(scale=0.08, size=(600, 3))
+        T = make_transform(rotation_from_axis_angle(rng.normal(size=3)),
+                           [rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(0.02, 0.8)])
+        depth = rng.uniform(0.2, 1.0, size=(240, 320)).astype(np.float32)
+        depth[rng.random(depth.shape) < 0.2] = 0
+        cam = transform_points(T, pts)
+        z = cam[:, 2]
+        front = z > 1e-3
+        u = np.full(len(cam), -1)
+        v = np.full(len(cam), -1)
+        u[front] = np.floor(K[0, 0] * cam[front, 0] / z[front] + K[0, 2] + 0.5)
+        v[front] = np.floor(K[1, 1] * cam[front, 1] / z[front] + K[1, 2] + 0.5)
+        inside = front & (u >= 0) & (u < 320) & (v >= 0) & (v < 240)
+        obs = np.zeros(len(cam))
+        obs[inside] = depth[v[inside], u[inside]]
+        valid = inside & (obs > 0)
+        dz = obs[valid] - z[valid]
+        expected = (int(valid.sum()), int((np.abs(dz) < 0.01).sum()), int((dz > 0.02).sum()))
+        assert projection_counts(T, pts, depth, K, 0.01, 0.02) == expected
+        behind += int((~front).sum())
+        outside += int((front & ~inside).sum())
+    assert behind and outside

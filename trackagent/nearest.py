@@ -23,7 +23,8 @@ import numpy as np
 from numba import njit
 
 __all__ = ["sort_by_x", "nearest_sorted", "nearest_distances", "neighbour_table",
-           "posed_errors", "Grid", "grid_index", "grid_nearest", "grid_distances"]
+           "posed_errors", "Grid", "grid_index", "grid_nearest", "grid_distances", "SurfaceGrid", "surface_grid",
+           "surface_distances"]
 
 
 def sort_by_x(cloud: np.ndarray) -> np.ndarray:
@@ -215,3 +216,85 @@ def posed_errors(points, est, gt, table, reach, scale):
                 best2, best = d, np.sqrt(d)
         near[i] = best
     return add / n, near, open_, y, g
+
+
+class SurfaceGrid(NamedTuple):
+    """A fixed point set with, for each cell of a grid about its surface, the only points that
+    can be the nearest to a query in that cell (``surface_grid``); the ring search of ``grid``
+    serves the queries elsewhere."""
+
+    origin: np.ndarray
+    """(3,) float64: the corner of cell (0, 0, 0)."""
+    dims: np.ndarray
+    """(3,) int64 cells per axis."""
+    cell: float
+    """Cell edge, the unit of the points."""
+    starts: np.ndarray
+    """(C + 1,) int64: cell c's candidates are ``rows[starts[c]:starts[c + 1]]`` (none: a cell
+    away from the surface, searched by ``grid``)."""
+    rows: np.ndarray
+    """int32 rows of ``grid.points``."""
+    grid: Grid
+    """The points bucketed in 16 cells along their longest side (``grid_index``): the queries
+    away from the surface (rows of ``rows`` index its points)."""
+
+
+def surface_grid(points: np.ndarray, spacing: float = 2.0, band: float = 3.0) -> SurfaceGrid:
+    """``SurfaceGrid`` of (M, 3) ``points`` with cells of ``spacing`` times the points' median
+    nearest-neighbour distance, candidates kept for the cells whose centre is within ``band``
+    cells of a point. A query in a cell of centre c and half-diagonal h is at most d(c) + h from
+    the point nearest to c, so its own nearest point lies within d(c) + 2h of c: those points
+    are the cell's candidates (a k-d tree finds them once; 0.1-0.3 s for 2,048 model points).
+    Near the surface a query then costs one cell lookup and some 20-60 distances."""
+    from scipy.spatial import cKDTree  # local: scipy.spatial costs ~1 s to import
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    tree = cKDTree(pts)
+    nn = tree.query(pts, k=2)[0][:, 1] if len(pts) > 1 else np.ones(1)
+    cell = float(max(spacing * np.median(nn), 1e-9))
+    grid = grid_index(pts, max(float(np.ptp(pts, 0).max()) / 16, cell))
+    margin = band * cell
+    origin = pts.min(0) - margin
+    dims = np.ceil((pts.max(0) + margin - origin) / cell).astype(np.int64) + 1
+    axes = [origin[a] + (np.arange(dims[a]) + 0.5) * cell for a in range(3)]
+    centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    near = cKDTree(grid.points).query(centres)[0]
+    kept = np.flatnonzero(near <= margin)
+    reach = near[kept] + np.sqrt(3.0) * cell * (1 + 1e-9) + 1e-12  # d(c) + 2h, with room for rounding
+    lists = cKDTree(grid.points).query_ball_point(centres[kept], reach)
+    counts = np.zeros(len(centres), dtype=np.int64)
+    counts[kept] = [len(x) for x in lists]
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    rows = np.fromiter((r for x in lists for r in x), dtype=np.int32, count=int(starts[-1]))
+    return SurfaceGrid(origin.astype(np.float64), dims, cell, starts, rows, grid)
+
+
+@njit(cache=True)
+def _surface_distances(queries, origin, dims, cell, starts, rows, points, gstarts, gorigin, gdims, gcell):
+    out = np.empty(queries.shape[0], dtype=np.float64)
+    n0, n1, n2 = dims[0], dims[1], dims[2]
+    for i in range(queries.shape[0]):
+        q0, q1, q2 = queries[i, 0], queries[i, 1], queries[i, 2]
+        c0 = int(np.floor((q0 - origin[0]) / cell))
+        c1 = int(np.floor((q1 - origin[1]) / cell))
+        c2 = int(np.floor((q2 - origin[2]) / cell))
+        c = (c0 * n1 + c1) * n2 + c2
+        if 0 <= c0 < n0 and 0 <= c1 < n1 and 0 <= c2 < n2 and starts[c + 1] > starts[c]:
+            best = np.inf
+            for k in range(starts[c], starts[c + 1]):
+                r = rows[k]
+                d0, d1, d2 = points[r, 0] - q0, points[r, 1] - q1, points[r, 2] - q2
+                d = d0 * d0 + d1 * d1 + d2 * d2
+                if d < best:
+                    best = d
+        else:  # away from the surface: the ring search of the bucket grid
+            best = grid_nearest(points, gstarts, gorigin, gdims, gcell, q0, q1, q2)[1]
+        out[i] = np.sqrt(best)
+    return out
+
+
+def surface_distances(queries: np.ndarray, sg: SurfaceGrid) -> np.ndarray:
+    """(N,) distance from each of the (N, 3) ``queries`` to the nearest of a ``SurfaceGrid`` 's points."""
+    g = sg.grid
+    return _surface_distances(np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3), sg.origin, sg.dims,
+                              sg.cell, sg.starts, sg.rows, g.points, g.starts, g.origin, g.dims, g.cell)

@@ -196,7 +196,9 @@ def warm_up_kernels() -> None:
     metrics and quality signals, on a tiny input: what ``scripts/setup.sh`` calls so that no
     command compiles them later."""
     from trackagent.agent.kernel import knn_normals, run_agent, run_gn  # local: numba (~0.5 s) only when asked
-    from trackagent.nearest import grid_distances, grid_index, nearest_distances, neighbour_table, posed_errors, sort_by_x  # local: as above
+    from trackagent.nearest import (  # local: as above
+        nearest_distances, neighbour_table, posed_errors, sort_by_x, surface_distances, surface_grid)
+    from trackagent.score.kernels import projection_counts  # local: as above
 
     net, _ = load_agent(default_checkpoint())
     rng = np.random.default_rng(0)
@@ -208,7 +210,8 @@ def warm_up_kernels() -> None:
     pts = src[0].astype(np.float64)
     nearest_distances(pts, sort_by_x(pts), pts)  # ADI's fallback search (trackagent.score.metrics), float64
     posed_errors(pts, np.eye(4), np.eye(4), *neighbour_table(pts, 4), 1.0)  # ADD / ADI
-    grid_distances(pts, *grid_index(pts, 0.5))  # the quality signals' search (trackagent.score.quality)
+    surface_distances(pts, surface_grid(pts))  # the quality signals' search (trackagent.score.quality)
+    projection_counts(np.eye(4), pts, np.ones((4, 4), dtype=np.float32), np.eye(3), 0.01, 0.02)  # and their projection
     run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
     run_gn(src, grid, 2, 2, True)
     run_gn(src, cloud, 2, 2, False)

@@ -20,6 +20,7 @@ random stream, so poses are the same with or without them:
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -76,23 +77,22 @@ def spin_ambiguity(model: ObjectModel) -> float:
 
 
 class SurfaceIndex:
-    """Nearest-neighbour queries against each model's surface points, bucketed once per object in
-    a grid of 16 cells along its longest side (``trackagent.nearest.grid_index``)."""
-
-    CELLS = 16
-
-    def __init__(self):
-        self._grids: dict[int, object] = {}
+    """Nearest-neighbour queries against each model's surface points: a ``nearest.SurfaceGrid``
+    built once per model (0.1-0.4 s) and kept for the process. 0.2-0.3 ms for a 1,024-point
+    segment against 2,048 points, where a k-d tree query took 1.7-2.5 ms (2-core dev machine)."""
 
     def distances(self, model: ObjectModel, pts_in_model: np.ndarray) -> np.ndarray:
         """(N,) distance (metres) of each point to the nearest of the model's surface points."""
-        from trackagent.nearest import grid_distances, grid_index  # local: numba (~0.5 s) not at the CLI's start
+        from trackagent.nearest import surface_distances  # local: numba (~0.5 s) not at the CLI's start
 
-        grid = self._grids.get(model.obj_id)
-        if grid is None:
-            extent = float(np.ptp(model.points, 0).max()) if len(model.points) else 1.0
-            grid = self._grids[model.obj_id] = grid_index(model.points, max(extent, 1e-6) / self.CELLS)
-        return grid_distances(np.ascontiguousarray(pts_in_model, dtype=np.float64), *grid)
+        return surface_distances(pts_in_model, _surface_grid(model))
+
+
+@functools.lru_cache(maxsize=64)
+def _surface_grid(model: ObjectModel):
+    from trackagent.nearest import surface_grid  # local: as above
+
+    return surface_grid(model.points)
 
 
 def empty_quality() -> dict[str, float]:
@@ -114,23 +114,16 @@ def pose_quality(model: ObjectModel, pose: np.ndarray, start: np.ndarray, segmen
         d = index.distances(model, transform_points(invert_transform(pose), segment))
         q["fit_5mm"] = float((d < 0.005).mean())
         q["fit_median_mm"] = float(min(np.median(d) * 1000.0, 100.0))
-    cam = transform_points(pose, model.points)
-    z = cam[:, 2]
-    front = z > 1e-3
-    h, w = depth.shape
-    u = np.full(len(cam), -1, dtype=np.int64)
-    v = np.full(len(cam), -1, dtype=np.int64)
-    u[front] = np.floor(K[0, 0] * cam[front, 0] / z[front] + K[0, 2] + 0.5).astype(np.int64)
-    v[front] = np.floor(K[1, 1] * cam[front, 1] / z[front] + K[1, 2] + 0.5).astype(np.int64)
-    inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    obs = np.zeros(len(cam))
-    obs[inside] = depth[v[inside], u[inside]]
-    valid = inside & (obs > 0)
-    q["proj_inside"] = float(valid.mean())
-    if valid.any():
-        dz = obs[valid] - z[valid]
-        q["proj_consistent"] = float((np.abs(dz) < CONSISTENT_M).mean())
-        q["proj_front"] = float((dz > FRONT_M).mean())
+    from trackagent.score.kernels import projection_counts  # local: numba (~0.5 s) not at the CLI's start
+
+    n_valid, n_consistent, n_front = projection_counts(np.ascontiguousarray(pose, dtype=np.float64),
+                                                       np.ascontiguousarray(model.points, dtype=np.float64),
+                                                       depth, np.ascontiguousarray(K, dtype=np.float64),
+                                                       CONSISTENT_M, FRONT_M)
+    q["proj_inside"] = n_valid / len(model.points) if len(model.points) else math.nan
+    if n_valid:
+        q["proj_consistent"] = n_consistent / n_valid
+        q["proj_front"] = n_front / n_valid
     delta = invert_transform(start) @ pose
     q["jump_deg"] = float(np.degrees(rotation_angle(delta[:3, :3])))
     q["jump_mm"] = float(np.linalg.norm(pose[:3, 3] - start[:3, 3]) * 1000.0)
