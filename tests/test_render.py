@@ -178,8 +178,10 @@ def test_boxes_hold_the_masks_and_the_cropped_render_equals_the_full_one(rendere
 
 
 def test_masks_without_incidence_equal_those_with_it(renderer):
-    """The loop's program (no incidence output, no screen-space derivatives) draws the same
-    depth and ids as the synthetic data's."""
+    """The loop's program (no incidence output, no screen-space derivatives, closed meshes'
+    back faces culled) draws the same ids as the synthetic data's, and the same depth except
+    where a back face's fragment came out nearer than the front face's at a silhouette (float
+    rounding): there the nearest front face's, which lies behind."""
     renderer.resize(160, 120)
     K = intrinsics(160, 120, 150.0)
     rng = np.random.default_rng(8)
@@ -189,8 +191,8 @@ def test_masks_without_incidence_equal_those_with_it(renderer):
                  for name in ("box", "sphere", "box")]
         a, b = renderer.render(K, poses), renderer.render(K, poses, incidence=True)
         assert a.incidence is None and b.incidence is not None
-        np.testing.assert_array_equal(a.depth, b.depth)
         np.testing.assert_array_equal(a.instance, b.instance)
+        assert (a.depth >= b.depth).all() and (a.depth == b.depth).mean() > 0.999
 
 
 def test_boxes_from_hull_vertices_equal_boxes_from_every_vertex(egl_renderer_cls):
@@ -217,5 +219,46 @@ def test_boxes_from_hull_vertices_equal_boxes_from_every_vertex(egl_renderer_cls
                 np.testing.assert_array_equal(r.boxes(K, [("hull", T)]), r2.boxes(K, [("all", T)]))
         finally:
             r2.release()
+    finally:
+        r.release()
+
+
+def test_cull_mode_only_for_closed_consistent_meshes():
+    """Back faces are skipped (masks only) for a closed mesh wound counter-clockwise outside,
+    front faces for one wound the other way; an open mesh or closed parts wound both ways: none."""
+    from trackagent.render import _cull_mode
+
+    box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    assert _cull_mode(box.vertices, box.faces) == "back"
+    assert _cull_mode(box.vertices, box.faces[:, ::-1]) == "front"
+    assert _cull_mode(QUAD_V, QUAD_F) is None
+    holed = box.faces[1:]
+    assert _cull_mode(box.vertices, holed) is None
+    both = np.concatenate([box.faces, box.faces[:, ::-1] + len(box.vertices)])
+    assert _cull_mode(np.concatenate([box.vertices, box.vertices * 2]), both) is None
+
+
+def test_culled_masks_of_closed_meshes_equal_the_unculled(egl_renderer_cls):
+    """A closed mesh's masks with its back (or, wound inward, front) faces culled are those of
+    the same mesh drawn whole (the synthetic data's program never culls), objects occluding
+    each other included; a quad seen from behind is still drawn."""
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    torus = trimesh.creation.torus(major_radius=0.05, minor_radius=0.02)
+    K = intrinsics(160, 120, 150.0)
+    r = egl_renderer_cls(160, 120)
+    try:
+        r.add_mesh("torus", torus.vertices, torus.faces)
+        r.add_mesh("inward", sphere.vertices, sphere.faces[:, ::-1])
+        r.add_mesh("quad", QUAD_V * 0.05, QUAD_F)
+        assert (r._cull["torus"], r._cull["inward"], r._cull["quad"]) == ("back", "front", None)
+        rng = np.random.default_rng(12)
+        for _ in range(20):
+            poses = [(name, make_transform(rotation_from_axis_angle(rng.normal(size=3)),
+                                           [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.3, 0.6)]))
+                     for name in ("torus", "inward", "torus")]
+            culled, whole = r.render(K, poses), r.render(K, poses, incidence=True)
+            np.testing.assert_array_equal(culled.instance, whole.instance)
+        behind = make_transform(rotation_from_axis_angle([0.0, np.pi, 0.0]), [0, 0, 0.5])
+        assert (r.render(K, [("quad", behind)]).instance == 0).sum() > 100
     finally:
         r.release()

@@ -9,7 +9,9 @@ a GL projection with pixel centres at integer OpenCV coordinates, so masks line 
 ``geometry.project_points``.
 
 The rows of the framebuffer are laid out top-to-bottom (window y = OpenCV v + 0.5), which
-mirrors the winding order; face culling is therefore off (meshes need not be closed or
+mirrors the winding order (counter-clockwise model faces turn clockwise on screen). Face
+culling is off, except for the masks of closed meshes (``render`` without incidence; see
+``_cull_mode``); other meshes need not be closed or
 consistently oriented anyway).
 
 One GL context is created lazily per process and shared by every ``Renderer``.
@@ -73,6 +75,34 @@ def _fragment_shader(incidence: bool) -> str:
     head, rest = _FRAGMENT_SHADER.split("\n", 2)[1:]
     return f"{head}\n{'#define INCIDENCE' if incidence else ''}\n{rest}"
 
+
+
+def _cull_mode(vertices: np.ndarray, faces: np.ndarray) -> str | None:
+    """Which faces the masks may skip: ``"back"`` for a closed, consistently wound mesh with its
+    faces counter-clockwise seen from outside (positive signed volume), ``"front"`` for one wound
+    the other way, None for any other mesh (open, or inconsistent: every face may be seen).
+    Every directed edge of a closed consistent mesh appears once and its reverse once; each
+    connected part's signed volume must have the same sign. On a
+    closed mesh a back face is never the nearest surface inside the silhouette, so the masks are
+    the same; llvmpipe then sets up half the triangles (the mask render 25-30 % faster here)."""
+    if len(faces) < 4:
+        return None
+    f = np.asarray(faces, dtype=np.int64)
+    n = int(f.max()) + 1
+    a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
+    edges = np.sort(a * n + b)
+    if len(np.unique(edges)) != len(edges) or not np.array_equal(edges, np.sort(b * n + a)):
+        return None
+    from scipy.sparse import coo_matrix  # local: scipy.sparse only when a mesh is added
+    from scipy.sparse.csgraph import connected_components
+
+    v = np.asarray(vertices, dtype=np.float64)
+    _, label = connected_components(coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)
+    volume = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]]))
+    parts = np.bincount(label[f[:, 0]], weights=volume)[np.unique(label[f[:, 0]])]
+    if (parts > 0).all():  # each closed part wound the same way: the sign of its volume
+        return "back"
+    return "front" if (parts < 0).all() else None
 
 
 def _extreme_vertices(vertices: np.ndarray) -> np.ndarray:
@@ -169,6 +199,7 @@ class Renderer:
                       for inc in (False, True)}
         self._meshes: dict[Hashable, tuple] = {}
         self._vertices: dict[Hashable, np.ndarray] = {}
+        self._cull: dict[Hashable, str | None] = {}
         self._fbo_parts: tuple = ()
         self._query = None
         self.fbo = None
@@ -213,12 +244,14 @@ class Renderer:
                      for inc in (False, True))
         self._meshes[key] = (*vaos, vbo, ibo)
         self._vertices[key] = _extreme_vertices(vertices.astype(np.float64))
+        self._cull[key] = _cull_mode(vertices, faces)
 
     def remove_mesh(self, key: Hashable) -> None:
         """Free the buffers of ``key`` (no-op when unknown)."""
         for obj in self._meshes.pop(key, ()):
             obj.release()
         self._vertices.pop(key, None)
+        self._cull.pop(key, None)
 
     def __contains__(self, key: Hashable) -> bool:
         return key in self._meshes
@@ -280,6 +313,13 @@ class Renderer:
             raise KeyError(f"mesh {key!r} was not added to the renderer (call add_mesh first)")
         T = np.asarray(cam_from_model, dtype=np.float64).reshape(4, 4)
         prog = self.progs[incidence]
+        cull = None if incidence else self._cull[key]  # masks only: the synthetic data stay as they were
+        if cull is None:
+            self.ctx.disable(self.ctx.CULL_FACE)
+        else:
+            self.ctx.enable(self.ctx.CULL_FACE)
+            self.ctx.front_face = "cw"  # counter-clockwise in the model is clockwise in the flipped rows
+            self.ctx.cull_face = cull
         prog["mvp"].write((proj @ T).T.astype("f4").tobytes())
         prog["mv"].write(T.T.astype("f4").tobytes())
         prog["instance"].value = instance
