@@ -107,7 +107,7 @@ fi
 # it in under a second). Built here so that no `track`, `eval` or test process compiles it;
 # again only when kernel.py or the compiled loops of the metrics change (its own stamp).
 kfiles="trackagent/agent/kernel.py trackagent/nearest.py trackagent/score/kernels.py"
-kstamp=".venv/.kernel-$(cat $kfiles 2>/dev/null | sha256sum | cut -c1-12)"
+kstamp=".venv/.kernel-$( (cat $kfiles 2>/dev/null || true) | sha256sum | cut -c1-12)"
 if [ -f "$kstamp" ]; then
   step "alignment kernel already built for these sources ($kstamp): skipped"
 else
