@@ -179,3 +179,26 @@ def test_previous_segment_normals_are_torch_s():
     pts = (u * [0.8, 0.5, 0.3] + rng.normal(scale=0.003, size=u.shape)).astype(np.float32)
     ours, ref = kernel.knn_normals(pts, 10), knn_normals(torch.from_numpy(pts)).numpy()
     assert np.allclose(ours, ref, atol=1e-4)
+
+
+def test_previous_segment_neighbours_are_the_brute_force_scan_s():
+    """``_nearest_k`` (the x-sorted search behind the kernel's normals) returns the k nearest rows
+    in the brute-force scan's order — float32 squared distance, then row — duplicated points
+    (exact ties) and rows sharing an x included, so the normals are those of that scan bit for bit."""
+    rng = np.random.default_rng(1)
+    for trial in range(6):
+        P = rng.normal(size=(128, 3)).astype(np.float32)
+        P[100:120] = P[:20]  # duplicates: ties at distance 0 and between twins
+        P[60:70, 0] = P[0, 0]  # the same x
+        order = np.argsort(P[:, 0], kind="mergesort")
+        pos = np.empty(len(P), dtype=np.int64)
+        pos[order] = np.arange(len(P))
+        k = [1, 5, 10, 16, 64, 128][trial]
+        best, idx = np.empty(k, dtype=np.float32), np.empty(k, dtype=np.int64)
+        for i in range(len(P)):
+            kernel._nearest_k(P, order, pos, i, best, idx)
+            d = P - P[i]
+            d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
+            ref = np.lexsort((np.arange(len(P)), d2))[:k]
+            np.testing.assert_array_equal(idx, ref)
+            np.testing.assert_array_equal(best, d2[ref])

@@ -179,9 +179,10 @@ def test_boxes_hold_the_masks_and_the_cropped_render_equals_the_full_one(rendere
 
 def test_masks_without_incidence_equal_those_with_it(renderer):
     """The loop's program (no incidence output, no screen-space derivatives, closed meshes'
-    back faces culled) draws the same ids as the synthetic data's, and the same depth except
-    where a back face's fragment came out nearer than the front face's at a silhouette (float
-    rounding): there the nearest front face's, which lies behind."""
+    back faces culled) draws the same ids as the synthetic data's here (a silhouette pixel may
+    differ in rare cases: ``render._cull_mode``), and the same depth except where a back face's
+    fragment came out nearer than the front face's at a silhouette (float rounding): there the
+    nearest front face's, which lies behind."""
     renderer.resize(160, 120)
     K = intrinsics(160, 120, 150.0)
     rng = np.random.default_rng(8)

@@ -83,8 +83,12 @@ def _cull_mode(vertices: np.ndarray, faces: np.ndarray) -> str | None:
     the other way, None for any other mesh (open, or inconsistent: every face may be seen).
     Every directed edge of a closed consistent mesh appears once and its reverse once; each
     connected part's signed volume must have the same sign. On a
-    closed mesh a back face is never the nearest surface inside the silhouette, so the masks are
-    the same; llvmpipe then sets up half the triangles (the mask render 25-30 % faster here)."""
+    closed mesh the front faces cover the silhouette and a back face is never the nearest
+    surface, so the masks are the same but for a rare pixel whose centre lies on a silhouette
+    edge, which float rounding gives to the back face only (0 of 2.9 M mask pixels over 170
+    renders of the 17 closed YCB-V meshes; one frame of the replica evaluation's ICP run); the
+    depth differs where a back face's fragment rounded nearer. llvmpipe then sets up half the
+    triangles (the mask render 25-30 % faster here)."""
     if len(faces) < 4:
         return None
     f = np.asarray(faces, dtype=np.int64)

@@ -319,30 +319,64 @@ def _icp(src, w_in, J, r, dist, kind, cloud, grid, base, R, iterations, out):
 
 
 @njit(cache=True)
+def _nearest_k(P, order, pos, i, best, idx):
+    """The k = len(idx) nearest rows of the (M, 3) cloud P to its row i (itself included), in
+    the order of a brute-force scan (squared distance, then row) into ``idx`` / ``best``:
+    searched in the x order ``order`` (``pos`` its inverse) outwards from row i, each side
+    until the x gap alone exceeds the k-th distance (a float32 sum of squares is never below
+    its first term)."""
+    M, k = P.shape[0], idx.shape[0]
+    best[:] = np.inf
+    idx[:] = M
+    lo, hi = pos[i] - 1, pos[i]
+    while lo >= 0 or hi < M:
+        for side in range(2):
+            s = hi if side == 0 else lo
+            if s < 0 or s >= M:
+                continue
+            j = order[s]
+            d0, d1, d2 = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
+            if d0 * d0 > best[k - 1]:  # every later row on this side is farther
+                if side == 0:
+                    hi = M
+                else:
+                    lo = -1
+                continue
+            v = d0 * d0 + d1 * d1 + d2 * d2
+            if v < best[k - 1] or (v == best[k - 1] and j < idx[k - 1]):
+                m = k - 1
+                while m > 0 and (best[m - 1] > v or (best[m - 1] == v and idx[m - 1] > j)):
+                    best[m], idx[m] = best[m - 1], idx[m - 1]
+                    m -= 1
+                best[m], idx[m] = v, j
+            if side == 0:
+                hi += 1
+            else:
+                lo -= 1
+
+
+@njit(cache=True)
 def knn_normals(pts, k):
     """``geo.knn_normals`` of a (B, M, 3) float32 cloud: per point the smallest-eigenvalue eigenvector of
-    its k nearest neighbours' covariance (itself included), oriented away from the centroid."""
+    its k nearest neighbours' covariance (itself included), oriented away from the centroid.
+
+    The neighbours come from ``_nearest_k`` (the x-sorted search): the brute-force scan's
+    neighbours in its order, so the same covariance and eigenvector bit for bit, with 2-3x fewer
+    distances for 128 points (``tests/test_agent_kernel.py``)."""
     B, M = pts.shape[0], pts.shape[1]
     k = min(k, M)
     out = np.empty((B, M, 3), dtype=np.float32)
-    d = np.empty(M, dtype=np.float32)
     idx = np.empty(k, dtype=np.int64)
+    best = np.empty(k, dtype=np.float32)
     for b in range(B):
         P = pts[b]
         c = _centroid(P)
+        order = np.argsort(P[:, 0], kind="mergesort")
+        pos = np.empty(M, dtype=np.int64)
+        for s in range(M):
+            pos[order[s]] = s
         for i in range(M):
-            for j in range(M):
-                d0, d1, d2 = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
-                d[j] = d0 * d0 + d1 * d1 + d2 * d2
-            best = np.full(k, np.inf, dtype=np.float32)  # the k smallest, ascending (insertion)
-            for j in range(M):
-                v = d[j]
-                if v < best[k - 1]:
-                    m = k - 1
-                    while m > 0 and best[m - 1] > v:
-                        best[m], idx[m] = best[m - 1], idx[m - 1]
-                        m -= 1
-                    best[m], idx[m] = v, j
+            _nearest_k(P, order, pos, i, best, idx)
             mean = np.zeros(3, dtype=np.float32)
             for m in range(k):
                 for a in range(3):

@@ -198,6 +198,7 @@ def warm_up_kernels() -> None:
     from trackagent.agent.kernel import knn_normals, run_agent, run_gn  # local: numba (~0.5 s) only when asked
     from trackagent.nearest import (  # local: as above
         nearest_distances, neighbour_table, posed_errors, sort_by_x, surface_distances, surface_grid)
+    from trackagent.pixels import masked_points  # local: as above
     from trackagent.score.kernels import projection_counts  # local: as above
 
     net, _ = load_agent(default_checkpoint())
@@ -212,6 +213,7 @@ def warm_up_kernels() -> None:
     posed_errors(pts, np.eye(4), np.eye(4), *neighbour_table(pts, 4), 1.0)  # ADD / ADI
     surface_distances(pts, surface_grid(pts))  # the quality signals' search (trackagent.score.quality)
     projection_counts(np.eye(4), pts, np.ones((4, 4), dtype=np.float32), np.eye(3), 0.01, 0.02)  # and their projection
+    masked_points(np.ones((4, 4), dtype=np.float32), np.eye(3), np.ones((4, 4), dtype=bool))  # the loop's back-projection
     run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
     run_gn(src, grid, 2, 2, True)
     run_gn(src, cloud, 2, 2, False)

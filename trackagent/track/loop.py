@@ -20,7 +20,6 @@ from trackagent.data.frame import Frame
 from trackagent.data.objects import ObjectModel, decimated_mesh
 from trackagent.geometry import (
     depth_points_normals,
-    depth_to_points,
     perturb_transform,
     sample_points,
     scale_intrinsics,
@@ -301,8 +300,10 @@ class TrackingLoop:
                 n_points[oid] = 0
                 events.setdefault(oid, "empty_segment")
                 continue
-            with section("segment"):  # depth_to_points skips the pixels without depth itself
-                pts = depth_to_points(depth[crop.box], frame.K, crop.mask, origin=crop.origin)
+            with section("segment"):  # depth_to_points' numbers (pixels without depth skipped), compiled
+                from trackagent.pixels import masked_points  # local: numba (~0.5 s) not at the CLI's start
+
+                pts = masked_points(depth[crop.box], frame.K, crop.mask, origin=crop.origin)
             n_points[oid] = len(pts)
             if len(pts) < self.config.min_segment_points:
                 events.setdefault(oid, "empty_segment")
