@@ -177,6 +177,14 @@ def test_boxes_hold_the_masks_and_the_cropped_render_equals_the_full_one(rendere
     assert out.boxes.tolist() == [[0, 0, 0, 0]] and (out.instance == -1).all() and (out.depth == 0).all()
 
 
+def _random_poses(rng, names, lateral: float, depth: tuple[float, float]) -> list:
+    """``(name, cam_from_model)`` per name: a random rotation, x and y within ``lateral`` m
+    (y 2/3 of it), z within ``depth``."""
+    return [(name, make_transform(rotation_from_axis_angle(rng.normal(size=3)),
+                                  [rng.uniform(-lateral, lateral), rng.uniform(-lateral, lateral) * 2 / 3,
+                                   rng.uniform(*depth)])) for name in names]
+
+
 def test_masks_without_incidence_equal_those_with_it(renderer):
     """The loop's program (no incidence output, no screen-space derivatives, closed meshes'
     back faces culled) draws the same ids as the synthetic data's here (a silhouette pixel may
@@ -187,9 +195,7 @@ def test_masks_without_incidence_equal_those_with_it(renderer):
     K = intrinsics(160, 120, 150.0)
     rng = np.random.default_rng(8)
     for _ in range(10):
-        poses = [(name, make_transform(rotation_from_axis_angle(rng.normal(size=3)),
-                                       [rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(0.4, 1.2)]))
-                 for name in ("box", "sphere", "box")]
+        poses = _random_poses(rng, ("box", "sphere", "box"), 0.3, (0.4, 1.2))
         a, b = renderer.render(K, poses), renderer.render(K, poses, incidence=True)
         assert a.incidence is None and b.incidence is not None
         np.testing.assert_array_equal(a.instance, b.instance)
@@ -254,9 +260,7 @@ def test_culled_masks_of_closed_meshes_equal_the_unculled(egl_renderer_cls):
         assert (r._cull["torus"], r._cull["inward"], r._cull["quad"]) == ("back", "front", None)
         rng = np.random.default_rng(12)
         for _ in range(20):
-            poses = [(name, make_transform(rotation_from_axis_angle(rng.normal(size=3)),
-                                           [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.3, 0.6)]))
-                     for name in ("torus", "inward", "torus")]
+            poses = _random_poses(rng, ("torus", "inward", "torus"), 0.1, (0.3, 0.6))
             culled, whole = r.render(K, poses), r.render(K, poses, incidence=True)
             np.testing.assert_array_equal(culled.instance, whole.instance)
         behind = make_transform(rotation_from_axis_angle([0.0, np.pi, 0.0]), [0, 0, 0.5])
