@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from trackagent.nearest import grid_distances, grid_index, grid_nearest, neighbour_table
+from trackagent.nearest import grid_index, grid_nearest, neighbour_table
 
 
 def _brute(queries, points):
@@ -18,7 +18,7 @@ def _shell(rng, n):
 
 
 @pytest.mark.parametrize("cell", [0.003, 0.01, 0.05, 1.0])
-def test_grid_distances_equal_brute_force(cell):
+def test_grid_nearest_equals_brute_force(cell):
     """Exact for queries on the surface, off it, far outside the grid (every side) and for one
     cell holding every point (cell larger than the set)."""
     rng = np.random.default_rng(0)
@@ -28,7 +28,8 @@ def test_grid_distances_equal_brute_force(cell):
                               rng.uniform(-0.1, 0.1, size=(100, 3)),
                               rng.normal(size=(20, 3)),  # mostly far outside the grid
                               pts[50:60]])  # on points exactly: distance 0
-    np.testing.assert_allclose(grid_distances(queries, *grid), _brute(queries, pts)[0], rtol=0, atol=1e-15)
+    got = np.sqrt([grid_nearest(*grid, *q)[1] for q in queries])
+    np.testing.assert_allclose(got, _brute(queries, pts)[0], rtol=0, atol=1e-15)
 
 
 def test_grid_nearest_row_and_bound():

@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["sort_by_x", "nearest_sorted", "nearest_distances", "neighbour_table",
-           "posed_errors", "Grid", "grid_index", "grid_nearest", "grid_distances", "SurfaceGrid", "surface_grid",
+           "posed_errors", "Grid", "grid_index", "grid_nearest", "SurfaceGrid", "surface_grid",
            "surface_distances"]
 
 
@@ -152,15 +152,6 @@ def grid_nearest(points, starts, origin, dims, cell, q0, q1, q2, bound=np.inf):
                         best, arg = _scan_cell(points, starts, base + c2 + r, q0, q1, q2, best, arg)
         r += 1
     return arg, best
-
-
-@njit(cache=True)
-def grid_distances(queries, points, starts, origin, dims, cell):
-    """(N,) distance from each of the (N, 3) ``queries`` to the nearest point of a ``Grid``."""
-    out = np.empty(queries.shape[0], dtype=np.float64)
-    for i in range(queries.shape[0]):
-        out[i] = np.sqrt(grid_nearest(points, starts, origin, dims, cell, queries[i, 0], queries[i, 1], queries[i, 2])[1])
-    return out
 
 
 def neighbour_table(points: np.ndarray, k: int = 32) -> tuple[np.ndarray, np.ndarray]:
