@@ -112,7 +112,8 @@ def _cull_mode(vertices: np.ndarray, faces: np.ndarray) -> str | None:
 def _extreme_vertices(vertices: np.ndarray) -> np.ndarray:
     """The vertices of the convex hull of (V, 3) ``vertices`` (all of them when the hull is flat
     or there are few): a pinhole projection takes its extremes in u and v at hull vertices (seen
-    from in front), so ``Renderer.boxes`` projects these only (~15 % of a YCB mesh's)."""
+    from in front), so ``Renderer.boxes`` projects these only (of the 21 YCB-V meshes decimated
+    to 4,000 faces for the masks: 8-55 % of the vertices, median 14 %)."""
     if len(vertices) < 64:
         return vertices
     from scipy.spatial import ConvexHull, QhullError  # local: scipy.spatial costs ~1 s to import
