@@ -105,14 +105,17 @@ fi
 # The alignment kernel (trackagent/agent/kernel.py, numba): its machine code is built once and
 # cached beside the module (~70 s for the shipped agent's and gn's; after that a process loads
 # it in under a second). Built here so that no `track`, `eval` or test process compiles it;
-# again only when kernel.py or the compiled loops of the metrics change (its own stamp).
-kfiles="trackagent/agent/kernel.py trackagent/nearest.py trackagent/score/kernels.py trackagent/pixels.py"
+# again only when kernel.py or the other compiled loops (metrics, ICP) change (its own stamp).
+kfiles="trackagent/agent/kernel.py trackagent/nearest.py trackagent/score/kernels.py trackagent/pixels.py trackagent/track/icp_kernel.py"
 kstamp=".venv/.kernel-$( (cat $kfiles 2>/dev/null || true) | sha256sum | cut -c1-12)"
 if [ -f "$kstamp" ]; then
   step "alignment kernel already built for these sources ($kstamp): skipped"
 else
   step "building the alignment kernel (numba; about a minute, once)"
+  # numba keys a cached function on its own file only: one that calls into a changed module
+  # (the ICP kernel into trackagent/nearest.py) would load stale code, so every cache goes
   [ -n "$DRY" ] || rm -f .venv/.kernel-*
+  [ -n "$DRY" ] || find trackagent -path '*/__pycache__/*' \( -name '*.nbi' -o -name '*.nbc' \) -delete
   run .venv/bin/python -c "from trackagent.agent.updater import warm_up_kernels; warm_up_kernels()"
   [ -n "$DRY" ] || touch "$kstamp"
 fi

@@ -39,7 +39,7 @@ def test_profile_writes_stage_keys(tmp_path):
     assert set(runs) == {(t, n, x) for t in ("trackagent", "icp", "gn") for n in (1, 2) for x in ("idle", "loaded")}
     for (tracker, _, _), r in runs.items():
         stages = set(r["stages_mean_ms"])
-        assert {"trackagent": AGENT_STAGES, "gn": GN_STAGES, "icp": {"render", "segment", "open3d_icp"}}[tracker] <= stages
+        assert {"trackagent": AGENT_STAGES, "gn": GN_STAGES, "icp": {"render", "segment", "icp"}}[tracker] <= stages
         assert "id_images" not in stages  # no viewer: the loop builds no instance-id images
         assert all(v >= 0 for v in r["stages_mean_ms"].values())
         # self times: the stages add up to the frame (loop_other takes the rest)

@@ -18,11 +18,13 @@ ALLOWED_LOCAL = {
     # module file -> the trackagent modules it may import inside a function, each for a reason
     # written beside the import (a start-up cost or an optional dependency)
     "run/registry.py": {"trackagent.agent.checkpoint", "trackagent.agent.updater", "trackagent.agent.gn"},
-    "agent/updater.py": {"trackagent.agent.kernel", "trackagent.nearest", "trackagent.score.kernels", "trackagent.pixels"},
+    "agent/updater.py": {"trackagent.agent.kernel", "trackagent.nearest", "trackagent.score.kernels", "trackagent.pixels",
+                         "trackagent.track.icp_kernel"},
     "agent/gn.py": {"trackagent.agent.kernel"},
     "score/metrics.py": {"trackagent.nearest"},
     "score/quality.py": {"trackagent.nearest", "trackagent.score.kernels"},
     "track/loop.py": {"trackagent.pixels"},
+    "track/icp.py": {"trackagent.nearest", "trackagent.track.icp_kernel"},
 }
 
 

@@ -28,7 +28,7 @@ def test_grid_nearest_equals_brute_force(cell):
                               rng.uniform(-0.1, 0.1, size=(100, 3)),
                               rng.normal(size=(20, 3)),  # mostly far outside the grid
                               pts[50:60]])  # on points exactly: distance 0
-    got = np.sqrt([grid_nearest(*grid, *q)[1] for q in queries])
+    got = np.sqrt([grid_nearest(*grid[:5], *q)[1] for q in queries])
     np.testing.assert_allclose(got, _brute(queries, pts)[0], rtol=0, atol=1e-15)
 
 
@@ -39,11 +39,11 @@ def test_grid_nearest_row_and_bound():
     pts = _shell(rng, 300)
     grid = grid_index(pts, 0.01)
     q = np.array([0.07, 0.0, 0.0])
-    row, d2 = grid_nearest(*grid, *q)
+    row, d2 = grid_nearest(*grid[:5], *q)
     ref_d, ref_i = _brute(q[None], pts)
     assert np.sqrt(d2) == pytest.approx(ref_d[0], abs=1e-15)
     np.testing.assert_array_equal(grid.points[row], pts[ref_i[0]])
-    row, d2 = grid_nearest(*grid, *q, 0.5 * ref_d[0] ** 2)
+    row, d2 = grid_nearest(*grid[:5], *q, 0.5 * ref_d[0] ** 2)
     assert row == -1 and d2 == 0.5 * ref_d[0] ** 2
 
 
@@ -54,6 +54,7 @@ def test_grid_index_buckets_every_point_once():
     assert grid.starts[0] == 0 and grid.starts[-1] == len(pts) and np.all(np.diff(grid.starts) >= 0)
     assert len(grid.starts) == np.prod(grid.dims) + 1
     np.testing.assert_array_equal(np.sort(grid.points, axis=0), np.sort(pts, axis=0))
+    np.testing.assert_array_equal(grid.points, pts[grid.order])
 
 
 def test_neighbour_table_rows_are_the_k_nearest_others():

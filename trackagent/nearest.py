@@ -24,7 +24,7 @@ from numba import njit
 
 __all__ = ["sort_by_x", "nearest_sorted", "nearest_distances", "neighbour_table",
            "posed_errors", "Grid", "grid_index", "grid_nearest", "SurfaceGrid", "surface_grid",
-           "surface_distances"]
+           "surface_match", "surface_distances"]
 
 
 def sort_by_x(cloud: np.ndarray) -> np.ndarray:
@@ -98,6 +98,8 @@ class Grid(NamedTuple):
     """(3,) int64 cells per axis."""
     cell: float
     """Cell edge, the unit of the points."""
+    order: np.ndarray
+    """(M,) int64: row r of ``points`` is row ``order[r]`` of the points given."""
 
 
 def grid_index(points: np.ndarray, cell: float) -> Grid:
@@ -110,7 +112,8 @@ def grid_index(points: np.ndarray, cell: float) -> Grid:
     flat = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     order = np.argsort(flat, kind="stable")
     starts = np.searchsorted(flat[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
-    return Grid(np.ascontiguousarray(pts[order]), starts, origin.astype(np.float64), dims.astype(np.int64), float(cell))
+    return Grid(np.ascontiguousarray(pts[order]), starts, origin.astype(np.float64), dims.astype(np.int64), float(cell),
+                order.astype(np.int64))
 
 
 @njit(cache=True)
@@ -225,6 +228,9 @@ class SurfaceGrid(NamedTuple):
     away from the surface, searched by ``grid``)."""
     rows: np.ndarray
     """int32 rows of ``grid.points``."""
+    cands: np.ndarray
+    """(len(rows), 3) float64: ``grid.points[rows]``, each cell's candidates side by side (read
+    in one sweep: 2-3x faster than through ``rows``)."""
     grid: Grid
     """The points bucketed in 16 cells along their longest side (``grid_index``): the queries
     away from the surface (rows of ``rows`` index its points)."""
@@ -257,12 +263,17 @@ def surface_grid(points: np.ndarray, spacing: float = 2.0, band: float = 3.0) ->
     counts[kept] = [len(x) for x in lists]
     starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     rows = np.fromiter((r for x in lists for r in x), dtype=np.int32, count=int(starts[-1]))
-    return SurfaceGrid(origin.astype(np.float64), dims, cell, starts, rows, grid)
+    return SurfaceGrid(origin.astype(np.float64), dims, cell, starts, rows, np.ascontiguousarray(grid.points[rows]), grid)
 
 
 @njit(cache=True)
-def _surface_distances(queries, origin, dims, cell, starts, rows, points, gstarts, gorigin, gdims, gcell):
-    out = np.empty(queries.shape[0], dtype=np.float64)
+def surface_match(queries, bound, origin, dims, cell, starts, rows, cands, points, gstarts, gorigin, gdims, gcell,
+                  out_rows, out_d2):
+    """For each of the (N, 3) ``queries``: the row of a ``SurfaceGrid`` 's points (``grid.points``)
+    nearest to it into ``out_rows`` (-1 when none is closer than the squared ``bound``) and its
+    squared distance into ``out_d2``: the candidates of the query's cell, or the ring search of
+    the bucket grid away from the surface. One loop over the queries (a call per query costs
+    more than the search itself)."""
     n0, n1, n2 = dims[0], dims[1], dims[2]
     for i in range(queries.shape[0]):
         q0, q1, q2 = queries[i, 0], queries[i, 1], queries[i, 2]
@@ -271,21 +282,23 @@ def _surface_distances(queries, origin, dims, cell, starts, rows, points, gstart
         c2 = int(np.floor((q2 - origin[2]) / cell))
         c = (c0 * n1 + c1) * n2 + c2
         if 0 <= c0 < n0 and 0 <= c1 < n1 and 0 <= c2 < n2 and starts[c + 1] > starts[c]:
-            best = np.inf
+            best, arg = bound, -1
             for k in range(starts[c], starts[c + 1]):
-                r = rows[k]
-                d0, d1, d2 = points[r, 0] - q0, points[r, 1] - q1, points[r, 2] - q2
+                d0, d1, d2 = cands[k, 0] - q0, cands[k, 1] - q1, cands[k, 2] - q2
                 d = d0 * d0 + d1 * d1 + d2 * d2
                 if d < best:
-                    best = d
-        else:  # away from the surface: the ring search of the bucket grid
-            best = grid_nearest(points, gstarts, gorigin, gdims, gcell, q0, q1, q2)[1]
-        out[i] = np.sqrt(best)
-    return out
+                    best, arg = d, k
+            out_rows[i] = rows[arg] if arg >= 0 else -1
+            out_d2[i] = best
+        else:
+            out_rows[i], out_d2[i] = grid_nearest(points, gstarts, gorigin, gdims, gcell, q0, q1, q2, bound)
 
 
 def surface_distances(queries: np.ndarray, sg: SurfaceGrid) -> np.ndarray:
     """(N,) distance from each of the (N, 3) ``queries`` to the nearest of a ``SurfaceGrid`` 's points."""
+    q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    rows, d2 = np.empty(len(q), dtype=np.int64), np.empty(len(q))
     g = sg.grid
-    return _surface_distances(np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3), sg.origin, sg.dims,
-                              sg.cell, sg.starts, sg.rows, g.points, g.starts, g.origin, g.dims, g.cell)
+    surface_match(q, np.inf, sg.origin, sg.dims, sg.cell, sg.starts, sg.rows, sg.cands, g.points, g.starts, g.origin,
+                  g.dims, g.cell, rows, d2)
+    return np.sqrt(d2)

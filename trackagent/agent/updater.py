@@ -193,13 +193,14 @@ class AgentUpdater:
 def warm_up_kernels() -> None:
     """Build (or load) the compiled kernels the agent and ``gn`` run (``trackagent.agent.kernel``:
     one build serves every network shape) and the nearest-neighbour searches of the loop's
-    metrics and quality signals, on a tiny input: what ``scripts/setup.sh`` calls so that no
+    metrics and quality signals and the ``icp`` tracker's ICP, on a tiny input: what ``scripts/setup.sh`` calls so that no
     command compiles them later."""
     from trackagent.agent.kernel import knn_normals, run_agent, run_gn  # local: numba (~0.5 s) only when asked
     from trackagent.nearest import (  # local: as above
         nearest_distances, neighbour_table, posed_errors, sort_by_x, surface_distances, surface_grid)
     from trackagent.pixels import masked_points  # local: as above
     from trackagent.score.kernels import projection_counts  # local: as above
+    from trackagent.track.icp_kernel import icp_point_to_plane, icp_stages  # local: as above
 
     net, _ = load_agent(default_checkpoint())
     rng = np.random.default_rng(0)
@@ -211,7 +212,13 @@ def warm_up_kernels() -> None:
     pts = src[0].astype(np.float64)
     nearest_distances(pts, sort_by_x(pts), pts)  # ADI's fallback search (trackagent.score.metrics), float64
     posed_errors(pts, np.eye(4), np.eye(4), *neighbour_table(pts, 4), 1.0)  # ADD / ADI
-    surface_distances(pts, surface_grid(pts))  # the quality signals' search (trackagent.score.quality)
+    sg = surface_grid(pts)
+    surface_distances(pts, sg)  # the quality signals' search (trackagent.score.quality)
+    g = sg.grid
+    index = (np.ones((len(pts), 3)), sg.origin, sg.dims, sg.cell, sg.starts, sg.rows, sg.cands, g.points, g.starts,
+             g.origin, g.dims, g.cell)
+    icp_stages(pts, np.eye(4), np.array([0.5]), 2, 0.05, *index)  # the icp tracker (trackagent.track.icp)
+    icp_point_to_plane(pts, np.eye(4), 0.5, 2, *index)  # and its traced iterations
     projection_counts(np.eye(4), pts, np.ones((4, 4), dtype=np.float32), np.eye(3), 0.01, 0.02)  # and their projection
     masked_points(np.ones((4, 4), dtype=np.float32), np.eye(3), np.ones((4, 4), dtype=bool))  # the loop's back-projection
     run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)

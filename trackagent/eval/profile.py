@@ -5,7 +5,7 @@ The bench's synthetic scenes (``trackagent.eval.bench``) are tracked from the gr
 with the stage marks of ``trackagent.timing`` active: the loop's (render, visibility, segment,
 sampling, id images, update) and the updaters' own (the agent: inputs, target normals, plane
 terms, grid lookups, nearest neighbours, the per-point MLP, segmentation and policy heads,
-the Gauss-Newton solves and motions, the actions; ICP: open3d's registration calls). Each
+the Gauss-Newton solves and motions, the actions; ICP: its registration calls, compiled or Open3D's). Each
 mark records its *self* time, so a frame's stages add up to its wall time; what no mark
 covers is ``loop_other``. "loaded" runs the same frames while one other CPU-bound process (a
 Python busy loop started here) competes for the cores.

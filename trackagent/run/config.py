@@ -11,7 +11,7 @@ from trackagent.errors import EvalError
 from trackagent.track.config import TrackerConfig
 from trackagent.track.policies import ReinitPolicy, parse_reinit_policy
 
-__all__ = ["AGENT_TRACKERS", "GN_TRACKERS", "TRACKERS", "STEP_SIZE_TRACKERS", "FRAMES", "check_tracker",
+__all__ = ["AGENT_TRACKERS", "GN_TRACKERS", "ICP_TRACKERS", "TRACKERS", "STEP_SIZE_TRACKERS", "FRAMES", "check_tracker",
            "RunConfig"]
 
 AGENT_TRACKERS = {"trackagent": "hybrid", "reg": "reg", "ref": "ref", "early": "early", "late": "late"}
@@ -19,7 +19,10 @@ AGENT_TRACKERS = {"trackagent": "hybrid", "reg": "reg", "ref": "ref", "early": "
 GN_TRACKERS = {"gn": True, "gn-unquantised": False}
 """The agent's Gauss-Newton solve without a network (``trackagent.agent.gn``), and whether its
 steps are quantised to the agent's actions."""
-TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS, "icp")
+ICP_TRACKERS = {"icp": "compiled", "icp-open3d": "open3d"}
+"""Point-to-plane ICP (``trackagent.track.icp``) and its engine: the compiled kernel, or Open3D's
+``registration_icp`` (the same algorithm; they differ by rounding)."""
+TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS, *ICP_TRACKERS)
 STEP_SIZE_TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS)
 """Trackers that report a final step size (what the ``auto`` reinit policy's uncertainty
 part and its sweep parameters need)."""
@@ -40,7 +43,8 @@ class RunConfig:
 
     tracker: str = "trackagent"
     """Pose updater: trackagent (the shipped hybrid agent) | reg | ref | early | late | gn |
-    gn-unquantised (the agent's Gauss-Newton solve, no network) | icp."""
+    gn-unquantised (the agent's Gauss-Newton solve, no network) | icp | icp-open3d (the same
+    ICP in Open3D)."""
     checkpoint: str | None = None
     """Agent checkpoint (default: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"

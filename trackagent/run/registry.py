@@ -1,5 +1,5 @@
 """The updater registry: tracker names (``trackagent``, ``reg``, ``ref``, ``early``, ``late``,
-``gn``, ``gn-unquantised``, ``icp``) and the pose updater each builds, with its checkpoint."""
+``gn``, ``gn-unquantised``, ``icp``, ``icp-open3d``) and the pose updater each builds, with its checkpoint."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import os
 from pathlib import Path
 
 from trackagent.errors import EvalError
-from trackagent.run.config import AGENT_TRACKERS, GN_TRACKERS, STEP_SIZE_TRACKERS, TRACKERS, check_tracker
+from trackagent.run.config import (AGENT_TRACKERS, GN_TRACKERS, ICP_TRACKERS, STEP_SIZE_TRACKERS, TRACKERS,
+                                   check_tracker)
 from trackagent.track.icp import IcpConfig
 
 __all__ = ["AGENT_TRACKERS", "GN_TRACKERS", "TRACKERS", "STEP_SIZE_TRACKERS", "make_updater", "load_updater"]
@@ -22,8 +23,8 @@ def make_updater(name: str, trace_iterations: bool = False, checkpoint: str | Pa
     ``checkpoint`` (default: the shipped ``data/checkpoints/trackagent_<fusion>.pt``); the gn
     trackers need none and take their points, grid and iterations from ``checkpoint``'s config
     when one is given (default: ``GnConfig``'s, the shipped agent's)."""
-    if name == "icp":
-        return IcpConfig(trace_iterations=trace_iterations).build()
+    if name in ICP_TRACKERS:
+        return IcpConfig(trace_iterations=trace_iterations, engine=ICP_TRACKERS[name]).build(name)
     if name in GN_TRACKERS:
         # local: the solve imports torch (~1 s), which ICP-only commands never need
         from trackagent.agent.checkpoint import CheckpointError

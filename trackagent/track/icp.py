@@ -1,7 +1,11 @@
-"""Baseline pose updaters: ICP (open3d legacy point-to-plane, frame-to-model).
+"""Baseline pose updater: point-to-plane ICP, frame-to-model (the ``icp`` and ``icp-open3d`` trackers).
 
-Open3D (Zhou, Park, Koltun, 2018), ``o3d.pipelines.registration.registration_icp``; the
-legacy pipeline is used because the tensor ICP is ~30x slower on this CPU.
+Two engines run the same algorithm, Open3D's (Zhou, Park, Koltun, 2018)
+``o3d.pipelines.registration.registration_icp`` with ``TransformationEstimationPointToPlane``:
+``compiled`` (``trackagent.track.icp_kernel``: the model's points indexed once, every iteration
+of a stage in one compiled call; the ``icp`` tracker) and ``open3d`` itself (the legacy
+pipeline, as the tensor ICP is ~30x slower on this CPU; the ``icp-open3d`` tracker). Both take
+the same model points, sampled by Open3D.
 """
 
 from __future__ import annotations
@@ -17,7 +21,14 @@ from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
 
-__all__ = ["IcpConfig", "IcpUpdater"]
+__all__ = ["ENGINES", "IcpConfig", "IcpUpdater"]
+
+ENGINES = ("compiled", "open3d")
+GRID_SPACING = 1.0
+"""The compiled engine's model index: cells of one median point spacing (``nearest.surface_grid``;
+2,048 model points: 0.5-0.8 s to build, ~9 MB). Its candidate lists are 3x shorter than at
+the quality signals' 2 spacings, and a point-to-plane match then costs ~0.07 ms for 1,024
+points (the k-d tree Open3D builds in every call: ~0.4 ms)."""
 
 
 @dataclass(frozen=True)
@@ -39,23 +50,31 @@ class IcpConfig:
     trace_iterations: bool = False
     """Run one ICP iteration at a time and record the pose after each (for the viewer's
     iteration level; slower)."""
+    engine: str = "compiled"
+    """``compiled`` (``trackagent.track.icp_kernel``) or ``open3d`` (Open3D's own
+    ``registration_icp``): the same algorithm; they differ by rounding."""
 
-    def build(self) -> "IcpUpdater":
-        """The updater these settings describe."""
-        return IcpUpdater(self)
+    def __post_init__(self):
+        if self.engine not in ENGINES:
+            raise ValueError(f"IcpConfig.engine must be one of {', '.join(ENGINES)}, not {self.engine!r}")
+
+    def build(self, name: str = "icp") -> "IcpUpdater":
+        """The updater these settings describe, recording its results as tracker ``name``."""
+        return IcpUpdater(self, name)
 
 
 class IcpUpdater:
     """Frame-to-model ICP: aligns each segment to its model, objects handled one by one."""
 
-    name = "icp"
     points_per_segment = None  # ICP takes the loop's TrackerConfig.points_per_segment
 
-    def __init__(self, config: IcpConfig | None = None):
+    def __init__(self, config: IcpConfig | None = None, name: str = "icp"):
         import open3d as o3d  # local: open3d (~1 s to import) only for ICP
 
         self.config = config or IcpConfig()
+        self.name = name
         self._targets: dict[int, object] = {}
+        self._indexed: dict[int, tuple] = {}
         o3d.utility.set_max_threads(self.config.threads)
 
     def config_dict(self) -> dict:
@@ -80,38 +99,74 @@ class IcpUpdater:
     def update(self, requests: Sequence[UpdateRequest]) -> list[UpdateResult]:
         return [self._update_one(r) for r in requests]
 
-    def _update_one(self, req: UpdateRequest) -> UpdateResult:
+    def _index(self, model: ObjectModel) -> tuple:
+        """The compiled engine's model: its ``SurfaceGrid`` and the normals in the grid's row order,
+        as the kernel's arguments after the source, pose, radius and iterations."""
+        got = self._indexed.get(model.obj_id)
+        if got is None:
+            from trackagent.nearest import surface_grid  # local: numba (~0.5 s) only for this engine
+
+            tgt = self._target(model)
+            sg = surface_grid(np.asarray(tgt.points), spacing=GRID_SPACING)
+            g = sg.grid
+            normals = np.ascontiguousarray(np.asarray(tgt.normals)[g.order])
+            got = (normals, sg.origin, sg.dims, sg.cell, sg.starts, sg.rows, sg.cands, g.points, g.starts, g.origin, g.dims,
+                   g.cell)
+            self._indexed[model.obj_id] = got
+        return got
+
+    def _register(self, src, model: ObjectModel, dist: float, model_from_cam: np.ndarray, iterations: int):
+        """One ``registration_icp`` call of the configured engine: the transformation, fitness,
+        inlier RMSE and the (N,) bool inliers."""
+        if self.config.engine == "compiled":
+            from trackagent.track.icp_kernel import icp_point_to_plane  # local: numba (~0.5 s) only here
+
+            T, fitness, rmse, corr, _ = icp_point_to_plane(src, model_from_cam, dist, iterations, *self._index(model))
+            return T, fitness, rmse, corr >= 0
         import open3d as o3d  # local: open3d (~1 s to import) only for ICP
 
         reg = o3d.pipelines.registration
-        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(req.segment.astype(np.float64)))
-        tgt = self._target(req.model)
+        res = reg.registration_icp(src, self._target(model), dist, model_from_cam,
+                                   reg.TransformationEstimationPointToPlane(),
+                                   reg.ICPConvergenceCriteria(max_iteration=iterations))
+        inliers = np.zeros(len(src.points), dtype=bool)
+        inliers[np.asarray(res.correspondence_set)[:, 0]] = True
+        return np.asarray(res.transformation), float(res.fitness), float(res.inlier_rmse), inliers
+
+    def _update_one(self, req: UpdateRequest) -> UpdateResult:
+        src = np.ascontiguousarray(req.segment, dtype=np.float64)
+        if self.config.engine == "open3d":
+            import open3d as o3d  # local: open3d (~1 s to import) only for ICP
+
+            src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
         model_from_cam = invert_transform(req.cam_from_model)
-        fitness, rmse, corr = 0.0, float("nan"), None
+        fitness, rmse, inliers = 0.0, float("nan"), None
         trace: list[IterationRecord] = []
         steps = self.config.iterations if self.config.trace_iterations else 1
         per_call = 1 if self.config.trace_iterations else self.config.iterations
+        if self.config.engine == "compiled" and not self.config.trace_iterations:  # every stage in one call
+            from trackagent.track.icp_kernel import icp_stages  # local: numba (~0.5 s) only here
+
+            with section("icp"):
+                T, fitness, rmse, corr, kept = icp_stages(src, model_from_cam, np.asarray(self.config.max_correspondence),
+                                                          self.config.iterations, self.config.min_fitness,
+                                                          *self._index(req.model))
+            return UpdateResult(invert_transform(T), (), {"fitness": fitness, "rmse": rmse},
+                                corr >= 0 if kept else None)
         for stage, dist in enumerate(self.config.max_correspondence):
             ok = True
             for _ in range(steps):
-                with section("open3d_icp"):
-                    res = reg.registration_icp(
-                        src, tgt, dist, model_from_cam, reg.TransformationEstimationPointToPlane(),
-                        reg.ICPConvergenceCriteria(max_iteration=per_call))
-                if res.fitness < self.config.min_fitness or not np.isfinite(res.transformation).all():
+                with section("icp"):
+                    T, fit, err, hits = self._register(src, req.model, dist, model_from_cam, per_call)
+                if fit < self.config.min_fitness or not np.isfinite(T).all():
                     ok = False
                     break
-                model_from_cam = np.asarray(res.transformation)
-                fitness, rmse, corr = float(res.fitness), float(res.inlier_rmse), res.correspondence_set
+                model_from_cam, fitness, rmse, inliers = T, fit, err, hits
                 if self.config.trace_iterations:
                     trace.append(IterationRecord(len(trace), invert_transform(model_from_cam),
                                                  {"stage": stage, "max_correspondence_m": dist,
                                                   "fitness": fitness, "rmse_m": rmse}))
             if not ok:
                 break
-        inliers = None
-        if corr is not None:
-            inliers = np.zeros(len(req.segment), dtype=bool)
-            inliers[np.asarray(corr)[:, 0]] = True
         return UpdateResult(invert_transform(model_from_cam), tuple(trace),
                             {"fitness": fitness, "rmse": rmse}, inliers)
