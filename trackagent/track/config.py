@@ -25,9 +25,13 @@ class TrackerConfig:
     """Translation perturbation of every (re)initialisation, millimetres."""
     seed: int = 0
     """Seed for segment sampling and init noise."""
-    render_faces: int | None = 4000
-    """Triangles per object mesh for mask rendering (quadric-decimated copy, ~1 % of the
-    silhouette pixels differ); None renders the full mesh."""
+    render_faces: int | None = 2000
+    """Triangles per object mesh for mask rendering (a quadric-decimated copy); None renders
+    the full mesh. Silhouette pixels that differ from the full mesh's, over the 21 YCB-V
+    objects at 6 random poses 0.9 m away (``benchmarks/mask_faces.py``): 2,000 faces median
+    0.49 %, max 2.6 %; 4,000 faces (the default before) 0.23 %, max 1.2 %. Drawing costs about
+    a millisecond per object less at 2,000 (the render stage is the loop's largest after the
+    update at five objects)."""
     mask_scale: int = 1
     """Render the propagated masks at 1/N of the depth image's width and height and upsample
     them (nearest) to full size: N = 2 draws a quarter of the pixels (the render stage is

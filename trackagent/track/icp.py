@@ -16,6 +16,8 @@ from typing import Sequence
 import numpy as np
 
 from trackagent.data.objects import ObjectModel
+from trackagent.data.paths import cache_root
+from trackagent.files import cached_arrays
 from trackagent.geometry import invert_transform
 from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
@@ -69,13 +71,14 @@ class IcpUpdater:
     points_per_segment = None  # ICP takes the loop's TrackerConfig.points_per_segment
 
     def __init__(self, config: IcpConfig | None = None, name: str = "icp"):
-        import open3d as o3d  # local: open3d (~1 s to import) only for ICP
-
         self.config = config or IcpConfig()
         self.name = name
         self._targets: dict[int, object] = {}
         self._indexed: dict[int, tuple] = {}
-        o3d.utility.set_max_threads(self.config.threads)
+        if self.config.engine == "open3d":
+            import open3d as o3d  # local: open3d (~1 s to import) only for this engine and new models
+
+            o3d.utility.set_max_threads(self.config.threads)
 
     def config_dict(self) -> dict:
         return asdict(self.config)
@@ -101,19 +104,30 @@ class IcpUpdater:
 
     def _index(self, model: ObjectModel) -> tuple:
         """The compiled engine's model: its ``SurfaceGrid`` and the normals in the grid's row order,
-        as the kernel's arguments after the source, pose, radius and iterations."""
+        as the kernel's arguments after the source, pose, radius and iterations. Built once per
+        machine and model (0.5-0.8 s) and kept under ``cache_root()/icp``."""
         got = self._indexed.get(model.obj_id)
         if got is None:
-            from trackagent.nearest import surface_grid  # local: numba (~0.5 s) only for this engine
-
-            tgt = self._target(model)
-            sg = surface_grid(np.asarray(tgt.points), spacing=GRID_SPACING)
-            g = sg.grid
-            normals = np.ascontiguousarray(np.asarray(tgt.normals)[g.order])
-            got = (normals, sg.origin, sg.dims, sg.cell, sg.starts, sg.rows, sg.cands, g.points, g.starts, g.origin, g.dims,
-                   g.cell)
+            key = (f"icp index v1 {self.config.model_points} {GRID_SPACING} {model.obj_id} ".encode()
+                   + np.ascontiguousarray(model.vertices, np.float64).tobytes()
+                   + np.ascontiguousarray(model.faces, np.int64).tobytes())
+            a = cached_arrays(cache_root() / "icp", key, lambda: self._index_arrays(model))
+            got = (a["normals"], a["origin"], a["dims"], float(a["cell"]), a["starts"], a["rows"],
+                   np.ascontiguousarray(a["points"][a["rows"]]), a["points"], a["gstarts"], a["gorigin"], a["gdims"],
+                   float(a["gcell"]))
             self._indexed[model.obj_id] = got
         return got
+
+    def _index_arrays(self, model: ObjectModel) -> dict[str, np.ndarray]:
+        from trackagent.nearest import surface_grid  # local: scipy and numba (~1.5 s) only for a new model
+
+        tgt = self._target(model)
+        sg = surface_grid(np.asarray(tgt.points), spacing=GRID_SPACING)
+        g = sg.grid
+        return {"normals": np.ascontiguousarray(np.asarray(tgt.normals)[g.order]), "origin": sg.origin,
+                "dims": sg.dims, "cell": np.float64(sg.cell), "starts": sg.starts, "rows": sg.rows,
+                "points": g.points, "gstarts": g.starts, "gorigin": g.origin, "gdims": g.dims,
+                "gcell": np.float64(g.cell)}
 
     def _register(self, src, model: ObjectModel, dist: float, model_from_cam: np.ndarray, iterations: int):
         """One ``registration_icp`` call of the configured engine: the transformation, fitness,
