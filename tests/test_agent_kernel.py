@@ -181,6 +181,27 @@ def test_previous_segment_normals_are_torch_s():
     assert np.allclose(ours, ref, atol=1e-4)
 
 
+@pytest.mark.parametrize("spread", [(1.0, 0.5, 1e-3), (1.0, 1.0, 1e-4), (1.0, 1e-4, 1e-4), (1.0, 1.0, 1.0), (3.0, 2.0, 1.0)])
+def test_smallest_eigenvector_is_lapack_s(spread):
+    """The closed-form eigenvector (normals of P_{t-1}) against LAPACK's float64 ``eigh``: surface-,
+    disc-, line-like and isotropic spreads, random orientations. Where the smallest eigenvalue is
+    simple its vector is LAPACK's up to sign; where it is not, any vector of its eigenspace."""
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        lam = np.asarray(spread) * rng.uniform(0.9, 1.1, size=3)
+        A = (R * lam) @ R.T
+        n = kernel.smallest_eigenvector(A.astype(np.float32))
+        assert abs(np.linalg.norm(n) - 1) < 1e-12
+        w, V = np.linalg.eigh(A.astype(np.float32).astype(np.float64))
+        if w[1] - w[0] > 1e-3 * w[2]:
+            assert abs(n @ V[:, 0]) > 1 - 1e-6
+        else:  # a double (or triple) smallest: n within the eigenspace of the small ones
+            small = V[:, w < w[0] + 1e-3 * w[2] + 1e-12]
+            assert np.linalg.norm(small.T @ n) > 1 - 1e-6
+    assert np.array_equal(np.abs(kernel.smallest_eigenvector(np.eye(3, dtype=np.float32))), [1.0, 0.0, 0.0])
+
+
 def test_previous_segment_neighbours_are_the_brute_force_scan_s():
     """``_nearest_k`` (the x-sorted search behind the kernel's normals) returns the k nearest rows
     in the brute-force scan's order — float32 squared distance, then row — duplicated points
