@@ -182,3 +182,29 @@ def test_sigterm_on_load_keeps_finished_scenes(tmp_path, egl_renderer_cls):
     assert "Traceback" not in output
     assert len([ln for ln in output.splitlines() if ln.startswith("interrupted:")]) == 1, output
     assert synth_scene_status(root, cfg) == {48: "done", 49: "missing"}
+
+
+def test_interruptible_turns_a_signal_inside_a_compiled_call_back_into_ctrl_c():
+    """CPython reports a KeyboardInterrupt raised while a C function returns as a SystemError
+    caused by it (a chain of them through numba); ``runtime.interruptible`` raises the
+    KeyboardInterrupt itself, and leaves
+    any other SystemError alone."""
+    from trackagent.runtime import interruptible
+
+    def interrupted():  # as numba's dispatcher after a handler ran inside _numba_unpickle
+        try:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as exc:
+                raise SystemError("<function _numba_unpickle> returned a result with an exception set") from exc
+        except SystemError as exc:
+            raise SystemError("CPUDispatcher(<function icp_stages>) returned a result with an exception set") from exc
+
+    def broken():
+        raise SystemError("something else")
+
+    with pytest.raises(KeyboardInterrupt):
+        interruptible(interrupted)()
+    with pytest.raises(SystemError, match="something else"):
+        interruptible(broken)()
+    assert interruptible(lambda x: x + 1)(1) == 2

@@ -3,6 +3,7 @@ checkpoint hashes — what a run directory records so it can be reproduced."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import platform
@@ -13,7 +14,7 @@ from pathlib import Path
 from trackagent import __version__
 
 __all__ = ["DEFAULT_THREADS", "set_threads", "usable_cores", "oversubscription", "check_parallelism",
-           "package_version", "git_revision", "file_sha256", "provenance", "ThreadsError"]
+           "package_version", "git_revision", "file_sha256", "provenance", "ThreadsError", "interruptible", "interrupted"]
 
 DEFAULT_THREADS = 1
 """Torch CPU threads unless ``--threads`` says otherwise. Measured on the 2-core development
@@ -107,3 +108,34 @@ def provenance(argv: list[str] | None = None) -> dict:
             "command": list(sys.argv if argv is None else argv),
             "python": platform.python_version(), "torch": torch.__version__,
             "threads": torch.get_num_threads()}
+
+
+def interruptible(fn):
+    """``fn`` (a compiled numba function) with a Ctrl-C or SIGTERM that lands during the call
+    raised as the ``KeyboardInterrupt`` it is: when the signal's handler runs while numba's
+    dispatcher is inside the call (e.g. in ``_numba_unpickle``, which compiled code calls back),
+    CPython reports "returned a result with an exception set", a chain of ``SystemError`` s caused
+    by that ``KeyboardInterrupt`` (seen in the ``icp`` tracker's SIGINT and SIGTERM tests), and
+    the CLI's interrupt handling would treat it as a crash."""
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except SystemError as exc:
+            if interrupted(exc):
+                raise KeyboardInterrupt from None
+            raise
+
+    return call
+
+
+def interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` is a ``SystemError`` whose chain of causes holds a ``KeyboardInterrupt``
+    (see ``interruptible``)."""
+    seen = 0
+    while isinstance(exc, SystemError) and seen < 16:
+        exc, seen = exc.__cause__, seen + 1
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+    return False

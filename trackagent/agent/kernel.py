@@ -42,6 +42,7 @@ from numba import njit
 
 from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
 from trackagent.agent.geo import GRID_EXTENT, GridTarget
+from trackagent.runtime import interruptible
 from trackagent.nearest import nearest_sorted, sort_by_x
 
 __all__ = ["agent_frame", "gn_frame", "knn_normals", "network_weights", "run_agent", "run_gn"]
@@ -772,10 +773,10 @@ def run_agent(net, src0: np.ndarray, targets: list, iterations: int, stop_early:
     weights, layout = network_weights(net)
     _limit_blas_threads()
     _announce(agent_frame)
-    return agent_frame(np.ascontiguousarray(src0, dtype=np.float32), np.asarray(kinds, dtype=np.int64),
-                       clouds[0], clouds[1], grid, bases, R, weights, layout, len(net.config.widths),
-                       bool(net.config.final_relu), net.heads[0].trunk_trans is not None, iterations,
-                       net.config.gn_iterations, stop_early)
+    return interruptible(agent_frame)(
+        np.ascontiguousarray(src0, dtype=np.float32), np.asarray(kinds, dtype=np.int64), clouds[0], clouds[1], grid,
+        bases, R, weights, layout, len(net.config.widths), bool(net.config.final_relu),
+        net.heads[0].trunk_trans is not None, iterations, net.config.gn_iterations, stop_early)
 
 
 def run_gn(src0: np.ndarray, target, iterations: int, gn_iterations: int, quantise: bool, stop_early: bool = True):
@@ -784,7 +785,8 @@ def run_gn(src0: np.ndarray, target, iterations: int, gn_iterations: int, quanti
     _announce(gn_frame)
     if isinstance(target, GridTarget):
         grid, bases, R = grid_arrays(target)
-        return gn_frame(src0, 1, _NO_CLOUD, grid, bases, R, iterations, gn_iterations, quantise, stop_early)
+        return interruptible(gn_frame)(src0, 1, _NO_CLOUD, grid, bases, R, iterations, gn_iterations, quantise,
+                                       stop_early)
     cloud = _by_x(target)
-    return gn_frame(src0, 0, cloud, _NO_GRID, np.zeros(len(src0), dtype=np.int64), 0, iterations,
-                    gn_iterations, quantise, stop_early)
+    return interruptible(gn_frame)(src0, 0, cloud, _NO_GRID, np.zeros(len(src0), dtype=np.int64), 0, iterations,
+                                   gn_iterations, quantise, stop_early)

@@ -19,6 +19,7 @@ from trackagent.data.objects import ObjectModel
 from trackagent.data.paths import cache_root
 from trackagent.files import cached_arrays
 from trackagent.geometry import invert_transform
+from trackagent.runtime import interruptible
 from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
@@ -135,7 +136,8 @@ class IcpUpdater:
         if self.config.engine == "compiled":
             from trackagent.track.icp_kernel import icp_point_to_plane  # local: numba (~0.5 s) only here
 
-            T, fitness, rmse, corr, _ = icp_point_to_plane(src, model_from_cam, dist, iterations, *self._index(model))
+            T, fitness, rmse, corr, _ = interruptible(icp_point_to_plane)(src, model_from_cam, dist, iterations,
+                                                                          *self._index(model))
             return T, fitness, rmse, corr >= 0
         import open3d as o3d  # local: open3d (~1 s to import) only for ICP
 
@@ -162,9 +164,9 @@ class IcpUpdater:
             from trackagent.track.icp_kernel import icp_stages  # local: numba (~0.5 s) only here
 
             with section("icp"):
-                T, fitness, rmse, corr, kept = icp_stages(src, model_from_cam, np.asarray(self.config.max_correspondence),
-                                                          self.config.iterations, self.config.min_fitness,
-                                                          *self._index(req.model))
+                T, fitness, rmse, corr, kept = interruptible(icp_stages)(
+                    src, model_from_cam, np.asarray(self.config.max_correspondence), self.config.iterations,
+                    self.config.min_fitness, *self._index(req.model))
             return UpdateResult(invert_transform(T), (), {"fitness": fitness, "rmse": rmse},
                                 corr >= 0 if kept else None)
         for stage, dist in enumerate(self.config.max_correspondence):

@@ -25,6 +25,7 @@ from trackagent.geometry import (
     scale_intrinsics,
 )
 from trackagent.render import Renderer, RenderOutput
+from trackagent.runtime import interruptible
 from trackagent.score.metrics import pose_errors_mm
 from trackagent.score.quality import STEP_WINDOW, SurfaceIndex, detector_signals, pose_quality, spin_ambiguity
 from trackagent.timing import section
@@ -440,7 +441,7 @@ class TrackingSession:
                              t.policy),
                 {oid: t.models[oid] for oid in self.obj_ids})
             self._started = True
-        rec = t._track_frame(frame, self.index, self.obj_ids, self.states, self.id_images)
+        rec = interruptible(t._track_frame)(frame, self.index, self.obj_ids, self.states, self.id_images)
         self.tracer.log_frame(frame, rec)
         self.index += 1
         return rec
