@@ -42,6 +42,7 @@ from numba import njit
 
 from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
 from trackagent.agent.geo import GRID_EXTENT, GridTarget
+from trackagent.rotation import fill_rotation_zyx
 from trackagent.runtime import interruptible
 from trackagent.nearest import nearest_sorted, sort_by_x
 
@@ -59,17 +60,8 @@ _F32 = np.float32
 @njit(cache=True)
 def _euler_to_matrix(ax, ay, az):
     """Extrinsic x-y-z Euler angles -> R = Rz Ry Rx (``actions.euler_to_matrix``)."""
-    cx, sx, cy, sy, cz, sz = math.cos(ax), math.sin(ax), math.cos(ay), math.sin(ay), math.cos(az), math.sin(az)
     R = np.empty((3, 3), dtype=np.float32)
-    R[0, 0] = cz * cy
-    R[0, 1] = cz * sy * sx - sz * cx
-    R[0, 2] = cz * sy * cx + sz * sx
-    R[1, 0] = sz * cy
-    R[1, 1] = sz * sy * sx + cz * cx
-    R[1, 2] = sz * sy * cx - cz * sx
-    R[2, 0] = -sy
-    R[2, 1] = cy * sx
-    R[2, 2] = cy * cx
+    fill_rotation_zyx(ax, ay, az, R)
     return R
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit
 
 from trackagent.nearest import surface_match
+from trackagent.rotation import fill_rotation_zyx
 
 __all__ = ["icp_point_to_plane", "icp_stages", "update_matrix"]
 
@@ -36,19 +37,8 @@ __all__ = ["icp_point_to_plane", "icp_stages", "update_matrix"]
 def update_matrix(x):
     """(4, 4) rigid transform of the 6-vector (rx, ry, rz, tx, ty, tz): R = Rz(rz) Ry(ry) Rx(rx)
     (Open3D's ``TransformVector6dToMatrix4d``)."""
-    ca, sa = np.cos(x[0]), np.sin(x[0])
-    cb, sb = np.cos(x[1]), np.sin(x[1])
-    cc, sc = np.cos(x[2]), np.sin(x[2])
     out = np.eye(4)
-    out[0, 0] = cc * cb
-    out[0, 1] = cc * sb * sa - sc * ca
-    out[0, 2] = cc * sb * ca + sc * sa
-    out[1, 0] = sc * cb
-    out[1, 1] = sc * sb * sa + cc * ca
-    out[1, 2] = sc * sb * ca - cc * sa
-    out[2, 0] = -sb
-    out[2, 1] = cb * sa
-    out[2, 2] = cb * ca
+    fill_rotation_zyx(x[0], x[1], x[2], out)
     out[0, 3], out[1, 3], out[2, 3] = x[3], x[4], x[5]
     return out
 
