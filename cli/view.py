@@ -33,9 +33,12 @@ def view_cmd(
     server = WebServer(cfg, memory_limit="75%", recordings=(recording.resolve(),))  # all of it, not the last 1 GiB
     try:
         limit = f" for {serve_seconds:g} s" if serve_seconds is not None else ""
-        console.print(f"serving {recording} in the web viewer at [bold]{cfg.url}[/]{limit}; press Ctrl+C to stop",
-                      highlight=False, soft_wrap=True)
-        server.wait(serve_seconds)
+        try:
+            console.print(f"serving {recording} in the web viewer at [bold]{cfg.url}[/]{limit}; press Ctrl+C to stop",
+                          highlight=False, soft_wrap=True)
+            server.wait(serve_seconds)
+        except KeyboardInterrupt:  # Ctrl+C between that line and the wait (a busy machine): the same stop
+            pass
     finally:
         server.stop()
     console.print("web viewer stopped", highlight=False)

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from trackagent.geometry import invert_transform
 from trackagent.track.icp import IcpConfig
-from trackagent.track.icp_kernel import _solve6, icp_point_to_plane, icp_stages, update_matrix
+from trackagent.track.icp_kernel import icp_point_to_plane, icp_stages, update_matrix
 from trackagent.track.loop import TrackingLoop
 from trackagent.track.reinit import parse_reinit_policy
 from trackagent.track.updater import UpdateRequest
@@ -99,16 +99,6 @@ def test_update_matrix_is_rz_ry_rx():
         M = update_matrix(x)
         np.testing.assert_allclose(M[:3, :3], Rotation.from_euler("ZYX", x[2::-1]).as_matrix(), atol=1e-14)
         np.testing.assert_array_equal(M[:3, 3], x[3:])
-
-
-def test_solve6_matches_numpy_and_refuses_an_indefinite_system():
-    rng = np.random.default_rng(1)
-    J = rng.normal(size=(40, 6))
-    A, b = J.T @ J, rng.normal(size=6)
-    x, ok = _solve6(A, b)
-    assert ok
-    np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-10)
-    assert not _solve6(-A, b)[1]
 
 
 def test_compiled_icp_tracks_the_moving_box(moving_box):

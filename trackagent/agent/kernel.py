@@ -42,7 +42,7 @@ from numba import njit
 
 from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
 from trackagent.agent.geo import GRID_EXTENT, GridTarget
-from trackagent.rotation import fill_rotation_zyx
+from trackagent.rigid import cholesky_solve6, fill_rotation_zyx
 from trackagent.runtime import interruptible
 from trackagent.nearest import nearest_sorted, sort_by_x
 
@@ -248,25 +248,8 @@ def _gauss_newton(J, r, w):
         g[a] /= s
         for b in range(a + 1):
             H[a, b] = H[a, b] / s + (1e-3 if a == b else 0.0)
-    L = np.zeros((6, 6))
-    for a in range(6):
-        for b in range(a + 1):
-            v = H[a, b]
-            for k in range(b):
-                v -= L[a, k] * L[b, k]
-            L[a, b] = math.sqrt(max(v, 1e-30)) if a == b else v / L[b, b]
-    y = np.zeros(6)
-    for a in range(6):
-        v = g[a]
-        for k in range(a):
-            v -= L[a, k] * y[k]
-        y[a] = v / L[a, a]
     x = np.zeros(6, dtype=np.float32)
-    for a in range(5, -1, -1):
-        v = y[a]
-        for k in range(a + 1, 6):
-            v -= L[k, a] * x[k]
-        x[a] = v / L[a, a]
+    cholesky_solve6(H, g, x, 1e-30)
     return x
 
 

@@ -17,7 +17,7 @@ The algorithm is Open3D's ``registration_icp`` with ``TransformationEstimationPo
 What differs is the search: the model is fixed, so its points are indexed once
 (``trackagent.nearest.surface_grid``: per-cell candidate lists about the surface, a ring search
 elsewhere) instead of a k-d tree built in every call, and the solve is a 6x6 Cholesky in
-place of Eigen's LDLT. Both searches are exact, so the two ICPs differ by rounding only
+place of Eigen's LDLT (``rigid.cholesky_solve6``). Both searches are exact, so the two ICPs differ by rounding only
 (``tests/test_track_icp_kernel.py`` compares them); on near-symmetric objects rounding can
 still grow into a different track.
 """
@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 
 from trackagent.nearest import surface_match
-from trackagent.rotation import fill_rotation_zyx
+from trackagent.rigid import cholesky_solve6, fill_rotation_zyx
 
 __all__ = ["icp_point_to_plane", "icp_stages", "update_matrix"]
 
@@ -57,40 +57,10 @@ def _match(pts, corr, d2, radius2, origin, dims, cell, starts, rows, cands, tpts
 
 
 @njit(cache=True)
-def _solve6(A, b):
-    """x with A x = b for a symmetric positive definite 6x6 A (Cholesky); ok False when A is
-    not numerically positive definite."""
-    L = np.zeros((6, 6))
-    for i in range(6):
-        for j in range(i + 1):
-            s = A[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if s <= 0.0:
-                    return np.zeros(6), False
-                L[i, i] = np.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    y = np.zeros(6)
-    for i in range(6):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
-    x = np.zeros(6)
-    for i in range(5, -1, -1):
-        s = y[i]
-        for k in range(i + 1, 6):
-            s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
-    return x, True
-
-
-@njit(cache=True)
 def _update(pts, corr, tpts, tnrm):
     """The point-to-plane update (4, 4) of the matched points (identity when the system is
-    singular: |det| < 1e-6, as Open3D, or not positive definite)."""
+    singular: |det| < 1e-6, as Open3D, or not positive definite; the determinant is the
+    Cholesky pivots' product, Open3D's is LAPACK's LU)."""
     A = np.zeros((6, 6))
     b = np.zeros(6)
     J = np.empty(6)
@@ -111,13 +81,9 @@ def _update(pts, corr, tpts, tnrm):
                 A[a, c] += J[a] * J[c]
     if not any_match:
         return np.eye(4)
-    for a in range(6):
-        for c in range(a):
-            A[c, a] = A[a, c]
-    if abs(np.linalg.det(A)) < 1e-6:
-        return np.eye(4)
-    x, ok = _solve6(A, b)
-    return update_matrix(x) if ok else np.eye(4)
+    x = np.zeros(6)
+    det = cholesky_solve6(A, b, x, 0.0)  # det 0: not positive definite
+    return update_matrix(x) if abs(det) >= 1e-6 else np.eye(4)
 
 
 @njit(cache=True)
