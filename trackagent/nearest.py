@@ -230,7 +230,8 @@ class SurfaceGrid(NamedTuple):
     """int32 rows of ``grid.points``."""
     cands: np.ndarray
     """(len(rows), 3) float64: ``grid.points[rows]``, each cell's candidates side by side (read
-    in one sweep: 2-3x faster than through ``rows``)."""
+    in one sweep: 2-3x faster than through ``rows``). The price is memory: 7.7 MB for the
+    quality signals' grid of a YCB-V model (``rows``: 1.3 MB), ~9 MB for the ICP's."""
     grid: Grid
     """The points bucketed in 16 cells along their longest side (``grid_index``): the queries
     away from the surface (rows of ``rows`` index its points)."""
