@@ -506,20 +506,20 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
                 cloud = _row(cloud0, b) if kinds[e] == 0 else _row(cloud1, b)
                 _terms(src[i], 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R, J[e, i], r[e, i], dist[e, i],
                        feats[e, i * N:(i + 1) * N])
-        lasts = np.empty((E, Ba * N, F), dtype=np.float32)
-        first = np.empty((0, 0), dtype=np.float32)
+        lasts = []  # each encoder's last layer as computed: copying it into one (E, Ba * N, F) array
+        first = np.empty((0, 0), dtype=np.float32)  # took a third of the frame (numba's slice assignment)
         for e in range(E):
             x = feats[e]
             for l in range(layers):
                 x = _layer(x, weights, layout, e * layers + l, l + 1 < layers or final_relu)
                 if l == 0 and e == 0:
                     first = x
-            lasts[e] = x
+            lasts.append(x)
         glob = np.empty((Ba, F), dtype=np.float32)
         for i in range(Ba):
-            glob[i] = lasts[0, i * N]
+            glob[i] = lasts[0][i * N]
             for n in range(1, N):
-                row = lasts[0, i * N + n]
+                row = lasts[0][i * N + n]
                 for j in range(F):
                     glob[i, j] = max(glob[i, j], row[j])
         gproj = _layer(glob, weights, layout, seg0 + 1, False)  # fc1's global part (with fc1's bias), per object
@@ -544,7 +544,7 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
                 mx = np.full(F, -np.inf, dtype=np.float32)
                 for n in range(N):
                     if w[n] > 0:
-                        row = lasts[e, i * N + n]
+                        row = lasts[e][i * N + n]
                         for j in range(F):
                             sm[j] += row[j]
                             mx[j] = max(mx[j], row[j])
