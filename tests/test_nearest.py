@@ -83,3 +83,45 @@ def test_surface_distances_equal_brute_force(spacing, band):
                               rng.uniform(-0.07, 0.07, size=(300, 3)),
                               rng.normal(scale=0.3, size=(30, 3))])
     np.testing.assert_allclose(surface_distances(queries, sg), _brute(queries, pts)[0], rtol=0, atol=1e-15)
+
+
+def test_bucket_cells_hold_their_points():
+    """``bucket``: every point once, each in the cell of its coordinates; the cell edge grows to
+    keep at most 64 cells along an axis; a flat set (one axis without extent) has one layer."""
+    from trackagent.nearest import bucket
+
+    rng = np.random.default_rng(2)
+    for pts, cell in ((_shell(rng, 400), 0.004), (_shell(rng, 50), 1e-6), (_shell(rng, 80) * [1, 1, 0], 0.01)):
+        out, starts, origin, dims, used = bucket(pts, cell)
+        assert used >= cell and dims.max() <= 65 and starts[-1] == len(pts)
+        assert sorted(map(tuple, out)) == sorted(map(tuple, pts))
+        ijk = np.floor((out - origin) / used).astype(int)
+        flat = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+        for c in np.flatnonzero(np.diff(starts)):
+            assert (flat[starts[c]:starts[c + 1]] == c).all()
+
+
+def test_pose_error_terms_equal_the_sorted_search_alone():
+    """ADI's terms from the grid (with the x-sorted search where its rings cannot settle a point)
+    are bit for bit those of the x-sorted search alone, at small errors (the table settles
+    all), a spin about the symmetry axis (every point open, near the surface) and a far estimate
+    (every point beyond the rings)."""
+    from trackagent.geometry import make_transform, rotation_from_axis_angle
+    from trackagent.nearest import nearest_distances, pose_error_terms, posed_errors, sort_by_x
+
+    rng = np.random.default_rng(4)
+    ang = rng.uniform(0, 2 * np.pi, 1500)
+    can = np.stack([0.05 * np.cos(ang), 0.05 * np.sin(ang), rng.uniform(-0.06, 0.06, 1500)], 1)
+    table, reach = neighbour_table(can)
+    gt = make_transform(rotation_from_axis_angle(np.array([0.3, -0.2, 0.5])), [0.02, 0.01, 0.8])
+    for axis_angle, shift in (([0, 0, 0.002], 0.0005), ([0, 0, 0.5], 0.001), ([2.0, 0, 0], 0.3)):
+        est = gt @ make_transform(rotation_from_axis_angle(np.array(axis_angle)), [shift, 0, 0])
+        add, near = pose_error_terms(can, est, gt, table, reach)
+        ref_add, ref, open_, y, g = posed_errors(can, est, gt, table, reach, 1.0)
+        if open_.any():
+            a = int(np.argmax(np.ptp(y, 0)))
+            order = [a, *(k for k in range(3) if k != a)]
+            ref[open_] = nearest_distances(np.ascontiguousarray(g[open_][:, order]), sort_by_x(y[:, order]),
+                                           np.ascontiguousarray(y[open_][:, order]))
+        assert add == ref_add and np.array_equal(near, ref)
+        np.testing.assert_allclose(near, _brute(g, y)[0], rtol=1e-12, atol=1e-15)

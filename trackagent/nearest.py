@@ -22,8 +22,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-__all__ = ["sort_by_x", "nearest_sorted", "nearest_distances", "neighbour_table",
-           "posed_errors", "Grid", "grid_index", "grid_nearest", "SurfaceGrid", "surface_grid",
+__all__ = ["sort_by_x", "nearest_sorted", "nearest_distances", "neighbour_table", "bucket",
+           "posed_errors", "pose_error_terms", "Grid", "grid_index", "grid_nearest", "SurfaceGrid", "surface_grid",
            "surface_match", "surface_distances"]
 
 
@@ -127,11 +127,13 @@ def _scan_cell(points, starts, c, q0, q1, q2, best, arg):
 
 
 @njit(cache=True)
-def grid_nearest(points, starts, origin, dims, cell, q0, q1, q2, bound=np.inf):
+def grid_nearest(points, starts, origin, dims, cell, q0, q1, q2, bound=np.inf, rings=-1):
     """Row of a ``Grid`` 's points nearest to (q0, q1, q2) and its squared distance (row -1 when
     none is closer than the squared ``bound``). Visits the cells in rings of growing Chebyshev
     radius r about the query's cell (from the first ring that meets the grid) and stops once the
-    best squared distance is at most (r * cell)^2: every cell not visited is farther than that."""
+    best squared distance is at most (r * cell)^2: every cell not visited is farther than that.
+    ``rings`` >= 0: no ring beyond that radius (the result is then exact where its squared distance
+    is at most (rings * cell)^2; else it is a bound for another search)."""
     n0, n1, n2 = dims[0], dims[1], dims[2]
     c0 = int(np.floor((q0 - origin[0]) / cell))
     c1 = int(np.floor((q1 - origin[1]) / cell))
@@ -139,6 +141,8 @@ def grid_nearest(points, starts, origin, dims, cell, q0, q1, q2, bound=np.inf):
     r = max(0, -c0, c0 - n0 + 1, -c1, c1 - n1 + 1, -c2, c2 - n2 + 1)  # rings before it miss the grid
     last = max(c0, n0 - 1 - c0, c1, n1 - 1 - c1, c2, n2 - 1 - c2)  # this ring covers the grid
     best, arg = bound, -1
+    if rings >= 0:
+        last = min(last, rings)
     while r <= last:
         if r > 0 and best <= ((r - 1) * cell) ** 2:  # not a ring earlier: r - 1 rings are done
             break
@@ -155,6 +159,45 @@ def grid_nearest(points, starts, origin, dims, cell, q0, q1, q2, bound=np.inf):
                         best, arg = _scan_cell(points, starts, base + c2 + r, q0, q1, q2, best, arg)
         r += 1
     return arg, best
+
+
+@njit(cache=True)
+def bucket(points, cell):
+    """The (M, 3) ``points`` bucketed in cubic cells of edge ``cell`` from their own minimum corner
+    (``grid_index`` as one compiled counting sort, for a point set that changes with every call):
+    (the points grouped by cell, (C + 1,) starts, (3,) origin, (3,) dims, the cell edge used: it
+    grows where the points would span more than 64 cells along an axis)."""
+    n = points.shape[0]
+    origin = np.zeros(3)
+    top = np.zeros(3)
+    for a in range(3):
+        lo, hi = np.inf, -np.inf
+        for i in range(n):
+            lo, hi = min(lo, points[i, a]), max(hi, points[i, a])
+        origin[a], top[a] = (lo, hi) if n else (0.0, 0.0)
+    for a in range(3):
+        cell = max(cell, (top[a] - origin[a]) / 64.0, 1e-12)
+    dims = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        dims[a] = int(np.floor((top[a] - origin[a]) / cell)) + 1
+    flat = np.empty(n, dtype=np.int64)
+    next_row = np.zeros(dims[0] * dims[1] * dims[2] + 1, dtype=np.int64)
+    for i in range(n):
+        c0 = int(np.floor((points[i, 0] - origin[0]) / cell))
+        c1 = int(np.floor((points[i, 1] - origin[1]) / cell))
+        c2 = int(np.floor((points[i, 2] - origin[2]) / cell))
+        flat[i] = (c0 * dims[1] + c1) * dims[2] + c2
+        next_row[flat[i] + 1] += 1
+    for c in range(1, next_row.shape[0]):
+        next_row[c] += next_row[c - 1]
+    starts = next_row.copy()
+    out = np.empty_like(points)
+    for i in range(n):
+        r = next_row[flat[i]]
+        next_row[flat[i]] += 1
+        for a in range(3):
+            out[r, a] = points[i, a]
+    return out, starts, origin, dims, cell
 
 
 def neighbour_table(points: np.ndarray, k: int = 32) -> tuple[np.ndarray, np.ndarray]:
@@ -210,6 +253,56 @@ def posed_errors(points, est, gt, table, reach, scale):
                 best2, best = d, np.sqrt(d)
         near[i] = best
     return add / n, near, open_, y, g
+
+
+@njit(cache=True)
+def pose_error_terms(points, est, gt, table, reach):
+    """ADD and the (N,) ADI terms of the model ``points`` under ``est`` and ``gt`` in one call:
+    ``posed_errors`` (the scale from est's smallest singular value), then the points it leaves
+    open from a ``bucket`` grid of the est-posed points (cells of twice the points' mean spacing,
+    the two rings about the query), and where that cannot settle them by the x-sorted search
+    along their longest axis, bounded by the nearest found (``nearest_sorted``); the first bound
+    is each point's own copy. Where est spins an object about its axis of symmetry (every point
+    open, each near the surface), the x-sorted search alone visited whole planar faces across
+    the sort axis: 5 ms for a can, where the grid takes ~0.5 ms. The same squared distances
+    (point minus query, over the coordinates in the sorted search's axis order) as that search
+    alone, hence the same result."""
+    scale = np.linalg.svd(np.ascontiguousarray(est[:3, :3]))[1][-1]
+    add, near, open_, y, g = posed_errors(points, est, gt, table, reach, scale)
+    n_open = 0
+    for i in range(open_.shape[0]):
+        n_open += open_[i]
+    if n_open == 0:
+        return add, near
+    a, widest = 0, -1.0
+    for k in range(3):
+        lo, hi = np.inf, -np.inf
+        for i in range(y.shape[0]):
+            lo, hi = min(lo, y[i, k]), max(hi, y[i, k])
+        if hi - lo > widest:
+            a, widest = k, hi - lo
+    order = np.array([a, 1 if a == 0 else 0, 1 if a == 2 else 2])
+    moved = np.empty_like(y)  # the coordinates in the sorted search's axis order
+    for i in range(y.shape[0]):
+        for k in range(3):
+            moved[i, k] = y[i, order[k]]
+    mean_gap = 0.0
+    for i in range(reach.shape[0]):
+        mean_gap += reach[i, 0]
+    gpts, starts, origin, dims, cell = bucket(moved, 2.0 * scale * mean_gap / max(reach.shape[0], 1))
+    cloud = np.empty((0, 3))
+    for i in range(open_.shape[0]):
+        if not open_[i]:
+            continue
+        q0, q1, q2 = g[i, order[0]], g[i, order[1]], g[i, order[2]]
+        d0, d1, d2 = moved[i, 0] - q0, moved[i, 1] - q1, moved[i, 2] - q2
+        best = grid_nearest(gpts, starts, origin, dims, cell, q0, q1, q2, d0 * d0 + d1 * d1 + d2 * d2, 2)[1]
+        if best > (2 * cell) ** 2:  # a point beyond the rings searched may be nearer
+            if cloud.shape[0] == 0:
+                cloud = moved[np.argsort(moved[:, 0], kind="mergesort")]
+            best = min(best, nearest_sorted(cloud, q0, q1, q2, best)[1])
+        near[i] = np.sqrt(best)
+    return add, near
 
 
 class SurfaceGrid(NamedTuple):

@@ -197,7 +197,7 @@ def warm_up_kernels() -> None:
     command compiles them later."""
     from trackagent.agent.kernel import knn_normals, run_agent, run_gn  # local: numba (~0.5 s) only when asked
     from trackagent.nearest import (  # local: as above
-        nearest_distances, neighbour_table, posed_errors, sort_by_x, surface_distances, surface_grid)
+        neighbour_table, pose_error_terms, surface_distances, surface_grid)
     from trackagent.pixels import masked_points  # local: as above
     from trackagent.score.kernels import projection_counts  # local: as above
     from trackagent.track.icp_kernel import icp_point_to_plane, icp_stages  # local: as above
@@ -210,8 +210,7 @@ def warm_up_kernels() -> None:
     grid = GridTarget(table.view(1, 8, 6).half(), torch.zeros(1, dtype=torch.long), table)
     knn_normals(src, 10)
     pts = src[0].astype(np.float64)
-    nearest_distances(pts, sort_by_x(pts), pts)  # ADI's fallback search (trackagent.score.metrics), float64
-    posed_errors(pts, np.eye(4), np.eye(4), *neighbour_table(pts, 4), 1.0)  # ADD / ADI
+    pose_error_terms(pts, np.eye(4), np.diag([2.0, 2, 2, 1]), *neighbour_table(pts, 4))  # ADD / ADI, both searches
     sg = surface_grid(pts)
     surface_distances(pts, sg)  # the quality signals' search (trackagent.score.quality)
     g = sg.grid

@@ -121,20 +121,14 @@ def _indexed_errors(index, cam_from_model_est: np.ndarray, cam_from_model_gt: np
     in every frame with ground truth, so searched, not brute-forced: ``nearest.posed_errors``
     settles a point from the nearest of the 32 neighbours of its own copy when the pose error there is small
     enough (all of them at tracking errors); the rest by the x-sorted search of the est-posed
-    points, bounded by the same point. 0.2-0.3 ms for 2,620 points at 1-2 degree / 2 mm errors,
-    where the k-d tree took 5-7 ms with its build (2-core dev machine)."""
-    from trackagent.nearest import nearest_distances, posed_errors, sort_by_x  # local: as above
+    points, bounded by the same point; both in one compiled call (``nearest.pose_error_terms``).
+    0.2-0.3 ms for 2,620 points at 1-2 degree / 2 mm errors, where the k-d tree took 5-7 ms
+    with its build (2-core dev machine)."""
+    from trackagent.nearest import pose_error_terms  # local: as above
 
     pts, table, reach = index
-    est = np.ascontiguousarray(cam_from_model_est, dtype=np.float64)
-    gt = np.ascontiguousarray(cam_from_model_gt, dtype=np.float64)
-    smallest = float(np.linalg.svd(est[:3, :3], compute_uv=False)[-1])
-    add, near, open_, y, g = posed_errors(pts, est, gt, table, reach, smallest)
-    if open_.any():
-        a = int(np.argmax(np.ptp(y, 0)))  # search along the longest axis: the thinnest slabs
-        order = [a, *(k for k in range(3) if k != a)]
-        near[open_] = nearest_distances(np.ascontiguousarray(g[open_][:, order]), sort_by_x(y[:, order]),
-                                        np.ascontiguousarray(y[open_][:, order]))
+    add, near = pose_error_terms(pts, np.ascontiguousarray(cam_from_model_est, dtype=np.float64),
+                                 np.ascontiguousarray(cam_from_model_gt, dtype=np.float64), table, reach)
     return float(add), float(near.mean())
 
 
