@@ -101,27 +101,26 @@ def test_bucket_cells_hold_their_points():
             assert (flat[starts[c]:starts[c + 1]] == c).all()
 
 
-def test_pose_error_terms_equal_the_sorted_search_alone():
-    """ADI's terms from the grid (with the x-sorted search where its rings cannot settle a point)
-    are bit for bit those of the x-sorted search alone, at small errors (the table settles
-    all), a spin about the symmetry axis (every point open, near the surface) and a far estimate
-    (every point beyond the rings)."""
+def test_pose_error_terms_equal_brute_force():
+    """ADD and ADI's terms (the neighbour table, its rows' bound, the grid, the x-sorted search
+    where the grid's rings cannot settle a point) equal brute force to float rounding at small
+    errors (the table settles all), a few millimetres (the rows' bound), a spin about the
+    symmetry axis (every point open, near the surface) and a far estimate (beyond the rings)."""
     from trackagent.geometry import make_transform, rotation_from_axis_angle
-    from trackagent.nearest import nearest_distances, pose_error_terms, posed_errors, sort_by_x
+    from trackagent.nearest import pose_error_terms, posed_errors
 
     rng = np.random.default_rng(4)
     ang = rng.uniform(0, 2 * np.pi, 1500)
     can = np.stack([0.05 * np.cos(ang), 0.05 * np.sin(ang), rng.uniform(-0.06, 0.06, 1500)], 1)
     table, reach = neighbour_table(can)
     gt = make_transform(rotation_from_axis_angle(np.array([0.3, -0.2, 0.5])), [0.02, 0.01, 0.8])
-    for axis_angle, shift in (([0, 0, 0.002], 0.0005), ([0, 0, 0.5], 0.001), ([2.0, 0, 0], 0.3)):
+    opened = []
+    for axis_angle, shift in (([0, 0, 0.002], 0.0005), ([0.05, 0.02, 0], 0.003), ([0, 0, 0.5], 0.001),
+                              ([2.0, 0, 0], 0.3)):
         est = gt @ make_transform(rotation_from_axis_angle(np.array(axis_angle)), [shift, 0, 0])
         add, near = pose_error_terms(can, est, gt, table, reach)
-        ref_add, ref, open_, y, g = posed_errors(can, est, gt, table, reach, 1.0)
-        if open_.any():
-            a = int(np.argmax(np.ptp(y, 0)))
-            order = [a, *(k for k in range(3) if k != a)]
-            ref[open_] = nearest_distances(np.ascontiguousarray(g[open_][:, order]), sort_by_x(y[:, order]),
-                                           np.ascontiguousarray(y[open_][:, order]))
-        assert add == ref_add and np.array_equal(near, ref)
+        _, _, open_, y, g, _ = posed_errors(can, est, gt, table, reach, 1.0)
+        opened.append(open_.mean())
+        assert add == pytest.approx(np.linalg.norm(g - y, axis=1).mean(), rel=1e-12)
         np.testing.assert_allclose(near, _brute(g, y)[0], rtol=1e-12, atol=1e-15)
+    assert opened[0] == 0 and opened[2] > 0.9 and opened[3] == 1  # each path ran

@@ -217,13 +217,17 @@ def posed_errors(points, est, gt, table, reach, scale):
     ``gt`` (camera frame, as ``trackagent.score.metrics``): returns ADD (the mean of d_i =
     |gt x_i - est x_i|), the (N,) distance from each gt-posed point to its nearest est-posed one
     where the neighbour table settles it, (N,) bool where it does not (the caller searches
-    those), and the (N, 3) est- and gt-posed points.
+    those), the (N, 3) est- and gt-posed points, and (N,) the squared distance of the nearest
+    point found for each (a bound for the caller's search).
 
     ``table``, ``reach``: the ``neighbour_table`` of ``points``; ``scale``: the smallest singular
     value of est's 3x3 part (1 for a rotation), so est keeps two points at least ``scale`` times
-    their model distance apart. The nearest to gt x_i lies within 2 d_i of est x_i, so the table
-    settles point i when 2 d_i <= scale * reach[i, -1]; a row is read nearest first and stops
-    where scale * reach - d_i reaches the best distance so far (no later neighbour is closer)."""
+    their model distance apart. The nearest to gt x_i, at b_i <= d_i from it, lies within
+    d_i + b_i of est x_i: the table settles point i when d_i + b_i <= scale * reach[i, -1]. Where
+    2 d_i is within the row (b_i <= d_i), the row is read nearest first and stops where
+    scale * reach - d_i reaches the best distance so far (no later neighbour is closer); else
+    the whole row is read for b_i. At errors of a few millimetres (most of a track) that settles
+    the points the own-copy bound 2 d_i left open."""
     n = points.shape[0]
     y = np.empty((n, 3))
     g = np.empty((n, 3))
@@ -232,6 +236,7 @@ def posed_errors(points, est, gt, table, reach, scale):
             y[i, a] = est[a, 0] * points[i, 0] + est[a, 1] * points[i, 1] + est[a, 2] * points[i, 2] + est[a, 3]
             g[i, a] = gt[a, 0] * points[i, 0] + gt[a, 1] * points[i, 1] + gt[a, 2] * points[i, 2] + gt[a, 3]
     near = np.empty(n)
+    bound2 = np.empty(n)
     open_ = np.zeros(n, dtype=np.bool_)
     add = 0.0
     last = table.shape[1] - 1
@@ -239,12 +244,10 @@ def posed_errors(points, est, gt, table, reach, scale):
         e0, e1, e2 = g[i, 0] - y[i, 0], g[i, 1] - y[i, 1], g[i, 2] - y[i, 2]
         own = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
         add += own
-        if 2.0 * own > scale * reach[i, last]:
-            open_[i] = True
-            continue
+        wide = 2.0 * own > scale * reach[i, last]  # then the whole row, for a closer bound than own
         best2, best = own * own, own
         for k in range(last + 1):
-            if scale * reach[i, k] - own >= best:
+            if not wide and scale * reach[i, k] - own >= best:
                 break
             j = table[i, k]
             e0, e1, e2 = g[i, 0] - y[j, 0], g[i, 1] - y[j, 1], g[i, 2] - y[j, 2]
@@ -252,7 +255,10 @@ def posed_errors(points, est, gt, table, reach, scale):
             if d < best2:
                 best2, best = d, np.sqrt(d)
         near[i] = best
-    return add / n, near, open_, y, g
+        bound2[i] = best2
+        if wide and own + best > scale * reach[i, last]:
+            open_[i] = True
+    return add / n, near, open_, y, g, bound2
 
 
 @njit(cache=True)
@@ -262,13 +268,12 @@ def pose_error_terms(points, est, gt, table, reach):
     open from a ``bucket`` grid of the est-posed points (cells of twice the points' mean spacing,
     the two rings about the query), and where that cannot settle them by the x-sorted search
     along their longest axis, bounded by the nearest found (``nearest_sorted``); the first bound
-    is each point's own copy. Where est spins an object about its axis of symmetry (every point
+    is the nearest point ``posed_errors`` found. Where est spins an object about its axis of symmetry (every point
     open, each near the surface), the x-sorted search alone visited whole planar faces across
-    the sort axis: 5 ms for a can, where the grid takes ~0.5 ms. The same squared distances
-    (point minus query, over the coordinates in the sorted search's axis order) as that search
-    alone, hence the same result."""
+    the sort axis: 5 ms for a can, where the grid takes ~2 ms. Every search is exact: the
+    distances equal those of a brute-force scan to the rounding of the axis order of the sum."""
     scale = np.linalg.svd(np.ascontiguousarray(est[:3, :3]))[1][-1]
-    add, near, open_, y, g = posed_errors(points, est, gt, table, reach, scale)
+    add, near, open_, y, g, bound2 = posed_errors(points, est, gt, table, reach, scale)
     n_open = 0
     for i in range(open_.shape[0]):
         n_open += open_[i]
@@ -295,8 +300,7 @@ def pose_error_terms(points, est, gt, table, reach):
         if not open_[i]:
             continue
         q0, q1, q2 = g[i, order[0]], g[i, order[1]], g[i, order[2]]
-        d0, d1, d2 = moved[i, 0] - q0, moved[i, 1] - q1, moved[i, 2] - q2
-        best = grid_nearest(gpts, starts, origin, dims, cell, q0, q1, q2, d0 * d0 + d1 * d1 + d2 * d2, 2)[1]
+        best = grid_nearest(gpts, starts, origin, dims, cell, q0, q1, q2, bound2[i], 2)[1]
         if best > (2 * cell) ** 2:  # a point beyond the rings searched may be nearer
             if cloud.shape[0] == 0:
                 cloud = moved[np.argsort(moved[:, 0], kind="mergesort")]

@@ -3,7 +3,7 @@ goes, per tracker, object count and machine load.
 
 The bench's synthetic scenes (``trackagent.eval.bench``) are tracked from the ground truth
 with the stage marks of ``trackagent.timing`` active: the loop's (render, visibility, segment,
-sampling, id images, update) and the updaters' own (the agent: inputs, target normals, plane
+sampling, id images, update, the ADD / ADI errors against the ground truth) and the updaters' own (the agent: inputs, target normals, plane
 terms, grid lookups, nearest neighbours, the per-point MLP, segmentation and policy heads,
 the Gauss-Newton solves and motions, the actions; ICP: its registration calls, compiled or Open3D's). Each
 mark records its *self* time, so a frame's stages add up to its wall time; what no mark

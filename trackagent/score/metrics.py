@@ -108,12 +108,18 @@ def _error_index(model):
     return _point_index(evaluation_points(model))
 
 
+ERROR_NEIGHBOURS = 128
+"""Neighbours per point in the error index's table: a row then reaches ~10 mm on a YCB-V model,
+so it settles ADI at the errors of a drifting track (2 degrees / 8 mm: 1-1.4 ms per object
+against 4-5.5 ms with 32 neighbours, the grid doing the rest; 5.4 MB per model)."""
+
+
 def _point_index(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N, 3) points as float64 with their ``trackagent.nearest.neighbour_table``."""
     from trackagent.nearest import neighbour_table  # local: numba (~0.5 s) not at the CLI's start
 
     pts = np.ascontiguousarray(pts, dtype=np.float64)
-    return (pts, *neighbour_table(pts))
+    return (pts, *neighbour_table(pts, ERROR_NEIGHBOURS))
 
 
 def _indexed_errors(index, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray) -> tuple[float, float]:

@@ -355,7 +355,8 @@ class TrackingLoop:
                 st.tracked += 1
             pose = st.pose if st.pose is not None else np.full((4, 4), np.nan)
             start = start_poses[oid] if start_poses[oid] is not None else pose
-            add_mm, adi_mm = pose_errors_mm(self.models[oid], pose, gt.get(oid))
+            with section("errors"):  # ADD / ADI against the ground truth, where a frame has it
+                add_mm, adi_mm = pose_errors_mm(self.models[oid], pose, gt.get(oid))
             signals, p_lost = {}, None
             if res is not None:
                 with section("quality"):
