@@ -89,3 +89,31 @@ def test_projection_counts_equal_the_numpy_projection():
         behind += int((~front).sum())
         outside += int((front & ~inside).sum())
     assert behind and outside
+
+
+def test_fit_and_jump_equal_the_numpy_formulas():
+    """``fit_numbers`` and ``jump`` (compiled) give what numpy gives: the segment taken into the
+    model frame by the inverse pose, its distances to the model's surface points (brute force
+    here), their fraction under 5 mm and median; the update's angle and translation."""
+    from trackagent.data.objects import ycbv_object
+    from trackagent.geometry import invert_transform, rotation_angle, transform_points
+    from trackagent.score.kernels import fit_numbers, jump
+    from trackagent.score.quality import SurfaceIndex
+
+    rng = np.random.default_rng(5)
+    model = ycbv_object(2)
+    sg = SurfaceIndex().grid(model)
+    g = sg.grid
+    for n in (1, 128, 1024):
+        pose = make_transform(rotation_from_axis_angle(rng.normal(size=3)), [0.01, -0.03, 0.7])
+        local = model.points[rng.integers(len(model.points), size=n)] + rng.normal(scale=0.004, size=(n, 3))
+        seg = transform_points(pose, local)
+        d = np.sqrt(((transform_points(invert_transform(pose), seg)[:, None] - model.points[None]) ** 2).sum(-1).min(1))
+        fit, median = fit_numbers(pose, seg, sg.origin, sg.dims, sg.cell, sg.starts, sg.rows, sg.cands, g.points,
+                                  g.starts, g.origin, g.dims, g.cell, 0.005)
+        assert fit == (d < 0.005).mean() and math.isclose(median, np.median(d), rel_tol=1e-9)
+        start = make_transform(rotation_from_axis_angle(rng.normal(size=3) * 0.1), pose[:3, 3] + rng.normal(size=3) * 0.01)
+        deg, mm = jump(start, pose)
+        delta = invert_transform(start) @ pose
+        assert math.isclose(deg, np.degrees(rotation_angle(delta[:3, :3])), rel_tol=1e-9, abs_tol=1e-9)
+        assert math.isclose(mm, np.linalg.norm(pose[:3, 3] - start[:3, 3]) * 1000, rel_tol=1e-12)

@@ -199,7 +199,7 @@ def warm_up_kernels() -> None:
     from trackagent.nearest import (  # local: as above
         neighbour_table, pose_error_terms, surface_distances, surface_grid)
     from trackagent.pixels import masked_points  # local: as above
-    from trackagent.score.kernels import projection_counts  # local: as above
+    from trackagent.score.kernels import fit_numbers, jump, projection_counts  # local: as above
     from trackagent.track.icp_kernel import icp_point_to_plane, icp_stages  # local: as above
 
     net, _ = load_agent(default_checkpoint())
@@ -219,6 +219,9 @@ def warm_up_kernels() -> None:
     icp_stages(pts, np.eye(4), np.array([0.5]), 2, 0.05, *index)  # the icp tracker (trackagent.track.icp)
     icp_point_to_plane(pts, np.eye(4), 0.5, 2, *index)  # and its traced iterations
     projection_counts(np.eye(4), pts, np.ones((4, 4), dtype=np.float32), np.eye(3), 0.01, 0.02)  # and their projection
+    fit_numbers(np.eye(4), pts, sg.origin, sg.dims, sg.cell, sg.starts, sg.rows, sg.cands, g.points, g.starts, g.origin,
+                g.dims, g.cell, 0.005)  # their fit
+    jump(np.eye(4), np.eye(4))  # and the update's size
     masked_points(np.ones((4, 4), dtype=np.float32), np.eye(3), np.ones((4, 4), dtype=bool))  # the loop's back-projection
     run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
     run_gn(src, grid, 2, 2, True)

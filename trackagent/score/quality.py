@@ -81,6 +81,10 @@ class SurfaceIndex:
     built once per model (0.1-0.4 s) and kept for the process. 0.2-0.3 ms for a 1,024-point
     segment against 2,048 points, where a k-d tree query took 1.7-2.5 ms (2-core dev machine)."""
 
+    def grid(self, model: ObjectModel):
+        """The model's ``nearest.SurfaceGrid`` (built on first use)."""
+        return _surface_grid(model)
+
     def distances(self, model: ObjectModel, pts_in_model: np.ndarray) -> np.ndarray:
         """(N,) distance (metres) of each point to the nearest of the model's surface points."""
         from trackagent.nearest import surface_distances  # local: numba (~0.5 s) not at the CLI's start
@@ -103,32 +107,40 @@ def empty_quality() -> dict[str, float]:
 def pose_quality(model: ObjectModel, pose: np.ndarray, start: np.ndarray, segment: np.ndarray,
                  depth: np.ndarray, K: np.ndarray, n_points: int, mask_pixels: int,
                  index: SurfaceIndex) -> dict[str, float]:
-    """The signals of one updated object (see the module docstring): ``pose`` the new
+    """The signals of one updated object (see the module docstring), in compiled loops
+    (``score.kernels``: numpy's dozen small array operations had cost ~1 ms per object and
+    frame): ``pose`` the new
     cam_from_model, ``start`` the pose the frame started from, ``segment`` the (N, 3) sampled
     observed points (camera frame, metres), ``depth`` the (H, W) observed depth (metres, 0 =
     none), ``n_points`` / ``mask_pixels`` the segment's and the rendered mask's pixel counts."""
     q = empty_quality()
     if not np.isfinite(pose).all():
         return q
-    if len(segment):
-        d = index.distances(model, transform_points(invert_transform(pose), segment))
-        q["fit_5mm"] = float((d < 0.005).mean())
-        q["fit_median_mm"] = float(min(np.median(d) * 1000.0, 100.0))
-    from trackagent.score.kernels import projection_counts  # local: numba (~0.5 s) not at the CLI's start
+    from trackagent.score.kernels import fit_numbers, jump, projection_counts  # local: numba (~0.5 s) not at the CLI's start
 
-    n_valid, n_consistent, n_front = projection_counts(np.ascontiguousarray(pose, dtype=np.float64),
-                                                       np.ascontiguousarray(model.points, dtype=np.float64),
-                                                       depth, np.ascontiguousarray(K, dtype=np.float64),
+    pose = np.ascontiguousarray(pose, dtype=np.float64)
+    if len(segment):
+        sg = index.grid(model)
+        g = sg.grid
+        fit, median = fit_numbers(pose, np.ascontiguousarray(segment, dtype=np.float64), sg.origin, sg.dims, sg.cell,
+                                  sg.starts, sg.rows, sg.cands, g.points, g.starts, g.origin, g.dims, g.cell, 0.005)
+        q["fit_5mm"] = float(fit)
+        q["fit_median_mm"] = float(min(median * 1000.0, 100.0))
+    points = _model_points(model)
+    n_valid, n_consistent, n_front = projection_counts(pose, points, depth, np.ascontiguousarray(K, dtype=np.float64),
                                                        CONSISTENT_M, FRONT_M)
-    q["proj_inside"] = n_valid / len(model.points) if len(model.points) else math.nan
+    q["proj_inside"] = n_valid / len(points) if len(points) else math.nan
     if n_valid:
         q["proj_consistent"] = n_consistent / n_valid
         q["proj_front"] = n_front / n_valid
-    delta = invert_transform(start) @ pose
-    q["jump_deg"] = float(np.degrees(rotation_angle(delta[:3, :3])))
-    q["jump_mm"] = float(np.linalg.norm(pose[:3, 3] - start[:3, 3]) * 1000.0)
+    q["jump_deg"], q["jump_mm"] = jump(np.ascontiguousarray(start, dtype=np.float64), pose)
     q["seg_ratio"] = float(n_points / mask_pixels) if mask_pixels > 0 else math.nan
     return q
+
+
+@functools.lru_cache(maxsize=64)
+def _model_points(model: ObjectModel) -> np.ndarray:
+    return np.ascontiguousarray(model.points, dtype=np.float64)
 
 
 def detector_signals(visibility: float, step: float | None, step_avg: float | None, n_points: int,
