@@ -246,6 +246,9 @@ def posed_errors(points, est, gt, table, reach, scale):
         add += own
         wide = 2.0 * own > scale * reach[i, last]  # then the whole row, for a closer bound than own
         best2, best = own * own, own
+        if own > scale * reach[i, last]:  # no row can settle it: leave it open, bounded by its own copy
+            near[i], bound2[i], open_[i] = best, best2, True
+            continue
         for k in range(last + 1):
             if not wide and scale * reach[i, k] - own >= best:
                 break
@@ -266,7 +269,8 @@ def pose_error_terms(points, est, gt, table, reach):
     """ADD and the (N,) ADI terms of the model ``points`` under ``est`` and ``gt`` in one call:
     ``posed_errors`` (the scale from est's smallest singular value), then the points it leaves
     open from a ``bucket`` grid of the est-posed points (cells of twice the points' mean spacing,
-    the two rings about the query), and where that cannot settle them by the x-sorted search
+    the two rings about the query; dropped for the rest of the call once it failed on half of at
+    least 64 points: far from the surface), and where that cannot settle them by the x-sorted search
     along their longest axis, bounded by the nearest found (``nearest_sorted``); the first bound
     is the nearest point ``posed_errors`` found. Where est spins an object about its axis of symmetry (every point
     open, each near the surface), the x-sorted search alone visited whole planar faces across
@@ -296,12 +300,18 @@ def pose_error_terms(points, est, gt, table, reach):
         mean_gap += reach[i, 0]
     gpts, starts, origin, dims, cell = bucket(moved, 2.0 * scale * mean_gap / max(reach.shape[0], 1))
     cloud = np.empty((0, 3))
+    tried = missed = 0
     for i in range(open_.shape[0]):
         if not open_[i]:
             continue
         q0, q1, q2 = g[i, order[0]], g[i, order[1]], g[i, order[2]]
-        best = grid_nearest(gpts, starts, origin, dims, cell, q0, q1, q2, bound2[i], 2)[1]
-        if best > (2 * cell) ** 2:  # a point beyond the rings searched may be nearer
+        best, settled = bound2[i], False
+        if tried < 64 or 2 * missed < tried:  # the grid, while it settles most of the points it is given
+            best = grid_nearest(gpts, starts, origin, dims, cell, q0, q1, q2, best, 2)[1]
+            settled = best <= (2 * cell) ** 2  # else a point beyond the rings searched may be nearer
+            tried += 1
+            missed += not settled
+        if not settled:
             if cloud.shape[0] == 0:
                 cloud = moved[np.argsort(moved[:, 0], kind="mergesort")]
             best = min(best, nearest_sorted(cloud, q0, q1, q2, best)[1])
