@@ -11,16 +11,17 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import time
 
 import numpy as np
 import torch
 
+from trackagent.files import write_json
+
 
 def _captured_inputs(n: int, frames: int) -> list[tuple]:
     """The ``agent_frame`` arguments of tracking a bench scene of ``n`` objects from GT."""
-    import trackagent.agent.kernel as kernel
+    from trackagent.agent import kernel
     from trackagent.data.objects import ycbv_object
     from trackagent.eval.bench import _scene
     from trackagent.run.registry import make_updater
@@ -58,7 +59,7 @@ def main() -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)
-    import trackagent.agent.kernel as kernel
+    from trackagent.agent import kernel
 
     spec = importlib.util.spec_from_file_location("previous_kernel", args.previous)
     previous = importlib.util.module_from_spec(spec)
@@ -79,8 +80,7 @@ def main() -> None:
         print(f"{n} objects: previous {row['previous']:.2f} ms, this {row['this']:.2f} ms, "
               f"ratio {out[n]['ratio']:.2f}, outputs identical {same}")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(out, fh, indent=1)
+        write_json(args.json, out)
 
 
 if __name__ == "__main__":

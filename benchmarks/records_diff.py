@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 
 import numpy as np
+
+from trackagent.files import write_json
 
 
 def _rows(path: str) -> dict[tuple[str, str, str], dict]:
@@ -57,8 +58,7 @@ def main() -> None:
           f"> 10 mm in {100 * out['above_10mm']:.1f} % (median {out['median_mm']:.3g} mm); "
           f"largest ADI gap {out['max_adi_gap_mm']:.3g} mm, signal gap {out['max_signal_gap']:.3g}")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(out, fh, indent=1)
+        write_json(args.json, out)
 
 
 if __name__ == "__main__":

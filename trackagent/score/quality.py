@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from trackagent.data.objects import ObjectModel
-from trackagent.geometry import invert_transform, rotation_angle, rotation_from_axis_angle, transform_points
+from trackagent.geometry import rotation_from_axis_angle
 
 __all__ = ["QUALITY_FEATURES", "CONSISTENT_M", "FRONT_M", "STEP_WINDOW", "SIGNALS", "SurfaceIndex", "pose_quality",
            "empty_quality", "detector_signals", "SPIN_DEG", "spin_ambiguity"]
