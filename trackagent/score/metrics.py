@@ -110,8 +110,8 @@ def _error_index(model):
 
 ERROR_NEIGHBOURS = 128
 """Neighbours per point in the error index's table: a row then reaches ~10 mm on a YCB-V model,
-so it settles ADI at the errors of a drifting track (2 degrees / 8 mm: 1-1.4 ms per object
-against 4-5.5 ms with 32 neighbours, the grid doing the rest; 5.4 MB per model)."""
+so it settles most of ADI at the errors of a drifting track (2 degrees / 8 mm: ~2 ms per object,
+where 32 neighbours and the x-sorted search took 4-5 ms; 5.4 MB per model)."""
 
 
 def _point_index(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -125,9 +125,10 @@ def _point_index(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _indexed_errors(index, cam_from_model_est: np.ndarray, cam_from_model_gt: np.ndarray) -> tuple[float, float]:
     """(ADD, ADI) in metres of the points of a ``_point_index``. Paid for every tracked object
     in every frame with ground truth, so searched, not brute-forced: ``nearest.posed_errors``
-    settles a point from the nearest of the 32 neighbours of its own copy when the pose error there is small
-    enough (all of them at tracking errors); the rest by the x-sorted search of the est-posed
-    points, bounded by the same point; both in one compiled call (``nearest.pose_error_terms``).
+    settles a point from the ``ERROR_NEIGHBOURS`` neighbours of its own copy when the pose error
+    there is small enough (all of them at tracking errors); the rest by a grid of the est-posed
+    points and the x-sorted search, bounded by the nearest point found; all in one compiled call
+    (``nearest.pose_error_terms``).
     0.2-0.3 ms for 2,620 points at 1-2 degree / 2 mm errors, where the k-d tree took 5-7 ms
     with its build (2-core dev machine)."""
     from trackagent.nearest import pose_error_terms  # local: as above
