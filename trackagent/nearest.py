@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-__all__ = ["sort_by_x", "nearest_sorted", "nearest_distances", "neighbour_table", "bucket",
+__all__ = ["sort_by_x", "nearest_sorted", "neighbour_table", "bucket",
            "posed_errors", "pose_error_terms", "Grid", "grid_index", "grid_nearest", "SurfaceGrid", "surface_grid",
            "surface_match", "surface_distances"]
 
@@ -70,19 +70,6 @@ def nearest_sorted(cloud, p0, p1, p2, bound=np.inf):
                     best, arg = d, lo
                 lo -= 1
     return arg, best
-
-
-@njit(cache=True)
-def nearest_distances(queries, cloud, partners):
-    """(N,) distance from each of the (N, 3) ``queries`` to its nearest point of the x-sorted
-    (M, 3) ``cloud``; ``partners`` (N, 3): a point of the cloud for each query (e.g. the same
-    model point under the other pose), whose distance bounds the search."""
-    out = np.empty(queries.shape[0], dtype=queries.dtype)
-    for i in range(queries.shape[0]):
-        q0, q1, q2 = queries[i, 0], queries[i, 1], queries[i, 2]
-        d0, d1, d2 = partners[i, 0] - q0, partners[i, 1] - q1, partners[i, 2] - q2
-        out[i] = np.sqrt(nearest_sorted(cloud, q0, q1, q2, d0 * d0 + d1 * d1 + d2 * d2)[1])
-    return out
 
 
 class Grid(NamedTuple):
