@@ -267,3 +267,31 @@ def test_culled_masks_of_closed_meshes_equal_the_unculled(egl_renderer_cls):
         assert (r.render(K, [("quad", behind)]).instance == 0).sum() > 100
     finally:
         r.release()
+
+
+def test_submitted_pass_reads_back_what_render_draws_even_when_drawn_over(renderer):
+    """``submit(...).result()`` is ``render``; a pass the renderer made between a submit and its
+    read (another render, pixel counts) draws over it, and the read then draws it again."""
+    K = intrinsics(160, 120, 150.0)
+    a = [("box", make_transform(rotation_from_axis_angle([0.2, 0.4, 0.1]), [0.01, 0.0, 0.5])),
+         ("sphere", make_transform(np.eye(3), [-0.08, 0.02, 0.7]))]
+    b = [("box", make_transform(np.eye(3), [0.05, 0.03, 0.4]))]
+    want = renderer.render(K, a)
+    pending = renderer.submit(K, a)
+    assert pending.matches(K, a) and not pending.matches(K, b) and not pending.matches(K * 1.01, a)
+    moved = [(k, T.copy()) for k, T in a]
+    moved[1][1][0, 3] += 1e-9
+    assert not pending.matches(K, moved)
+    got = pending.result()
+    assert pending.result() is got  # read once
+    for x, y in ((got.depth, want.depth), (got.instance, want.instance), (got.boxes, want.boxes)):
+        assert np.array_equal(x, y)
+    for between in (lambda: renderer.render(K, b), lambda: renderer.pixel_counts(K, b)):
+        pending = renderer.submit(K, a)
+        between()
+        got = pending.result()
+        assert np.array_equal(got.depth, want.depth) and np.array_equal(got.instance, want.instance)
+    # a pass whose poses all miss the image reads back background, as render's
+    away = [("box", make_transform(np.eye(3), [5.0, 0.0, 0.5]))]
+    empty = renderer.submit(K, away).result()
+    assert (empty.instance == -1).all() and (empty.depth == 0).all()

@@ -266,3 +266,31 @@ def test_cropped_per_object_work_equals_the_full_image(moving_box, egl_renderer_
         np.testing.assert_array_equal(oa.cam_from_model, ob.cam_from_model)
         for x, y in ((oa.segment, ob.segment), (a.rendered_ids, b.rendered_ids), (a.visible_ids, b.visible_ids)):
             assert (x is None) == (y is None) and (x is None or np.array_equal(x, y))
+
+
+def test_prefetched_masks_give_the_same_records(moving_box):
+    """The next frame's masks submitted at the end of a frame (``prefetch_masks``) change no
+    record, with reinits (a pose moved after the submit: rendered afresh) and visibility
+    triggers (a second pass within the frame) in the run."""
+    model, poses, depths = moving_box
+    cfg = TrackerConfig(points_per_segment=300, init_noise_deg=4.0, init_noise_mm=5.0, seed=3)
+
+    def occlude(i, d):
+        if i in (5, 6):  # the box hidden behind a near plane: a visibility trigger
+            d[:, : d.shape[1] * 3 // 4] = 0.3
+        return d
+
+    for policy in ("every:3", "visibility:1,0.5"):
+        runs = []
+        for prefetch in (False, True):
+            loop = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy(policy), config=cfg)
+            loop.prefetch_masks = prefetch
+            runs.append(loop.track(frames_of(poses, depths, occlude), [1]))
+        reasons = {o.reinit_reason for r in runs[1] for o in r.objects}
+        assert len(reasons - {""}) >= 2, reasons  # the run had reinits after the first
+        for a, b in zip(*runs, strict=True):
+            for oa, ob in zip(a.objects, b.objects, strict=True):
+                assert np.array_equal(oa.cam_from_model, ob.cam_from_model)  # bitwise
+                assert (oa.visibility, oa.n_points, oa.reinit_reason, oa.event) == \
+                    (ob.visibility, ob.n_points, ob.reinit_reason, ob.event)
+                assert np.array_equal(oa.segment, ob.segment)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EGLUnavailableError", "RenderOutput", "Renderer", "gl_projection"]
+__all__ = ["EGLUnavailableError", "PendingRender", "RenderOutput", "Renderer", "gl_projection"]
 
 log = logging.getLogger("trackagent")
 
@@ -124,6 +124,32 @@ def _extreme_vertices(vertices: np.ndarray) -> np.ndarray:
         return vertices
 
 
+def _gl_flush():
+    """``glFlush`` of the current context (moderngl has none), looked up through EGL; a no-op
+    where it cannot be found. llvmpipe rasterises the draws it has binned when a context
+    flushes or reads back, so a flush after ``submit`` 's draws starts the raster at once,
+    on llvmpipe's own threads."""
+    global _FLUSH
+    if _FLUSH is None:
+        _FLUSH = lambda: None  # noqa: E731
+        try:
+            import ctypes
+            import ctypes.util
+
+            egl = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
+            egl.eglGetProcAddress.restype = ctypes.c_void_p
+            egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+            address = egl.eglGetProcAddress(b"glFlush")
+            if address:
+                _FLUSH = ctypes.CFUNCTYPE(None)(address)
+        except OSError as exc:
+            log.debug("no glFlush through EGL: %r", exc)
+    _FLUSH()
+
+
+_FLUSH = None
+
+
 class EGLUnavailableError(RuntimeError):
     """No headless OpenGL context could be created (missing EGL / Mesa libraries)."""
 
@@ -207,6 +233,9 @@ class Renderer:
         self._cull: dict[Hashable, str | None] = {}
         self._fbo_parts: tuple = ()
         self._query = None
+        self._generation = 0
+        """Bumped by every pass that draws into the framebuffer (``_begin``): a ``PendingRender``
+        of an older generation has been drawn over and draws itself again when read."""
         self.fbo = None
         self.width = self.height = 0
         self.resize(width, height)
@@ -301,6 +330,7 @@ class Renderer:
         """Check inputs, bind and clear the framebuffer (only ``region`` = (x, y, w, h) and
         drawing restricted to it, when given); returns the (4, 4) projection."""
         K = self._check(K, n_poses)
+        self._generation += 1
         self.fbo.scissor = region
         self.fbo.use()
         self.ctx.viewport = (0, 0, self.width, self.height)
@@ -335,25 +365,14 @@ class Renderer:
         ``RenderOutput.boxes``. A pixel is drawn when its centre (u, v) lies in a projected
         triangle, hence between its vertices' extreme u and v; one pixel of margin covers the
         GPU's float32 rounding."""
-        K = np.asarray(K, dtype=np.float64)
+        from trackagent.pixels import pose_box  # local: numba (~0.5 s) only once something renders
+
+        K = np.ascontiguousarray(K, dtype=np.float64)
         out = np.zeros((len(poses), 4), dtype=np.int64)
         for i, (key, T) in enumerate(poses):
             if key not in self._vertices:
                 raise KeyError(f"mesh {key!r} was not added to the renderer (call add_mesh first)")
-            T = np.asarray(T, dtype=np.float64).reshape(4, 4)
-            cam = self._vertices[key] @ T[:3, :3].T + T[:3, 3]
-            if not len(cam):
-                continue
-            z = cam[:, 2]
-            if not z.min() > 2 * self.near:  # clipped at the near plane (or behind): anywhere
-                out[i] = (0, 0, self.width, self.height)
-                continue
-            u = (K[0, 0] * cam[:, 0] + K[0, 1] * cam[:, 1]) / z + K[0, 2]
-            v = K[1, 1] * cam[:, 1] / z + K[1, 2]
-            u0, u1 = np.clip([np.floor(u.min()) - 1, np.ceil(u.max()) + 2], 0, self.width)
-            v0, v1 = np.clip([np.floor(v.min()) - 1, np.ceil(v.max()) + 2], 0, self.height)
-            if u0 < u1 and v0 < v1:
-                out[i] = (u0, v0, u1, v1)
+            pose_box(self._vertices[key], T, K, self.near, self.width, self.height, out[i])
         return out
 
     def pixel_counts(self, K: np.ndarray, poses: Sequence[tuple[Hashable, np.ndarray]]) -> np.ndarray:
@@ -397,33 +416,86 @@ class Renderer:
         Only the union of the boxes is cleared, drawn (scissor) and read back: the pixels
         outside it are background in any case. Measured (2-core Xeon, llvmpipe, 640x480,
         5 objects of 4,000 faces): the clear of the whole framebuffer alone cost 3 ms.
+        ``submit(...).result()``; ``submit`` alone lets the caller work while it rasterises.
         """
+        return self.submit(K, poses, incidence).result()
+
+    def submit(self, K: np.ndarray, poses: Sequence[tuple[Hashable, np.ndarray]],
+               incidence: bool = False) -> "PendingRender":
+        """``render`` 's pass drawn but not read back: llvmpipe rasterises a frame's draws on its
+        own threads when the picture is read, or sooner, so work the caller does between
+        ``submit`` and ``PendingRender.result`` overlaps with it (the tracking loop submits
+        the next frame's masks before it scores the current one). Same arguments as ``render``."""
         K = self._check(K, len(poses))
-        boxes = self.boxes(K, poses)
+        poses = [(key, np.array(T, dtype=np.float64)) for key, T in poses]  # copies: the caller may change its own
+        pending = PendingRender(self, K, poses, incidence, self.boxes(K, poses))
+        pending._draw()
+        return pending
+
+
+class PendingRender:
+    """A ``Renderer.submit`` pass: its inputs, its pixel boxes, and its picture in the renderer's
+    framebuffer until ``result`` reads it back. A pass the renderer made in between (another
+    ``render``, ``submit`` or ``pixel_counts``) has drawn over it: ``result`` then draws it again,
+    so it always returns what ``render`` would."""
+
+    def __init__(self, renderer: Renderer, K: np.ndarray, poses: list, incidence: bool, boxes: np.ndarray):
+        self.renderer, self.K, self.poses, self.incidence, self.boxes = renderer, K, poses, incidence, boxes
         drawn = boxes[boxes[:, 0] < boxes[:, 2]]
         u0, v0 = drawn[:, :2].min(0) if len(drawn) else (0, 0)
         u1, v1 = drawn[:, 2:].max(0) if len(drawn) else (0, 0)
-        region = (int(u0), int(v0), int(u1 - u0), int(v1 - v0))  # the union: cleared, drawn, read
-        shape = (self.height, self.width)
+        self.region = (int(u0), int(v0), int(u1 - u0), int(v1 - v0))
+        """The union of the boxes (x, y, w, h): cleared, drawn and read."""
+        self._generation = -1
+        self._output: RenderOutput | None = None
+
+    def matches(self, K: np.ndarray, poses: Sequence[tuple[Hashable, np.ndarray]], incidence: bool = False) -> bool:
+        """Whether ``render(K, poses, incidence)`` draws this pass: the same renderer size,
+        intrinsics, keys and poses, bit for bit (a NaN pose never matches)."""
+        r = self.renderer
+        return (incidence == self.incidence and r.fbo is not None and len(poses) == len(self.poses)
+                and (r.width, r.height) == self._size and np.array_equal(np.asarray(K, dtype=np.float64), self.K)
+                and all(key == k and np.array_equal(np.asarray(T, dtype=np.float64), P)
+                        for (key, T), (k, P) in zip(poses, self.poses)))
+
+    def _draw(self) -> None:
+        r = self.renderer
+        self._size = (r.width, r.height)
+        if self.region[2] == 0:  # nothing of any pose in the image: no pass
+            return
+        proj = r._begin(self.K, len(self.poses), self.region)
+        for index, (key, cam_from_model) in enumerate(self.poses):
+            if self.boxes[index, 0] < self.boxes[index, 2]:  # else it misses the image
+                r._draw(proj, key, cam_from_model, index + 1, self.incidence)
+        r.fbo.scissor = None
+        self._generation = r._generation
+        _gl_flush()
+
+    def result(self) -> RenderOutput:
+        """The pass's images (``Renderer.render`` 's output), read back once and kept."""
+        if self._output is not None:
+            return self._output
+        r = self.renderer
+        r._check(self.K, len(self.poses))
+        shape = (r.height, r.width)
         depth = np.zeros(shape, dtype=np.float32)
         inst = np.full(shape, -1, dtype=np.int16)
-        cos = np.ones(shape, dtype=np.float32) if incidence else None
-        if not len(drawn):
-            return RenderOutput(depth=depth, instance=inst, incidence=cos, boxes=boxes)
-        proj = self._begin(K, len(poses), region)
-        for index, (key, cam_from_model) in enumerate(poses):
-            if boxes[index, 0] < boxes[index, 2]:  # else it misses the image
-                self._draw(proj, key, cam_from_model, index + 1, incidence)
-        fbo, crop = self.fbo, (slice(v0, v1), slice(u0, u1))
-        try:
+        cos = np.ones(shape, dtype=np.float32) if self.incidence else None
+        region = self.region
+        if region[2] > 0:
+            if self._generation != r._generation or self._size != (r.width, r.height):
+                self._draw()  # drawn over (or resized) since the submit
+            fbo = r.fbo
+            u0, v0, w, h = region
+            crop = (slice(v0, v0 + h), slice(u0, u0 + w))
+
             def read(attachment: int, dtype: str) -> np.ndarray:
                 data = fbo.read(viewport=region, components=1, attachment=attachment, dtype=dtype)
-                return np.frombuffer(data, dtype).reshape(region[3], region[2])
+                return np.frombuffer(data, dtype).reshape(h, w)
 
             depth[crop] = read(0, "f4")
             inst[crop] = read(1, "i4") - 1
-            if incidence:
+            if self.incidence:
                 cos[crop] = np.where(inst[crop] < 0, np.float32(1.0), read(2, "f4"))
-        finally:
-            fbo.scissor = None
-        return RenderOutput(depth=depth, instance=inst, incidence=cos, boxes=boxes)
+        self._output = RenderOutput(depth=depth, instance=inst, incidence=cos, boxes=self.boxes)
+        return self._output

@@ -198,7 +198,7 @@ def warm_up_kernels() -> None:
     from trackagent.agent.kernel import knn_normals, run_agent, run_gn  # local: numba (~0.5 s) only when asked
     from trackagent.nearest import (  # local: as above
         neighbour_table, pose_error_terms, surface_distances, surface_grid)
-    from trackagent.pixels import masked_points  # local: as above
+    from trackagent.pixels import masked_points, pose_box  # local: as above
     from trackagent.score.kernels import fit_numbers, jump, projection_counts  # local: as above
     from trackagent.track.icp_kernel import icp_point_to_plane, icp_stages  # local: as above
 
@@ -223,6 +223,7 @@ def warm_up_kernels() -> None:
                 g.dims, g.cell, 0.005)  # their fit
     jump(np.eye(4), np.eye(4))  # and the update's size
     masked_points(np.ones((4, 4), dtype=np.float32), np.eye(3), np.ones((4, 4), dtype=bool))  # the loop's back-projection
+    pose_box(np.ones((4, 3)), np.eye(4), np.eye(3), 0.05, 8, 8, np.empty(4, dtype=np.int64))  # the masks' pixel boxes
     run_agent(net, src, net.embed_targets(cloud, cloud, grid), 2)
     run_gn(src, grid, 2, 2, True)
     run_gn(src, cloud, 2, 2, False)

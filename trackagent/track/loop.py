@@ -129,6 +129,10 @@ class TrackingLoop:
         self._dense_points = int(getattr(updater, "dense_prev_points", 0) or 0)
         """Points of the dense P_{t-1} the updater asks for (0: none, nothing computed)."""
         self._dense_rng = np.random.default_rng([self.config.seed, 1])  # the segments' draws stay as without
+        self.prefetch_masks = True
+        """Submit the next frame's masks at the end of each frame (``_submit_next``); the poses
+        are the same either way (``tests/test_track_loop.py``)."""
+        self._next_pass = None
 
     def resolved_config(self) -> dict:
         """Everything that determines a run, for saving beside results."""
@@ -226,17 +230,40 @@ class TrackingLoop:
             session.close()
         return records
 
-    def _render(self, frame: Frame, obj_ids, states):
-        """Render all posed objects in one pass; returns the output and each object's
-        rendered (propagated) mask, for the objects that have a pose, as a ``_Crop``: the
-        mask within the object's pixel box (``RenderOutput.boxes``), False outside it."""
+    def _mask_pass(self, frame: Frame, obj_ids, states):
+        """The renderer, intrinsics and ``(id, pose)`` list of the masks' pass for ``frame`` 's
+        image size and camera at the objects' current poses."""
         h, w = frame.depth.shape
         s = self.config.mask_scale
         rw, rh = -(-w // s), -(-h // s)  # ceil: the low-resolution image covers the full one
         renderer = self._get_renderer(rw, rh)
         keyed = [(oid, states[oid].pose) for oid in obj_ids if states[oid].pose is not None]
         K = frame.K if s == 1 else scale_intrinsics(frame.K, (rw * s, rh * s), (rw, rh))
-        out = renderer.render(K, keyed)
+        return renderer, K, keyed
+
+    def _submit_next(self, frame: Frame, obj_ids, states) -> None:
+        """Submit the masks' pass of the next frame now, at the poses this frame ended with and
+        its camera (``Renderer.submit``): the renderer rasterises it while this frame is scored,
+        and the next frame reads it back when its poses and camera are the same, bit for bit
+        (no reinit moved an object), else renders afresh. A sensor's next frame arrives later
+        than this one's scoring ends, so there the whole raster is off the frame's path."""
+        renderer, K, keyed = self._mask_pass(frame, obj_ids, states)
+        submit = getattr(renderer, "submit", None)  # a renderer given to the loop may have none
+        self._next_pass = submit(K, keyed) if keyed and submit is not None else None
+
+    def _render(self, frame: Frame, obj_ids, states):
+        """Render all posed objects in one pass; returns the output and each object's
+        rendered (propagated) mask, for the objects that have a pose, as a ``_Crop``: the
+        mask within the object's pixel box (``RenderOutput.boxes``), False outside it."""
+        h, w = frame.depth.shape
+        s = self.config.mask_scale
+        rw, rh = -(-w // s), -(-h // s)
+        renderer, K, keyed = self._mask_pass(frame, obj_ids, states)
+        pending, self._next_pass = self._next_pass, None
+        if pending is not None and pending.renderer is renderer and pending.matches(K, keyed):
+            out = pending.result()
+        else:
+            out = renderer.render(K, keyed)
         boxes = out.boxes if out.boxes is not None else np.tile([0, 0, rw, rh], (len(keyed), 1))
         if s > 1:
             out = RenderOutput(depth=_upsample(out.depth, s, h, w), instance=_upsample(out.instance, s, h, w))
@@ -331,9 +358,8 @@ class TrackingLoop:
                        for oid in obj_ids}
         by_id = dict(zip(req_ids, results))
         prev_segments = {r_id: req.prev_segment for r_id, req in zip(req_ids, requests)}
-        obj_records = []
-        gt = {a.obj_id: a.cam_from_model for a in reversed(frame.gt)}
-        for oid in obj_ids:
+        step_avgs: dict[int, float | None] = {}
+        for oid in obj_ids:  # the frame's poses first, so the next masks' pass can start
             st = states[oid]
             res = by_id.get(oid)
             step_avg = None
@@ -353,6 +379,19 @@ class TrackingLoop:
             if st.pose is not None:
                 st.since_init += 1
                 st.tracked += 1
+            step_avgs[oid] = step_avg
+        if self.prefetch_masks:
+            t_r = time.perf_counter()
+            with section("render"):
+                self._submit_next(frame, obj_ids, states)
+            render_ms += (time.perf_counter() - t_r) * 1000
+
+        obj_records = []
+        gt = {a.obj_id: a.cam_from_model for a in reversed(frame.gt)}
+        for oid in obj_ids:  # then their scores and records, while the masks rasterise
+            st = states[oid]
+            res = by_id.get(oid)
+            step_avg = step_avgs[oid]
             pose = st.pose if st.pose is not None else np.full((4, 4), np.nan)
             start = start_poses[oid] if start_poses[oid] is not None else pose
             with section("errors"):  # ADD / ADI against the ground truth, where a frame has it
