@@ -3,8 +3,10 @@
 Per frame: decide reinits, render every tracked object under its start pose (one pass, so
 occlusion between tracked objects is respected), select each object's observed pixels with
 its rendered mask (mask propagation), back-project and sample them, score visibility, then
-let the pose updater refine all objects of the frame in one batch. The loop returns its
-history as ``FrameRecord`` s and streams them to a ``Tracer``.
+let the pose updater refine all objects of the frame in one batch, and submit the next
+frame's masks at the poses it ended with (rasterised while the frame is scored; used when no
+reinit moves a pose before the next frame). The loop returns its history as ``FrameRecord`` s
+and streams them to a ``Tracer``.
 """
 
 from __future__ import annotations
