@@ -25,6 +25,7 @@ ALLOWED_LOCAL = {
     "score/quality.py": {"trackagent.nearest", "trackagent.score.kernels"},
     "track/loop.py": {"trackagent.pixels"},
     "track/icp.py": {"trackagent.nearest", "trackagent.track.icp_kernel"},
+    "render.py": {"trackagent.pixels"},
 }
 
 

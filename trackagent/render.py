@@ -19,6 +19,8 @@ One GL context is created lazily per process and shared by every ``Renderer``.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
@@ -133,9 +135,6 @@ def _gl_flush():
     if _FLUSH is None:
         _FLUSH = lambda: None  # noqa: E731
         try:
-            import ctypes
-            import ctypes.util
-
             egl = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
             egl.eglGetProcAddress.restype = ctypes.c_void_p
             egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
