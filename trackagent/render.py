@@ -421,10 +421,10 @@ class Renderer:
 
     def submit(self, K: np.ndarray, poses: Sequence[tuple[Hashable, np.ndarray]],
                incidence: bool = False) -> "PendingRender":
-        """``render`` 's pass drawn but not read back: llvmpipe rasterises a frame's draws on its
-        own threads when the picture is read, or sooner, so work the caller does between
-        ``submit`` and ``PendingRender.result`` overlaps with it (the tracking loop submits
-        the next frame's masks before it scores the current one). Same arguments as ``render``."""
+        """``render`` 's pass drawn and flushed but not read back: llvmpipe rasterises it on its
+        own threads meanwhile, so work the caller does between ``submit`` and
+        ``PendingRender.result`` overlaps with it (the tracking loop submits the next frame's
+        masks before it scores the current one). Same arguments as ``render``."""
         K = self._check(K, len(poses))
         poses = [(key, np.array(T, dtype=np.float64)) for key, T in poses]  # copies: the caller may change its own
         pending = PendingRender(self, K, poses, incidence, self.boxes(K, poses))
@@ -446,6 +446,7 @@ class PendingRender:
         self.region = (int(u0), int(v0), int(u1 - u0), int(v1 - v0))
         """The union of the boxes (x, y, w, h): cleared, drawn and read."""
         self._generation = -1
+        self._size = (renderer.width, renderer.height)
         self._output: RenderOutput | None = None
 
     def matches(self, K: np.ndarray, poses: Sequence[tuple[Hashable, np.ndarray]], incidence: bool = False) -> bool:

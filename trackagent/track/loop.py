@@ -133,7 +133,7 @@ class TrackingLoop:
         self._dense_rng = np.random.default_rng([self.config.seed, 1])  # the segments' draws stay as without
         self.prefetch_masks = True
         """Submit the next frame's masks at the end of each frame (``_submit_next``); the poses
-        are the same either way (``tests/test_track_loop.py``)."""
+        are the same either way (``tests/test_tracker.py``)."""
         self._next_pass = None
 
     def resolved_config(self) -> dict:
@@ -259,8 +259,8 @@ class TrackingLoop:
         mask within the object's pixel box (``RenderOutput.boxes``), False outside it."""
         h, w = frame.depth.shape
         s = self.config.mask_scale
-        rw, rh = -(-w // s), -(-h // s)
         renderer, K, keyed = self._mask_pass(frame, obj_ids, states)
+        rw, rh = renderer.width, renderer.height
         pending, self._next_pass = self._next_pass, None
         if pending is not None and pending.renderer is renderer and pending.matches(K, keyed):
             out = pending.result()
