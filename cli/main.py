@@ -71,7 +71,7 @@ def _check_trackers(names, hint: str) -> None:
 
 
 def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
-                checkpoint=None, detector=None, mask_scale=1):
+                checkpoint=None, detector=None, mask_scale=1, seed=0):
     """The RunConfig of track / eval; a malformed option is a usage error, raised before any
     dataset is generated or heavy module imported."""
     from trackagent.data.ids import parse_ids
@@ -88,7 +88,8 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
         policy = parse_reinit_policy(reinit)  # parsed once, here at the edge; RunConfig keeps the object
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
-    tc = TrackerConfig(points_per_segment=points, init_noise_deg=deg, init_noise_mm=mm, mask_scale=mask_scale)
+    tc = TrackerConfig(points_per_segment=points, init_noise_deg=deg, init_noise_mm=mm, mask_scale=mask_scale,
+                       seed=seed)
     return RunConfig(tracker=tracker, checkpoint=str(checkpoint) if checkpoint else None,
                      reinit=policy, detector=str(detector) if detector else None, init=init, frames=frames,
                      max_frames=max_frames, objects=tuple(parse_ids(objects)) if objects else None,
@@ -158,6 +159,8 @@ def track(
     init_noise: Optional[str] = _OPT_NOISE,
     points: int = _OPT_POINTS,
     mask_scale: int = _OPT_MASK_SCALE,
+    seed: int = config_option(_RUN, "tracker_config.seed", "--seed", metavar="N",
+                              help="(Several seeds of one sequence: `trackagent eval --scenes S --seeds 0-9`.)"),
     model: Optional[List[str]] = typer.Option(
         None, "--model", metavar="MESH|ID=MESH", help="Mesh of your object (PLY/OBJ/STL), or ID=PATH; repeat for "
         "several objects (ids 1, 2, ... in order). On a dataset: one, with one --objects id."),
@@ -228,7 +231,7 @@ def track(
 
     scene_id = parse_scene(seq)
     cfg = _run_config(tracker, reinit or _RUN.reinit, init, frames, max_frames, objects, keyframes, init_noise,
-                      points, checkpoint, detector, mask_scale)
+                      points, checkpoint, detector, mask_scale, seed)
     # the options are checked: now the library (numpy, the renderer; torch for the agent)
     from trackagent.data.catalog import open_dataset
     from trackagent.data.objects import load_mesh_object
@@ -331,6 +334,10 @@ def eval_(
     init_noise: Optional[str] = _OPT_NOISE,
     points: int = _OPT_POINTS,
     mask_scale: int = _OPT_MASK_SCALE,
+    seeds: Optional[str] = typer.Option(
+        None, "--seeds", metavar="IDS",
+        help="Tracker seeds (init perturbation, sampled points), e.g. 0-9: every job runs once per seed and the "
+             "table gives mean ± sd over seeds, 95 % intervals and paired differences. Default: seed 0 only."),
     out: Path = typer.Option(Path("runs/eval"), "--out", metavar="DIR", help="Output directory."),
     overwrite: bool = _OPT_OVERWRITE,
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted eval or sweep in --out: finished "
@@ -369,7 +376,7 @@ def eval_(
         protocol = dict(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
                         run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
                                         init_noise, points, detector=detector, mask_scale=mask_scale),
-                        checkpoints=_checkpoints(checkpoint or [], names))
+                        checkpoints=_checkpoints(checkpoint or [], names), seeds=_seeds(seeds))
     from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
     from trackagent.eval.executors import check_executor, executor_option
     from trackagent.run.rundir import RunLock, check_run_dir, clear_run_dir
@@ -430,6 +437,22 @@ def _read_recorded_eval(path: Path) -> dict:
         raise RunError(f"--from {path}: no such file; give an eval directory's config.json") from None
     except (ValueError, KeyError, TypeError):
         raise RunError(f"--from {path}: not the config.json of a `trackagent eval` run") from None
+
+
+def _seeds(text: Optional[str]) -> tuple:
+    """``--seeds 0-9`` / ``0,3,5`` as a tuple of distinct seeds (empty: the default seed)."""
+    from trackagent.data.ids import parse_ids
+    from trackagent.errors import EvalError
+
+    if text is None:
+        return ()
+    try:
+        ids = tuple(parse_ids(text))
+    except EvalError as exc:
+        raise typer.BadParameter(f"{exc}; e.g. --seeds 0-9", param_hint="--seeds")
+    if not ids or len(set(ids)) != len(ids):
+        raise typer.BadParameter(f"{text!r}: name each seed once, e.g. --seeds 0-9", param_hint="--seeds")
+    return ids
 
 
 def _checkpoints(specs: List[str], trackers) -> tuple:

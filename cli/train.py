@@ -42,6 +42,7 @@ def train_cmd(
     scene_frames: int = _opt("scene_frames", "--scene-frames", min=10, metavar="N"),
     camera_paths: Optional[Path] = _opt("camera_paths", "--camera-paths", metavar="DIR",
                                         help="(e.g. ../shared/data/ycbv/train_camera_paths)"),
+    noise: str = _opt("noise", "--noise", metavar="PRESET"),
     lr: float = _opt("lr", "--lr", min=0.0, metavar="LR"),
     lr_drop_epoch: int = _opt("lr_drop_epoch", "--lr-drop-epoch", min=0, metavar="N"),
     bc_coef: float = _opt("bc_coef", "--bc-coef", min=0.0, metavar="W"),
@@ -93,7 +94,7 @@ def train_cmd(
                         iterations=iterations)
         cfg = replace(_C, agent=agent, epochs=epochs, batches_per_epoch=batches, batch_size=batch_size,
                       scenes=renamed(n_scenes, old_scenes), val_scenes=renamed(n_val_scenes, old_val_scenes),
-                      scene_frames=scene_frames, camera_paths=str(camera_paths) if camera_paths else None,
+                      scene_frames=scene_frames, noise=noise, camera_paths=str(camera_paths) if camera_paths else None,
                       lr=lr, lr_drop_epoch=lr_drop_epoch, bc_coef=bc_coef, seg_coef=seg_coef,
                       expert_mix=expert_mix, expert_mix_final=expert_mix_final, expert_mix_epochs=expert_mix_epochs,
                       rollout=rollout, ppo=ppo, ppo_clip=ppo_clip, value_coef=value_coef, entropy_coef=entropy_coef,

@@ -222,10 +222,16 @@ def _expected():
     }
 
 
+UNCERTAINTY_KEYS = {"uncertainty", "comparisons", "ci", "tracks", "over_seeds", "seeds", "scenes",
+                    "reinits_over_seeds"}
+
+
 def _assert_same(actual, expected, where="summary"):
     if isinstance(expected, dict):
         assert isinstance(actual, dict), where
-        assert list(actual) == list(expected), f"{where}: keys {list(actual)} != {list(expected)}"
+        # the uncertainty keys (tests/test_stats.py checks their values) come beside the AUCs
+        kept = [k for k in actual if k not in UNCERTAINTY_KEYS]
+        assert kept == list(expected), f"{where}: keys {kept} != {list(expected)}"
         for k in expected:
             _assert_same(actual[k], expected[k], f"{where}.{k}")
     elif isinstance(expected, float):
@@ -287,9 +293,9 @@ def test_table_markdown():
     assert "| All Frames, VOCap | 50.0 | 58.0 | 50.0 | 100.0 | 100.0 | 100.0 |" in lines
     assert "| reinits | 2 |  |  | 0 |  |  |" in lines
     assert "| ms/frame | 12.5 |  |  | 3.0 |  |  |" in lines
-    assert lines[-1] == "Samples (frame, object): icp: 5, other: 1."
-    # every table row has the header's column count
-    table = [ln for ln in lines if ln.startswith("|")]
+    end = lines.index("Samples (frame, object): icp: 5, other: 1.")
+    # every row of the main table has the header's column count
+    table = [ln for ln in lines[:end] if ln.startswith("|")]
     assert len({ln.count("|") for ln in table}) == 1
     # objects sorted by id, All Frames after the objects
     order = [ln.split("|")[1].strip() for ln in table[2:]]

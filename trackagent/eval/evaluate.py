@@ -58,13 +58,29 @@ class EvalConfig:
     run: RunConfig = field(default_factory=RunConfig)
     checkpoints: tuple[tuple[str, str], ...] = ()
     """(tracker, checkpoint path) pairs overriding the shipped checkpoints."""
+    seeds: tuple[int, ...] = ()
+    """Tracker seeds (``TrackerConfig.seed``: the init perturbation and the sampled points):
+    every (tracker, reinit, scene) job runs once per seed. Empty: the one seed of
+    ``run.tracker_config``."""
+
+    def __post_init__(self):
+        if len(set(self.seeds)) != len(self.seeds):
+            raise EvalError(f"seeds {list(self.seeds)}: each seed once")
+        if len(set(self.trackers)) != len(self.trackers):
+            raise EvalError(f"trackers {', '.join(self.trackers)}: each tracker once")
+
+    @property
+    def seed_list(self) -> tuple[int, ...]:
+        """The seeds the jobs run with (``seeds``, or the run's own one)."""
+        return self.seeds or (self.run.tracker_config.seed,)
 
 
 def eval_config_from_dict(d: dict) -> EvalConfig:
     """The ``EvalConfig`` recorded under ``"eval"`` in an eval directory's ``config.json``."""
     return EvalConfig(dataset=d["dataset"], scenes=tuple(d["scenes"]), trackers=tuple(d["trackers"]),
                       run=run_config_from_dict(d["run"]),
-                      checkpoints=tuple((a, b) for a, b in d.get("checkpoints", ())))
+                      checkpoints=tuple((a, b) for a, b in d.get("checkpoints", ())),
+                      seeds=tuple(d.get("seeds", ())))
 
 
 def _check_resumable(prev: dict, conf: dict, out: Path) -> None:

@@ -46,7 +46,7 @@ class EvalJob:
     @property
     def name(self) -> str:
         """How progress and failure reports name the job."""
-        return f"{self.run.tracker} {self.run.reinit} scene {self.scene_id}"
+        return f"{self.run.tracker} {self.run.reinit} seed {self.run.tracker_config.seed} scene {self.scene_id}"
 
     @property
     def key(self) -> str:
@@ -76,7 +76,7 @@ class JobsFailed(RuntimeError):
 def plan_jobs(cfg, root: str | Path, worker_data: str = "path", policies: Sequence[str] | None = None
               ) -> list[EvalJob]:
     """The jobs of an ``EvalConfig``: reinit policy (default ``cfg.run.reinit``) x tracker x
-    scene, in that order."""
+    seed (``cfg.seed_list``) x scene, in that order."""
 
     try:
         refs = {s: dataset_ref(root, worker_data, s) for s in cfg.scenes}
@@ -84,8 +84,11 @@ def plan_jobs(cfg, root: str | Path, worker_data: str = "path", policies: Sequen
 
         raise EvalError(str(exc)) from None
     ckpts = dict(cfg.checkpoints)
-    return [EvalJob(refs[s], s, replace(cfg.run, tracker=t, checkpoint=ckpts.get(t), reinit=p))
-            for p in (policies or (cfg.run.reinit,)) for t in cfg.trackers for s in cfg.scenes]
+    tc = cfg.run.tracker_config
+    return [EvalJob(refs[s], s, replace(cfg.run, tracker=t, checkpoint=ckpts.get(t), reinit=p,
+                                        tracker_config=replace(tc, seed=k)))
+            for p in (policies or (cfg.run.reinit,)) for t in cfg.trackers for k in cfg.seed_list
+            for s in cfg.scenes]
 
 
 def run_eval_job(job: EvalJob) -> list[RecordRow]:

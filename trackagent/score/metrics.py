@@ -31,7 +31,7 @@ import numpy as np
 from trackagent.data.objects import _surface_points
 from trackagent.geometry import transform_points
 
-__all__ = ["add_error", "adi_error", "pose_errors_mm", "add_s_errors", "auc", "vocap_auc", "auc_curve", "evaluation_points",
+__all__ = ["add_error", "adi_error", "pose_errors_mm", "add_s_errors", "auc", "auc_scores", "vocap_auc", "auc_curve", "evaluation_points",
            "AUC_MAX_THRESHOLD", "EVAL_POINTS", "ADDS_SYMMETRIC_IDS"]
 
 AUC_MAX_THRESHOLD = 0.1
@@ -151,10 +151,17 @@ def auc(errors, max_threshold: float = AUC_MAX_THRESHOLD) -> float:
     errors (a lost track) count as failures. Empty input gives NaN. (Not the YCB-Video
     toolbox's number: see ``vocap_auc``.)
     """
-    e = _errors(errors)
-    if e.size == 0:
+    scores = auc_scores(errors, max_threshold)
+    if scores.size == 0:
         return float("nan")
-    return float(100.0 * np.mean(1.0 - np.minimum(e / max_threshold, 1.0)))
+    return float(100.0 * np.mean(scores))
+
+
+def auc_scores(errors, max_threshold: float = AUC_MAX_THRESHOLD) -> np.ndarray:
+    """Each sample's share of the exact AUC, ``1 - min(e / max, 1)`` in [0, 1] (non-finite
+    errors score 0): ``auc`` is 100 x their mean, so a pooled AUC is a ratio of sums and
+    bootstraps over groups of samples (``trackagent.score.stats``). (n,) -> (n,) float64."""
+    return 1.0 - np.minimum(_errors(errors) / max_threshold, 1.0)
 
 
 def vocap_auc(errors, max_threshold: float = AUC_MAX_THRESHOLD) -> float:

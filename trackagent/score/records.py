@@ -28,7 +28,7 @@ __all__ = ["RecordRow", "write_records", "read_records",
 COLUMNS = ["scene_id", "im_id", "index", "obj_id", "reinit", "reinit_reason", "event",
            "visibility", "n_points", "add_mm", "adi_mm", "render_ms", "preprocess_ms",
            "update_ms", "total_ms", "pose", "gt"]
-OPTIONAL_COLUMNS = ["step_size", "p_lost", *(f"sig_{k}" for k in SIGNALS)]
+OPTIONAL_COLUMNS = ["step_size", "p_lost", *(f"sig_{k}" for k in SIGNALS), "seed"]
 """Written always, read when present (tables of earlier versions lack them)."""
 
 
@@ -65,6 +65,8 @@ class RecordRow:
     """The loss detector's inputs (``trackagent.score.quality.SIGNALS``; empty: not recorded)."""
     p_lost: float = math.nan
     """The loss detector's probability that the object is lost (NaN: no detector)."""
+    seed: int = 0
+    """The tracker seed (``TrackerConfig.seed``: init perturbation, sampled points) of the row."""
 
 
 def _pose_str(T: np.ndarray | None) -> str:
@@ -95,7 +97,7 @@ def record_cells(r: RecordRow) -> list:
             r.event, _num(r.visibility), r.n_points, _num(r.add_mm),
             _num(r.adi_mm), _num(r.render_ms), _num(r.preprocess_ms),
             _num(r.update_ms), _num(r.total_ms), _pose_str(r.pose), _pose_str(r.gt),
-            _num(r.step_size), _num(r.p_lost), *(_num(r.signals.get(k, math.nan)) for k in SIGNALS)]
+            _num(r.step_size), _num(r.p_lost), *(_num(r.signals.get(k, math.nan)) for k in SIGNALS), r.seed]
 
 
 def write_records(path: str | Path, rows: Iterable[RecordRow]) -> None:
@@ -175,7 +177,7 @@ def read_records(path: str | Path) -> list[RecordRow]:
                     float(d["total_ms"]), _pose_parse(d["pose"]), _pose_parse(d["gt"]),
                     float(d.get("step_size") or "nan"),
                     {k: float(d[f"sig_{k}"]) for k in SIGNALS if d.get(f"sig_{k}")},
-                    float(d.get("p_lost") or "nan")))
+                    float(d.get("p_lost") or "nan"), int(d.get("seed") or 0)))
             except (ValueError, TypeError, KeyError) as exc:
                 raise RunError(f"{path}:{reader.line_num}: malformed row ({exc})") from exc
     return rows

@@ -434,7 +434,7 @@ class TrackingLoop:
             scene_id=frame.scene_id, im_id=frame.im_id, index=index, objects=tuple(obj_records),
             timings_ms={"render": render_ms, "preprocess": preprocess_ms, "update": update_ms,
                         "total": total_ms},
-            rendered_ids=rendered_ids, visible_ids=visible_ids)
+            seed=self.config.seed, rendered_ids=rendered_ids, visible_ids=visible_ids)
 
     def _apply_reinit(self, frame, oid, st: _ObjectState, reason: str, reasons, events, held) -> None:
         pose = self._init_pose(frame, oid)

@@ -105,6 +105,8 @@ class FrameRecord:
     objects: tuple[ObjectFrameRecord, ...]
     timings_ms: dict[str, float]
     """``render``, ``preprocess``, ``update``, ``total``."""
+    seed: int = 0
+    """The tracker seed (``TrackerConfig.seed``) the frame was tracked with."""
     rendered_ids: np.ndarray | None = field(default=None, repr=False)
     """(H, W) int16 object id rendered at each pixel under the start poses, 0 = none
     (the propagated masks). Built only for a tracer whose ``wants_id_images`` is true (a
@@ -222,5 +224,6 @@ def rows_from_records(records: Iterable[FrameRecord]) -> list[RecordRow]:
                                   t["render"], t["preprocess"], t["update"], t["total"],
                                   o.cam_from_model, o.cam_from_model_gt,
                                   math.nan if o.step_size_avg is None else float(o.step_size_avg),
-                                  dict(o.signals), math.nan if o.p_lost is None else float(o.p_lost)))
+                                  dict(o.signals), math.nan if o.p_lost is None else float(o.p_lost),
+                                  fr.seed))
     return rows

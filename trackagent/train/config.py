@@ -51,6 +51,10 @@ class TrainConfig:
     """Frames per rendered scene."""
     camera_paths: str | None = None
     """Directory of TUM camera paths (YCB-V training videos): scenes follow their motion."""
+    noise: str = "default"
+    """Sensor model of the rendered training and validation depth: a name of
+    ``trackagent.data.synth.noise.NOISE_PRESETS`` (``default``; ``real_dev``: calibrated on real
+    Asus Xtion depth)."""
     epochs: int = 10
     """Epochs to train."""
     batches_per_epoch: int = 50

@@ -11,8 +11,10 @@ Pools are cached as one ``.npz`` per scene, so a resumed training does not re-re
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
@@ -21,6 +23,7 @@ from scipy import ndimage
 
 from trackagent.data.bop import BopScene, SceneFrame
 from trackagent.data.synth import SynthConfig, read_tum_path, synth_scene_frames
+from trackagent.data.synth.noise import NoiseConfig
 from trackagent.files import atomic_path
 from trackagent.geometry import depth_normals, depth_to_points
 
@@ -179,6 +182,8 @@ def build_pools(cache_dir: str | Path, scene_ids: Sequence[int], synth: SynthCon
     cache.mkdir(parents=True, exist_ok=True)
     out = []
     tag = f"s{synth.seed}_f{synth.frames}_{'real' if camera_paths else 'synth'}{'_n' if cfg.normals else ''}"
+    if synth.noise_model != NoiseConfig():  # another sensor model never reuses the default's pools
+        tag += "_noise" + hashlib.sha1(json.dumps(asdict(synth.noise_model), sort_keys=True).encode()).hexdigest()[:8]
     for k, sid in enumerate(scene_ids):
         path = cache / f"scene_{sid:06d}_{tag}.npz"
         if path.is_file():

@@ -42,6 +42,7 @@ from trackagent.agent.updater import AgentUpdater
 from trackagent.data.bop import BopDataset, BopError
 from trackagent.data.objects import ycbv_object
 from trackagent.data.synth import SynthConfig
+from trackagent.data.synth.noise import NOISE_PRESETS
 from trackagent.geometry import invert_transform, perturb_transform
 from trackagent.runtime import git_revision
 from trackagent.score.metrics import add_error, adi_error, auc
@@ -86,7 +87,9 @@ _RESUMABLE = {"epochs", "device", "threads", "snapshot_every", "probe_samples", 
 
 
 def _pools(cfg: TrainConfig, cache: Path, progress):
-    synth = SynthConfig(split="train", frames=cfg.scene_frames, seed=cfg.seed)
+    if cfg.noise not in NOISE_PRESETS:
+        raise TrainError(f"noise {cfg.noise!r}: use one of {', '.join(NOISE_PRESETS)}")
+    synth = SynthConfig(split="train", frames=cfg.scene_frames, seed=cfg.seed, noise_model=NOISE_PRESETS[cfg.noise])
     pool_cfg = PoolConfig(frames=cfg.scene_frames, normals=cfg.agent.dense_prev > 0)
     paths = None
     if cfg.camera_paths:
