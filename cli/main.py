@@ -475,6 +475,34 @@ def _checkpoints(specs: List[str], trackers) -> tuple:
 
 @app.command()
 @friendly
+def compare(
+    run_dirs: List[Path] = typer.Argument(..., metavar="RUN_DIR...",
+                                          help="Run directories of `track --out` or `eval --out` (or sweep settings)."),
+    trackers: Optional[str] = typer.Option(None, "--trackers", metavar="NAMES",
+                                           help="Compare only these trackers of the runs (comma-separated)."),
+    json_out: Optional[Path] = typer.Option(None, "--json", metavar="FILE.json",
+                                            help="Also write the comparison (summary.json's shape) here."),
+):
+    """Compare runs made apart as one evaluation: each tracker's AUC with its 95 % interval and
+    every pair's paired difference and verdict. Refuses runs of different datasets, scenes,
+    frames, objects, initialisation or seeds."""
+    from trackagent.eval.compare import compare_runs
+    from trackagent.files import write_json
+    from trackagent.run.rundir import check_output_file
+    from trackagent.score.summary import table_markdown
+
+    names = tuple(t.strip() for t in trackers.split(",") if t.strip()) if trackers else None
+    if json_out is not None:
+        check_output_file(json_out, "--json", ".json")
+    summary = compare_runs(run_dirs, names)
+    print(table_markdown(summary))
+    if json_out is not None:
+        write_json(json_out, summary)
+        console.print(f"wrote {json_out}")
+
+
+@app.command()
+@friendly
 def inspect(
     run_dir: Path = typer.Argument(..., metavar="DIR",
                                    help="A run directory (`track --out`), an eval or a sweep directory."),

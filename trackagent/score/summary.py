@@ -204,7 +204,7 @@ def table_markdown(summary: dict) -> str:
 def _reinit_cell(t: dict) -> str:
     """The reinit count; with several seeds also its mean ± sd per seed."""
     spread = t.get("reinits_over_seeds")
-    if len(t.get("seeds", ())) > 1 and spread and spread["sd"] is not None:
+    if len(t.get("seeds", ())) > 1 and t["reinits"] and spread and spread["sd"] is not None:
         return f"{t['reinits']} ({spread['mean']:.1f} ± {spread['sd']:.1f} per seed)"
     return str(t["reinits"])
 
