@@ -232,19 +232,35 @@ def test_failed_job_is_reported_others_kept_and_resume_runs_only_it(tiny_dataset
         return real(job)
 
     monkeypatch.setattr(jobs, "run_eval_job", failing)
-    with pytest.raises(jobs.JobsFailed, match=r"1 of 3 jobs failed twice: icp every:2 scene 48 "
+    with pytest.raises(jobs.JobsFailed, match=r"1 of 3 jobs failed twice: icp every:2 seed 0 scene 48 "
                                               r"\(RuntimeError: disk full\).*--resume") as info:
         run_sweep(cfg, tmp_path / "s")
     assert "\n" not in str(info.value)
-    assert ran.count("icp every:2 scene 48") == 2 and len(ran) == 4
+    assert ran.count("icp every:2 seed 0 scene 48") == 2 and len(ran) == 4
     assert sorted(p.name for p in (tmp_path / "s" / "runs").iterdir()) == ["every_1", "every_3"]
     assert not (tmp_path / "s" / "sweep.json").exists()
     ran.clear()
     monkeypatch.setattr(jobs, "run_eval_job", lambda job: ran.append(job.name) or real(job))
     rows = run_sweep(cfg, tmp_path / "s", resume=True)
-    assert ran == ["icp every:2 scene 48"] and [r.policy for r in rows] == ["every:1", "every:2", "every:3"]
+    assert ran == ["icp every:2 seed 0 scene 48"] and [r.policy for r in rows] == ["every:1", "every:2", "every:3"]
     ran.clear()
     again = run_sweep(cfg, tmp_path / "s", resume=True)  # everything stored: nothing runs, same rows
     assert ran == [] and [asdict(r) for r in again] == [asdict(r) for r in rows]
     run_sweep(cfg, tmp_path / "fresh")
     assert sweep_outputs(tmp_path / "fresh") == sweep_outputs(tmp_path / "s")
+
+
+def test_rows_carry_intervals_and_the_paired_difference_to_the_first_reference(tiny_dataset, tmp_path):
+    base = EvalConfig(dataset=str(tiny_dataset), scenes=(48,), trackers=("icp",),
+                      run=RunConfig(frames="all", max_frames=3), seeds=(0, 1))
+    rows = run_sweep(SweepConfig(base=base, sweeps=(), references=(1, 3)), tmp_path / "s")
+    first, other = rows
+    assert first.vs_reference is None and other.vs_reference["reference"] == "every:1"
+    assert other.vs_reference["diff"] == pytest.approx(other.add_auc - first.add_auc)
+    assert other.seeds == (0, 1)
+    for r in rows:
+        assert r.add_ci[0] <= r.add_auc <= r.add_ci[1]
+    md = (tmp_path / "s" / "sweep.md").read_text()
+    assert "ADD − `every:1` [paired 95 %]" in md and "| reference |" in md
+    _, back = read_sweep(tmp_path / "s")
+    assert [asdict(r) for r in back] == [asdict(r) for r in rows]

@@ -55,10 +55,12 @@ def plot_sweep(rows: Sequence[SweepRow], path: str | Path, title: str | None = N
                metric: str = "add") -> Path:
     """The paper's Fig. 3 analog: AUC (%) over the number of reinits.
 
-    Grid points (``kind == "visibility"``) are annotated points joined in reinit order; each
-    fixed interval (``kind == "every"``) is a dashed horizontal line at its AUC, labelled
-    ``every N: k reinits``, with a marker at (reinits, AUC). ``metric``: ``add`` or ``adi``.
-    Writes a PNG; returns its path.
+    Grid points (``kind == "visibility"``) are annotated points joined in reinit order, each
+    with its 95 % interval as an error bar and the intervals joined as a band; each fixed
+    interval (``kind == "every"``) is a dashed horizontal line at its AUC with its interval
+    as a shaded band, labelled ``every N: k reinits``, with a marker at (reinits, AUC). Two
+    settings whose bands overlap are not shown apart (the paired test of ``sweep.md`` says
+    more). ``metric``: ``add`` or ``adi``. Writes a PNG; returns its path.
     """
     if metric not in ("add", "adi"):
         raise ValueError(f"bad metric {metric!r}: use add or adi")
@@ -73,6 +75,11 @@ def plot_sweep(rows: Sequence[SweepRow], path: str | Path, title: str | None = N
         xs = [r.reinits for r in grid]
         ys = [getattr(r, key) for r in grid]
         ax.plot(xs, ys, "-o", color=_VIS_COLOR, label="automatic (visibility)", zorder=3)
+        lo, hi = (np.array([getattr(r, f"{metric}_ci")[i] for r in grid], dtype=float) for i in (0, 1))
+        if np.isfinite(lo).any():
+            ax.fill_between(xs, lo, hi, color=_VIS_COLOR, alpha=0.15, linewidth=0, label="95 % interval")
+            ax.errorbar(xs, ys, yerr=[np.subtract(ys, lo), np.subtract(hi, ys)], fmt="none",
+                        ecolor=_VIS_COLOR, elinewidth=0.8, capsize=2, zorder=2)
         names = _varying_params(grid)
         for r, x, y in zip(grid, xs, ys):
             text = ", ".join(f"{k}={r.params[k]:g}" for k in names if k in r.params)
@@ -83,6 +90,9 @@ def plot_sweep(rows: Sequence[SweepRow], path: str | Path, title: str | None = N
         y = getattr(r, key)
         n = r.params.get("interval", r.policy.partition(":")[2])
         ax.axhline(y, color=c, linestyle="--", linewidth=1.2, label=f"every {n}: {r.reinits} reinits")
+        lo, hi = getattr(r, f"{metric}_ci")
+        if _finite(lo) and _finite(hi):
+            ax.axhspan(lo, hi, color=c, alpha=0.10, linewidth=0)
         ax.plot([r.reinits], [y], marker="s", color=c, linestyle="none", zorder=4)
     if not grid and not refs:
         ax.text(0.5, 0.5, "no finite results", transform=ax.transAxes, ha="center", va="center")

@@ -31,6 +31,7 @@ from trackagent.eval.executors import ExecutorSpec
 from trackagent.eval.jobs import JobsFailed, plan_jobs, run_eval_jobs
 from trackagent.files import write_json, write_text_atomic
 from trackagent.run.registry import STEP_SIZE_TRACKERS
+from trackagent.score.stats import paired_difference
 from trackagent.track.reinit import parse_reinit_policy
 
 __all__ = ["SweepError", "SweepParam", "SWEEP_PARAMS", "parse_sweep", "SweepConfig", "SweepRow",
@@ -209,6 +210,16 @@ class SweepRow:
     ms_per_frame: float
     slug: str = ""
     """Run directory of the setting, ``OUT/runs/<slug>``."""
+    add_ci: tuple[float, float] = (math.nan, math.nan)
+    """95 % interval of ``add_auc`` (bootstrap over object tracks, ``trackagent.score.stats``)."""
+    adi_ci: tuple[float, float] = (math.nan, math.nan)
+    """95 % interval of ``adi_auc``."""
+    seeds: tuple[int, ...] = (0,)
+    """Tracker seeds pooled in the row (``reinits`` sums over them)."""
+    vs_reference: dict | None = None
+    """ADD AUC of this setting minus the sweep's first reference (``every:N``): ``{"reference",
+    "diff", "low", "high", "verdict"}``, a paired 95 % interval (None for that reference
+    itself and without references)."""
 
 
 def _slug(policy: str) -> str:
@@ -283,11 +294,28 @@ def sweep_settings(cfg: SweepConfig) -> list[Setting]:
     return unique
 
 
-def _row(setting: Setting, summary: dict, tracker: str) -> SweepRow:
+def _row(setting: Setting, summary: dict, tracker: str, vs_reference: dict | None = None) -> SweepRow:
     t = summary["trackers"][tracker]
+    ci = t["all"]["ci"]
     return SweepRow(setting.policy, setting.kind, dict(setting.params), float(t["all"]["add_auc"]),
                     float(t["all"]["adi_auc"]), int(t["reinits"]), int(t["all"]["samples"]),
-                    float(t["ms_per_frame"]), setting.slug)
+                    float(t["ms_per_frame"]), setting.slug,
+                    add_ci=(_num(ci["add_auc"]["low"]), _num(ci["add_auc"]["high"])),
+                    adi_ci=(_num(ci["adi_auc"]["low"]), _num(ci["adi_auc"]["high"])),
+                    seeds=tuple(t["seeds"]), vs_reference=vs_reference)
+
+
+def _vs_reference(settings: list[Setting], rows_by_policy: dict[str, list]) -> dict[str, dict]:
+    """Each setting's paired ADD AUC difference to the first reference (``every:N``)."""
+    ref = next((s.policy for s in settings if s.kind == "every"), None)
+    if ref is None:
+        return {}
+    out = {}
+    for s in settings:
+        if s.policy != ref:
+            d = paired_difference(rows_by_policy[s.policy], rows_by_policy[ref], "add_auc", s.policy, ref)
+            out[s.policy] = {"reference": ref, **d.as_dict()}
+    return out
 
 
 def run_sweep(cfg: SweepConfig, out_dir: str | Path,
@@ -327,7 +355,8 @@ def run_sweep(cfg: SweepConfig, out_dir: str | Path,
                                                    {cfg.tracker: rows_by_policy[s.policy]}, dataset.root)
     if failed is not None:
         raise failed
-    rows = [_row(s, summaries[s.policy], cfg.tracker) for s in settings]
+    vs = _vs_reference(settings, rows_by_policy)
+    rows = [_row(s, summaries[s.policy], cfg.tracker, vs.get(s.policy)) for s in settings]
     write_json(out / SWEEP_JSON, {"config": _config_dict(cfg),
                                   "rows": [asdict(r) for r in rows]})
     write_text_atomic(out / SWEEP_MD, sweep_markdown(rows, _config_dict(cfg)))
@@ -382,15 +411,30 @@ def sweep_markdown(rows: list[SweepRow], config: dict | None = None) -> str:
         lines += [f"Reinit sweep of `{config.get('tracker')}` on `{base.get('dataset')}`, scenes "
                   f"{scenes}; frames: {run.get('frames')}; init: {run.get('init')}. "
                   "AUC of ADD / ADI on (0, 0.1 m], %, all frames pooled.", ""]
-    lines += ["| policy | kind | params | reinits | ADD AUC | ADI AUC | samples | ms/frame |",
-              "|---|---|---|---:|---:|---:|---:|---:|"]
+    ref = next((r.vs_reference["reference"] for r in rows if r.vs_reference), None)
+    lines += ["| policy | kind | params | reinits | ADD AUC [95 %] | ADI AUC [95 %] | "
+              + (f"ADD − `{ref}` [paired 95 %] | " if ref else "") + "samples | ms/frame |",
+              "|---|---|---|---:|---:|---:|" + ("---|" if ref else "") + "---:|---:|"]
     for r in sorted(rows, key=lambda r: (r.reinits, r.kind, r.policy)):
         add = _fmt(r.add_auc)
         if best is not None and r.add_auc == best:
             add = f"**{add}** (best)"
-        lines.append(f"| `{r.policy}` | {r.kind} | {_params_text(r)} | {r.reinits} | {add} | "
-                     f"{_fmt(r.adi_auc)} | {r.samples} | {_fmt(r.ms_per_frame)} |")
+        vs = ""
+        if ref:
+            d = r.vs_reference
+            vs = ("reference | " if d is None else
+                  f"{_fmt(d['diff'], '+.1f')} [{_fmt(d['low'], '+.1f')}, {_fmt(d['high'], '+.1f')}] {d['verdict']} | ")
+        lines.append(f"| `{r.policy}` | {r.kind} | {_params_text(r)} | {r.reinits} | {add}{_ci_text(r.add_ci)} | "
+                     f"{_fmt(r.adi_auc)}{_ci_text(r.adi_ci)} | {vs}{r.samples} | {_fmt(r.ms_per_frame)} |")
+    seeds = sorted({k for r in rows for k in r.seeds})
+    lines += ["", f"Tracker seeds: {', '.join(map(str, seeds))}; intervals: 95 % bootstrap over object tracks "
+              "(trackagent.score.stats); a setting beats the reference only where its paired interval lies above 0."]
     return "\n".join(lines) + "\n"
+
+
+def _ci_text(ci) -> str:
+    lo, hi = (_num(v) for v in ci)
+    return f" [{lo:.1f}, {hi:.1f}]" if math.isfinite(lo) and math.isfinite(hi) else ""
 
 
 def _num(v) -> float:
@@ -409,7 +453,11 @@ def read_sweep(path: str | Path) -> tuple[dict, list[SweepRow]]:
         config = data["config"]
         rows = [SweepRow(str(d["policy"]), str(d["kind"]), dict(d["params"]), _num(d["add_auc"]),
                          _num(d["adi_auc"]), int(d["reinits"]), int(d["samples"]),
-                         _num(d["ms_per_frame"]), str(d.get("slug", ""))) for d in data["rows"]]
+                         _num(d["ms_per_frame"]), str(d.get("slug", "")),
+                         add_ci=tuple(_num(v) for v in d.get("add_ci", (None, None))),
+                         adi_ci=tuple(_num(v) for v in d.get("adi_ci", (None, None))),
+                         seeds=tuple(d.get("seeds", (0,))), vs_reference=d.get("vs_reference"))
+                for d in data["rows"]]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise SweepError(f"{file} is not a trackagent sweep file ({type(exc).__name__}: {exc}); "
                          "rerun the sweep to rewrite it") from None
