@@ -298,6 +298,7 @@ def track(
         print(table_markdown(summary))
     console.print(f"{summary['trackers'][tracker]['ms_per_frame']:.1f} ms/frame; run directory: {out}")
     if tracer is not None:
+        tracer.log_summary(summary)
         tracer.finish(console, serve=True if (serve or serve_seconds) else None, seconds=serve_seconds)
 
 
@@ -549,6 +550,7 @@ def inspect(
     Console(emoji=False).print(table)
     if not cases:
         console.print("no failure cases")
+    _print_object_intervals(base, records)
     if open_case is not None:
         if not 0 <= open_case < len(cases):
             raise typer.BadParameter(f"there are {len(cases)} failure cases (0..{len(cases) - 1})",
@@ -577,6 +579,22 @@ def inspect(
                 save.unlink(missing_ok=True)
             raise
         tracer.finish(console)
+
+
+def _print_object_intervals(base: Path, records: Path) -> None:
+    """The run's objects and scenes with their intervals, worst first (from summary.json)."""
+    import json
+
+    from trackagent.score.records import tracker_of
+    from trackagent.score.summary import objects_markdown
+
+    try:
+        summary = json.loads((base / "summary.json").read_text())
+    except (OSError, ValueError):
+        return
+    name = tracker_of(records)
+    if name in summary.get("trackers", {}):
+        print(objects_markdown(summary, name))
 
 
 def _sweep(cfg, specs, references, executor, resume, worker_data, out) -> None:

@@ -160,3 +160,21 @@ def test_rerun_tracer_gets_the_id_images(moving_box, tmp_path):
     data = read_rrd(tmp_path / "ids.rrd")
     assert len(data["/world/camera/image/rendered"]["frame"]) == 3
     assert len(data["/world/camera/image/visible"]["frame"]) == 3
+
+
+def test_run_summary_document_holds_the_intervals(moving_box, tmp_path):
+    from trackagent.run.sequence import RunConfig
+    from trackagent.score.summary import summarise
+    from trackagent.track.tracing import rows_from_records
+
+    model, poses, depths = moving_box
+    path = tmp_path / "run.rrd"
+    tracer = RerunTracer("test", save=path)
+    records = TrackingLoop({1: model}, IcpUpdater(), parse_reinit_policy("none")).track(
+        frames_of(poses[:4], depths[:4]), [1], tracer)
+    summary = summarise({"icp": rows_from_records(records)}, {"icp": 1.0}, "boxes", RunConfig(reinit="none"))
+    tracer.log_summary(summary)
+    tracer.rec.disconnect()
+    (doc,) = read_rrd(path)["/summary"]["TextDocument:text"]
+    doc = doc[0] if isinstance(doc, list) else doc
+    assert "All Frames, 95 % interval" in doc and f"{summary['trackers']['icp']['all']['add_auc']:.1f}" in doc

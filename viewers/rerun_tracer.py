@@ -31,6 +31,7 @@ import rerun.blueprint as rrb
 from trackagent.viewers.serve import ServeConfig, WebServer
 
 from trackagent.geometry import invert_transform
+from trackagent.score.summary import table_markdown
 from trackagent.track.tracing import FrameRecord, SequenceInfo
 
 __all__ = ["RerunTracer", "open_viewer", "blueprint", "LEVELS"]
@@ -74,7 +75,8 @@ def blueprint(obj_ids, level: str = "frame") -> rrb.Blueprint:
                       rrb.TimeSeriesView(origin="plots/p_lost", name="loss probability"),
                       name="time series")
     right = [rrb.Spatial2DView(origin="world/camera/image", name="depth + masks"), series,
-             rrb.TextLogView(origin="events", name="events")]
+             rrb.Tabs(rrb.TextLogView(origin="events", name="events"),
+                      rrb.TextDocumentView(origin="summary", name="run summary"))]
     if level == "iteration":
         tabs = [rrb.Grid(*[rrb.BarChartView(origin=f"actions/{oid}/{kind}/{ax}", name=f"{kind[:5]} {ax}")
                            for kind in ("rotation", "translation") for ax in AXES],
@@ -162,6 +164,13 @@ class RerunTracer:
                                                              names="reinit threshold"), static=True)
 
     def end_sequence(self) -> None:
+        self.rec.flush()
+
+    def log_summary(self, summary: dict) -> None:
+        """The run's result table — AUCs with their 95 % intervals, the spread over seeds,
+        paired differences (``table_markdown``) — as a Markdown document at ``summary``."""
+        self.rec.log("summary", rr.TextDocument(table_markdown(summary), media_type=rr.MediaType.MARKDOWN),
+                     static=True)
         self.rec.flush()
 
     # -- frames -----------------------------------------------------------------------

@@ -23,7 +23,7 @@ from trackagent.files import atomic_path
 from trackagent.score.quality import SIGNALS
 
 __all__ = ["RecordRow", "write_records", "read_records",
-           "RunError", "TrackerNotInRun", "find_records", "record_cells"]
+           "RunError", "TrackerNotInRun", "find_records", "record_cells", "tracker_of"]
 
 COLUMNS = ["scene_id", "im_id", "index", "obj_id", "reinit", "reinit_reason", "event",
            "visibility", "n_points", "add_mm", "adi_mm", "render_ms", "preprocess_ms",
@@ -113,7 +113,7 @@ class TrackerNotInRun(RunError):
     """``--tracker`` names a tracker whose records a run does not hold (a usage error)."""
 
 
-def _tracker_of(records: Path) -> str | None:
+def tracker_of(records: Path) -> str | None:
     """The tracker of a records table: ``records_<tracker>.csv`` of an eval, or the
     ``tracker`` of the ``config.json`` beside a run's ``records.csv`` (None when unknown)."""
     if records.stem.startswith("records_"):
@@ -132,7 +132,7 @@ def find_records(run_dir: str | Path, tracker: str | None = None) -> Path:
     run_dir = Path(run_dir)
     if run_dir.is_file() or (run_dir / "records.csv").is_file():
         path = run_dir if run_dir.is_file() else run_dir / "records.csv"
-        have = _tracker_of(path) if tracker is not None else None
+        have = tracker_of(path) if tracker is not None else None
         if have is not None and have != tracker:
             others = sorted(p.stem[len("records_"):] for p in path.parent.glob("records_*.csv"))
             raise TrackerNotInRun(f"{path} holds the records of {have}, not {tracker!r}"

@@ -209,6 +209,25 @@ def _reinit_cell(t: dict) -> str:
     return str(t["reinits"])
 
 
+def objects_markdown(summary: dict, tracker: str) -> str:
+    """One tracker's objects and scenes, worst ADD AUC first, each AUC with its 95 % interval
+    (over the object's tracks, or a single track's seed runs): where a run fails, and whether
+    that is more than noise. Empty when the summary has no intervals (an older run)."""
+    t = summary["trackers"][tracker]
+    if "ci" not in t["all"]:
+        return ""
+    lines = [f"Per object and scene, `{tracker}`, worst ADD AUC first ({round(CONFIDENCE * 100)} % intervals):", "",
+             "| object / scene | ADD | ADI | ADD(-S) | units | samples |", "|---|---|---|---|---:|---:|"]
+    groups = [(f"{int(k):02d} {o['name']}", o) for k, o in t["objects"].items()]
+    groups += [(f"scene {int(k)}", o) for k, o in t.get("scenes", {}).items()]
+    for name, o in sorted(groups, key=lambda g: (g[1]["add_auc"], g[0])):
+        ci = o["ci"]
+        cells = [f"{o[k]:.1f} {_bracket(ci[k])}" for k in METRICS]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {ci['add_auc']['units']} {ci['add_auc']['unit']} | "
+                     f"{o['samples']} |")
+    return "\n".join(lines) + "\n"
+
+
 def _comparisons_markdown(comps: list[dict]) -> list[str]:
     """The paired differences as a table: A − B of each AUC, its interval, the verdict."""
     if not comps:
