@@ -9,6 +9,8 @@ from trackagent.score.records import RecordRow
 from trackagent.score.stats import (
     NO_DIFFERENCE,
     auc_interval,
+    grouped_auc_interval,
+    proportion_interval,
     paired_difference,
     seed_spread,
     track_sums,
@@ -116,3 +118,21 @@ def test_adds_uses_adi_for_symmetric_objects():
     assert track_sums(rows, "adds_auc")[(48, 1)][0] == pytest.approx(0.2)
     with pytest.raises(ValueError, match="metric"):
         track_sums(rows, "bogus")
+
+
+def test_grouped_interval_equals_the_track_interval_of_the_same_samples():
+    rows = _tracks(np.random.default_rng(5), n_tracks=12)
+    by_rows = auc_interval(rows)
+    by_groups = grouped_auc_interval([r.add_mm / 1000 for r in rows], [(r.scene_id, r.obj_id) for r in rows])
+    assert (by_groups.value, by_groups.low, by_groups.high, by_groups.units) == \
+        (pytest.approx(by_rows.value), pytest.approx(by_rows.low), pytest.approx(by_rows.high), 12)
+
+
+def test_proportion_interval_is_wilson():
+    lo, hi = proportion_interval(45, 50)
+    assert lo < 0.9 < hi and hi < 1.0
+    # Wilson's closed form
+    p, n, z = 0.9, 50, 1.959963984540054
+    mid, half = (p + z * z / (2 * n)) / (1 + z * z / n), z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    assert (lo, hi) == (pytest.approx(mid - half), pytest.approx(mid + half))
+    assert all(math.isnan(v) for v in proportion_interval(0, 0))

@@ -30,6 +30,9 @@ def test_shipped_agent_tracks_the_stand_in_and_the_net_stays_in_training_mode(bo
     out = track_real_depth(net, root)
     assert out["real_samples"] == FRAMES * len(obj_ids)
     assert out["real_add_auc"] > 60 and out["real_adi_auc"] >= out["real_add_auc"] - 1  # it tracks from 5 deg / 20 mm
+    assert out["real_tracks"] >= 1
+    if out["real_tracks"] > 1:  # an interval over object tracks
+        assert out["real_add_auc_low"] <= out["real_add_auc"] <= out["real_add_auc_high"]
     assert net.training
     untrained = track_real_depth(AgentNet(net.config), root, max_frames=2)
     assert untrained["real_samples"] == 2 * len(obj_ids)

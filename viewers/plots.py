@@ -44,6 +44,21 @@ def _finite(v) -> bool:
     return v is not None and math.isfinite(v)
 
 
+def _num(v) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def _band(rows: Sequence[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per log row the 95 % interval of ``key`` (``key_low`` / ``key_high`` or ``key_ci``;
+    NaN where the row has none)."""
+    lo, hi = [], []
+    for r in rows:
+        ci = r.get(f"{key}_ci") or (r.get(f"{key}_low"), r.get(f"{key}_high"))
+        lo.append(_num(ci[0]))
+        hi.append(_num(ci[1]))
+    return np.array(lo), np.array(hi)
+
+
 def _varying_params(rows: Sequence[SweepRow]) -> list[str]:
     """Parameter names whose value differs between grid points (all of them if none does)."""
     names = list(dict.fromkeys(k for r in rows for k in r.params))
@@ -232,22 +247,28 @@ def _plot_object(rows: list[RecordRow], scene: int, oid: int, path: Path,
 
 def plot_training(log_path: str | Path, out_png: str | Path) -> Path:
     """Training curves from a ``train`` log (JSONL, one line per epoch): losses, expert
-    agreement, rewards and validation AUC against epochs."""
+    agreement, rewards, validation AUC, the learning benchmark and real-depth AUC against
+    epochs; a figure with a 95 % interval in the log (``KEY_low`` / ``KEY_high``, or
+    ``KEY_ci``) is drawn with it as a band: two epochs whose bands overlap are not told apart."""
     import json
 
     rows = [json.loads(ln) for ln in Path(log_path).read_text().splitlines() if ln.strip()]
     ep = [r["epoch"] for r in rows]
-    fig = Figure(figsize=(18, 3.8))
+    fig = Figure(figsize=(22, 3.8))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 4)
+    axes = fig.subplots(1, 5)
     panels = [("losses", ("bc_loss", "seg_loss", "ppo_value")),
               ("agreement / reward", ("expert_agreement", "reward_in_frame", "reward_cross_frame")),
               ("validation AUC (%)", ("val_add_auc", "val_adi_auc", "val_hold_add_auc")),
-              ("learning benchmark: sign accuracy", ("probe_rot_sign_acc", "probe_trans_sign_acc"))]
+              ("learning benchmark: sign accuracy", ("probe_rot_sign_acc", "probe_trans_sign_acc")),
+              ("real depth AUC (%)", ("real_add_auc", "real_adi_auc"))]
     for ax, (title, keys) in zip(axes, panels):
         for k in keys:
-            ys = [r.get(k, float("nan")) for r in rows]
-            ax.plot(ep, ys, "o-", ms=3, label=k)
+            ys = [_num(r.get(k)) for r in rows]
+            (line,) = ax.plot(ep, ys, "o-", ms=3, label=k)
+            lo, hi = _band(rows, k)
+            if np.isfinite(lo).any():
+                ax.fill_between(ep, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
         ax.set_title(title)
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
@@ -282,8 +303,12 @@ def learning_figure(runs: dict[str, list[dict]]) -> Figure:
             if not rows:
                 continue
             ys = [r[key] for r in rows]
-            axes[0, col].plot([r.get("steps", 0) / 1e6 for r in rows], ys, "o-", ms=3, label=label)
-            axes[1, col].plot([r.get("seconds", 0) / 60 for r in rows], ys, "o-", ms=3, label=label)
+            lo, hi = _band(rows, key)
+            for ax, xs in ((axes[0, col], [r.get("steps", 0) / 1e6 for r in rows]),
+                           (axes[1, col], [r.get("seconds", 0) / 60 for r in rows])):
+                (line,) = ax.plot(xs, ys, "o-", ms=3, label=label)
+                if np.isfinite(lo).any():  # the sign accuracies' 95 % intervals
+                    ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
         axes[0, col].set_title(title, fontsize=9)
         axes[0, col].set_xlabel("agent steps seen (M)")
         axes[1, col].set_xlabel("training wall time (min)")

@@ -29,7 +29,8 @@ from trackagent.score.metrics import add_s_errors, auc_scores
 from trackagent.score.records import RecordRow
 
 __all__ = ["METRICS", "CONFIDENCE", "RESAMPLES", "Interval", "Difference", "auc_interval",
-           "paired_difference", "seed_spread", "track_sums", "verdict", "NO_DIFFERENCE"]
+           "grouped_auc_interval", "proportion_interval", "paired_difference", "seed_spread", "track_sums",
+           "verdict", "NO_DIFFERENCE"]
 
 METRICS = ("add_auc", "adi_auc", "adds_auc")
 """The AUCs with intervals: ADD, ADI, ADD(-S) (exact area, ``summary.json``'s keys)."""
@@ -168,6 +169,31 @@ def auc_interval(rows: Sequence[RecordRow], metric: str = "add_auc") -> Interval
         return Interval(math.nan, math.nan, math.nan, 0, 0, unit)
     low, high = _bootstrap((s, n), _ratio)
     return Interval(float(_ratio(s, n)), low, high, len(s), int(n.sum()), unit)
+
+
+def grouped_auc_interval(errors, groups) -> Interval:
+    """The exact AUC of ``errors`` (metres, (n,)) with its 95 % interval by a bootstrap over
+    ``groups`` (n hashable, sortable labels, e.g. a validation trajectory per sample): ``auc_interval`` for
+    samples that are not records rows."""
+    scores = auc_scores(errors)
+    labels = list(groups)
+    if scores.size == 0:
+        return Interval(math.nan, math.nan, math.nan, 0, 0)
+    index = {g: k for k, g in enumerate(sorted(set(labels)))}  # sorted: the order track_sums keeps
+    inv = np.array([index[g] for g in labels])
+    s = np.bincount(inv, weights=scores).astype(np.float64)
+    n = np.bincount(inv).astype(np.float64)
+    low, high = _bootstrap((s, n), _ratio)
+    return Interval(float(_ratio(s, n)), low, high, len(s), int(n.sum()), "groups")
+
+
+def proportion_interval(hits: int, total: int) -> tuple[float, float]:
+    """95 % Wilson score interval of a proportion (``scipy.stats.binomtest``), (NaN, NaN)
+    for no trials: for accuracies over independent samples (the learning benchmark)."""
+    if total <= 0:
+        return math.nan, math.nan
+    ci = stats.binomtest(int(hits), int(total)).proportion_ci(confidence_level=CONFIDENCE, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def paired_difference(rows_a: Sequence[RecordRow], rows_b: Sequence[RecordRow], metric: str = "add_auc",

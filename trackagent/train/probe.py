@@ -47,6 +47,7 @@ from trackagent.data.synth import SynthConfig, _synth_plan
 from trackagent.files import atomic_path
 from trackagent.geometry import invert_transform, perturb_transform, rotation_angle
 from trackagent.score.metrics import add_error
+from trackagent.score.stats import proportion_interval
 from trackagent.track.updater import UpdateRequest
 from trackagent.train.data import PoolConfig, ScenePools, bop_scene_pools, scene_pools
 
@@ -289,6 +290,11 @@ def _ratio(hits: np.ndarray, mask: np.ndarray) -> float:
     return float(hits[mask].mean()) if mask.any() else float("nan")
 
 
+def _ratio_ci(hits: np.ndarray, mask: np.ndarray) -> list[float]:
+    """The 95 % Wilson interval of ``_ratio`` (the samples' axes counted as trials)."""
+    return list(proportion_interval(int(hits[mask].sum()), int(mask.sum())))
+
+
 def run_probe(net: AgentNet, ps: ProbeSet, cfg: ProbeConfig = ProbeConfig(), device: str = "cpu",
               chunk: int = 128) -> dict:
     """The learning-benchmark figures of ``net`` on ``ps`` (see the module docstring).
@@ -312,6 +318,8 @@ def run_probe(net: AgentNet, ps: ProbeSet, cfg: ProbeConfig = ProbeConfig(), dev
     out = {
         "rot_sign_acc": _ratio(rh, rm),
         "trans_sign_acc": _ratio(th, tm),
+        "rot_sign_acc_ci": _ratio_ci(rh, rm),
+        "trans_sign_acc_ci": _ratio_ci(th, tm),
         "rot_sign_acc_axes": [_ratio(rh[:, k], rm[:, k]) for k in range(3)],
         "trans_sign_acc_axes": [_ratio(th[:, k], tm[:, k]) for k in range(3)],
         "rot_sign_acc_path": _ratio(prh, prm),

@@ -46,6 +46,7 @@ from trackagent.data.synth.noise import NOISE_PRESETS
 from trackagent.geometry import invert_transform, perturb_transform
 from trackagent.runtime import git_revision
 from trackagent.score.metrics import add_error, adi_error, auc
+from trackagent.score.stats import grouped_auc_interval
 from trackagent.track.updater import UpdateRequest
 from trackagent.train.config import TrainConfig
 from trackagent.train.data import PoolConfig, TrajectorySampler, build_pools
@@ -298,7 +299,7 @@ def validate(net: AgentNet, sampler: TrajectorySampler, n: int, seed: int, devic
     models = [ycbv_object(int(o)) for o in traj.obj_ids]
     est = traj.gt[:, 0].copy()
     prev = [None] * n
-    add, adi, hold = [], [], []
+    add, adi, hold, traj_of = [], [], [], []
     was_training = net.training
     net.eval()
     for j in range(traj.segments.shape[1]):
@@ -313,8 +314,11 @@ def validate(net: AgentNet, sampler: TrajectorySampler, n: int, seed: int, devic
             add.append(add_error(models[b].points, est[b], gt))
             adi.append(adi_error(models[b].points, est[b], gt))
             hold.append(add_error(models[b].points, traj.gt[b, 0], gt))
+            traj_of.append(b)
     net.train(was_training)
-    return {"val_add_auc": auc(add), "val_adi_auc": auc(adi), "val_hold_add_auc": auc(hold)}
+    ci = grouped_auc_interval(add, traj_of)  # a trajectory's frames together
+    return {"val_add_auc": auc(add), "val_adi_auc": auc(adi), "val_hold_add_auc": auc(hold),
+            "val_add_auc_low": ci.low, "val_add_auc_high": ci.high}
 
 
 def _check_resume(ckpt: Checkpoint, cfg: TrainConfig, path: Path) -> None:
