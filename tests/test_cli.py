@@ -65,11 +65,13 @@ def test_eval_summary_shape(tiny, tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["protocol"] == {"frames": "keyframes", "reinit": "every:3", "init": "gt"}
     icp = s["trackers"]["icp"]
-    assert set(icp) == {"all", "objects", "reinits", "ms_per_frame"}
+    assert set(icp) == {"all", "objects", "scenes", "seeds", "reinits", "reinits_over_seeds", "ms_per_frame"}
     aucs = {"add_auc", "adi_auc", "adds_auc", "add_vocap", "adi_vocap", "adds_vocap"}
-    assert set(icp["all"]) == aucs | {"samples"}
+    assert set(icp["all"]) == aucs | {"samples", "tracks", "ci", "over_seeds"}
+    assert icp["seeds"] == [0] and set(icp["all"]["ci"]) == {"add_auc", "adi_auc", "adds_auc"}
     one = next(iter(icp["objects"].values()))
-    assert set(one) == aucs | {"name", "samples", "reinits"}
+    assert set(one) == aucs | {"name", "samples", "reinits", "ci"}
+    assert s["comparisons"] == []  # one tracker: nothing to pair
     assert 50 < icp["all"]["add_auc"] <= 100 and icp["all"]["adi_auc"] >= icp["all"]["add_auc"] - 1e-9
     assert (out / "results_icp.csv").is_file() and (out / "table.md").is_file()
     from trackagent.data.bop import BopDataset, read_results_csv

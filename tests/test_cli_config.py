@@ -25,7 +25,7 @@ TRAIN_FLAGS = {
     "--final-relu": "agent.final_relu", "--widths": "agent.widths", "--segment-points": "agent.source_points",
     "--model-points": "agent.target_points", "--iterations": "agent.iterations", "--epochs": "epochs",
     "--batches-per-epoch": "batches_per_epoch", "--batch-size": "batch_size", "--n-scenes": "scenes",
-    "--n-val-scenes": "val_scenes", "--scene-frames": "scene_frames", "--camera-paths": "camera_paths",
+    "--n-val-scenes": "val_scenes", "--scene-frames": "scene_frames", "--camera-paths": "camera_paths", "--noise": "noise",
     "--lr": "lr", "--lr-drop-epoch": "lr_drop_epoch", "--bc-coef": "bc_coef", "--seg-coef": "seg_coef",
     "--expert-mix": "expert_mix", "--expert-mix-final": "expert_mix_final",
     "--expert-mix-epochs": "expert_mix_epochs", "--rollout": "rollout", "--ppo": "ppo", "--ppo-clip": "ppo_clip",

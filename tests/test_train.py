@@ -232,3 +232,13 @@ def test_train_config_nests_the_agent_config():
     with pytest.raises(ValueError, match="gn_iterations 0"):
         replace(cfg.agent, gn_iterations=0)  # with gn_state on
     assert replace(cfg.agent, gn_state=False, gn_iterations=0).gn_iterations == 0  # no solve, stored as such
+
+
+def test_noise_preset_round_trips_and_a_bad_one_is_refused(tmp_path):
+    from trackagent.train.trainer import _pools
+
+    cfg = TrainConfig(noise="real_dev")
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "noise"}).noise == "default"
+    with pytest.raises(TrainError, match="noise 'bogus': use one of default, v1, real_dev"):
+        _pools(TrainConfig(noise="bogus"), tmp_path, None)
