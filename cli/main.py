@@ -325,7 +325,8 @@ def eval_(
                                  "gn-unquantised, icp."),
     checkpoint: Optional[List[str]] = typer.Option(
         None, "--checkpoint", metavar="[TRACKER=]FILE",
-        help="TRACKER=FILE (repeatable), or FILE for the single agent tracker."),
+        help="TRACKER=FILE (repeatable), or FILE for the single agent tracker; gn=FILE takes the points, "
+             "grid and iterations of FILE's network."),
     reinit: str = _OPT_REINIT,
     detector: Optional[Path] = _OPT_DETECTOR,
     init: str = _OPT_INIT,
@@ -457,9 +458,12 @@ def _seeds(text: Optional[str]) -> tuple:
 
 
 def _checkpoints(specs: List[str], trackers) -> tuple:
-    from trackagent.run.config import AGENT_TRACKERS
+    """``--checkpoint [TRACKER=]FILE`` pairs: an agent tracker's network, or (named) a gn
+    tracker's points, grid and iterations (its weights unused)."""
+    from trackagent.run.config import AGENT_TRACKERS, GN_TRACKERS
 
     agents = [t for t in trackers if t in AGENT_TRACKERS]
+    takers = agents + [t for t in trackers if t in GN_TRACKERS]
     out = []
     for spec in specs:
         name, sep, path = spec.partition("=")
@@ -468,8 +472,10 @@ def _checkpoints(specs: List[str], trackers) -> tuple:
                 raise typer.BadParameter(f"{spec!r}: with {len(agents)} agent trackers, name one: TRACKER=PATH",
                                          param_hint="--checkpoint")
             name, path = agents[0], spec
-        if name not in agents:
-            raise typer.BadParameter(f"{name!r} is not an agent tracker of --trackers", param_hint="--checkpoint")
+        if name not in takers:
+            raise typer.BadParameter(f"{name!r} is not an agent or gn tracker of --trackers", param_hint="--checkpoint")
+        if name in dict(out):
+            raise typer.BadParameter(f"{name!r} is given two checkpoints", param_hint="--checkpoint")
         out.append((name, path))
     return tuple(out)
 
