@@ -92,7 +92,8 @@ def read_run_entries(run_dirs: Sequence[str | Path], trackers: Sequence[str] | N
 
 def _labels(entries: Sequence[RunEntry]) -> list[str]:
     """The tracker names; a name that repeats is told apart by its reinit policy where those
-    differ, else by its run directory's name (its path if the names repeat too)."""
+    differ, else by its checkpoint's file name, else by its run directory's name (its path if
+    the names repeat too)."""
     labels = []
     for e in entries:
         same = [o for o in entries if o.tracker == e.tracker]
@@ -100,6 +101,8 @@ def _labels(entries: Sequence[RunEntry]) -> list[str]:
             labels.append(e.tracker)
         elif len({o.reinit for o in same}) == len(same):
             labels.append(f"{e.tracker} {e.reinit}")
+        elif len({_stem(o.checkpoint) for o in same}) == len(same):
+            labels.append(f"{e.tracker} [{_stem(e.checkpoint)}]")
         elif len({o.run_dir.name for o in same}) == len(same):
             labels.append(f"{e.tracker} ({e.run_dir.name})")
         else:
@@ -107,6 +110,10 @@ def _labels(entries: Sequence[RunEntry]) -> list[str]:
     if len(set(labels)) != len(labels):
         raise EvalError("the same run is named twice: give each run directory once")
     return labels
+
+
+def _stem(checkpoint: str | None) -> str:
+    return Path(checkpoint).stem if checkpoint else "shipped"
 
 
 def compare_runs(run_dirs: Sequence[str | Path], trackers: Sequence[str] | None = None) -> dict:
