@@ -27,6 +27,7 @@ from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_
 from trackagent.cli.train import train_cmd, train_detector_cmd
 from trackagent.cli.view import view_cmd
 from trackagent.run.config import FRAMES, RunConfig
+from trackagent.track.policies import DEFAULT_AUTO
 
 # Only typer and the standard-library config modules are imported above (not rich, numpy,
 # torch, open3d, ...): `--version`, `--help` and usage errors answer at once. Each command
@@ -150,7 +151,7 @@ def track(
     tracker: str = _OPT_TRACKER,
     checkpoint: Optional[Path] = _OPT_CHECKPOINT,
     reinit: Optional[str] = config_option(_RUN, "reinit", "--reinit", metavar="POLICY", default=None,
-                                          help=f"Default: {_RUN.reinit} on a dataset, auto with --source."),
+                                          help=f"Default: {_RUN.reinit} on a dataset, {DEFAULT_AUTO} (plain auto without its budget) with --source."),
     detector: Optional[Path] = _OPT_DETECTOR,
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
@@ -213,7 +214,7 @@ def track(
         from trackagent.cli.track_source import track_source
 
         track_source(source, models=model or [], model_units=model_units, force=force, tracker=tracker,
-                     checkpoint=checkpoint, reinit=reinit or "auto", init=None if init == "gt" else init,
+                     checkpoint=checkpoint, reinit=reinit or DEFAULT_AUTO, init=None if init == "gt" else init,
                      init_pose=init_pose, on_lost=on_lost, intrinsics=intrinsics, depth_scale=depth_scale,
                      depth_topic=depth_topic, info_topic=info_topic, max_frames=max_frames, points=points,
                      mask_scale=mask_scale,

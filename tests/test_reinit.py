@@ -33,7 +33,8 @@ def test_auto_policy_thresholds():
 
 
 @pytest.mark.parametrize("text,budget", [("auto+budget:30", 30), ("visibility:5,0.5+budget:7", 7),
-                                         ("auto:5,0.4,8,0.03+budget:2", 2), ("auto", 0)])
+                                         ("auto:5,0.4,8,0.03+budget:2", 2), ("auto", 30),
+                                         ("auto:10,0.3,5,0.06", 0)])
 def test_budget_round_trips(text, budget):
     p = parse_reinit_policy(text)
     assert p.budget == budget and parse_reinit_policy(str(p)) == p
@@ -52,7 +53,10 @@ def test_budget_credit():
     p = parse_reinit_policy("auto+budget:10")
     assert not p.within_budget(9, 0) and p.within_budget(10, 0) and not p.within_budget(19, 1)
     assert p.within_budget(35, 1) and p.within_budget(35, 2) and not p.within_budget(35, 3)
-    assert parse_reinit_policy("auto").within_budget(0, 99)
+    assert parse_reinit_policy("auto:10,0.3,5,0.06").within_budget(0, 99)
+    # plain auto is budgeted: never ahead of every:30
+    assert str(parse_reinit_policy("auto")) == "auto:10,0.3,5,0.06+budget:30"
+    assert not parse_reinit_policy("auto").within_budget(29, 0)
 
 
 def test_gt_source_and_bad_source():

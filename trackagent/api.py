@@ -30,6 +30,7 @@ from trackagent.runtime import DEFAULT_THREADS, set_threads
 from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop, _light
 from trackagent.track.reinit import (
+    DEFAULT_AUTO,
     InitPoseSource,
     ReinitSource,
     parse_reinit_policy,
@@ -40,9 +41,10 @@ from trackagent.track.tracing import FrameRecord, ObjectFrameRecord, Tracer
 __all__ = ["Tracker", "PoseEstimate", "load_models"]
 
 ModelSpec = Union[str, Path, ObjectModel]
-DEFAULT_REINIT = "auto"
-"""Triggers for a source without ground truth: visibility or (agent) step size; with the
-default ``on_lost="hold"`` a trigger holds the pose and records ``lost``."""
+DEFAULT_REINIT = DEFAULT_AUTO
+"""Triggers for a source without ground truth: visibility or (agent) step size, without the
+budget of plain ``auto`` (a live object is flagged when it is lost, not once per 30 frames);
+with the default ``on_lost="hold"`` a trigger holds the pose and records ``lost``."""
 
 
 @dataclass(frozen=True, eq=False)

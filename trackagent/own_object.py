@@ -20,6 +20,7 @@ from trackagent.data.sources import open_source
 from trackagent.data.sources.folder import write_depth_folder
 from trackagent.data.sources.rosbag import write_depth_bag
 from trackagent.data.synth import SynthConfig, synth_scene_frames
+from trackagent.track.policies import DEFAULT_AUTO
 from trackagent.runtime import DEFAULT_THREADS
 from trackagent.score.metrics import add_error, adi_error, auc, evaluation_points
 
@@ -94,7 +95,7 @@ def score_poses(points: np.ndarray, estimates: Sequence[np.ndarray], gt: np.ndar
 
 
 def run_own_object_demo(example: OwnObjectExample, tracker: str = "trackagent", checkpoint: str | Path | None = None,
-                        reinit: str = "auto", progress: Callable[[str, int, int], None] | None = None,
+                        reinit: str = DEFAULT_AUTO, progress: Callable[[str, int, int], None] | None = None,
                         threads: int | None = DEFAULT_THREADS) -> dict:
     """Track the example's object from its folder and from its bag (the ``Tracker`` API, as
     ``trackagent track --source`` does) and score each against the generator's poses

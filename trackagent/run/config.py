@@ -50,7 +50,7 @@ class RunConfig:
     reinit: str = "every:30"
     """Reinit policy: none | every:N | visibility[:TAU_MM,MIN_FRACTION] |
     auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX] | learned[:P_MIN,WINDOW] (a trigger may end with
-    +budget:N)."""
+    +budget:N; plain auto is budgeted, +budget:30)."""
     detector: str | None = None
     """Loss detector file of the learned reinit policy (default: the shipped one of the tracker)."""
     init: str = "gt"

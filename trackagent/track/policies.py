@@ -5,7 +5,8 @@
 object pixels are consistent with the observed depth within TAU_MM), and
 ``auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX`` (TrackAgent's combination: the visibility
 trigger, or the agent's final-iteration step size averaged over the last WINDOW frames
-above STEP_MAX; needs a pose updater that reports ``step_size``). A trigger policy may carry a
+above STEP_MAX; needs a pose updater that reports ``step_size``; plain ``auto`` is
+``DEFAULT_AUTO`` with ``+budget:30``). A trigger policy may carry a
 budget, ``POLICY+budget:N`` (e.g. ``auto+budget:30``): each object earns one triggered reinit
 per N tracked frames and a trigger that fires without a credit is deferred, so the policy never
 reinits more often than ``every:N`` and spends its reinits where its triggers say the object is
@@ -32,10 +33,17 @@ DEFAULT_VISIBILITY = "visibility:5,0.5"
 ADD AUC reaches that of ``every:30``."""
 
 DEFAULT_AUTO = "auto:10,0.3,5,0.06"
-"""What plain ``auto`` means: the step threshold lies between the geo agent's final step size
-on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and on lost ones
+"""The thresholds of plain ``auto``: the step threshold lies between the geo agent's final step
+size on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and on lost ones
 (median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
-"The agent: ..."); the visibility part as before."""
+"The agent: ..."); the visibility part as before. This text alone is the trigger without a
+budget (what a live source uses by default)."""
+
+DEFAULT_AUTO_BUDGET = 30
+"""Plain ``auto`` is ``DEFAULT_AUTO+budget:30``: never more GT reinits than ``every:30``. Without
+a budget the shipped agent's triggers fired 1,552 GT reinits on the replica of 48-53 where
+every:30 makes 261; with it, 182.2 ± 0.8 per tracker seed against every:30's 183 and +0.5 ADD
+AUC above it, paired 95 % interval [+0.3, +0.9] (5 tracker seeds, docs/results.md)."""
 
 _LEARNED_ARGS = "0.5,1,0.2,15"
 DEFAULT_LEARNED = f"learned:{_LEARNED_ARGS}+pool:30"
@@ -45,7 +53,7 @@ the sequence's objects, one per 30 tracked frames of each, so never more GT rein
 ``every:30``. Measured on the YCB-V replica of 48-53 with the shipped agent (docs/results.md,
 "The learned loss detector"): 83.7 ADD AUC with 159 reinits against every:30's 81.2 with 183."""
 
-__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
+__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_AUTO_BUDGET", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
            "AutoTrigger", "LearnedTrigger", "parse_reinit_policy"]
 
 
@@ -309,9 +317,9 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
         text = DEFAULT_LEARNED
     usage = ("use none, every:N (e.g. every:30), visibility:TAU_MM,MIN_FRACTION (e.g. visibility:5,0.5), "
              f"visibility (= {DEFAULT_VISIBILITY}), auto:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX "
-             f"auto (= {DEFAULT_AUTO}), learned:P_MIN[,WINDOW[,SPIN[,SPIN_EVERY]]] or learned (= {DEFAULT_LEARNED}); a trigger may end with +budget:N (e.g. auto+budget:30), learned also with +pool:N")
+             f"auto (= {DEFAULT_AUTO}+budget:{DEFAULT_AUTO_BUDGET}), learned:P_MIN[,WINDOW[,SPIN[,SPIN_EVERY]]] or learned (= {DEFAULT_LEARNED}); a trigger may end with +budget:N (e.g. auto+budget:30), learned also with +pool:N")
     text, plus, budget_text = text.partition("+")
-    budget, pool = 0, False
+    budget, pool = (DEFAULT_AUTO_BUDGET if text == "auto" and not plus else 0), False
     if plus:
         name, _, n = budget_text.partition(":")
         kind = text.partition(":")[0]

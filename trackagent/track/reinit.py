@@ -13,6 +13,7 @@ from trackagent.data.bop import read_results_csv
 from trackagent.data.frame import Frame
 from trackagent.track.policies import (
     DEFAULT_AUTO,
+    DEFAULT_AUTO_BUDGET,
     DEFAULT_LEARNED,
     DEFAULT_VISIBILITY,
     AutoTrigger,
@@ -23,7 +24,7 @@ from trackagent.track.policies import (
     parse_reinit_policy,
 )
 
-__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
+__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_AUTO_BUDGET", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
            "AutoTrigger", "LearnedTrigger", "parse_reinit_policy", "ReinitSource", "GtSource", "ResultsSource", "InitPoseSource",
            "parse_reinit_source"]
 
