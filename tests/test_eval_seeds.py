@@ -138,3 +138,16 @@ def test_eval_seeds_option_and_duplicates(synth_tiny, tmp_path):
     res = runner.invoke(app, ["eval", "--dataset", str(synth_tiny), "--scenes", "48", "--trackers", "icp,icp",
                               "--out", str(tmp_path / "g")])
     assert res.exit_code == 1 and "each tracker once" in res.output
+
+
+def test_track_seed_is_recorded_and_is_the_eval_seed(synth_tiny, full, tmp_path):
+    res = CliRunner().invoke(app, ["track", "48", "--dataset", str(synth_tiny), "--tracker", "icp", "--frames", "all",
+                                   "--max-frames", "3", "--reinit", "none", "--init-noise", "5,10", "--seed", "1",
+                                   "--out", str(tmp_path / "t")], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    rows = sorted(read_records(tmp_path / "t"), key=_key)
+    assert {r.seed for r in rows} == {1}
+    assert json.loads((tmp_path / "t" / "config.json").read_text())["run"]["tracker_config"]["seed"] == 1
+    mine = sorted((r for r in read_records(full[0] / "records_icp.csv") if r.seed == 1 and r.scene_id == 48), key=_key)
+    assert [_key(r) for r in rows] == [_key(r) for r in mine]
+    assert all(np.array_equal(a.pose, b.pose) for a, b in zip(rows, mine))
