@@ -107,11 +107,14 @@ def plot_sweep(rows: Sequence[SweepRow], path: str | Path, title: str | None = N
         ax.axhline(y, color=c, linestyle="--", linewidth=1.2, label=f"every {n}: {r.reinits} reinits")
         lo, hi = getattr(r, f"{metric}_ci")
         if _finite(lo) and _finite(hi):
-            ax.axhspan(lo, hi, color=c, alpha=0.10, linewidth=0)
+            ax.axhspan(lo, hi, color=c, alpha=0.06, linewidth=0)
+            ax.errorbar([r.reinits], [y], yerr=[[y - lo], [hi - y]], fmt="none", ecolor=c, elinewidth=1.0,
+                        capsize=3, zorder=4)
         ax.plot([r.reinits], [y], marker="s", color=c, linestyle="none", zorder=4)
     if not grid and not refs:
         ax.text(0.5, 0.5, "no finite results", transform=ax.transAxes, ha="center", va="center")
-    ax.set_xlabel("number of reinits")
+    n_seeds = max((len(r.seeds) for r in rows), default=1)
+    ax.set_xlabel("number of reinits" + (f" (summed over {n_seeds} tracker seeds)" if n_seeds > 1 else ""))
     ax.set_ylabel(f"{metric.upper()} AUC (%)")
     ax.set_title(title or f"Reinit trade-off ({metric.upper()} AUC vs reinits)")
     ax.grid(True, alpha=0.3)

@@ -427,7 +427,7 @@ def sweep_markdown(rows: list[SweepRow], config: dict | None = None) -> str:
         lines.append(f"| `{r.policy}` | {r.kind} | {_params_text(r)} | {r.reinits} | {add}{_ci_text(r.add_ci)} | "
                      f"{_fmt(r.adi_auc)}{_ci_text(r.adi_ci)} | {vs}{r.samples} | {_fmt(r.ms_per_frame)} |")
     seeds = sorted({k for r in rows for k in r.seeds})
-    lines += ["", f"Tracker seeds: {', '.join(map(str, seeds))}; intervals: 95 % bootstrap over object tracks "
+    lines += ["", f"Tracker seeds: {', '.join(map(str, seeds))} (reinits are summed over them); intervals: 95 % bootstrap over object tracks "
               "(trackagent.score.stats); a setting beats the reference only where its paired interval lies above 0."]
     return "\n".join(lines) + "\n"
 
