@@ -5,6 +5,7 @@ function, prints. All work happens in ``trackagent``; drawing happens in ``track
 from __future__ import annotations
 
 import logging
+import math
 import os
 from pathlib import Path
 from typing import List, Optional
@@ -85,6 +86,9 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
             deg, mm = (float(x) for x in init_noise.split(","))
         except ValueError:
             raise typer.BadParameter("use DEG,MM, e.g. --init-noise 5,10", param_hint="--init-noise")
+        if not (math.isfinite(deg) and math.isfinite(mm) and deg >= 0 and mm >= 0):
+            raise typer.BadParameter(f"{init_noise!r}: the perturbation sizes must be finite and >= 0 (degrees, mm), "
+                                     "e.g. --init-noise 5,10", param_hint="--init-noise")
     try:
         policy = parse_reinit_policy(reinit)  # parsed once, here at the edge; RunConfig keeps the object
     except ValueError as exc:
@@ -205,6 +209,7 @@ def track(
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
     warn_oversubscribed(threads)
     _check_trackers([tracker], "--tracker")
+    _check_checkpoint_taker(tracker, checkpoint)
     if source is not None:
         if seq is not None:
             raise typer.BadParameter("give a sequence or --source, not both", param_hint="SEQ")
@@ -442,6 +447,15 @@ def _read_recorded_eval(path: Path) -> dict:
         raise RunError(f"--from {path}: not the config.json of a `trackagent eval` run") from None
 
 
+def _check_checkpoint_taker(tracker: str, checkpoint) -> None:
+    """``--checkpoint`` with a tracker that reads none (ICP) is a usage error, not ignored."""
+    from trackagent.run.config import AGENT_TRACKERS, GN_TRACKERS
+
+    if checkpoint is not None and tracker not in AGENT_TRACKERS and tracker not in GN_TRACKERS:
+        raise typer.BadParameter(f"tracker {tracker} takes no checkpoint (agent trackers and gn do)",
+                                 param_hint="--checkpoint")
+
+
 def _seeds(text: Optional[str]) -> tuple:
     """``--seeds 0-9`` / ``0,3,5`` as a tuple of distinct seeds (empty: the default seed)."""
     from trackagent.data.ids import parse_ids
@@ -516,7 +530,8 @@ def inspect(
                                    help="A run directory (`track --out`), an eval or a sweep directory."),
     tracker: Optional[str] = typer.Option(None, "--tracker", metavar="NAME",
                                           help="In an eval directory: the tracker whose records to inspect."),
-    threshold_mm: float = typer.Option(50.0, "--threshold-mm", metavar="MM", help="ADD error that counts as a failure."),
+    threshold_mm: float = typer.Option(50.0, "--threshold-mm", min=0.0, metavar="MM",
+                                       help="ADD error that counts as a failure."),
     open_case: Optional[int] = typer.Option(None, "--open", metavar="K", help="Replay failure case K into Rerun."),
     margin: int = typer.Option(5, "--margin", metavar="N", help="Frames replayed before and after the case."),
     save: Optional[Path] = typer.Option(None, "--save", metavar="FILE.rrd",

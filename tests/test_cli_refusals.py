@@ -1,0 +1,32 @@
+"""Options that cannot mean what they say are refused before any work (issue 33, §3)."""
+
+import pytest
+from trackagent.cli.main import app
+from typer.testing import CliRunner
+
+runner = CliRunner()
+
+
+def _run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.mark.parametrize("noise", ["-5,-10", "nan,nan", "5,inf"])
+def test_negative_or_nan_init_noise_is_refused(noise, tmp_path):
+    for cmd in (["track", "48"], ["eval", "--scenes", "48"]):
+        res = _run(*cmd, "--init-noise", noise, "--out", tmp_path / "o")
+        assert res.exit_code == 2 and "finite and >= 0" in res.output, res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_checkpoint_for_a_tracker_that_reads_none_is_refused(tmp_path):
+    res = _run("track", "48", "--tracker", "icp", "--checkpoint", tmp_path / "x.pt", "--out", tmp_path / "o")
+    assert res.exit_code == 2 and "tracker icp takes no checkpoint" in " ".join(res.output.split())
+    res = _run("eval", "--scenes", "48", "--trackers", "icp", "--checkpoint", f"icp={tmp_path / 'x.pt'}",
+               "--out", tmp_path / "o")
+    assert res.exit_code == 2 and "not an agent or gn tracker" in " ".join(res.output.split())
+
+
+def test_negative_inspect_threshold_is_refused(tmp_path):
+    res = _run("inspect", tmp_path, "--threshold-mm", "-5")
+    assert res.exit_code == 2 and "--threshold-mm" in res.output
