@@ -126,7 +126,7 @@ _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
 _OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", metavar="N",
                             help="(The agent's size is recorded in config.json.)")
 _OPT_MASK_SCALE = config_option(_RUN, "tracker_config.mask_scale", "--mask-scale", min=1, metavar="N")
-_OPT_OVERWRITE = typer.Option(False, "--overwrite", help="Replace an earlier run in --out (its files are removed).")
+_OPT_OVERWRITE = typer.Option(False, "--overwrite", help="Replace an earlier run in --out (its files are removed) and an existing --save / --poses-out file.")
 _OPT_BIND = bind_option()
 _OPT_SERVE = typer.Option(False, "--serve", help="With --viz: keep serving the web viewer after tracking, also "
                           "without a terminal, until Ctrl+C (or --serve-seconds).")
@@ -249,9 +249,9 @@ def track(
     out = out or Path("runs") / f"track_{scene_id:06d}_{tracker}"
     check_run_dir(out, overwrite, resume)
     if save is not None:
-        check_output_file(save, "--save", ".rrd")
+        check_output_file(save, "--save", ".rrd", overwrite)
     if poses_out is not None:
-        check_output_file(poses_out, "--poses-out", ".csv")
+        check_output_file(poses_out, "--poses-out", ".csv", overwrite)
     stop = interrupt_hook("frame")
     set_threads(threads)
     models = None

@@ -88,9 +88,9 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     out = out or Path("runs") / f"track_{name}_{tracker}"
     check_run_dir(out, overwrite, resumable=False)
     if save is not None:
-        check_output_file(save, "--save", ".rrd")
+        check_output_file(save, "--save", ".rrd", overwrite)
     if poses_out is not None:
-        check_output_file(poses_out, "--poses-out", ".csv")
+        check_output_file(poses_out, "--poses-out", ".csv", overwrite)
     stop = interrupt_hook("frame")
     set_threads(threads)
     paths = parse_models(models)

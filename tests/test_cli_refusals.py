@@ -30,3 +30,17 @@ def test_a_checkpoint_for_a_tracker_that_reads_none_is_refused(tmp_path):
 def test_negative_inspect_threshold_is_refused(tmp_path):
     res = _run("inspect", tmp_path, "--threshold-mm", "-5")
     assert res.exit_code == 2 and "--threshold-mm" in res.output
+
+
+def test_existing_save_and_poses_out_are_kept_without_overwrite(synth_tiny, tmp_path):
+    rrd, csv = tmp_path / "mine.rrd", tmp_path / "mine.csv"
+    rrd.write_bytes(b"my recording")
+    csv.write_text("my poses\n")
+    base = ["track", "48", "--dataset", synth_tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "2"]
+    for opt, path in (("--save", rrd), ("--poses-out", csv)):
+        res = _run(*base, opt, path, "--out", tmp_path / f"run{opt}")
+        assert res.exit_code == 1 and "exists; pass --overwrite" in " ".join(res.output.split()), res.output
+    assert rrd.read_bytes() == b"my recording" and csv.read_text() == "my poses\n"
+    res = _run(*base, "--poses-out", csv, "--out", tmp_path / "run", "--overwrite")
+    assert res.exit_code == 0, res.output
+    assert csv.read_text().startswith("scene_id,im_id,obj_id")

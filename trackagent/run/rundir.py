@@ -51,9 +51,14 @@ def _check_parent(path: Path, option: str) -> None:
         raise OutputError(f"{option} {path}: {parent} is not writable; choose another path")
 
 
-def check_output_file(path: str | Path, option: str, suffix: str | None = None) -> Path:
-    """Check that a file can be written at ``path`` (before any work); OutputError explains."""
+def check_output_file(path: str | Path, option: str, suffix: str | None = None,
+                      overwrite: bool | None = None) -> Path:
+    """Check that a file can be written at ``path`` (before any work); OutputError explains.
+    ``overwrite=False``: an existing file is refused (``--overwrite`` replaces it); None: not
+    checked."""
     path = Path(path)
+    if overwrite is False and path.is_file():
+        raise OutputError(f"{option} {path} exists; pass --overwrite to replace it, or give another file name")
     if path.is_dir():
         raise OutputError(f"{option} {path} is a directory; give a file name"
                           + (f" ending in {suffix}, e.g. {path / ('out' + suffix)}" if suffix else ""))
