@@ -76,7 +76,7 @@ def _assert_interrupted(out: Path, text: str, code: int) -> None:
     assert "Traceback" not in text, text
     conf = json.loads((out / "config.json").read_text())
     assert conf["status"] == "interrupted" and conf["interrupted_at"], conf
-    assert code in (130, 143)
+    assert code in (129, 130, 143)
 
 
 def test_sigterm_on_track_source_like_ctrl_c(long_folder, tmp_path):
@@ -110,6 +110,28 @@ def test_sigint_honoured_when_inherited_as_ignored(long_folder, tmp_path):
 def tiny(synth_tiny):
     """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (conftest, shared)."""
     return synth_tiny
+
+
+def test_sighup_on_eval_is_an_interrupt_and_nohup_keeps_running(tiny, tmp_path):
+    """The terminal closing (SIGHUP) stops an eval like Ctrl-C: exit 129, status interrupted,
+    not 'running' (which would block the folder). Under nohup (SIGHUP ignored) it runs on."""
+    out = tmp_path / "e"
+    args = ["eval", "--dataset", str(tiny), "--scenes", "48,49", "--trackers", "icp", "--frames", "all",
+            "--out", str(out)]
+    proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+    _wait_for(lambda: (out / "jobs").is_dir() and any((out / "jobs").glob("*.json")), proc)
+    proc.send_signal(signal.SIGHUP)
+    output, _ = proc.communicate(timeout=DEADLINE_S)
+    assert proc.returncode == 129, output
+    _assert_interrupted(out, output, proc.returncode)
+    nohup = subprocess.Popen(CLI + args[:-1] + [str(tmp_path / "n")], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, env=ENV,
+                             preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    _wait_for(lambda: (tmp_path / "n" / "jobs").is_dir() and any((tmp_path / "n" / "jobs").glob("*.json")), nohup)
+    nohup.send_signal(signal.SIGHUP)
+    output, _ = nohup.communicate(timeout=DEADLINE_S)
+    assert nohup.returncode == 0, output
+    assert json.loads((tmp_path / "n" / "config.json").read_text())["status"] == "complete"
 
 
 def test_sigterm_on_eval_keeps_finished_jobs(tiny, tmp_path):
