@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Sequence
 
 from trackagent.errors import EvalError
@@ -123,14 +124,10 @@ def compare_runs(run_dirs: Sequence[str | Path], trackers: Sequence[str] | None 
     labels = _labels(entries)
     rows_by = {lbl: e.rows for lbl, e in zip(labels, entries)}
     reinits = sorted({e.reinit for e in entries})
-
-    class _Protocol:
-        frames = entries[0].protocol["frames"]
-        init = entries[0].protocol["init"]
-        reinit = reinits[0] if len(reinits) == 1 else " | ".join(reinits)
-
+    protocol = SimpleNamespace(frames=entries[0].protocol["frames"], init=entries[0].protocol["init"],
+                               reinit=" | ".join(reinits))
     summary = summarise(rows_by, {lbl: ms_per_frame(r) for lbl, r in rows_by.items()},
-                        entries[0].protocol["dataset"], _Protocol)
+                        entries[0].protocol["dataset"], protocol)
     summary["runs"] = {lbl: {"run_dir": str(e.run_dir), "tracker": e.tracker, "reinit": e.reinit,
                              "checkpoint": e.checkpoint} for lbl, e in zip(labels, entries)}
     summary["protocol"] = {**summary["protocol"], **{k: entries[0].protocol[k] for k in PROTOCOL_KEYS}}

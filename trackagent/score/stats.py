@@ -25,11 +25,12 @@ from typing import Sequence
 import numpy as np
 from scipy import stats
 
-from trackagent.score.metrics import add_s_errors, auc_scores
+from trackagent.score.metrics import add_s_errors, auc, auc_scores
 from trackagent.score.records import RecordRow
 
 __all__ = ["METRICS", "CONFIDENCE", "RESAMPLES", "Interval", "Difference", "auc_interval",
            "grouped_auc_interval", "proportion_interval", "paired_difference", "seed_spread", "track_sums",
+           "metric_errors",
            "verdict", "NO_DIFFERENCE"]
 
 METRICS = ("add_auc", "adi_auc", "adds_auc")
@@ -102,8 +103,8 @@ def verdict(a: str, b: str, low: float, high: float) -> str:
     return NO_DIFFERENCE
 
 
-def _errors(rows: Sequence[RecordRow], metric: str) -> np.ndarray:
-    """Errors in metres of ``metric`` (``add_auc`` | ``adi_auc`` | ``adds_auc``)."""
+def metric_errors(rows: Sequence[RecordRow], metric: str) -> np.ndarray:
+    """(n,) errors in metres of ``metric`` (``add_auc`` | ``adi_auc`` | ``adds_auc``) of ``rows``."""
     add = np.array([r.add_mm for r in rows], dtype=np.float64) / 1000.0
     adi = np.array([r.adi_mm for r in rows], dtype=np.float64) / 1000.0
     if metric == "add_auc":
@@ -119,7 +120,7 @@ def track_sums(rows: Sequence[RecordRow], metric: str, by_seed: bool = False) ->
     """Per track ``(scene_id, obj_id)`` (with ``by_seed``: ``(scene_id, obj_id, seed)``) the sum
     of the samples' AUC shares and their count, over rows with GT; sorted by key."""
     scored = [r for r in rows if not math.isnan(r.add_mm)]
-    scores = auc_scores(_errors(scored, metric)) if scored else np.zeros(0)
+    scores = auc_scores(metric_errors(scored, metric)) if scored else np.zeros(0)
     out: dict[tuple, list] = {}
     for r, s in zip(scored, scores):
         key = (r.scene_id, r.obj_id, r.seed) if by_seed else (r.scene_id, r.obj_id)
@@ -163,12 +164,8 @@ def auc_interval(rows: Sequence[RecordRow], metric: str = "add_auc") -> Interval
         per_seed = track_sums(rows, metric, by_seed=True)
         if len(per_seed) > 1:
             sums, unit = per_seed, "seed runs"
-    s = np.array([v[0] for v in sums.values()], dtype=np.float64)
-    n = np.array([v[1] for v in sums.values()], dtype=np.float64)
-    if n.sum() == 0:
-        return Interval(math.nan, math.nan, math.nan, 0, 0, unit)
-    low, high = _bootstrap((s, n), _ratio)
-    return Interval(float(_ratio(s, n)), low, high, len(s), int(n.sum()), unit)
+    return _interval(np.array([v[0] for v in sums.values()], dtype=np.float64),
+                     np.array([v[1] for v in sums.values()], dtype=np.float64), unit)
 
 
 def grouped_auc_interval(errors, groups) -> Interval:
@@ -177,14 +174,19 @@ def grouped_auc_interval(errors, groups) -> Interval:
     samples that are not records rows."""
     scores = auc_scores(errors)
     labels = list(groups)
-    if scores.size == 0:
-        return Interval(math.nan, math.nan, math.nan, 0, 0)
     index = {g: k for k, g in enumerate(sorted(set(labels)))}  # sorted: the order track_sums keeps
-    inv = np.array([index[g] for g in labels])
-    s = np.bincount(inv, weights=scores).astype(np.float64)
-    n = np.bincount(inv).astype(np.float64)
+    inv = np.array([index[g] for g in labels], dtype=np.int64)
+    return _interval(np.bincount(inv, weights=scores, minlength=len(index)).astype(np.float64),
+                     np.bincount(inv, minlength=len(index)).astype(np.float64), "groups")
+
+
+def _interval(s: np.ndarray, n: np.ndarray, unit: str) -> Interval:
+    """The pooled AUC of units with score sums ``s`` and sample counts ``n`` ((k,) each), and its
+    bootstrap interval over the units."""
+    if n.sum() == 0:
+        return Interval(math.nan, math.nan, math.nan, 0, 0, unit)
     low, high = _bootstrap((s, n), _ratio)
-    return Interval(float(_ratio(s, n)), low, high, len(s), int(n.sum()), "groups")
+    return Interval(float(_ratio(s, n)), low, high, len(s), int(n.sum()), unit)
 
 
 def proportion_interval(hits: int, total: int) -> tuple[float, float]:
@@ -220,6 +222,4 @@ def seed_spread(rows: Sequence[RecordRow], metric: str = "add_auc") -> dict:
 
 
 def _pooled(rows: Sequence[RecordRow], metric: str) -> float:
-    sums = track_sums(rows, metric)
-    n = sum(v[1] for v in sums.values())
-    return 100.0 * sum(v[0] for v in sums.values()) / n if n else math.nan
+    return auc(metric_errors([r for r in rows if not math.isnan(r.add_mm)], metric))

@@ -13,7 +13,6 @@ from trackagent.data.objects import ycbv_table
 from trackagent.score.metrics import (
     ADDS_SYMMETRIC_IDS,
     EVAL_POINTS,
-    add_s_errors,
     auc,
     vocap_auc,
 )
@@ -24,6 +23,7 @@ from trackagent.score.stats import (
     NO_DIFFERENCE,
     RESAMPLES,
     auc_interval,
+    metric_errors,
     paired_difference,
     seed_spread,
 )
@@ -141,11 +141,9 @@ METRICS_NOTE = {"auc": "exact area under accuracy vs threshold on (0, 0.1 m], %"
 
 def _aucs(rows) -> dict:
     """ADD / ADI / ADD(-S) AUCs of rows with GT: exact area, and the toolbox's VOCap beside."""
-    add = [r.add_mm / 1000 for r in rows]
-    adi = [r.adi_mm / 1000 for r in rows]
-    add_s = add_s_errors([r.obj_id for r in rows], add, adi)
-    return {"add_auc": auc(add), "adi_auc": auc(adi), "adds_auc": auc(add_s),
-            "add_vocap": vocap_auc(add), "adi_vocap": vocap_auc(adi), "adds_vocap": vocap_auc(add_s)}
+    errors = {m: metric_errors(rows, m) for m in METRICS}
+    return {**{m: auc(errors[m]) for m in METRICS},
+            **{m.replace("_auc", "_vocap"): vocap_auc(errors[m]) for m in METRICS}}
 
 
 def _reinits(rows) -> int:

@@ -50,8 +50,9 @@ DEFAULT_LEARNED = f"learned:{_LEARNED_ARGS}+pool:30"
 """What plain ``learned`` means: reinit when the detector says lost is more likely than not; the
 bodies of revolution (spin ambiguity < 0.2) every 15 frames; all paid from a credit pooled over
 the sequence's objects, one per 30 tracked frames of each, so never more GT reinits than
-``every:30``. Measured on the YCB-V replica of 48-53 with the shipped agent (docs/results.md,
-"The learned loss detector"): 83.7 ADD AUC with 159 reinits against every:30's 81.2 with 183."""
+``every:30``. Measured on the YCB-V replica of 48-53 with the shipped agent over 5 tracker
+seeds (docs/results.md, "Current figures"): 81.7 ADD AUC with 157.6 reinits per seed against
+every:30's 80.2 with 183, paired +1.5 [-1.7, +3.7]: no difference shown."""
 
 __all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_AUTO_BUDGET", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
            "AutoTrigger", "LearnedTrigger", "parse_reinit_policy"]
