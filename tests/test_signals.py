@@ -112,25 +112,28 @@ def tiny(synth_tiny):
     return synth_tiny
 
 
+def _signal_eval_after_first_job(tiny, out: Path, scenes: str, trackers: str, sig: int, **popen) -> tuple[int, str]:
+    """Start ``eval`` into ``out``, send ``sig`` once its first job is stored; return the exit
+    code and the output."""
+    args = ["eval", "--dataset", str(tiny), "--scenes", scenes, "--trackers", trackers, "--frames", "all",
+            "--out", str(out)]
+    proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV,
+                            **popen)
+    _wait_for(lambda: (out / "jobs").is_dir() and any((out / "jobs").glob("*.json")), proc)
+    proc.send_signal(sig)
+    output, _ = proc.communicate(timeout=DEADLINE_S)
+    return proc.returncode, output
+
+
 def test_sighup_on_eval_is_an_interrupt_and_nohup_keeps_running(tiny, tmp_path):
     """The terminal closing (SIGHUP) stops an eval like Ctrl-C: exit 129, status interrupted,
     not 'running' (which would block the folder). Under nohup (SIGHUP ignored) it runs on."""
-    out = tmp_path / "e"
-    args = ["eval", "--dataset", str(tiny), "--scenes", "48,49", "--trackers", "icp", "--frames", "all",
-            "--out", str(out)]
-    proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
-    _wait_for(lambda: (out / "jobs").is_dir() and any((out / "jobs").glob("*.json")), proc)
-    proc.send_signal(signal.SIGHUP)
-    output, _ = proc.communicate(timeout=DEADLINE_S)
-    assert proc.returncode == 129, output
-    _assert_interrupted(out, output, proc.returncode)
-    nohup = subprocess.Popen(CLI + args[:-1] + [str(tmp_path / "n")], stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True, env=ENV,
-                             preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
-    _wait_for(lambda: (tmp_path / "n" / "jobs").is_dir() and any((tmp_path / "n" / "jobs").glob("*.json")), nohup)
-    nohup.send_signal(signal.SIGHUP)
-    output, _ = nohup.communicate(timeout=DEADLINE_S)
-    assert nohup.returncode == 0, output
+    code, output = _signal_eval_after_first_job(tiny, tmp_path / "e", "48,49", "icp", signal.SIGHUP)
+    assert code == 129, output
+    _assert_interrupted(tmp_path / "e", output, code)
+    code, output = _signal_eval_after_first_job(tiny, tmp_path / "n", "48,49", "icp", signal.SIGHUP,
+                                                preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    assert code == 0, output
     assert json.loads((tmp_path / "n" / "config.json").read_text())["status"] == "complete"
 
 
@@ -138,14 +141,9 @@ def test_sigterm_on_eval_keeps_finished_jobs(tiny, tmp_path):
     """SIGTERM after the first of two jobs (the second, the agent's, is running): exit 143, one
     line, status interrupted, the finished job kept for --resume (tests/test_robust.py resumes)."""
     out = tmp_path / "e"
-    args = ["eval", "--dataset", str(tiny), "--scenes", "48", "--trackers", "icp,trackagent", "--frames", "all",
-            "--out", str(out)]
-    proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
-    _wait_for(lambda: (out / "jobs").is_dir() and any((out / "jobs").glob("*.json")), proc)
-    proc.send_signal(signal.SIGTERM)
-    output, _ = proc.communicate(timeout=DEADLINE_S)
-    assert proc.returncode == 143, output
-    _assert_interrupted(out, output, proc.returncode)
+    code, output = _signal_eval_after_first_job(tiny, out, "48", "icp,trackagent", signal.SIGTERM)
+    assert code == 143, output
+    _assert_interrupted(out, output, code)
     assert f"partial results in {out}" in " ".join(output.split())
     kept = list((out / "jobs").glob("*.json"))
     assert len(kept) == 1 and not (out / "summary.json").exists()
