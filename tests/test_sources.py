@@ -95,8 +95,10 @@ def test_folder_depth_scale_and_npy(tmp_path):
 
 def test_folder_bad_inputs(tmp_path):
     root = write_depth_folder(tmp_path / "seq", depths(2), K)
-    with pytest.raises(SourceError, match="--intrinsics"):
+    (root / "intrinsics.json").rename(tmp_path / "k.json")
+    with pytest.raises(SourceError, match="carries no intrinsics; pass --intrinsics"):
         open_source(root)
+    (tmp_path / "k.json").rename(root / "intrinsics.json")
     Image.fromarray(np.zeros((24, 32), np.uint8)).save(root / "depth" / "000009.png")
     with pytest.raises(SourceError, match="8-bit PNG.*16-bit"):
         open_source(root, intrinsics=root / "intrinsics.json")

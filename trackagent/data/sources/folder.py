@@ -1,8 +1,11 @@
 """A folder of depth images: ``DIR/*.png`` (16-bit) or ``DIR/*.npy``, or the same in ``DIR/depth/``,
-frames in name order; optional colour images of the same stem in ``DIR/rgb/`` or ``DIR/color/``."""
+frames in natural name order (``2.png`` before ``10.png``); optional colour images of the same stem in
+``DIR/rgb/`` or ``DIR/color/``; intrinsics from ``--intrinsics``, else the folder's own
+``intrinsics.json`` or BOP ``scene_camera.json`` (whose ``depth_scale`` is used when none is given)."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Iterator
 
@@ -11,22 +14,47 @@ from PIL import Image
 
 from trackagent.data.frame import Frame
 from trackagent.data.sources.base import SourceError, make_frame
-from trackagent.data.sources.intrinsics import read_intrinsics, write_intrinsics
+from trackagent.data.sources.intrinsics import check_intrinsics, read_camera, write_intrinsics
 
 __all__ = ["DepthFolder", "write_depth_folder"]
 
 _SIXTEEN_BIT = ("I;16", "I;16B", "I;16L", "I")
 _COLOR_DIRS = ("rgb", "color")
+_CAMERA_FILES = ("intrinsics.json", "scene_camera.json")
+"""A folder's own intrinsics files (``write_depth_folder``'s, a BOP scene's), in order of preference."""
+
+
+def _natural_key(p: Path) -> tuple[list, str]:
+    """Sort key of a file name with its digit runs as numbers: 1, 2, ..., 10 (not 1, 10, 2);
+    zero-padded names keep their order."""
+    parts = re.split(r"(\d+)", p.name.lower())
+    return [int(s) if i % 2 else s for i, s in enumerate(parts)], p.name
 
 
 def _depth_files(root: Path) -> list[Path]:
     for d in (root / "depth", root):
         if d.is_dir():
-            for ext in (".png", ".npy"):
-                files = sorted(p for p in d.iterdir() if p.suffix.lower() == ext and p.is_file())
-                if files:
-                    return files
+            found = {ext: [p for p in d.iterdir() if p.suffix.lower() == ext and p.is_file()]
+                     for ext in (".png", ".npy")}
+            if found[".png"] and found[".npy"]:
+                raise SourceError(f"{d}: both {len(found['.png'])} .png and {len(found['.npy'])} .npy depth images; "
+                                  "one folder must hold one kind: move the other kind out of it")
+            files = found[".png"] or found[".npy"]
+            if files:
+                return sorted(files, key=_natural_key)
     raise SourceError(f"{root}: no depth images (*.png or *.npy) in it or in {root / 'depth'}")
+
+
+def _own_cameras(root: Path, names=_CAMERA_FILES) -> list[tuple[np.ndarray, float | None, Path]]:
+    """``(K, depth_scale, file)`` of each of a folder's own intrinsics files (``names``, in it or,
+    for a ``depth/`` folder, beside it), in order of preference; SourceError when two disagree on K."""
+    dirs = [root, root.parent] if root.name == "depth" else [root]
+    found = [(*read_camera(p), p) for d in dirs for p in (d / n for n in names) if p.is_file()]
+    for K, _, p in found[1:]:
+        if not np.allclose(K, found[0][0]):
+            raise SourceError(f"{root}: {found[0][2]} and {p} give different intrinsics; pass --intrinsics FILE "
+                              "to choose, or remove the wrong file")
+    return found
 
 
 def _size(path: Path) -> tuple[int, int]:
@@ -64,17 +92,38 @@ def _decode(path: Path, convert, what: str) -> np.ndarray:
 
 
 class DepthFolder:
-    """Frames of a folder of depth images. Every image is checked (size, bit depth) before the
-    first frame is given out, so a bad folder fails before any tracking."""
+    """Frames of a folder of depth images. Every image is checked (size, bit depth) and the
+    intrinsics against the image size before the first frame is given out, so a bad folder
+    fails before any tracking.
+
+    Intrinsics: ``intrinsics`` (a file), else the folder's ``intrinsics.json`` or BOP
+    ``scene_camera.json``. Depth scale (mm per unit): ``depth_scale``, else the ``depth_scale``
+    of a BOP ``scene_camera.json`` (the ``intrinsics`` file, else the folder's), else 1.
+    ``description`` says where both came from."""
 
     def __init__(self, root: str | Path, intrinsics: str | Path | None = None, depth_scale: float | None = None):
         self.root = Path(root)
-        if intrinsics is None:
-            raise SourceError(f"{self.root}: a depth-image folder carries no intrinsics; pass --intrinsics FILE "
-                              "(JSON with fx, fy, cx, cy or a 3x3 K, or a BOP scene_camera.json)")
-        self.K = read_intrinsics(intrinsics)
-        self.depth_scale = 1.0 if depth_scale is None else float(depth_scale)
-        if not self.depth_scale > 0:
+        if intrinsics is not None:
+            self.K, scale = read_camera(intrinsics)
+            k_from = scale_from = Path(intrinsics)
+            if scale is None and depth_scale is None:  # the folder's BOP scene_camera.json may still give it
+                scale, scale_from = next(((s, p) for _, s, p in _own_cameras(self.root, ("scene_camera.json",))
+                                          if s is not None), (None, None))
+        else:
+            own = _own_cameras(self.root)
+            if not own:
+                raise SourceError(f"{self.root}: a depth-image folder carries no intrinsics; pass --intrinsics FILE "
+                                  "(JSON with fx, fy, cx, cy or a 3x3 K, or a BOP scene_camera.json), or put that "
+                                  f"file in the folder as {' or '.join(_CAMERA_FILES)}")
+            self.K, _, k_from = own[0]
+            scale, scale_from = next(((s, p) for _, s, p in own if s is not None), (None, None))
+        if depth_scale is not None:
+            self.depth_scale, scale_from = float(depth_scale), "--depth-scale"
+        elif scale is not None:
+            self.depth_scale = scale
+        else:
+            self.depth_scale, scale_from = 1.0, "the default"
+        if not (np.isfinite(self.depth_scale) and self.depth_scale > 0):
             raise SourceError(f"--depth-scale must be > 0 mm per unit, got {depth_scale}")
         self.files = _depth_files(self.root)
         sizes: dict[tuple[int, int], Path] = {}
@@ -85,7 +134,11 @@ class DepthFolder:
             raise SourceError(f"{self.root}: depth images of different sizes ({p1.name} is {s1[1]}x{s1[0]}, "
                               f"{p2.name} is {s2[1]}x{s2[0]}); one folder must hold one camera's images")
         self.size = next(iter(sizes))
-        self.description = f"depth folder {self.root} ({len(self.files)} frames, {self.size[1]}x{self.size[0]})"
+        check_intrinsics(self.K, self.size, f"{self.root} with intrinsics {k_from}")
+        k_how = "--intrinsics " if intrinsics is not None else ""
+        self.description = (f"depth folder {self.root} ({len(self.files)} frames, {self.size[1]}x{self.size[0]}; "
+                            f"intrinsics from {k_how}{k_from}, depth scale {self.depth_scale:g} mm/unit from "
+                            f"{scale_from})")
 
     def __len__(self) -> int:
         return len(self.files)

@@ -22,10 +22,11 @@ def open_source(spec: str | Path, *, intrinsics: str | Path | None = None, depth
     - a folder of depth images (``DIR/*.png|*.npy`` or ``DIR/depth/*``).
 
     ``intrinsics`` (a JSON file: fx, fy, cx, cy / a 3x3 K / a BOP scene_camera.json) overrides
-    what a source carries and is required for a folder; ``depth_scale``: millimetres per depth
-    unit of a folder's images (default 1); the topics select a bag's streams. An option that
-    does not apply to the source raises ``SourceOptionError`` (a bag's or a RealSense's depth
-    carries its units: ``depth_scale`` is refused there, not ignored).
+    what a source carries; a folder without it needs its own ``intrinsics.json`` or BOP
+    ``scene_camera.json``; ``depth_scale``: millimetres per depth unit of a folder's images
+    (default: a BOP scene_camera.json's ``depth_scale``, else 1); the topics select a bag's
+    streams. An option that does not apply to the source raises ``SourceOptionError`` (a bag's
+    or a RealSense's depth carries its units: ``depth_scale`` is refused there, not ignored).
     """
     text = str(spec)
     if text == "realsense" or text.startswith("realsense:"):
