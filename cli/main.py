@@ -14,6 +14,7 @@ import typer
 from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
+from trackagent.cli.node import node_cmd, play_cmd
 from trackagent.cli.common import (
     bind_option,
     console,
@@ -42,6 +43,9 @@ app.command("train")(train_cmd)
 app.command("train-detector")(train_detector_cmd)
 app.command("bench")(bench_cmd)
 app.command("view")(view_cmd)
+_EXTRA_ARGS = {"allow_extra_args": True, "ignore_unknown_options": True}  # --ros-args ... go to rclpy
+app.command("node", context_settings=_EXTRA_ARGS)(friendly(node_cmd))
+app.command("play", context_settings=_EXTRA_ARGS)(friendly(play_cmd))
 
 
 def _version(value: bool) -> None:
@@ -174,7 +178,8 @@ def track(
     force: bool = typer.Option(False, "--force", help="Accept a --model outside 5 mm .. 3 m (units check)."),
     source: Optional[str] = typer.Option(None, "--source", metavar="SOURCE", help=_OPT_SOURCE_HELP),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE", help="Camera intrinsics JSON "
-                                              "(fx, fy, cx, cy or a 3x3 K, or a BOP scene_camera.json); needed for a folder."),
+                                              "(fx, fy, cx, cy or a 3x3 K, or a BOP scene_camera.json); a folder's own intrinsics.json "
+                                              "or scene_camera.json is used without it."),
     depth_scale: Optional[float] = typer.Option(None, "--depth-scale", metavar="MM", help="Folder images: mm per "
                                                 "depth unit (default 1); a bag's encoding gives its own units."),
     depth_topic: Optional[str] = typer.Option(None, "--depth-topic", metavar="TOPIC", help="Bag: the depth Image "

@@ -102,7 +102,9 @@ def test_bad_inputs_one_line_nothing_written(box, tmp_path, case, match):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(np.diag([1.0, 2.0, 1.0, 1.0]).tolist()))
     base = ["--model", root / "box.ply", "--init-pose", root / "init.json"]
-    args = {"no_intrinsics": ["--source", root / "folder", *base],
+    bare = write_depth_folder(tmp_path / "bare", [np.full((4, 4), 0.7)], K)  # a folder without intrinsics.json
+    (bare / "intrinsics.json").unlink()
+    args = {"no_intrinsics": ["--source", bare, *base],
             "topic": ["--source", root / "bag.bag", "--depth-topic", "/nope", *base],
             "no_init": ["--source", root / "bag.bag", "--model", root / "box.ply"],
             "no_model": ["--source", root / "bag.bag", "--init-pose", root / "init.json"],

@@ -86,6 +86,11 @@ def test_cycle_finder_finds_a_cycle():
     assert _cycles(Toy()) == [["a", "b"]]
 
 
+ADAPTERS = ("trackagent.cli", "trackagent.viewers", "trackagent.ros2", "rclpy", "sensor_msgs", "geometry_msgs",
+            "std_msgs", "std_srvs", "diagnostic_msgs", "tf2_msgs")
+"""The adapters and the ROS 2 client: the core returns records, these draw or publish them."""
+
+
 def _imports(path: Path):
     tree = ast.parse(path.read_text())
     for node in ast.walk(tree):
@@ -97,8 +102,8 @@ def _imports(path: Path):
 
 
 @pytest.mark.parametrize("path", sorted(CORE.rglob("*.py")), ids=lambda p: str(p.relative_to(CORE)))
-def test_core_never_imports_cli_or_viewers(path):
-    bad = [m for _, m in _imports(path) if m.startswith(("trackagent.cli", "trackagent.viewers"))]
+def test_core_never_imports_cli_viewers_or_ros(path):
+    bad = [m for _, m in _imports(path) if m.startswith(ADAPTERS)]
     assert not bad, f"{path}: {bad}"
 
 

@@ -22,9 +22,11 @@ import numpy as np
 from trackagent.data.bop import ResultRow
 from trackagent.data.frame import Frame
 from trackagent.data.objects import ObjectModel, load_mesh_object
-from trackagent.data.sources import read_init_poses
+from trackagent.data.sources import make_frame, read_init_poses
 from trackagent.data.sources.checks import check_setup
 from trackagent.data.sources.poses import check_rigid
+from trackagent.geometry import make_transform
+from trackagent.render import Renderer
 from trackagent.run.registry import make_updater
 from trackagent.runtime import DEFAULT_THREADS, set_threads
 from trackagent.track.detector import load_detector
@@ -38,7 +40,7 @@ from trackagent.track.reinit import (
 )
 from trackagent.track.tracing import FrameRecord, ObjectFrameRecord, Tracer
 
-__all__ = ["Tracker", "PoseEstimate", "load_models"]
+__all__ = ["Tracker", "PoseEstimate", "load_models", "warm_up"]
 
 ModelSpec = Union[str, Path, ObjectModel]
 DEFAULT_REINIT = DEFAULT_AUTO
@@ -65,12 +67,15 @@ class PoseEstimate:
     scene_id: int
     im_id: int
     stamp: float | None
+    p_lost: float | None = None
+    """The loss detector's probability that the object is lost (None: the policy runs no detector)."""
 
     @classmethod
     def of(cls, frame: Frame, rec: ObjectFrameRecord) -> "PoseEstimate":
         step = rec.step_size
         return cls(rec.obj_id, rec.cam_from_model, float(rec.visibility), None if step is None else float(step),
-                   rec.event, bool(rec.reinit), rec.reinit_reason, int(frame.scene_id), int(frame.im_id), frame.stamp)
+                   rec.event, bool(rec.reinit), rec.reinit_reason, int(frame.scene_id), int(frame.im_id), frame.stamp,
+                   None if rec.p_lost is None else float(rec.p_lost))
 
     def to_json(self) -> dict:
         """A JSON-ready dict (the CLI's ``--jsonl`` line)."""
@@ -108,6 +113,32 @@ def _init_source(obj_ids: Sequence[int], init_pose, init: str | None, on_lost: s
 
     poses = init_pose if isinstance(init_pose, Mapping) else {obj_ids[0]: init_pose}
     return InitPoseSource({int(k): check_rigid(v, f"init pose of object {k}") for k, v in poses.items()}, on_lost)
+
+
+WARM_UP_K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
+"""Intrinsics of ``warm_up``'s rendered frame when none are given (640 x 480)."""
+
+
+def warm_up(models: Mapping[int, ObjectModel], updater, K: np.ndarray | None = None, size: tuple[int, int] = (640, 480),
+            config: TrackerConfig | None = None, frames: int = 2) -> None:
+    """Pay a process's one-time costs of tracking (the updater's compiled kernels, the renderer's
+    GL context, the objects' surface grids) on a rendered frame of ``models`` side by side 0.6 m
+    in front of the camera, so that a live source's first frames are tracked at the usual rate
+    (``trackagent node`` calls it before it subscribes). Build the ``Tracker`` afterwards: its
+    session resets the updater. ``size``: (width, height) of ``K``'s image."""
+    K = WARM_UP_K if K is None else np.asarray(K, dtype=np.float64)
+    w, h = size
+    ids = sorted(models)
+    poses = {oid: make_transform(np.eye(3), [0.15 * (k - (len(ids) - 1) / 2), 0.0, 0.6]) for k, oid in enumerate(ids)}
+    with Renderer(w, h) as r:
+        for oid in ids:
+            r.add_mesh(oid, models[oid].vertices, models[oid].faces)
+        depth = r.render(K, [(oid, poses[oid]) for oid in ids]).depth
+    loop = TrackingLoop(dict(models), updater, parse_reinit_policy("none"), InitPoseSource(poses, "hold"), config)
+    session = loop.start(ids)
+    for k in range(frames):
+        session.step(make_frame(k, depth, K))
+    session.close()
 
 
 class Tracker:

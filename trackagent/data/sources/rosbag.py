@@ -15,14 +15,21 @@ import numpy as np
 from trackagent.data.frame import Frame
 from trackagent.data.sources.base import SourceError, make_frame
 from trackagent.data.sources.intrinsics import read_intrinsics
+from trackagent.data.sources.ros_messages import (
+    DEPTH_ENCODINGS,
+    ENCODINGS,
+    check_encoding,
+    depth_of_image,
+    image_units,
+    k_of_info,
+    stamp_of,
+    stamp_parts,
+)
 
 __all__ = ["RosbagSource", "write_depth_bag"]
 
 IMAGE = "sensor_msgs/msg/Image"
 INFO = "sensor_msgs/msg/CameraInfo"
-ENCODINGS = {"16UC1": (np.uint16, 0.001), "mono16": (np.uint16, 0.001), "32FC1": (np.float32, 1.0)}
-"""Depth encodings read: dtype and metres per unit (REP 118: 16-bit mm or 32-bit float m)."""
-DEPTH_ENCODINGS = "16UC1 / mono16 (millimetres) or 32FC1 (metres)"
 
 
 def _typestore(ros1: bool = False):
@@ -39,32 +46,6 @@ def _reader_paths(path: Path) -> list[Path]:
     if path.is_file() and path.suffix == ".db3" and (path.parent / "metadata.yaml").is_file():
         return [path.parent]
     return [path]
-
-
-def _stamp(msg) -> float:
-    return float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
-
-
-def _k_of(info) -> np.ndarray:
-    """(3, 3) intrinsics of a CameraInfo message (ROS 2 ``k``, ROS 1 ``K``)."""
-    k = info.k if hasattr(info, "k") else info.K
-    return np.asarray(k, dtype=np.float64).reshape(3, 3)
-
-
-def _check_encoding(encoding: str, topic: str) -> None:
-    if encoding not in ENCODINGS:
-        raise SourceError(f"topic {topic}: unsupported image encoding {encoding!r}; depth must be "
-                          f"{DEPTH_ENCODINGS}; pick the depth topic with --depth-topic")
-
-
-def _depth_of(msg, topic: str) -> np.ndarray:
-    """(H, W) metres of a depth ``Image`` message; SourceError for unsupported encodings."""
-    _check_encoding(msg.encoding, topic)
-    dtype, scale = ENCODINGS[msg.encoding]
-    dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
-    raw = np.frombuffer(np.asarray(msg.data, dtype=np.uint8).tobytes(), dtype=np.uint8)
-    rows = raw[: msg.height * msg.step].reshape(msg.height, msg.step)[:, : msg.width * dt.itemsize]
-    return np.ascontiguousarray(rows).view(dt).reshape(msg.height, msg.width).astype(np.float32) * np.float32(scale)
 
 
 class RosbagSource:
@@ -116,7 +97,7 @@ class RosbagSource:
             encoding = self._first_encoding(reader, wanted)
             if encoding is None:
                 raise SourceError(f"{self.path}: topic {wanted} has no messages")
-            _check_encoding(encoding, wanted)
+            check_encoding(encoding, wanted)
             return wanted
         if not topics:
             raise SourceError(f"{self.path}: no sensor_msgs/Image topic; record the depth image topic")
@@ -161,14 +142,14 @@ class RosbagSource:
         try:
             K = self._K_file
             if K is None:  # the first CameraInfo, even when it was recorded after the first image
-                K = _k_of(next(self._messages(reader, [self.info_topic]))[1])
+                K = k_of_info(next(self._messages(reader, [self.info_topic]))[1])
             topics = [self.depth_topic] + ([self.info_topic] if self.info_topic and self._K_file is None else [])
             index = 0
             for topic, msg in self._messages(reader, topics):
                 if topic != self.depth_topic:
-                    K = _k_of(msg)
+                    K = k_of_info(msg)
                     continue
-                yield make_frame(index, _depth_of(msg, topic), K, stamp=_stamp(msg))
+                yield make_frame(index, depth_of_image(msg, topic), K, stamp=stamp_of(msg))
                 index += 1
         finally:
             reader.close()
@@ -191,19 +172,18 @@ def write_depth_bag(path: str | Path, depths_m: Sequence[np.ndarray], K: np.ndar
     T = ts.types
     Image, Info = T[IMAGE], T[INFO]
     Header, Time, Roi = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"], T["sensor_msgs/msg/RegionOfInterest"]
-    dtype = ENCODINGS[encoding][0]
     K = np.asarray(K, dtype=np.float64)
     P = np.concatenate([K, np.zeros((3, 1))], axis=1)
     stamps = list(stamps) if stamps is not None else [i / 30.0 for i in range(len(depths_m))]
 
     def header(i: int, t: float):
         kw = {"seq": i} if ros1 else {}
-        return Header(**kw, stamp=Time(sec=int(t), nanosec=int(round((t - int(t)) * 1e9))), frame_id="camera_depth_optical_frame")
+        sec, nanosec = stamp_parts(t)
+        return Header(**kw, stamp=Time(sec=sec, nanosec=nanosec), frame_id="camera_depth_optical_frame")
 
     def messages():
         for i, (d, t) in enumerate(zip(depths_m, stamps)):
-            d = np.asarray(d)
-            units = (np.clip(np.round(d * 1000.0), 0, 65535) if dtype == np.uint16 else d).astype(dtype)  # 16UC1: mm
+            units = image_units(d, encoding)
             h, w = units.shape
             img = Image(header=header(i, t), height=h, width=w, encoding=encoding, is_bigendian=0,
                         step=w * units.itemsize, data=units.view(np.uint8).reshape(-1))
