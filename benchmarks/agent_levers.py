@@ -27,7 +27,7 @@ import torch
 from trackagent.agent import actions, geo
 from trackagent.agent.updater import AgentUpdater, default_checkpoint
 from trackagent.data.objects import ycbv_object
-from trackagent.eval.bench import _scene, device_name
+from trackagent.eval.bench import bench_scene, device_name
 from trackagent.eval.profile import ProfileConfig, busy_process, run_profile
 from trackagent.track.icp import IcpUpdater
 from trackagent.track.loop import TrackingLoop
@@ -171,7 +171,7 @@ def profile(args, updater, names) -> None:
 def measure(args, updater, names, load) -> dict:
     out = {}
     for n in (int(x) for x in args.objects.split(",")):
-        obj_ids, frames = _scene(n, args.frames + 1, 0)
+        obj_ids, frames = bench_scene(n, args.frames + 1, 0)
         models = {o: ycbv_object(o) for o in obj_ids}
         rec = Recorder(configure(updater, names[0]))
         TrackingLoop(models, rec, ReinitPolicy(), GtSource()).track(frames, obj_ids)

@@ -23,7 +23,7 @@ def _captured_inputs(n: int, frames: int) -> list[tuple]:
     """The ``agent_frame`` arguments of tracking a bench scene of ``n`` objects from GT."""
     from trackagent.agent import kernel
     from trackagent.data.objects import ycbv_object
-    from trackagent.eval.bench import _scene
+    from trackagent.eval.bench import bench_scene
     from trackagent.run.registry import make_updater
     from trackagent.track.loop import TrackerConfig, TrackingLoop
     from trackagent.track.reinit import GtSource, ReinitPolicy
@@ -40,7 +40,7 @@ def _captured_inputs(n: int, frames: int) -> list[tuple]:
 
     kernel.agent_frame = Capture()
     try:
-        obj_ids, scene = _scene(n, frames, 0)
+        obj_ids, scene = bench_scene(n, frames, 0)
         TrackingLoop({o: ycbv_object(o) for o in obj_ids}, make_updater("trackagent"), ReinitPolicy(), GtSource(),
                      config=TrackerConfig()).track(scene, obj_ids)
     finally:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from trackagent.data.objects import ycbv_object
-from trackagent.eval.bench import _scene
+from trackagent.eval.bench import bench_scene
 from trackagent.run.registry import make_updater
 from trackagent.track.loop import TrackerConfig, TrackingLoop
 from trackagent.track.reinit import GtSource, ReinitPolicy
@@ -53,7 +53,7 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    obj_ids, frames = _scene(args.objects, args.frames, 0)
+    obj_ids, frames = bench_scene(args.objects, args.frames, 0)
     updater = make_updater(args.tracker)
     for _ in range(args.repeats):
         for prefetch in (False, True):

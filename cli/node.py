@@ -25,15 +25,19 @@ _DISCOVERY_HELP = ("DDS discovery: localhost (default: nothing leaves this host)
                    "or set ROS_AUTOMATIC_DISCOVERY_RANGE yourself).")
 
 
-def _ros_or_exit(discovery: str) -> None:
-    from trackagent.ros2 import RosUnavailableError, localhost_discovery, require_ros
+def _ros_or_exit(discovery: str) -> str | None:
+    """Discovery range and DDS profile set, the extra checked (one line and exit 1 without it);
+    returns the DDS profile file set (None: the user's own)."""
+    from trackagent.ros2 import RosUnavailableError, dds_profile, localhost_discovery, require_ros
 
     localhost_discovery(widen=discovery == "subnet")
+    profile = dds_profile(widen=discovery == "subnet")
     try:
         require_ros()
     except RosUnavailableError as exc:
         error_line(str(exc))
         raise typer.Exit(1)
+    return profile
 
 
 def resolve_models(specs: List[str], units: str, force: bool) -> dict:
@@ -115,7 +119,7 @@ def node_cmd(
     if summary_out is not None:
         check_output_file(summary_out, "--summary-out", ".json", overwrite)
     serve_cfg = _serve_config(viz, "127.0.0.1") if viz else None
-    _ros_or_exit(discovery)
+    profile = _ros_or_exit(discovery)
 
     import time
 
@@ -159,7 +163,8 @@ def node_cmd(
         console.print(f"node {fq}: {p['tracker']} tracks {', '.join(f'{n} (id {o})' for o, n in names.items())} on "
                       f"{node.settings.depth_topic}; poses on {fq}/<name>/pose, status on {fq}/<name>/status, "
                       f"TF {'on /tf' if node.tf_pub is not None else f'as {fq}/<name>/transform (no tf2_msgs)'}; "
-                      "Ctrl-C stops", highlight=False, soft_wrap=True)
+                      f"discovery {discovery}" + (f", DDS profile {profile}" if profile else "") + "; Ctrl-C stops",
+                      highlight=False, soft_wrap=True)
         interrupted = False
         try:
             node.run(idle_exit=idle_exit)
@@ -200,6 +205,8 @@ def play_cmd(
                                                 "(frame k: S + k / rate); default: the wall clock."),
     wait: float = typer.Option(10.0, "--wait", min=0.0, metavar="S", help="Wait up to S seconds for a subscriber first."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N"),
+    preload: bool = typer.Option(True, "--preload/--no-preload", help="Decode every frame before publishing (a "
+                                 "steady rate; memory: the whole recording) or while publishing."),
     discovery: str = typer.Option("localhost", "--discovery", metavar="localhost|subnet", callback=one_of(DISCOVERY),
                                   help=_DISCOVERY_HELP),
 ):
@@ -226,7 +233,7 @@ def play_cmd(
             console.print(f"no subscriber on {depth_topic} after {wait:g} s; publishing anyway", highlight=False)
         frames = itertools.islice(src, max_frames) if max_frames else src
         try:
-            seconds = player.play(frames)
+            seconds = player.play(frames, preload=preload)
         except KeyboardInterrupt:
             interrupted, seconds = True, 0.0
         console.print(f"published {player.published} frames of {src.description} on {depth_topic}"

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["RosUnavailableError", "require_ros", "localhost_discovery"]
+__all__ = ["RosUnavailableError", "require_ros", "localhost_discovery", "dds_profile"]
 
 EXTRA_HINT = 'pip install "trackagent[ros2]"'
 
@@ -27,6 +27,22 @@ def localhost_discovery(widen: bool = False) -> dict[str, str]:
         os.environ[key] = value
         set_now[key] = value
     return set_now
+
+
+def dds_profile(widen: bool = False) -> str | None:
+    """Point Fast DDS at this package's profile (``fastdds_localhost.xml`` / ``fastdds_subnet.xml``:
+    shared-memory segments large enough for depth images; the localhost one also binds UDP to
+    127.0.0.1) unless the user set a profile file or chose another RMW; returns the file set
+    (None: left as it was). Must run before ``rclpy.init``."""
+    from pathlib import Path
+
+    if any(k in os.environ for k in ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")):
+        return None
+    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return None
+    path = str(Path(__file__).with_name(f"fastdds_{'subnet' if widen else 'localhost'}.xml"))
+    os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = path
+    return path
 
 
 def require_ros() -> None:

@@ -12,6 +12,7 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
 
+from trackagent.data.sources.ros_messages import stamp_parts
 from trackagent.ros2.convert import header, image_message, info_message
 
 __all__ = ["PlaySettings", "Player"]
@@ -54,23 +55,32 @@ class Player(Node):
         time.sleep(0.2)  # let the matched subscriber's reader settle (discovery is per endpoint)
         return True
 
-    def play(self, frames, on_frame: Callable[[int, float], None] | None = None) -> float:
+    def prepare(self, frame) -> tuple[CameraInfo, Image]:
+        """A frame's CameraInfo and Image messages (stamped when published)."""
+        hdr = header(0.0, self.s.frame_id)
+        h, w = frame.depth.shape
+        return info_message(frame.K, w, h, hdr), image_message(frame.depth, hdr, self.s.encoding)
+
+    def play(self, frames, preload: bool = True, on_frame: Callable[[int, float], None] | None = None) -> float:
         """Publish ``frames`` (``trackagent.data.frame.Frame``) paced at ``rate``; returns the
-        seconds it took. A frame late by more than a period is sent at once (no catch-up burst
-        beyond it)."""
+        seconds it took. ``preload``: decode and convert every frame first (a steady rate even
+        where decoding an image takes longer than a period). A frame late by more than a period
+        is sent at once (no catch-up burst beyond it)."""
+        messages = [self.prepare(f) for f in frames] if preload else (self.prepare(f) for f in frames)
         period = 1.0 / self.s.rate
         t0 = time.monotonic()
         start = self.s.start_stamp if self.s.start_stamp is not None else time.time()
-        for k, frame in enumerate(frames):
+        for k, (info, image) in enumerate(messages):
             due = t0 + k * period
             delay = due - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
             stamp = start + k * period if self.s.start_stamp is not None else time.time()
-            hdr = header(stamp, self.s.frame_id)
-            h, w = frame.depth.shape
-            self.info_pub.publish(info_message(frame.K, w, h, hdr))
-            self.depth_pub.publish(image_message(frame.depth, hdr, self.s.encoding))
+            sec, nanosec = stamp_parts(stamp)
+            for msg in (info, image):
+                msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+            self.info_pub.publish(info)
+            self.depth_pub.publish(image)
             self.published += 1
             if on_frame is not None:
                 on_frame(k, stamp)

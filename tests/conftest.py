@@ -238,3 +238,18 @@ def solve_batch(B=3, N=48, seed=0):
     flat = GridTarget(stack, torch.as_tensor(slots), stack.reshape(-1, 6).float().contiguous())
     weights = torch.as_tensor(rng.uniform(size=(B, N)) > 0.2, dtype=torch.float32)
     return src, exact, grid, flat, weights
+
+
+def read_rrd(path):
+    """{entity_path: {column: [values...]}} of a recording (static and temporal rows)."""
+    import rerun as rr  # local: only the tests that read recordings pay for it
+
+    out: dict = {}
+    for chunk in rr.chunk.RrdReader(path).stream():
+        rb = chunk.to_record_batch()
+        cols = out.setdefault(chunk.entity_path, {})
+        for name in rb.schema.names:
+            if name in ("log_time", "rerun.controls.RowId"):
+                continue
+            cols.setdefault(name, []).extend(rb.column(name).to_pylist())
+    return out

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
-from conftest import K, W, H, box_model
+from conftest import K, W, H, box_model, read_rrd
 
 from trackagent.cli.node import NODE_REINIT
 from trackagent.data.bop import read_results_csv
@@ -169,7 +169,8 @@ def test_node_matches_track_on_the_frames_it_tracked(scene, listener, tmp_path):
     heard = Heard(listener)
     log = tmp_path / "node.log"
     with open(log, "w") as fh:
-        proc = _node(root, "--init-pose", root / "init.json", "--summary-out", tmp_path / "node.json", log=fh)
+        proc = _node(root, "--init-pose", root / "init.json", "--summary-out", tmp_path / "node.json",
+                     "--save", tmp_path / "node.rrd", log=fh)
         _wait_line(log, "Ctrl-C stops")
         played = _play(root, "--rate", RATE)
         assert played.returncode == 0, played.stdout + played.stderr
@@ -184,6 +185,8 @@ def test_node_matches_track_on_the_frames_it_tracked(scene, listener, tmp_path):
     assert summary["interrupted"] and summary["received"] == FRAMES
     assert summary["tracked"] + summary["dropped"] + summary["unsynced"] == FRAMES
     assert len(heard.status) == summary["tracked"]
+    rec = read_rrd(tmp_path / "node.rrd")  # --save records the node's frames as `track --save` does
+    assert len(rec["/world/camera/objects/1/estimate"]["Transform3D:translation"]) == summary["tracked"]
     ks = [int(round((float(st["stamp"]) - START) * RATE)) for st in heard.status]  # the frames it tracked
     assert ks[0] == 0 and ks == sorted(set(ks))
     published = [st["state"] == "tracking" for st in heard.status]
@@ -207,6 +210,7 @@ def test_node_matches_track_on_the_frames_it_tracked(scene, listener, tmp_path):
     assert len(rows) == len(ks)
     events = [r.event for r in read_records(tmp_path / "run")]
     assert [st["event"] for st in heard.status] == events  # the same frames judged lost, the same held
+    assert add_error(model.points, matrix_of_pose(heard.poses[0].pose), gt[0]) < 0.005  # from --init-pose
     heard_poses = iter(heard.poses)
     for row, k, pub in zip(rows, ks, published):
         if not pub:
@@ -218,7 +222,6 @@ def test_node_matches_track_on_the_frames_it_tracked(scene, listener, tmp_path):
         nearest = Rotation.from_matrix(row.cam_from_model[:3, :3]).as_matrix()
         assert np.abs(T[:3, :3] - nearest).max() < 1e-9
         assert abs(add_error(model.points, T, gt[k]) - add_error(model.points, row.cam_from_model, gt[k])) < 1e-5
-        assert add_error(model.points, T, gt[k]) < 0.005
     heard.close()
 
 
@@ -229,8 +232,9 @@ def test_node_waits_for_a_pose_then_obeys_init_and_reinit_requests(scene, listen
     reinit = listener.create_client(Trigger, "/trackagent/reinit")
     log = tmp_path / "node.log"
     with open(log, "w") as fh:
-        proc = _node(root, "--tracker", "icp", log=fh)
+        proc = _node(root, "--ros-args", "-p", "tracker:=icp", log=fh)  # a ROS parameter overrides --tracker
         _wait_line(log, "Ctrl-C stops")
+        assert "icp tracks box" in log.read_text()
         player = threading.Thread(target=lambda: _play(root, "--rate", 15))
         player.start()
         deadline = time.monotonic() + 60

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import rerun as rr
-from conftest import frames_of
+from conftest import frames_of, read_rrd
 from trackagent.viewers.rerun_tracer import RerunTracer
 
 from trackagent.track.icp import IcpConfig, IcpUpdater
@@ -11,19 +11,6 @@ from trackagent.track.loop import TrackingLoop
 from trackagent.track.reinit import parse_reinit_policy
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import PoseUpdater, UpdateResult
-
-
-def read_rrd(path):
-    """{entity_path: {column: [values...]}} of a recording (static and temporal rows)."""
-    out: dict = {}
-    for chunk in rr.chunk.RrdReader(path).stream():
-        rb = chunk.to_record_batch()
-        cols = out.setdefault(chunk.entity_path, {})
-        for name in rb.schema.names:
-            if name in ("log_time", "rerun.controls.RowId"):
-                continue
-            cols.setdefault(name, []).extend(rb.column(name).to_pylist())
-    return out
 
 
 def texts(data):

@@ -23,7 +23,7 @@ from trackagent.track.loop import TrackerConfig, TrackingLoop
 from trackagent.track.reinit import GtSource, ReinitPolicy
 from trackagent.track.tracing import FrameCounter
 
-__all__ = ["BenchConfig", "run_bench", "device_name"]
+__all__ = ["BenchConfig", "run_bench", "bench_scene", "device_name"]
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,9 @@ def device_name(device: str) -> str:
     return f"cpu: {cpu} ({os.cpu_count()} cores)"
 
 
-def _scene(n: int, frames: int, seed: int) -> tuple[list[int], list[Frame]]:
+def bench_scene(n: int, frames: int, seed: int) -> tuple[list[int], list[Frame]]:
+    """The benchmark's synthetic scene of ``n`` YCB-V objects (scene id 3000 + n), rendered in
+    memory: its object ids and ``frames`` frames with ground truth."""
     cfg = SynthConfig(split="train", frames=frames, seed=seed, train_objects=(n, n),
                       distance_m=(0.9, 1.3) if n > 4 else (0.6, 1.0))
     obj_ids, it = synth_scene_frames(cfg, 3000 + n)
@@ -81,7 +83,7 @@ def run_bench(cfg: BenchConfig, make_updater, progress=None) -> dict:
     total = len(cfg.objects) * (cfg.frames + cfg.warmup)
     done = 0
     for n in cfg.objects:
-        obj_ids, frames = _scene(n, cfg.frames + cfg.warmup, cfg.seed)
+        obj_ids, frames = bench_scene(n, cfg.frames + cfg.warmup, cfg.seed)
         tracker = TrackingLoop({o: ycbv_object(o) for o in obj_ids}, updater, ReinitPolicy(), GtSource(),
                                config=TrackerConfig(mask_scale=cfg.mask_scale))
         times = {"total": [], "preprocess": [], "render": [], "update": []}

@@ -31,7 +31,7 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 from trackagent.data.objects import ycbv_object
-from trackagent.eval.bench import _scene, device_name
+from trackagent.eval.bench import bench_scene, device_name
 from trackagent.timing import Sections, record
 from trackagent.track.loop import TrackerConfig, TrackingLoop
 from trackagent.track.reinit import GtSource, ReinitPolicy
@@ -144,7 +144,7 @@ def run_profile(cfg: ProfileConfig, make_updater: Callable[[str], object],
     times are per frame, self times (they add up to ``ms_per_frame_mean``)."""
     torch.set_num_threads(cfg.threads)
     updaters = {name: make_updater(name) for name in cfg.trackers}
-    scenes = {n: _scene(n, cfg.frames + cfg.warmup, cfg.seed) for n in cfg.objects}
+    scenes = {n: bench_scene(n, cfg.frames + cfg.warmup, cfg.seed) for n in cfg.objects}
     out = {"device": device_name("cpu"), "threads": cfg.threads, "config": asdict(cfg), "runs": []}
     total = len(cfg.loads) * len(cfg.trackers) * len(cfg.objects)
     for load in cfg.loads:
