@@ -16,7 +16,6 @@ PATTERN = re.compile(r"\b(" + "|".join(re.escape(p).replace(r"\ ", r"\s+") for p
                      re.IGNORECASE)
 
 # Linked from the README before it is written (the ROS 2 section's own page).
-PENDING = {"docs/ros2.md"}
 
 
 def user_docs() -> list[Path]:
@@ -59,6 +58,6 @@ def test_relative_links_point_at_files():
                 if re.match(r"[a-z]+:", target) or target.startswith("#"):
                     continue
                 file = (path.parent / target.split("#")[0]).resolve()
-                if not file.exists() and str(file.relative_to(ROOT)) not in PENDING:
+                if not file.exists():
                     missing.append(f"{path.relative_to(ROOT)}:{i}: {target}")
     assert not missing, "links to files that do not exist:\n" + "\n".join(missing)
