@@ -80,8 +80,10 @@ def node_cmd(
                                 "init-pose (re-initialise from the last pose given)."),
     init_pose: Optional[Path] = typer.Option(None, "--init-pose", metavar="FILE", help="First poses (camera-from-model, "
                                              "metres; as `track --init-pose`); without it objects wait for ~/init/<name>."),
-    depth_topic: str = typer.Option("/camera/depth/image_rect_raw", "--depth-topic", metavar="TOPIC"),
-    info_topic: str = typer.Option("", "--info-topic", metavar="TOPIC", help="Default: the depth topic's camera_info."),
+    depth_topic: str = typer.Option("/camera/depth/image_rect_raw", "--depth-topic", metavar="TOPIC",
+                                    help="The depth sensor_msgs/Image topic (16UC1 mm or 32FC1 m)."),
+    info_topic: str = typer.Option("", "--info-topic", metavar="TOPIC", help="Its CameraInfo topic (default: the "
+                                   "depth topic's sibling camera_info)."),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE",
                                               help="Fixed intrinsics (JSON) instead of the CameraInfo topic."),
     slop: float = typer.Option(0.02, "--slop", min=0.0, metavar="S", help="Seconds between a depth image's and "
@@ -97,7 +99,8 @@ def node_cmd(
                                                help="Write the node's counts and latencies at exit."),
     viz: bool = typer.Option(False, "--viz", help="Open the Rerun viewer (web viewer when headless)."),
     save: Optional[Path] = typer.Option(None, "--save", metavar="FILE.rrd", help="Write a Rerun recording (.rrd)."),
-    viz_level: str = typer.Option("frame", "--viz-level", metavar="frame|iteration", callback=one_of(("frame", "iteration"))),
+    viz_level: str = typer.Option("frame", "--viz-level", metavar="frame|iteration", callback=one_of(("frame", "iteration")),
+                                  help="Viewer detail: per frame, or every alignment iteration too."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --save / --summary-out file."),
     threads: int = threads_option(),
 ):
@@ -195,16 +198,21 @@ def play_cmd(
     source: str = typer.Argument(..., metavar="SOURCE", help="A depth-image folder, a bag / MCAP, or a RealSense recording "
                                  "(what `track --source` reads)."),
     rate: float = typer.Option(30.0, "--rate", min=0.001, metavar="HZ", help="Frames per second."),
-    depth_topic: str = typer.Option("/camera/depth/image_rect_raw", "--depth-topic", metavar="TOPIC"),
-    info_topic: str = typer.Option("", "--info-topic", metavar="TOPIC", help="Default: the depth topic's camera_info."),
-    intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE", help="Intrinsics of a folder."),
+    depth_topic: str = typer.Option("/camera/depth/image_rect_raw", "--depth-topic", metavar="TOPIC",
+                                    help="The depth Image topic to publish."),
+    info_topic: str = typer.Option("", "--info-topic", metavar="TOPIC", help="The CameraInfo topic (default: the "
+                                   "depth topic's sibling camera_info)."),
+    intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE", help="Intrinsics of a folder "
+                                              "(default: its own intrinsics.json or scene_camera.json)."),
     depth_scale: Optional[float] = typer.Option(None, "--depth-scale", metavar="MM", help="Folder images: mm per unit."),
-    encoding: str = typer.Option("16UC1", "--encoding", metavar="16UC1|32FC1", callback=one_of(("16UC1", "32FC1"))),
-    frame_id: str = typer.Option("camera_depth_optical_frame", "--frame-id", metavar="FRAME"),
+    encoding: str = typer.Option("16UC1", "--encoding", metavar="16UC1|32FC1", callback=one_of(("16UC1", "32FC1")),
+                                 help="Depth encoding: 16UC1 millimetres or 32FC1 metres."),
+    frame_id: str = typer.Option("camera_depth_optical_frame", "--frame-id", metavar="FRAME",
+                                 help="The messages' header frame_id (the camera's optical frame)."),
     start_stamp: Optional[float] = typer.Option(None, "--start-stamp", metavar="S", help="First header stamp, seconds "
                                                 "(frame k: S + k / rate); default: the wall clock."),
     wait: float = typer.Option(10.0, "--wait", min=0.0, metavar="S", help="Wait up to S seconds for a subscriber first."),
-    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N", help="Publish the first N frames only."),
     preload: bool = typer.Option(True, "--preload/--no-preload", help="Decode every frame before publishing (a "
                                  "steady rate; memory: the whole recording) or while publishing."),
     discovery: str = typer.Option("localhost", "--discovery", metavar="localhost|subnet", callback=one_of(DISCOVERY),
