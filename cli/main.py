@@ -26,7 +26,7 @@ from trackagent.cli.common import (
     warn_oversubscribed,
 )
 from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_of
-from trackagent.cli.train import train_cmd, train_detector_cmd
+from trackagent.cli.train import calibrate_auto_cmd, train_cmd, train_detector_cmd
 from trackagent.cli.view import view_cmd
 from trackagent.run.config import FRAMES, RunConfig
 from trackagent.track.policies import DEFAULT_AUTO
@@ -41,6 +41,7 @@ app.add_typer(load_cmds.app, name="load")
 app.add_typer(demo_cmds.app, name="demo")
 app.command("train")(train_cmd)
 app.command("train-detector")(train_detector_cmd)
+app.command("calibrate-auto")(calibrate_auto_cmd)
 app.command("bench")(bench_cmd)
 app.command("view")(view_cmd)
 _EXTRA_ARGS = {"allow_extra_args": True, "ignore_unknown_options": True}  # --ros-args ... go to rclpy

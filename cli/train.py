@@ -234,3 +234,42 @@ def train_detector_cmd(
         console.print(f"  held out, p > {row['threshold']:.1f}: precision {row['precision']:.2f}, "
                       f"recall {row['recall']:.2f} ({row['fired']} fired)")
     console.print(f"wrote {out}")
+
+
+@friendly
+def calibrate_auto_cmd(
+    run_dir: Path = typer.Argument(..., metavar="RUN_DIR", help="An eval / track run of the checkpoint with "
+                                   "--reinit every:N on scenes with ground truth (not test scenes)."),
+    checkpoint: Path = typer.Option(..., "--checkpoint", metavar="FILE.pt", help="The checkpoint the run tracked with."),
+    out: Path = typer.Option(..., "--out", metavar="FILE.pt", help="The calibrated copy of the checkpoint to write."),
+    tracker: Optional[str] = typer.Option(None, "--tracker", metavar="NAME",
+                                          help="Which tracker's records in RUN_DIR (default: its only one)."),
+    window: int = typer.Option(5, "--window", min=1, metavar="N", help="Frames the step size is averaged over "
+                               "(plain auto's window)."),
+    lost_fraction: float = typer.Option(0.1, "--lost-fraction", min=0.0, metavar="F",
+                                        help="A frame is lost when its ADD exceeds F x the object's diameter."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out file."),
+):
+    """Calibrate plain `auto`'s step threshold for one checkpoint on its own rollouts (Youden's J
+    between lost and tracked frames) and store it in a copy of the checkpoint, where `--reinit
+    auto` reads it."""
+    from trackagent.data.objects import ycbv_table
+    from trackagent.eval.calibrate import calibrate_step_max, write_calibrated_checkpoint
+    from trackagent.run.rundir import check_output_file
+    from trackagent.score.records import find_records, read_records
+
+    check_output_file(out, "--out", ".pt", overwrite)
+    path = find_records(run_dir, tracker) if run_dir.is_dir() else run_dir
+    rows = read_records(path)
+    table = ycbv_table()
+    diameters = {oid: float(e["diameter_mm"]) for oid, e in table.items()}
+    try:
+        cal = calibrate_step_max(rows, diameters, window=window, lost_fraction=lost_fraction)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="RUN_DIR") from None
+    cal["records"] = str(path.resolve())
+    write_calibrated_checkpoint(checkpoint, out, cal)
+    console.print(f"step threshold {cal['step_max']:.4g} (window {window}): fires on {cal['tpr']:.0%} of the "
+                  f"{cal['lost_frames']} lost and {cal['fpr']:.0%} of the {cal['frames'] - cal['lost_frames']} "
+                  f"tracked object-frames (ADD > {lost_fraction:g} x diameter = lost); wrote {out}", highlight=False,
+                  soft_wrap=True)

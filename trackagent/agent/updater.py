@@ -50,6 +50,9 @@ class AgentUpdater:
         self.checkpoint = str(checkpoint) if checkpoint else None
         self.points_per_segment = net.config.source_points
         """The tracker samples this many points per segment: exactly what the network sees."""
+        self.auto_step_max: float | None = None
+        """The checkpoint's own step threshold for plain ``auto`` (``trackagent calibrate-auto``;
+        None: the policy's)."""
         self.dense_prev_points = net.config.dense_prev
         """The tracker passes this many of the previous frame's points with pixel-grid normals
         (``UpdateRequest.prev_dense``; 0: none, the loop computes nothing)."""
@@ -75,8 +78,10 @@ class AgentUpdater:
     @classmethod
     def from_checkpoint(cls, path: str | Path, name: str | None = None, trace_iterations: bool = False,
                         device: str = "cpu") -> "AgentUpdater":
-        net, _ = load_agent(path)
-        return cls(net, name, trace_iterations, device, checkpoint=path)
+        net, ckpt = load_agent(path)
+        updater = cls(net, name, trace_iterations, device, checkpoint=path)
+        updater.auto_step_max = (ckpt.stats.get("auto") or {}).get("step_max")
+        return updater
 
     def config_dict(self) -> dict:
         solver = "kernel" if self.kernel else getattr(self.net, "solver", "joint")

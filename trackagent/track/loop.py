@@ -33,6 +33,7 @@ from trackagent.score.quality import STEP_WINDOW, SurfaceIndex, detector_signals
 from trackagent.timing import section
 from trackagent.track.config import TrackerConfig
 from trackagent.track.detector import LossDetector
+from trackagent.track.policies import AutoTrigger
 from trackagent.track.reinit import GtSource, ReinitPolicy, ReinitSource
 from trackagent.track.tracing import (
     FrameRecord,
@@ -120,6 +121,9 @@ class TrackingLoop:
         self._spin_scheduled = {oid for oid, m in models.items() if spin > 0 and spin_ambiguity(m) < spin}
         """Objects a ``learned:...,SPIN`` policy reinitialises on its schedule, not by the detector."""
         self.updater = updater
+        own = getattr(updater, "auto_step_max", None)
+        if isinstance(policy, AutoTrigger) and policy.own_threshold and own:
+            policy = replace(policy, step_max=float(own))  # plain auto: the checkpoint's calibrated threshold
         self.policy = policy
         self.source = source or GtSource()
         self.config = config or TrackerConfig()

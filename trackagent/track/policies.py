@@ -221,6 +221,10 @@ class AutoTrigger(VisibilityTrigger):
     step_max: float = 0.06
     """Reinit when that average exceeds this (radians + normalised units, summed over the six
     axes: ``trackagent.agent.actions.expected_step_size``)."""
+    own_threshold: bool = False
+    """Plain ``auto`` (``auto`` / ``auto+budget:N``, no thresholds given): the pose updater's own
+    step threshold (``auto_step_max``: a checkpoint calibrated by ``trackagent calibrate-auto``)
+    replaces ``step_max`` when it has one (``TrackingLoop``)."""
 
     @property
     def kind(self) -> str:
@@ -332,7 +336,8 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
         return ReinitPolicy()
     if text == "visibility":
         text = DEFAULT_VISIBILITY
-    if text == "auto":
+    plain_auto = text == "auto"
+    if plain_auto:
         text = DEFAULT_AUTO
     if text == "learned":  # learned+budget:N / +pool:N: the default's arguments, the given budget
         text = f"learned:{_LEARNED_ARGS}"
@@ -353,7 +358,8 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
             tau_mm, frac, step, n = float(tau_mm), float(frac), float(step), int(window)
             if not 0 < tau_mm < float("inf") or not 0 <= frac <= 1 or n < 1 or not step > 0:
                 raise ValueError
-            return AutoTrigger(tau=tau_mm / 1000.0, min_fraction=frac, window=n, step_max=step, budget=budget)
+            return AutoTrigger(tau=tau_mm / 1000.0, min_fraction=frac, window=n, step_max=step, budget=budget,
+                               own_threshold=plain_auto)
         if kind == "learned":
             parts = arg.split(",")
             if len(parts) > 4:

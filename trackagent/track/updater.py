@@ -64,6 +64,9 @@ class PoseUpdater(Protocol):
     points_per_segment: int | None = None
     """Observed points the updater takes per object (the agent's fixed input size): the loop
     samples exactly this many; None leaves it to ``TrackerConfig.points_per_segment``."""
+    auto_step_max: float | None = None
+    """The updater's own step threshold for plain ``auto`` (a calibrated checkpoint's); None: the
+    policy's ``step_max``."""
 
     def update(self, requests: Sequence[UpdateRequest]) -> list[UpdateResult]:
         """One result per request, in order."""
