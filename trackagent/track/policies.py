@@ -25,7 +25,7 @@ Standard library only: the CLI checks ``--reinit`` with it before loading anythi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 DEFAULT_VISIBILITY = "visibility:5,0.5"
 """What plain ``visibility`` means: chosen by the sweep on the YCB-V replica of 48-53 (README,
@@ -221,10 +221,11 @@ class AutoTrigger(VisibilityTrigger):
     step_max: float = 0.06
     """Reinit when that average exceeds this (radians + normalised units, summed over the six
     axes: ``trackagent.agent.actions.expected_step_size``)."""
-    own_threshold: bool = False
+    own_threshold: bool = field(default=False, compare=False)
     """Plain ``auto`` (``auto`` / ``auto+budget:N``, no thresholds given): the pose updater's own
     step threshold (``auto_step_max``: a checkpoint calibrated by ``trackagent calibrate-auto``)
-    replaces ``step_max`` when it has one (``TrackingLoop``)."""
+    replaces ``step_max`` when it has one (``TrackingLoop``, whose resolved policy, the one in
+    ``config.json``, carries the threshold used). Not part of equality or the text."""
 
     @property
     def kind(self) -> str:
