@@ -3,9 +3,22 @@
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from typing import Mapping
 
-__all__ = ["topic_name", "object_names"]
+__all__ = ["topic_name", "object_names", "CameraTopics"]
+
+
+@dataclass
+class CameraTopics:
+    """A depth camera's two topics, as the node reads them and the player writes them."""
+
+    depth_topic: str = "/camera/depth/image_rect_raw"
+    info_topic: str = ""
+    """"" = the depth topic's sibling ``camera_info``."""
+
+    def resolved_info_topic(self) -> str:
+        return self.info_topic or self.depth_topic.rsplit("/", 1)[0] + "/camera_info"
 
 
 def topic_name(text: str) -> str:

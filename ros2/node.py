@@ -40,7 +40,8 @@ from std_srvs.srv import Trigger
 
 from trackagent.data.sources.base import SourceError, make_frame
 from trackagent.data.sources.ros_messages import depth_of_image, k_of_info, stamp_of
-from trackagent.ros2.convert import header, matrix_of_pose, pose_message, status_message, transform_message
+from trackagent.ros2.convert import matrix_of_pose, pose_message, status_message, transform_message
+from trackagent.ros2.names import CameraTopics
 from trackagent.ros2.sync import InfoMatcher, LatestSlot
 
 __all__ = ["NodeSettings", "TrackNode", "ros_init"]
@@ -52,21 +53,15 @@ except ImportError:  # pragma: no cover - depends on the installation
 
 
 @dataclass
-class NodeSettings:
+class NodeSettings(CameraTopics):
     """The node's ROS parameters (``--ros-args -p NAME:=VALUE`` overrides the CLI's values)."""
 
-    depth_topic: str = "/camera/depth/image_rect_raw"
-    info_topic: str = ""
-    """"" = the depth topic's sibling ``camera_info``."""
     slop: float = 0.02
     """Seconds between a depth image's stamp and its CameraInfo's that still pair them."""
     frame_prefix: str = "object_"
     """TF child frame of an object: ``<frame_prefix><name>``."""
     max_frames: int = 0
     """Stop after this many tracked frames (0: run until stopped)."""
-
-    def resolved_info_topic(self) -> str:
-        return self.info_topic or self.depth_topic.rsplit("/", 1)[0] + "/camera_info"
 
 
 @dataclass

@@ -14,15 +14,13 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from trackagent.data.sources.ros_messages import stamp_parts
 from trackagent.ros2.convert import header, image_message, info_message
+from trackagent.ros2.names import CameraTopics
 
 __all__ = ["PlaySettings", "Player"]
 
 
 @dataclass
-class PlaySettings:
-    depth_topic: str = "/camera/depth/image_rect_raw"
-    info_topic: str = ""
-    """"" = the depth topic's sibling ``camera_info``."""
+class PlaySettings(CameraTopics):
     rate: float = 30.0
     """Frames per second."""
     frame_id: str = "camera_depth_optical_frame"
@@ -40,9 +38,8 @@ class Player(Node):
         self.s = settings
         if not settings.rate > 0:
             raise ValueError(f"--rate must be > 0 frames per second, got {settings.rate}")
-        info_topic = settings.info_topic or settings.depth_topic.rsplit("/", 1)[0] + "/camera_info"
         self.depth_pub = self.create_publisher(Image, settings.depth_topic, qos_profile_sensor_data)
-        self.info_pub = self.create_publisher(CameraInfo, info_topic, qos_profile_sensor_data)
+        self.info_pub = self.create_publisher(CameraInfo, settings.resolved_info_topic(), qos_profile_sensor_data)
         self.published = 0
 
     def wait_for_subscriber(self) -> bool:
