@@ -55,7 +55,8 @@ def test_budget_credit():
     assert p.within_budget(35, 1) and p.within_budget(35, 2) and not p.within_budget(35, 3)
     assert parse_reinit_policy("auto:10,0.3,5,0.06").within_budget(0, 99)
     # plain auto is budgeted: never ahead of every:30
-    assert str(parse_reinit_policy("auto")) == "auto:10,0.3,5,0.06+budget:30"
+    assert str(parse_reinit_policy("auto")) == "auto+budget:30"  # plain: the updater may bring its threshold
+    assert str(parse_reinit_policy("auto:10,0.3,5,0.06+budget:30")) == "auto:10,0.3,5,0.06+budget:30"
     assert not parse_reinit_policy("auto").within_budget(29, 0)
 
 

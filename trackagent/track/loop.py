@@ -121,9 +121,9 @@ class TrackingLoop:
         self._spin_scheduled = {oid for oid, m in models.items() if spin > 0 and spin_ambiguity(m) < spin}
         """Objects a ``learned:...,SPIN`` policy reinitialises on its schedule, not by the detector."""
         self.updater = updater
-        own = getattr(updater, "auto_step_max", None)
-        if isinstance(policy, AutoTrigger) and policy.own_threshold and own:
-            policy = replace(policy, step_max=float(own))  # plain auto: the checkpoint's calibrated threshold
+        if isinstance(policy, AutoTrigger) and policy.own_threshold:  # plain auto: the checkpoint's threshold
+            own = getattr(updater, "auto_step_max", None)
+            policy = replace(policy, step_max=float(own) if own else policy.step_max, own_threshold=False)
         self.policy = policy
         self.source = source or GtSource()
         self.config = config or TrackerConfig()

@@ -225,7 +225,8 @@ class AutoTrigger(VisibilityTrigger):
     """Plain ``auto`` (``auto`` / ``auto+budget:N``, no thresholds given): the pose updater's own
     step threshold (``auto_step_max``: a checkpoint calibrated by ``trackagent calibrate-auto``)
     replaces ``step_max`` when it has one (``TrackingLoop``, whose resolved policy, the one in
-    ``config.json``, carries the threshold used). Not part of equality or the text."""
+    ``config.json``, spells out the threshold used). Not part of equality; the text of an
+    unresolved plain ``auto`` stays ``auto+budget:N``, so that it survives a round trip."""
 
     @property
     def kind(self) -> str:
@@ -245,6 +246,8 @@ class AutoTrigger(VisibilityTrigger):
         return ""
 
     def __str__(self) -> str:
+        if self.own_threshold:  # plain auto, not yet resolved against an updater: its text stays plain
+            return f"auto{self._budget_text}"
         return f"auto:{self.tau * 1000:g},{self.min_fraction:g},{self.window},{self.step_max:g}{self._budget_text}"
 
 
