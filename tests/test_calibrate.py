@@ -15,7 +15,9 @@ from trackagent.score.records import RecordRow, write_records
 from trackagent.track.loop import TrackingLoop
 from trackagent.track.policies import parse_reinit_policy
 
-SHIPPED = Path(__file__).resolve().parents[1] / "data" / "checkpoints" / "trackagent_ref.pt"
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "data" / "checkpoints"
+SHIPPED = CHECKPOINTS / "trackagent_hybrid.pt"
+"""A checkpoint without a calibration (written before ``stats["auto"]`` existed)."""
 
 
 def _row(index, step, add_mm, reinit=False, obj_id=1, seed=0):
@@ -78,6 +80,8 @@ def test_a_calibrated_checkpoint_round_trips_and_older_ones_load(tmp_path):
     from trackagent.agent.updater import AgentUpdater
 
     assert AgentUpdater.from_checkpoint(SHIPPED).auto_step_max is None  # a checkpoint without calibration
+    ref = AgentUpdater.from_checkpoint(CHECKPOINTS / "trackagent_ref.pt")  # shipped with its own threshold
+    assert 0.04 < ref.auto_step_max < 0.06
     out = write_calibrated_checkpoint(SHIPPED, tmp_path / "cal.pt", {"step_max": 0.0321, "window": 5})
     up = AgentUpdater.from_checkpoint(out)
     assert up.auto_step_max == 0.0321
