@@ -92,3 +92,33 @@ def test_the_api_uses_the_cli_thread_default_unless_told_otherwise(box_files):
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_tracker_refuses_what_cannot_mean_what_it_says(box_files):
+    root, model, poses = box_files
+    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=root / "init.json")
+    frames = list(trackagent.sources.open(root / "folder", intrinsics=root / "folder" / "intrinsics.json"))
+    with pytest.raises(TypeError, match="takes a trackagent Frame, got ndarray"):
+        tracker.step(frames[0].depth)
+    tracker.step(frames[0])
+    with pytest.raises(ValueError, match=r"no object 7 in this tracker; its objects are \[1\]"):
+        tracker.set_pose(7, poses[1])
+    behind = poses[1].copy()
+    behind[2, 3] = -0.5
+    with pytest.raises(ValueError, match="behind the camera"):
+        tracker.set_pose(1, behind)
+    tracker.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        tracker.step(frames[1])
+    tracker.close()  # closing twice is harmless
+
+
+def test_a_results_file_for_another_scene_is_refused_at_the_first_frame(box_files, tmp_path):
+    from trackagent.data.bop import ResultRow, write_results_csv
+
+    root, model, poses = box_files
+    write_results_csv(tmp_path / "bop.csv", [ResultRow(48, 0, 1, 1.0, poses[0], -1)])  # scene 48, not a source's 0
+    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init=f"results:{tmp_path / 'bop.csv'}")
+    frame = next(iter(trackagent.sources.open(root / "bag")))
+    with pytest.raises(trackagent.sources.SourceError, match="in image 0 of scene 0"):
+        tracker.step(frame)

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from trackagent.data.bop import ResultRow, write_results_csv
 from trackagent.data.frame import CameraInfo, Frame, ObjectAnnotation
 from trackagent.track.reinit import GtSource, parse_reinit_policy, parse_reinit_source
 
@@ -83,3 +84,24 @@ def test_results_source_takes_best_score(tmp_path):
     assert np.allclose(src.pose(f, 5), b, atol=1e-6)
     assert src.pose(f, 6) is None
     assert src.pose(Frame(48, 2, f.camera, f.depth), 5) is None
+
+
+def test_a_results_file_must_cover_the_first_frame(tmp_path):
+    a = np.eye(4)
+    a[:3, 3] = [0, 0, 0.5]
+    path = tmp_path / "est.csv"
+    write_results_csv(path, [ResultRow(48, 1, 5, 0.9, a, 0.01), ResultRow(48, 2, 5, 0.9, a, 0.01)])
+    src = parse_reinit_source(f"results:{path}")
+    src.check_covers(48, 1, [5])
+    with pytest.raises(ValueError, match=r"no pose of object\(s\) \[6\] in image 1 of scene 48.*objects \[5\]"):
+        src.check_covers(48, 1, [5, 6])
+    with pytest.raises(ValueError, match=r"scene 0, the first frame tracked; the file holds scenes \[48\]"):
+        src.check_covers(0, 0, [5])  # a BOP CSV of scene 48 given for a --source run (scene id 0)
+    tiny = a.copy()
+    tiny[:3, 3] = [0, 0, 0.0005]  # t written in metres: 0.5 "mm"
+    write_results_csv(tmp_path / "m.csv", [ResultRow(48, 1, 5, 0.9, tiny, 0.01)])
+    with pytest.raises(ValueError, match="t in metres"):
+        parse_reinit_source(f"results:{tmp_path / 'm.csv'}").check_covers(48, 1, [6])
+    (tmp_path / "empty.csv").write_text("scene_id,im_id,obj_id,score,R,t,time\n")
+    with pytest.raises(ValueError, match="holds no results rows"):
+        parse_reinit_source(f"results:{tmp_path / 'empty.csv'}").check_covers(48, 1, [5])

@@ -22,7 +22,7 @@ import numpy as np
 from trackagent.data.bop import ResultRow
 from trackagent.data.frame import Frame
 from trackagent.data.objects import ObjectModel, load_mesh_object
-from trackagent.data.sources import make_frame, read_init_poses
+from trackagent.data.sources import SourceError, make_frame, read_init_poses
 from trackagent.data.sources.checks import check_setup
 from trackagent.data.sources.poses import check_rigid
 from trackagent.geometry import make_transform
@@ -35,6 +35,7 @@ from trackagent.track.reinit import (
     DEFAULT_AUTO,
     InitPoseSource,
     ReinitSource,
+    ResultsSource,
     parse_reinit_policy,
     parse_reinit_source,
 )
@@ -166,6 +167,7 @@ class Tracker:
         self._session = self.loop.start(self.obj_ids, tracer)
         self.keep_records = keep_records
         self._checked = False
+        self._closed = False
         self.records: list[FrameRecord] = []
         """The light records of every frame so far (``keep_records``), for saving a run."""
 
@@ -188,13 +190,30 @@ class Tracker:
 
         if not isinstance(self.source, InitPoseSource):
             raise ValueError("set_pose needs a tracker made with init_pose (or neither init_pose nor init)")
-        self.source.set_pose(obj_id, check_rigid(cam_from_model, f"set_pose object {obj_id}"))
+        if obj_id not in self.models:
+            raise ValueError(f"set_pose: no object {obj_id} in this tracker; its objects are {self.obj_ids}")
+        T = check_rigid(cam_from_model, f"set_pose object {obj_id}")
+        if not T[2, 3] > 0:
+            raise ValueError(f"set_pose object {obj_id}: the pose puts it behind the camera (z = {T[2, 3]:.3g} m): "
+                             "give camera-from-model in metres, OpenCV camera (x right, y down, z forward)")
+        self.source.set_pose(obj_id, T)
 
     def step(self, frame: Frame) -> dict[int, PoseEstimate]:
         """Track one frame; every object's estimate by id. The first frame is checked first
         (``check_setup``: intrinsics, depth scale, initial poses): SourceError explains."""
+        if self._closed:
+            raise RuntimeError("this Tracker is closed (its sequence ended): make a new one to track again")
+        if not isinstance(frame, Frame):
+            raise TypeError(f"Tracker.step takes a trackagent Frame, got {type(frame).__name__}: make one with "
+                            "trackagent.sources.make_frame(index, depth_m, K) or read a source "
+                            "(trackagent.sources.open)")
         if not self._checked:
             check_setup(frame, self.source.poses if isinstance(self.source, InitPoseSource) else None)
+            if isinstance(self.source, ResultsSource):
+                try:
+                    self.source.check_covers(frame.scene_id, frame.im_id, self.obj_ids)
+                except ValueError as exc:
+                    raise SourceError(str(exc)) from None
             self._checked = True
         rec = self._session.step(frame)
         if self.keep_records:
@@ -211,8 +230,10 @@ class Tracker:
         return self.loop.resolved_config()
 
     def close(self) -> None:
-        """End the sequence (the tracer finishes its recording)."""
-        self._session.close()
+        """End the sequence (the tracer finishes its recording); ``step`` refuses afterwards."""
+        if not self._closed:
+            self._session.close()
+        self._closed = True
 
     def __enter__(self) -> "Tracker":
         return self

@@ -38,7 +38,7 @@ from trackagent.score.records import (
 from trackagent.score.summary import ms_per_frame, result_rows, summarise
 from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop
-from trackagent.track.reinit import parse_reinit_source
+from trackagent.track.reinit import ResultsSource, parse_reinit_source
 from trackagent.track.tracing import (
     FrameCounter,
     NullTracer,
@@ -120,6 +120,8 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
     try:
         policy = cfg.policy
         source = parse_reinit_source(cfg.init)
+        if isinstance(source, ResultsSource) and ids:  # a results CSV that matches nothing is refused
+            source.check_covers(scene_id, ids[0], obj_ids)
     except (ValueError, BopError) as exc:
         raise EvalError(str(exc)) from None
     models = _models(obj_ids, models)

@@ -72,6 +72,25 @@ class ResultsSource(ReinitSource):
     def pose(self, frame: Frame, obj_id: int) -> np.ndarray | None:
         return self._poses.get((frame.scene_id, frame.im_id, obj_id))
 
+    def check_covers(self, scene_id: int, im_id: int, obj_ids) -> None:
+        """ValueError naming what the file holds unless it has a pose of every object in
+        ``obj_ids`` at image ``im_id`` of scene ``scene_id`` (the first frame a run tracks)."""
+        missing = [o for o in obj_ids if (scene_id, im_id, o) not in self._poses]
+        if not missing:
+            return
+        if not self._poses:
+            raise ValueError(f"--init {self.name}: the file holds no results rows; give a BOP results CSV "
+                             "(scene_id,im_id,obj_id,score,R,t,time) with the first frame's poses")
+        scenes = sorted({k[0] for k in self._poses})
+        objs = sorted({k[2] for k in self._poses})
+        images = sorted({k[1] for k in self._poses if k[0] == scene_id})
+        small = max(float(np.linalg.norm(T[:3, 3])) for T in self._poses.values()) < 0.05
+        hint = (" (its translations are all under 50 mm from the camera: t in metres? BOP gives t in mm)"
+                if small else "")
+        raise ValueError(f"--init {self.name}: no pose of object(s) {missing} in image {im_id} of scene {scene_id}, "
+                         f"the first frame tracked; the file holds scenes {scenes[:8]}, objects {objs[:12]}"
+                         + (f", images {images[0]}..{images[-1]} of scene {scene_id}" if images else "") + hint)
+
 
 class InitPoseSource(ReinitSource):
     """Poses given by the user (``--init-pose``, the Python API's ``set_pose``) for sources
