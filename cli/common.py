@@ -45,6 +45,37 @@ EXIT_INTERRUPTED = 130
 EXIT_STDOUT_CLOSED = 128 + signal.SIGPIPE
 """The reader of stdout went away (``--jsonl | head -1``): 128 + SIGPIPE, what a shell reports
 for a process that SIGPIPE ended; the run stopped early (``status`` interrupted)."""
+EXIT_NOTHING_TRACKED = 3
+"""The run finished but tracked nothing (``trackagent.score.health``: no object-frame updated, or
+no update moved a pose): its table shows only the initial and reinit poses. ``--force`` exits 0."""
+
+
+def force_option(what: str):
+    """The ``--force`` option: go on past a plausibility check (``what`` it accepts)."""
+    return typer.Option(False, "--force", help=f"Go on past a plausibility check: {what}.")
+
+
+def report_health(rows_by_tracker: dict) -> list[str]:
+    """Print each tracker's health line (``trackagent.score.health``) and, where one tracked
+    nothing, a red warning; returns those problems (for ``exit_if_nothing_tracked``)."""
+    from trackagent.score.health import health
+
+    bad = []
+    for name, rows in rows_by_tracker.items():
+        h = health(rows)
+        prefix = f"{name}: " if len(rows_by_tracker) > 1 else ""
+        console.print(prefix + h.line(), highlight=False, soft_wrap=True)
+        bad += [f"{name}: {p}" for p in h.problems()]
+    for p in bad:
+        console.print(f"[bold red]warning:[/] {p}", highlight=False, soft_wrap=True)
+    return bad
+
+
+def exit_if_nothing_tracked(problems: list[str], force: bool) -> None:
+    """Exit ``EXIT_NOTHING_TRACKED`` when ``report_health`` found problems, unless ``force``."""
+    if problems and not force:
+        console.print(f"exit {EXIT_NOTHING_TRACKED}: the run tracked nothing (--force accepts it)", highlight=False)
+        raise typer.Exit(EXIT_NOTHING_TRACKED)
 
 
 def threads_option(default: int | None = None):

@@ -21,6 +21,7 @@ def own_object(
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent checkpoint (default: shipped)."),
     width: int = typer.Option(640, "--width", min=32, metavar="PX", help="Image width, pixels."),
     height: int = typer.Option(480, "--height", min=24, metavar="PX", help="Image height, pixels."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier example in --out (its files only)."),
     threads: int = threads_option(),
     old_frames: Optional[int] = deprecated_option("--frames", "--n-frames", min=2, metavar="N"),
 ):
@@ -29,12 +30,24 @@ def own_object(
     the ADD it reached against the generator's poses."""
     from rich.table import Table
 
-    from trackagent.own_object import make_own_object_example, run_own_object_demo
-    from trackagent.run.rundir import check_output_dir
+    from trackagent.own_object import (
+        existing_example_files,
+        make_own_object_example,
+        remove_example,
+        run_own_object_demo,
+    )
+    from trackagent.run.rundir import OutputError, check_output_dir
+    from trackagent.track.policies import DEFAULT_LIVE
 
     frames = renamed(n_frames, old_frames)
     warn_oversubscribed(threads)
     check_output_dir(out)
+    earlier = existing_example_files(out)
+    if earlier and not overwrite:
+        raise OutputError(f"{out} already holds an own-object example ({', '.join(p.name for p in earlier)}); "
+                          "pass --overwrite to replace it, or another --out")
+    if earlier:
+        remove_example(out)
 
     with progress_bar(console) as bar:
         task = bar.add_task("render example", total=frames)
@@ -48,7 +61,7 @@ def own_object(
             bar.update(tasks[name], completed=done)
 
         results = run_own_object_demo(ex, tracker=tracker, checkpoint=checkpoint, progress=progress, threads=threads)
-    table = Table(title=f"own-object example: {frames} frames, {tracker}, start from --init-pose, reinit auto")
+    table = Table(title=f"own-object example: {frames} frames, {tracker}, start from --init-pose, reinit {DEFAULT_LIVE}")
     for col in ("source", "ADD AUC %", "ADI AUC %", "median ADD mm", "max ADD mm", "lost"):
         table.add_column(col, justify="left" if col == "source" else "right")
     for name, r in results.items():

@@ -18,9 +18,12 @@ from trackagent.cli.node import node_cmd, play_cmd
 from trackagent.cli.common import (
     bind_option,
     console,
+    exit_if_nothing_tracked,
+    force_option,
     friendly,
     interrupt_hook,
     progress_bar,
+    report_health,
     serve_config,
     threads_option,
     warn_oversubscribed,
@@ -29,7 +32,7 @@ from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_
 from trackagent.cli.train import calibrate_auto_cmd, train_cmd, train_detector_cmd
 from trackagent.cli.view import view_cmd
 from trackagent.run.config import FRAMES, RunConfig
-from trackagent.track.policies import DEFAULT_AUTO
+from trackagent.track.policies import DEFAULT_LIVE
 
 # Only typer and the standard-library config modules are imported above (not rich, numpy,
 # torch, open3d, ...): `--version`, `--help` and usage errors answer at once. Each command
@@ -128,7 +131,7 @@ _OPT_KEYS = config_option(_RUN, "keyframes_file", "--keyframes", metavar="FILE")
 _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
                           help=f"Perturb every (re)init by DEG,MM: {config_help(_RUN, 'tracker_config.init_noise_deg')} "
                                f"{config_help(_RUN, 'tracker_config.init_noise_mm')}")
-_OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", metavar="N",
+_OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", min=1, metavar="N",
                             help="(The agent's size is recorded in config.json.)")
 _OPT_MASK_SCALE = config_option(_RUN, "tracker_config.mask_scale", "--mask-scale", min=1, metavar="N")
 _OPT_OVERWRITE = typer.Option(False, "--overwrite", help="Replace an earlier run in --out (its files are removed) and an existing --save / --poses-out file.")
@@ -160,7 +163,7 @@ def track(
     tracker: str = _OPT_TRACKER,
     checkpoint: Optional[Path] = _OPT_CHECKPOINT,
     reinit: Optional[str] = config_option(_RUN, "reinit", "--reinit", metavar="POLICY", default=None,
-                                          help=f"Default: {_RUN.reinit} on a dataset, {DEFAULT_AUTO} (plain auto without its budget) with --source."),
+                                          help=f"Default: {_RUN.reinit} on a dataset, {DEFAULT_LIVE} with --source."),
     detector: Optional[Path] = _OPT_DETECTOR,
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
@@ -176,7 +179,8 @@ def track(
         "several objects (ids 1, 2, ... in order). On a dataset: one, with one --objects id."),
     model_units: str = typer.Option("mm", "--model-units", metavar="mm|m", callback=one_of(MODEL_UNITS),
                                     help="Units of --model: mm | m."),
-    force: bool = typer.Option(False, "--force", help="Accept a --model outside 5 mm .. 3 m (units check)."),
+    force: bool = force_option("a --model outside 5 mm .. 3 m (units check), a run that tracked nothing "
+                               "(exit 0, not 3)"),
     source: Optional[str] = typer.Option(None, "--source", metavar="SOURCE", help=_OPT_SOURCE_HELP),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE", help="Camera intrinsics JSON "
                                               "(fx, fy, cx, cy or a 3x3 K, or a BOP scene_camera.json); a folder's own intrinsics.json "
@@ -225,7 +229,7 @@ def track(
         from trackagent.cli.track_source import track_source
 
         track_source(source, models=model or [], model_units=model_units, force=force, tracker=tracker,
-                     checkpoint=checkpoint, reinit=reinit or DEFAULT_AUTO, init=None if init == "gt" else init,
+                     checkpoint=checkpoint, reinit=reinit or DEFAULT_LIVE, init=None if init == "gt" else init,
                      init_pose=init_pose, on_lost=on_lost, intrinsics=intrinsics, depth_scale=depth_scale,
                      depth_topic=depth_topic, info_topic=info_topic, max_frames=max_frames, points=points,
                      mask_scale=mask_scale,
@@ -247,7 +251,7 @@ def track(
     # the options are checked: now the library (numpy, the renderer; torch for the agent)
     from trackagent.data.catalog import open_dataset
     from trackagent.data.objects import load_mesh_object
-    from trackagent.run.rundir import RunLock, check_output_file, check_run_dir, clear_run_dir
+    from trackagent.run.rundir import RunLock, check_output_file, check_run_dir, prepare_run_dir
     from trackagent.run.sequence import plan_sequence, track_to_dir
     from trackagent.runtime import provenance, set_threads
     from trackagent.score.summary import table_markdown
@@ -280,8 +284,7 @@ def track(
                            checkpoint=checkpoint)
     plan = plan_sequence(open_dataset(dataset), scene_id, cfg, models=models, updater=updater)
     with RunLock(out):  # one run per output folder
-        if not resume:
-            clear_run_dir(out)
+        prepare_run_dir(out, overwrite, resume)  # checked again holding the lock: a run may have ended there meanwhile
         extra = {"dataset_arg": dataset, "model": None if not models else
                  {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}, "units": model_units, "force": force}}
         tracer = _make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg)
@@ -309,9 +312,13 @@ def track(
     if any(o["samples"] for o in summary["trackers"][tracker]["objects"].values()):
         print(table_markdown(summary))
     console.print(f"{summary['trackers'][tracker]['ms_per_frame']:.1f} ms/frame; run directory: {out}")
+    from trackagent.score.records import read_records
+
+    problems = report_health({tracker: read_records(out / "records.csv")})
     if tracer is not None:
         tracer.log_summary(summary)
         tracer.finish(console, serve=True if (serve or serve_seconds) else None, seconds=serve_seconds)
+    exit_if_nothing_tracked(problems, force)
 
 
 def _make_viz_tracer(viz: bool, save: Optional[Path], name: str, level: str = "frame", serve_cfg=None):
@@ -372,6 +379,7 @@ def eval_(
     worker_data: str = typer.Option("path", "--worker-data", metavar="path|render",
                                     help="How workers get the dataset: path (every worker sees it) | render "
                                          "(synthetic / replica scenes rendered on the worker)."),
+    force: bool = force_option("a tracker that tracked nothing (exit 0, not 3)"),
     threads: int = threads_option(),
 ):
     """Evaluate trackers over scenes: BOP results CSVs, summary.json and a Table-1-style table.
@@ -393,7 +401,7 @@ def eval_(
                         checkpoints=_checkpoints(checkpoint or [], names), seeds=_seeds(seeds))
     from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
     from trackagent.eval.executors import check_executor, executor_option
-    from trackagent.run.rundir import RunLock, check_run_dir, clear_run_dir
+    from trackagent.run.rundir import RunLock, check_run_dir, prepare_run_dir
     from trackagent.runtime import check_parallelism, provenance, set_threads
 
     spec = executor_option(executor, workers)
@@ -426,7 +434,7 @@ def eval_(
     try:
         with RunLock(out):  # one run per output folder
             summary = evaluate(cfg, out, progress, executor=spec, resume=previous, worker_data=worker_data,
-                               provenance=provenance(), before_work=None if resume else lambda: clear_run_dir(out),
+                               provenance=provenance(), before_work=None if resume else lambda: prepare_run_dir(out, overwrite),
                                expect=recorded)
     finally:
         bar.stop()
@@ -434,6 +442,11 @@ def eval_(
 
     print(table_markdown(summary))
     console.print(f"wrote {out}/summary.json, {out}/table.md and results_<tracker>.csv")
+    from trackagent.score.records import read_records
+
+    problems = report_health({name: read_records(out / f"records_{name}.csv") for name in cfg.trackers
+                              if (out / f"records_{name}.csv").exists()})
+    exit_if_nothing_tracked(problems, force)
 
 
 def _read_recorded_eval(path: Path) -> dict:
@@ -592,6 +605,9 @@ def inspect(
         policy = _policy_of(base, tracker)
         paths = plot_run(rows, plots, vis_threshold=policy and policy.visibility_threshold,
                          step_threshold=policy and policy.step_threshold)
+        from trackagent.run.rundir import note_files
+
+        note_files(base, paths)  # --overwrite of the run removes them, and only them
         console.print(f"wrote {len(paths)} plot(s) to {plots}")
     if open_case is not None:
         from trackagent.track.tracing import FrameCounter, TracerList

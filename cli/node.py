@@ -12,15 +12,9 @@ import typer
 from trackagent.cli.common import console, error_line, threads_option
 from trackagent.cli.options import MODEL_UNITS, one_of
 from trackagent.cli.signals import exit_code
-from trackagent.track.policies import DEFAULT_VISIBILITY
+from trackagent.track.policies import DEFAULT_LIVE
 
 DISCOVERY = ("localhost", "subnet")
-NODE_REINIT = DEFAULT_VISIBILITY
-"""The node's reinit triggers unless ``--reinit`` says otherwise: the visibility trigger
-(plain ``visibility``), which works for every tracker. Not the step-size
-part of ``auto`` (``track --source``'s default): on the rendered box of tests/test_ros2.py the
-shipped agent's final step size sits at auto's threshold (0.059-0.068) on well-tracked frames, and
-auto called 36 of 45 of them lost, so the node would have published no pose for them."""
 _DISCOVERY_HELP = ("DDS discovery: localhost (default: nothing leaves this host) or subnet (the robot's network; "
                    "or set ROS_AUTOMATIC_DISCOVERY_RANGE yourself).")
 
@@ -74,7 +68,7 @@ def node_cmd(
                                 "or a fusion variant (reg, ref, early, late)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent weights (default: the shipped ones)."),
     reinit: Optional[str] = typer.Option(None, "--reinit", metavar="POLICY", help="Reinit triggers (default: "
-                                         f"{NODE_REINIT}); a trigger marks the object lost (its pose is not published)."),
+                                         f"{DEFAULT_LIVE}); a trigger marks the object lost (its pose is not published)."),
     on_lost: str = typer.Option("hold", "--on-lost", metavar="hold|init-pose", callback=one_of(("hold", "init-pose")),
                                 help="When a trigger fires: hold (keep tracking from the pose, status lost) or "
                                 "init-pose (re-initialise from the last pose given)."),
@@ -112,7 +106,7 @@ def node_cmd(
     _check_trackers([tracker], "--tracker")
     _check_checkpoint_taker(tracker, checkpoint)
     try:
-        parse_reinit_policy(reinit or NODE_REINIT)
+        parse_reinit_policy(reinit or DEFAULT_LIVE)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
     from trackagent.run.rundir import check_output_file
@@ -145,7 +139,7 @@ def node_cmd(
     try:
         node = TrackNode(name, NodeSettings(depth_topic=depth_topic, info_topic=info_topic, slop=slop,
                                             max_frames=max_frames),
-                         defaults={"tracker": tracker, "reinit": reinit or NODE_REINIT, "points": points,
+                         defaults={"tracker": tracker, "reinit": reinit or DEFAULT_LIVE, "points": points,
                                    "checkpoint": None if checkpoint is None else str(checkpoint)}, context=context)
         p = node.params
         if p["tracker"] != tracker:

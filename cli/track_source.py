@@ -10,7 +10,14 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from trackagent.cli.common import EXIT_STDOUT_CLOSED, console, interrupt_hook, progress_bar
+from trackagent.cli.common import (
+    EXIT_STDOUT_CLOSED,
+    console,
+    exit_if_nothing_tracked,
+    interrupt_hook,
+    progress_bar,
+    report_health,
+)
 from trackagent.cli.signals import exit_code
 
 STDOUT_CLOSED = "stdout closed"
@@ -34,6 +41,13 @@ def parse_models(specs: List[str]) -> dict[int, Path]:
             raise typer.BadParameter(f"object ids must be >= 1, got {oid}", param_hint="--model")
         out[oid] = path
     return out
+
+
+def _timing(step_s: list[float]) -> tuple[float, float]:
+    """(the first frame's seconds, the mean ms of the frames after it; NaN with one frame)."""
+    first = step_s[0] if step_s else float("nan")
+    rest = step_s[1:]
+    return first, (1000 * sum(rest) / len(rest) if rest else float("nan"))
 
 
 def track_source(source: str, *, models: List[str], model_units: str, force: bool, tracker: str,
@@ -75,7 +89,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         RunLock,
         check_output_file,
         check_run_dir,
-        clear_run_dir,
+        prepare_run_dir,
         write_config,
     )
     from trackagent.runtime import provenance, set_threads
@@ -104,7 +118,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
                            checkpoint=checkpoint)
     with RunLock(out):  # one run per output folder
-        clear_run_dir(out)
+        prepare_run_dir(out, overwrite, resumable=False)  # again holding the lock: a run may have ended there
         tracer = make_tracer(viz, save, f"track_{name}", viz_level, serve_cfg)
         records = RecordsStream(out / "records.csv")
         trk = Tracker(objects, updater, init_pose=poses, init=None if init_pose is not None else init,
@@ -117,7 +131,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         stream = ResultsCsvStream(poses_out) if poses_out is not None else None
         total = min(len(src), max_frames or len(src)) if hasattr(src, "__len__") else max_frames
         status, reason = "complete", None
-        t0 = time.perf_counter()
+        step_s: list[float] = []  # each frame's Tracker.step: the first carries the start-up
         try:
             with progress_bar(console) as bar:
                 task = bar.add_task(f"{tracker} {name}", total=total)
@@ -126,6 +140,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
                         break
                     t = time.perf_counter()
                     poses = trk.step(frame)
+                    step_s.append(time.perf_counter() - t)
                     if stream is not None:
                         stream.write(trk.result_rows(poses, time.perf_counter() - t))
                     bar.update(task, completed=k + 1)
@@ -156,16 +171,18 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
                 stream.close()
         rows = read_records(out / "records.csv")
         n = len({r.index for r in rows})
-        ms = 1000 * (time.perf_counter() - t0) / max(n, 1)
+        first_s, ms = _timing(step_s)
         write_results_csv(out / "results.csv", result_rows(rows))
         extra = {"interrupted_at": f"frame {n} of {src.description}"} if status == "interrupted" else {}
         if reason:
             extra["reason"] = reason
-        write_config(out, {**config, "frames_tracked": n, "ms_per_frame": ms, **extra}, status)
-    lost = sum(r.event == "lost" for r in rows)
-    dropouts = sum(r.event == "no_depth" for r in rows)
-    console.print(f"{n} frames, {ms:.1f} ms/frame, {lost} lost object-frames, {dropouts} without depth; "
-                  f"run directory: {out}" + (f"; poses: {poses_out}" if poses_out else ""))
+        write_config(out, {**config, "frames_tracked": n, "ms_per_frame": ms if n > 1 else None,
+                                 "first_frame_s": first_s if n else None, **extra},
+                     status)
+    later = f", then {ms:.1f} ms/frame" if n > 1 else ""
+    console.print(f"{n} frames: the first {first_s:.2f} s (start-up: surface grids, first render){later}; "
+                  f"run directory: {out}" + (f"; poses: {poses_out}" if poses_out else ""), highlight=False)
+    problems = report_health({tracker: rows})
     if status == "interrupted":
         if tracer is not None:
             tracer.close()
@@ -177,3 +194,4 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         raise typer.Exit(exit_code())
     if tracer is not None:
         tracer.finish(console, serve=serve, seconds=serve_seconds)
+    exit_if_nothing_tracked(problems, force)

@@ -324,3 +324,27 @@ def test_train_detector_and_track_with_it(tracked, tiny, tmp_path):
     assert all(0 <= r.p_lost <= 1 for r in rows)
     one_error_line(invoke("track", "48", "--dataset", tiny, "--tracker", "icp", "--reinit", "learned",
                           "--detector", tmp_path / "none.json", "--out", tmp_path / "x"), "no loss detector at")
+
+
+def test_track_prints_its_health_line(tracked):
+    _, _, out = tracked
+    line = " ".join(out.split())
+    assert "10 object-frames: 10 updated" in line and "re-initialised" in line and "judged lost" in line
+    assert "warning" not in line
+
+
+def test_a_run_whose_segments_are_all_empty_exits_3_unless_forced(tiny, tmp_path):
+    args = ("track", "seq48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "3",
+            "--objects", "1", "--mask-scale", "1000")
+    res = invoke(*args, "--out", tmp_path / "a")
+    text = " ".join(res.output.split())
+    assert res.exit_code == 3, res.output
+    assert "no object-frame was updated (3 empty)" in text and "--force" in text
+    res = invoke(*args, "--out", tmp_path / "b", "--force")
+    assert res.exit_code == 0 and "warning" in " ".join(res.output.split())
+
+
+def test_eval_warns_of_the_tracker_that_tracked_nothing(tiny, tmp_path):
+    res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp", "--frames", "all",
+                 "--max-frames", "3", "--mask-scale", "1000", "--out", tmp_path / "e")
+    assert res.exit_code == 3 and "no object-frame was updated" in " ".join(res.output.split())

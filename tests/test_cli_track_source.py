@@ -18,6 +18,7 @@ from trackagent.data.bop import read_results_csv
 from trackagent.data.sources.folder import write_depth_folder
 from trackagent.score.metrics import add_error
 from trackagent.score.records import read_records
+from trackagent.track.policies import DEFAULT_LIVE
 
 runner = CliRunner()
 
@@ -49,7 +50,7 @@ def test_folder_source_poses_out_and_records(box, tmp_path):
     recs = read_records(tmp_path / "run")
     assert len(recs) == len(poses) and recs[0].reinit_reason == "init"
     conf = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert conf["status"] == "complete" and conf["reinit"].startswith("auto") and "depth folder" in conf["source"]
+    assert conf["status"] == "complete" and conf["reinit"] == DEFAULT_LIVE and "depth folder" in conf["source"]
 
 
 def test_bag_source_jsonl_and_model_ids(box, tmp_path):

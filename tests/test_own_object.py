@@ -44,8 +44,8 @@ def test_demo_prints_whole_commands_that_run(tmp_path, egl_renderer_cls):
 
     runner = CliRunner()
     out = tmp_path / "with space" / ("long" * 12)
-    res = runner.invoke(app, ["demo", "own-object", "--out", str(out), "--n-frames", "2", "--width", "64",
-                              "--height", "48", "--tracker", "icp"], env={"COLUMNS": "60"})
+    res = runner.invoke(app, ["demo", "own-object", "--out", str(out), "--n-frames", "2", "--width", "160",
+                              "--height", "120", "--tracker", "icp"], env={"COLUMNS": "60"})
     assert res.exit_code == 0, res.output
     commands = [ln.strip() for ln in res.output.splitlines() if ln.strip().startswith("trackagent track")]
     assert len(commands) == 2, res.output
@@ -55,3 +55,15 @@ def test_demo_prints_whole_commands_that_run(tmp_path, egl_renderer_cls):
     res = runner.invoke(app, bag[1:])
     assert res.exit_code == 0, res.output
     assert (out / "poses.csv").is_file()
+    # a second demo into the same folder is refused, the first's files kept; --overwrite replaces
+    # the example's files only
+    before = (out / "results.json").read_text()
+    (out / "notes.txt").write_text("mine")
+    args = ["demo", "own-object", "--out", str(out), "--n-frames", "2", "--width", "160", "--height", "120",
+            "--tracker", "icp"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 1 and "already holds an own-object example" in " ".join(res.output.split())
+    assert (out / "results.json").read_text() == before
+    res = runner.invoke(app, args + ["--overwrite"])
+    assert res.exit_code == 0, res.output
+    assert (out / "notes.txt").read_text() == "mine" and json.loads((out / "results.json").read_text())

@@ -21,7 +21,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 from conftest import K, W, H, box_model, read_rrd
 
-from trackagent.cli.node import NODE_REINIT
+from trackagent.track.policies import DEFAULT_LIVE
 from trackagent.data.bop import read_results_csv
 from trackagent.data.sources.folder import write_depth_folder
 from trackagent.geometry import make_transform, rotation_from_axis_angle
@@ -203,7 +203,7 @@ def test_node_matches_track_on_the_frames_it_tracked(scene, listener, tmp_path):
         os.symlink(root / "folder" / "depth" / f"{k:06d}.png", sub / "depth" / f"{j:06d}.png")
     res = subprocess.run(CLI + ["track", "--source", str(sub), "--intrinsics", str(root / "folder" / "intrinsics.json"),
                                 "--model", str(root / "box.ply"), "--init-pose", str(root / "init.json"),
-                                "--reinit", NODE_REINIT, "--poses-out", str(tmp_path / "track.csv"), "--out", str(tmp_path / "run")],
+                                "--reinit", DEFAULT_LIVE, "--poses-out", str(tmp_path / "track.csv"), "--out", str(tmp_path / "run")],
                          env=ENV, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     rows = read_results_csv(tmp_path / "track.csv")

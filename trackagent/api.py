@@ -31,8 +31,8 @@ from trackagent.run.registry import make_updater
 from trackagent.runtime import DEFAULT_THREADS, set_threads
 from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop, _light
+from trackagent.track.policies import DEFAULT_LIVE
 from trackagent.track.reinit import (
-    DEFAULT_AUTO,
     InitPoseSource,
     ReinitSource,
     ResultsSource,
@@ -44,7 +44,7 @@ from trackagent.track.tracing import FrameRecord, ObjectFrameRecord, Tracer
 __all__ = ["Tracker", "PoseEstimate", "load_models", "warm_up"]
 
 ModelSpec = Union[str, Path, ObjectModel]
-DEFAULT_REINIT = DEFAULT_AUTO
+DEFAULT_REINIT = DEFAULT_LIVE
 """Triggers for a source without ground truth: visibility or (agent) step size, without the
 budget of plain ``auto`` (a live object is flagged when it is lost, not once per 30 frames);
 with the default ``on_lost="hold"`` a trigger holds the pose and records ``lost``."""

@@ -20,7 +20,7 @@ from trackagent.data.sources import open_source
 from trackagent.data.sources.folder import write_depth_folder
 from trackagent.data.sources.rosbag import write_depth_bag
 from trackagent.data.synth import SynthConfig, synth_scene_frames
-from trackagent.track.policies import DEFAULT_AUTO
+from trackagent.track.policies import DEFAULT_LIVE
 from trackagent.runtime import DEFAULT_THREADS
 from trackagent.score.metrics import add_error, adi_error, auc, evaluation_points
 
@@ -85,6 +85,21 @@ def make_own_object_example(root: str | Path, frames: int = 90, size: tuple[int,
     return ex
 
 
+EXAMPLE_FILES = ("mesh.ply", "init_pose.json", "depth_folder", "bag", "gt_poses.npy", "results.json")
+"""What the own-object example writes into its folder (``demo own-object --overwrite`` removes these, only)."""
+
+
+def existing_example_files(root: str | Path) -> list[Path]:
+    """The ``EXAMPLE_FILES`` present in ``root``."""
+    return [Path(root) / n for n in EXAMPLE_FILES if (Path(root) / n).exists()]
+
+
+def remove_example(root: str | Path) -> None:
+    """Remove an earlier example's ``EXAMPLE_FILES`` from ``root`` (nothing else)."""
+    for p in existing_example_files(root):
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+
 def score_poses(points: np.ndarray, estimates: Sequence[np.ndarray], gt: np.ndarray) -> dict:
     """ADD / ADI of estimated poses against ground truth on ``points`` (the evaluation points,
     ``metrics.evaluation_points``): AUC on (0, 0.1 m] (%, exact area), median / max mm."""
@@ -95,7 +110,7 @@ def score_poses(points: np.ndarray, estimates: Sequence[np.ndarray], gt: np.ndar
 
 
 def run_own_object_demo(example: OwnObjectExample, tracker: str = "trackagent", checkpoint: str | Path | None = None,
-                        reinit: str = DEFAULT_AUTO, progress: Callable[[str, int, int], None] | None = None,
+                        reinit: str = DEFAULT_LIVE, progress: Callable[[str, int, int], None] | None = None,
                         threads: int | None = DEFAULT_THREADS) -> dict:
     """Track the example's object from its folder and from its bag (the ``Tracker`` API, as
     ``trackagent track --source`` does) and score each against the generator's poses

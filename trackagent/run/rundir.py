@@ -19,12 +19,16 @@ from trackagent.track.tracing import FrameRecord, SequenceInfo, rows_from_record
 
 __all__ = ["OutputError", "RunInterrupted", "check_output_file", "check_output_dir", "prepare_run_dir",
            "check_run_dir", "clear_run_dir", "read_config", "write_config", "set_status", "recording_status", "RecordsStream", "RunLock", "check_lock",
-           "LOCK_FILE", "RUN_FILES", "STATUSES"]
+           "LOCK_FILE", "RUN_FILES", "MANIFEST", "STATUSES", "note_files"]
 
 STATUSES = ("running", "complete", "interrupted", "failed")
-RUN_FILES = ("config.json", "summary.json", "records.csv", "results.csv", "table.md", "records_*.csv",
-             "results_*.csv", "parts", "plots", "jobs")
-"""What ``track`` / ``eval`` write into a run directory (``--overwrite`` removes exactly these)."""
+RUN_FILES = ("config.json", "summary.json", "records.csv", "results.csv", "table.md", "sweep.json", "sweep.md",
+             "parts", "jobs")
+"""What ``track`` / ``eval`` always write into a run directory. ``--overwrite`` removes these, an
+eval's ``records_<tracker>.csv`` / ``results_<tracker>.csv`` of the trackers its config.json
+names, and the files listed in ``MANIFEST`` (plots ``inspect`` wrote): never other files."""
+MANIFEST = ".trackagent_files"
+"""In a run directory: the other files trackagent wrote there, one relative path per line (``note_files``)."""
 LOCK_FILE = ".trackagent.lock"
 """In a run directory while a run writes into it: the owner's pid (``RunLock``)."""
 
@@ -82,10 +86,38 @@ def check_output_dir(path: str | Path, option: str = "--out") -> Path:
 
 
 def _own_files(out: Path) -> list[Path]:
-    found: list[Path] = []
-    for pattern in RUN_FILES:
-        found += sorted(out.glob(pattern))
+    """The files and folders of ``out`` a run wrote (``RUN_FILES``, its trackers' tables, ``MANIFEST``)."""
+    found = [out / name for name in RUN_FILES if (out / name).exists()]
+    conf = read_config(out) or {}
+    trackers = conf.get("trackers") if isinstance(conf.get("trackers"), list) else []
+    for name in trackers:
+        found += [p for p in (out / f"records_{name}.csv", out / f"results_{name}.csv") if p.exists()]
+    for line in _manifest(out):
+        p = out / line
+        if p.exists() and out.resolve() in p.resolve().parents:
+            found.append(p)
+    if (out / MANIFEST).exists():
+        found.append(out / MANIFEST)
     return found
+
+
+def _manifest(out: Path) -> list[str]:
+    try:
+        return [line for line in (out / MANIFEST).read_text().splitlines() if line.strip()]
+    except OSError:
+        return []
+
+
+def note_files(out: str | Path, paths: Iterable[str | Path]) -> None:
+    """Add ``paths`` (inside ``out``) to the run's ``MANIFEST``: ``--overwrite`` removes them with the run."""
+    out = Path(out)
+    known = set(_manifest(out))
+    new = [str(Path(p).resolve().relative_to(out.resolve())) for p in paths]
+    with open(out / MANIFEST, "a") as f:
+        for rel in new:
+            if rel not in known:
+                f.write(rel + "\n")
+                known.add(rel)
 
 
 def read_config(out: str | Path) -> dict | None:
@@ -235,19 +267,29 @@ class RunLock:
 
 
 def clear_run_dir(out: str | Path) -> Path:
-    """Remove an earlier run's files from ``out`` (only ``RUN_FILES``); create ``out``."""
+    """Remove an earlier run's files from ``out`` (``_own_files``: never a user's own); create ``out``."""
     out = Path(out)
     if out.is_dir():
+        parents: set[Path] = set()
         for p in _own_files(out):
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
+            if p.is_dir():
+                shutil.rmtree(p)
+            elif p.exists():
+                p.unlink()
+                parents.update(q for q in p.parents if out.resolve() in q.resolve().parents)
+        for d in sorted(parents, key=lambda q: len(q.parts), reverse=True):  # folders its files left empty
+            with contextlib.suppress(OSError):
+                d.rmdir()
     out.mkdir(parents=True, exist_ok=True)
     return out
 
 
 def prepare_run_dir(out: str | Path, overwrite: bool = False, resume: bool = False,
-                    option: str = "--out") -> dict | None:
-    """``check_run_dir``, then ``clear_run_dir`` unless resuming (library users, one call)."""
-    conf = check_run_dir(out, overwrite, resume, option)
+                    option: str = "--out", resumable: bool = True) -> dict | None:
+    """``check_run_dir``, then ``clear_run_dir`` unless resuming. Call it holding the ``RunLock``
+    (the CLI checks once before loading and again here: a run that finished into ``out``
+    meanwhile is refused, not replaced)."""
+    conf = check_run_dir(out, overwrite, resume, option, resumable)
     if not resume:
         clear_run_dir(out)
     return conf

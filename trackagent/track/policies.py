@@ -37,7 +37,13 @@ DEFAULT_AUTO = "auto:10,0.3,5,0.06"
 size on well-tracked frames (10th-90th percentile 0.031-0.040 where ADD < 5 mm) and on lost ones
 (median 0.12 where ADD > 100 mm), measured in its every-30 run on the replica of 48-53 (README,
 "The agent: ..."); the visibility part as before. This text alone is the trigger without a
-budget (what a live source uses by default)."""
+budget."""
+
+DEFAULT_LIVE = DEFAULT_VISIBILITY
+"""The reinit trigger of live sources (``track --source``, ``trackagent.Tracker``, ``trackagent
+node``, the own-object demo), where a trigger marks the object lost: the visibility trigger. The
+step part of ``auto`` fired on most frames of good tracks there (the own-object demo: 83 of 90
+frames "lost" at 1.5 mm median error; the node's box: 36 of 45)."""
 
 DEFAULT_AUTO_BUDGET = 30
 """Plain ``auto`` is ``DEFAULT_AUTO+budget:30``: never more GT reinits than ``every:30``. Without
@@ -54,7 +60,7 @@ the sequence's objects, one per 30 tracked frames of each, so never more GT rein
 seeds (docs/results.md, "Current figures"): 81.7 ADD AUC with 157.6 reinits per seed against
 every:30's 80.2 with 183, paired +1.5 [-1.7, +3.7]: no difference shown."""
 
-__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_AUTO", "DEFAULT_AUTO_BUDGET", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
+__all__ = ["DEFAULT_VISIBILITY", "DEFAULT_LIVE", "DEFAULT_AUTO", "DEFAULT_AUTO_BUDGET", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
            "AutoTrigger", "LearnedTrigger", "parse_reinit_policy"]
 
 
