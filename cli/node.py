@@ -152,7 +152,7 @@ def node_cmd(
         warm_up(objects, updater, K, size, tracker_config)
         console.print(f"warmed up in {time.perf_counter() - t0:.1f} s", highlight=False)
         tracer = _make_viz_tracer(viz, save, f"node_{name}", viz_level, serve_cfg)
-        trk = Tracker(objects, updater, init_pose=poses, reinit=p["reinit"], on_lost=on_lost,
+        trk = Tracker(objects, updater, init_pose=poses, reinit=p["reinit"], on_lost=on_lost, force=force,
                       config=tracker_config, tracer=tracer, keep_records=False)
         node.attach(trk, names, K=K, init_poses=poses)
         node.start()

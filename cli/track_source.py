@@ -121,7 +121,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         prepare_run_dir(out, overwrite, resumable=False)  # again holding the lock: a run may have ended there
         tracer = make_tracer(viz, save, f"track_{name}", viz_level, serve_cfg)
         records = RecordsStream(out / "records.csv")
-        trk = Tracker(objects, updater, init_pose=poses, init=None if init_pose is not None else init,
+        trk = Tracker(objects, updater, init_pose=poses, init=None if init_pose is not None else init, force=force,
                       reinit=reinit, on_lost=on_lost, config=TrackerConfig(points_per_segment=points, mask_scale=mask_scale),
                       tracer=TracerList([records] + ([tracer] if tracer else [])), keep_records=False)
         config = {"kind": "track", **trk.resolved_config(), "source": src.description,

@@ -122,3 +122,45 @@ def test_a_results_file_for_another_scene_is_refused_at_the_first_frame(box_file
     frame = next(iter(trackagent.sources.open(root / "bag")))
     with pytest.raises(trackagent.sources.SourceError, match="in image 0 of scene 0"):
         tracker.step(frame)
+
+
+def _box_frames(box_sources, scale=1.0, edit=None):
+    from trackagent.data.sources import make_frame
+    from conftest import K
+
+    _, _, _, depths = box_sources
+    return [make_frame(k, (edit(k, d) if edit else d) * scale, K) for k, d in enumerate(depths)]
+
+
+@pytest.mark.parametrize("scale", [5.0, 0.3])
+def test_depth_that_disagrees_with_the_model_at_its_initial_pose_is_refused(box_sources, scale):
+    root, _, poses, _ = box_sources
+    frames = _box_frames(box_sources, scale)  # e.g. 0.1 mm depth units read as 0.5 mm: in range, 5x too far
+    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0])
+    with pytest.raises(trackagent.sources.SourceError, match=r"is \S+x the rendered depth.*depth scale"):
+        tracker.step(frames[0])
+    forced = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0], force=True)
+    forced.step(frames[0])  # force goes on
+
+
+def test_right_depth_passes_and_a_later_change_of_units_is_refused(box_sources):
+    root, _, poses, _ = box_sources
+    frames = _box_frames(box_sources, edit=lambda k, d: d * 1000.0 if k == 3 else d)  # frame 3 in mm
+    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0])
+    for f in frames[:3]:
+        tracker.step(f)
+    with pytest.raises(trackagent.sources.SourceError, match="frame 3: the median depth is 99.*units changed"):
+        tracker.step(frames[3])
+
+
+def test_a_pose_over_missing_depth_is_refused(box_sources):
+    root, _, poses, _ = box_sources
+
+    def hole(k, d):  # no depth where the box is (a transposed image, wrong intrinsics look the same)
+        d = d.copy()
+        d[d < 0.9] = 0.0
+        return d
+
+    tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0])
+    with pytest.raises(trackagent.sources.SourceError, match="only 0 % of the .* pixels of its rendered silhouette"):
+        tracker.step(_box_frames(box_sources, edit=hole)[0])

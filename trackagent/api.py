@@ -31,6 +31,7 @@ from trackagent.run.registry import make_updater
 from trackagent.runtime import DEFAULT_THREADS, set_threads
 from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop, _light
+from trackagent.track.plausibility import check_frame_depth, diagnose
 from trackagent.track.policies import DEFAULT_LIVE
 from trackagent.track.reinit import (
     InitPoseSource,
@@ -157,7 +158,7 @@ class Tracker:
     def __init__(self, models: Iterable[ModelSpec] | Mapping[int, ModelSpec], updater, *,
                  init_pose=None, init: str | None = None, reinit: str = DEFAULT_REINIT, on_lost: str = "hold",
                  config: TrackerConfig | None = None, tracer: Tracer | None = None, model_units: str = "mm",
-                 keep_records: bool = True, detector: str | Path | None = None):
+                 keep_records: bool = True, detector: str | Path | None = None, force: bool = False):
         self.models = load_models(models, model_units)
         self.obj_ids = sorted(self.models)
         self.source = _init_source(self.obj_ids, init_pose, init, on_lost)
@@ -168,6 +169,9 @@ class Tracker:
         self.keep_records = keep_records
         self._checked = False
         self._closed = False
+        self.force = force
+        """Skip the plausibility checks of the first frame's depth against the initial poses and
+        of each frame's depth units (``trackagent.track.plausibility``)."""
         self.records: list[FrameRecord] = []
         """The light records of every frame so far (``keep_records``), for saving a run."""
 
@@ -214,7 +218,13 @@ class Tracker:
                     self.source.check_covers(frame.scene_id, frame.im_id, self.obj_ids)
                 except ValueError as exc:
                     raise SourceError(str(exc)) from None
+            if not self.force:
+                self._check_initial(frame)
             self._checked = True
+        elif not self.force:
+            problem = check_frame_depth(frame.depth, frame.im_id)
+            if problem:
+                raise SourceError(problem + " (--force / force=True goes on)")
         rec = self._session.step(frame)
         if self.keep_records:
             self.records.append(_light(rec))
@@ -228,6 +238,20 @@ class Tracker:
 
     def resolved_config(self) -> dict:
         return self.loop.resolved_config()
+
+    def _check_initial(self, frame: Frame) -> None:
+        """SourceError naming the likely cause when the first frame's depth does not look like
+        the models at their initial poses (``track.plausibility.diagnose``)."""
+        if isinstance(self.source, InitPoseSource):
+            poses = self.source.poses
+        elif isinstance(self.source, ResultsSource):
+            poses = {oid: self.source.pose(frame, oid) for oid in self.obj_ids}
+        else:
+            return
+        for oid, agreement in self.loop.depth_agreement(frame, poses).items():
+            problem = diagnose(oid, agreement)
+            if problem:
+                raise SourceError(problem + " (--force / force=True goes on)")
 
     def close(self) -> None:
         """End the sequence (the tracer finishes its recording); ``step`` refuses afterwards."""

@@ -247,6 +247,22 @@ class TrackingLoop:
         K = frame.K if s == 1 else scale_intrinsics(frame.K, (rw * s, rh * s), (rw, rh))
         return renderer, K, keyed
 
+    def depth_agreement(self, frame: Frame, poses: dict[int, np.ndarray]) -> dict:
+        """Each object's observed against rendered depth at ``poses`` on ``frame``
+        (``track.plausibility.DepthAgreement``), rendered at the masks' resolution and compared
+        with the depth sampled to it. Call it before the first ``step``: it renders, and a mask
+        pass submitted at the end of a frame must be the renderer's next result."""
+        from trackagent.track.plausibility import depth_agreement
+
+        keyed = [(oid, np.asarray(T, dtype=np.float64)) for oid, T in poses.items() if T is not None]
+        if not keyed:
+            return {}
+        renderer, K, _ = self._mask_pass(frame, [], {})
+        out = renderer.render(K, keyed)
+        s = self.config.mask_scale
+        observed = frame.depth[::s, ::s][:renderer.height, :renderer.width]
+        return {oid: depth_agreement(out.depth, out.instance, k, observed) for k, (oid, _) in enumerate(keyed)}
+
     def _submit_next(self, frame: Frame, obj_ids, states) -> None:
         """Submit the masks' pass of the next frame now, at the poses this frame ended with and
         its camera (``Renderer.submit``): the renderer rasterises it while this frame is scored,
