@@ -161,6 +161,17 @@ def known_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+def os_error_line(exc: OSError) -> str:
+    """One line for an error of the file system (a full disk, a read-only or missing folder)."""
+    import errno
+
+    where = f" ({exc.filename})" if exc.filename else ""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return (f"{exc.strerror}{where}: free some space and run again; the run directory's status says failed, "
+                "and `--resume` continues a dataset run after its last whole frame")
+    return f"{exc.strerror or exc}{where}" if exc.strerror else str(exc)
+
+
 def friendly(fn):
     """Turn the library's known errors into one red line and exit code 1, Ctrl-C into one
     line and exit code 130 (143 after SIGTERM); usage errors pass to typer (exit code 2). The
@@ -185,6 +196,9 @@ def friendly(fn):
                 if isinstance(exc, RunInterrupted):
                     console.print(str(exc), highlight=False, soft_wrap=True, markup=False)
                     raise typer.Exit(exit_code())
+                if isinstance(exc, OSError) and not isinstance(exc, known_errors()):
+                    error_line(os_error_line(exc))
+                    raise typer.Exit(EXIT_ERROR)
                 if not isinstance(exc, known_errors()):
                     raise
             error_line(str(exc))

@@ -361,3 +361,60 @@ def test_soak_benchmark_interrupt_and_resume_lose_nothing(tiny, tmp_path):
     assert r["interrupted"]["status"] == "interrupted" and r["interrupted"]["frames_on_disk"] == 5
     assert r["every_frame_once"] and r["status"] == "complete" and r["frames"] == 8
     assert [s["frame"] for s in r["rss"]] == [0, 2, 4, 6] and all(s["rss_mb"] > 0 for s in r["rss"])
+
+
+class _FullDisk:
+    """A records file that takes ``frames`` whole writes, then half of the next and ENOSPC."""
+
+    def __init__(self, f, frames):
+        self.f, self.left = f, frames
+
+    def write(self, text):
+        import errno
+
+        if self.left == 0:
+            self.f.write(text[: len(text) // 2])
+            self.f.flush()
+            raise OSError(errno.ENOSPC, "No space left on device", str(self.f.name))
+        self.left -= 1
+        return self.f.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self.f, name)
+
+
+def test_a_full_disk_ends_in_one_line_failed_and_resume_continues(tiny, tmp_path, monkeypatch):
+    from trackagent.run.rundir import RecordsStream, read_config
+    from trackagent.score.records import read_records
+
+    start = RecordsStream.start_sequence
+
+    def start_then_fill(self, info, models):
+        start(self, info, models)
+        self._f = _FullDisk(self._f, 3)
+
+    monkeypatch.setattr(RecordsStream, "start_sequence", start_then_fill)
+    args = ("track", "seq48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--objects", "1",
+            "--out", tmp_path / "t")
+    res = invoke(*args)
+    one_line(res, 1, "No space left on device", "--resume")
+    assert read_config(tmp_path / "t")["status"] == "failed"
+    text = (tmp_path / "t" / "records.csv").read_text()
+    assert text.endswith("\n")  # the half-written frame was cut away
+    assert sorted(r.index for r in read_records(tmp_path / "t")) == [0, 1, 2]
+    monkeypatch.setattr(RecordsStream, "start_sequence", start)
+    res = invoke(*args, "--resume")
+    assert res.exit_code == 0, res.output
+    assert sorted(r.index for r in read_records(tmp_path / "t")) == list(range(8))
+    assert read_config(tmp_path / "t")["status"] == "complete"
+
+
+def test_a_records_line_cut_short_is_dropped_on_reading(tiny, tmp_path):
+    from trackagent.score.records import read_records
+
+    res = invoke("track", "seq48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "3",
+                 "--objects", "1", "--out", tmp_path / "t")
+    assert res.exit_code == 0, res.output
+    path = tmp_path / "t" / "records.csv"
+    path.write_text(path.read_text()[:-40])  # a kill in the middle of the last line
+    assert sorted(r.index for r in read_records(path)) == [0, 1]

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import os
 import shutil
@@ -319,7 +320,8 @@ def recording_status(out: str | Path, where: Callable[[], str]):
         set_status(out, "interrupted", interrupted_at=at)
         raise RunInterrupted(at, out) from None
     except BaseException as exc:
-        set_status(out, "failed", error=str(exc))
+        with contextlib.suppress(OSError):  # a full disk may refuse config.json too
+            set_status(out, "failed", error=str(exc))
         raise
 
 
@@ -349,9 +351,23 @@ class RecordsStream:
         self.frames += 1
 
     def write_rows(self, rows: Iterable[RecordRow]) -> None:
+        """Append ``rows`` (one frame's) whole or not at all: a failed write (a full disk) cuts
+        the file back to the frames before it, closes it and raises."""
+        buf = io.StringIO()
+        w = csv.writer(buf)
         for r in rows:
-            self._w.writerow(record_cells(r))
-        self._f.flush()
+            w.writerow(record_cells(r))
+        size = os.fstat(self._f.fileno()).st_size  # everything before is flushed
+        try:
+            self._f.write(buf.getvalue())
+            self._f.flush()
+        except OSError:
+            f, self._f = self._f, None
+            with contextlib.suppress(OSError):
+                f.close()  # its buffer fails to flush again, but the file is closed
+            with contextlib.suppress(OSError):
+                os.truncate(self.path, size)
+            raise
 
     def end_sequence(self) -> None:
         self.close()

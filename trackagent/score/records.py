@@ -10,7 +10,9 @@ reads these back.
 from __future__ import annotations
 
 import csv
+import io
 import json
+import logging
 import math
 from dataclasses import dataclass, field
 from itertools import groupby
@@ -21,6 +23,8 @@ import numpy as np
 
 from trackagent.files import atomic_path
 from trackagent.score.quality import SIGNALS
+
+log = logging.getLogger(__name__)
 
 __all__ = ["RecordRow", "write_records", "read_records",
            "RunError", "TrackerNotInRun", "find_records", "record_cells", "tracker_of"]
@@ -164,22 +168,26 @@ def read_records(path: str | Path) -> list[RecordRow]:
                        "`trackagent track --out RUN_DIR`")
     rows = []
     with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        if reader.fieldnames is None or set(COLUMNS) - set(reader.fieldnames):
-            raise RunError(f"{path} is not a trackagent records table (columns differ)")
-        for d in reader:
-            try:
-                rows.append(RecordRow(
-                    int(d["scene_id"]), int(d["im_id"]), int(d["index"]), int(d["obj_id"]),
-                    d["reinit"] == "1", d["reinit_reason"], d["event"], float(d["visibility"]),
-                    int(d["n_points"]), float(d["add_mm"]), float(d["adi_mm"]),
-                    float(d["render_ms"]), float(d["preprocess_ms"]), float(d["update_ms"]),
-                    float(d["total_ms"]), _pose_parse(d["pose"]), _pose_parse(d["gt"]),
-                    float(d.get("step_size") or "nan"),
-                    {k: float(d[f"sig_{k}"]) for k in SIGNALS if d.get(f"sig_{k}")},
-                    float(d.get("p_lost") or "nan"), int(d.get("seed") or 0)))
-            except (ValueError, TypeError, KeyError) as exc:
-                raise RunError(f"{path}:{reader.line_num}: malformed row ({exc})") from exc
+        text = f.read()
+    if text and not text.endswith("\n"):  # a last line cut short (a full disk, a kill mid-write): dropped
+        log.warning("%s: its last line is incomplete (the write was cut short); it is ignored", path)
+        text = text[:text.rfind("\n") + 1]
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    if reader.fieldnames is None or set(COLUMNS) - set(reader.fieldnames):
+        raise RunError(f"{path} is not a trackagent records table (columns differ)")
+    for d in reader:
+        try:
+            rows.append(RecordRow(
+                int(d["scene_id"]), int(d["im_id"]), int(d["index"]), int(d["obj_id"]),
+                d["reinit"] == "1", d["reinit_reason"], d["event"], float(d["visibility"]),
+                int(d["n_points"]), float(d["add_mm"]), float(d["adi_mm"]),
+                float(d["render_ms"]), float(d["preprocess_ms"]), float(d["update_ms"]),
+                float(d["total_ms"]), _pose_parse(d["pose"]), _pose_parse(d["gt"]),
+                float(d.get("step_size") or "nan"),
+                {k: float(d[f"sig_{k}"]) for k in SIGNALS if d.get(f"sig_{k}")},
+                float(d.get("p_lost") or "nan"), int(d.get("seed") or 0)))
+        except (ValueError, TypeError, KeyError) as exc:
+            raise RunError(f"{path}:{reader.line_num}: malformed row ({exc})") from exc
     return rows
 
 
