@@ -311,7 +311,9 @@ def track(
         shutil.copyfile(out / "results.csv", poses_out)
     if any(o["samples"] for o in summary["trackers"][tracker]["objects"].values()):
         print(table_markdown(summary))
-    console.print(f"{summary['trackers'][tracker]['ms_per_frame']:.1f} ms/frame; run directory: {out}")
+    t = summary["trackers"][tracker]
+    console.print(f"{t['ms_per_frame']:.1f} ms/frame after the first (the first {t['first_frame_ms'] / 1000:.2f} s: "
+                  f"start-up); run directory: {out}", highlight=False)
     from trackagent.score.records import read_records
 
     problems = report_health({tracker: read_records(out / "records.csv")})

@@ -65,7 +65,7 @@ def test_eval_summary_shape(tiny, tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["protocol"] == {"frames": "keyframes", "reinit": "every:3", "init": "gt"}
     icp = s["trackers"]["icp"]
-    assert set(icp) == {"all", "objects", "scenes", "seeds", "reinits", "reinits_over_seeds", "ms_per_frame"}
+    assert set(icp) == {"all", "objects", "scenes", "seeds", "reinits", "reinits_over_seeds", "ms_per_frame", "first_frame_ms"}
     aucs = {"add_auc", "adi_auc", "adds_auc", "add_vocap", "adi_vocap", "adds_vocap"}
     assert set(icp["all"]) == aucs | {"samples", "tracks", "ci", "over_seeds"}
     assert icp["seeds"] == [0] and set(icp["all"]["ci"]) == {"add_auc", "adi_auc", "adds_auc"}

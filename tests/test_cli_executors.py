@@ -69,6 +69,7 @@ def test_eval_resume_and_render_mode(tiny, tmp_path):
     def summary(d):
         s = json.loads((tmp_path / d / "summary.json").read_text())
         s["trackers"]["icp"].pop("ms_per_frame")
+        s["trackers"]["icp"].pop("first_frame_ms")
         return s
 
     assert summary("a") == summary("b")

@@ -32,6 +32,7 @@ def _key(r):
 def _without_times(summary):
     for t in summary["trackers"].values():
         t.pop("ms_per_frame")
+        t.pop("first_frame_ms", None)
     return summary
 
 

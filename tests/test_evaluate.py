@@ -208,6 +208,7 @@ def _expected():
                 },
                 "reinits": 2,
                 "ms_per_frame": 12.5,
+                "first_frame_ms": 0.0,
             },
             "other": {
                 "all": {"add_auc": 75.0, "adi_auc": 90.0, "adds_auc": 75.0, "add_vocap": 100.0,
@@ -217,6 +218,7 @@ def _expected():
                                    "samples": 1, "reinits": 0}},
                 "reinits": 0,
                 "ms_per_frame": 3.0,
+                "first_frame_ms": 0.0,
             },
         },
     }
@@ -313,3 +315,16 @@ def test_agent_tracker_without_checkpoint_names_the_training_command(monkeypatch
         make_updater("late")
     with pytest.raises(EvalError, match="unknown tracker 'nope'"):
         make_updater("nope")
+
+
+def test_ms_per_frame_leaves_each_sequences_first_frame_to_first_frame_ms():
+    from dataclasses import replace
+
+    from trackagent.score.summary import first_frame_ms, ms_per_frame
+
+    rows = [replace(_r(i, oid, 1.0, 1.0, scene_id=s), total_ms=ms)
+            for s, times in ((48, (7000.0, 10.0, 20.0)), (49, (5000.0, 30.0)))
+            for i, ms in enumerate(times) for oid in (1, 5)]
+    assert ms_per_frame(rows) == pytest.approx(20.0)  # (10 + 20 + 30) / 3: objects share a frame's time
+    assert first_frame_ms(rows) == pytest.approx(6000.0)
+    assert ms_per_frame(rows[:2]) == pytest.approx(7000.0)  # one frame: it is all there is

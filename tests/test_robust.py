@@ -51,6 +51,7 @@ def _summary_without_timing(path: Path) -> dict:
     s = json.loads(Path(path).read_text())
     for t in s["trackers"].values():
         t.pop("ms_per_frame")
+        t.pop("first_frame_ms", None)
     return s
 
 
@@ -215,6 +216,7 @@ def test_resumed_eval_equals_uninterrupted(tiny, tmp_path):
     for s in (full, resumed):
         for t in s["trackers"].values():
             t.pop("ms_per_frame")
+            t.pop("first_frame_ms", None)
     assert resumed == full
     from trackagent.score.records import read_records
 

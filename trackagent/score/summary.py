@@ -46,10 +46,31 @@ def result_rows(rows: Sequence[RecordRow]) -> list[ResultRow]:
             for r in rows if np.isfinite(r.pose).all()]
 
 
+def _frame_times(rows: Sequence[RecordRow]) -> tuple[list[float], list[float]]:
+    """(each sequence's first frame's total ms, every later frame's): every object of a frame
+    shares its time; a sequence is a (scene, seed)."""
+    per_frame = {(r.scene_id, r.seed, r.index): r.total_ms for r in rows}
+    first = {}
+    for (scene, seed, index) in per_frame:
+        first[(scene, seed)] = min(index, first.get((scene, seed), index))
+    firsts = [ms for (sc, se, i), ms in per_frame.items() if i == first[(sc, se)]]
+    later = [ms for (sc, se, i), ms in per_frame.items() if i != first[(sc, se)]]
+    return firsts, later
+
+
 def ms_per_frame(rows: Sequence[RecordRow]) -> float:
-    """Mean total time per tracked frame (every object of a frame shares its time)."""
-    per_frame = {(r.scene_id, r.index): r.total_ms for r in rows}
-    return float(np.mean(list(per_frame.values()))) if per_frame else float("nan")
+    """Mean total time per tracked frame after each sequence's first (which carries the
+    start-up: surface grids, the first render; ``first_frame_ms``); all frames when no sequence
+    has a second."""
+    firsts, later = _frame_times(rows)
+    times = later or firsts
+    return float(np.mean(times)) if times else float("nan")
+
+
+def first_frame_ms(rows: Sequence[RecordRow]) -> float:
+    """Mean total time of each sequence's first frame (start-up included)."""
+    firsts, _ = _frame_times(rows)
+    return float(np.mean(firsts)) if firsts else float("nan")
 
 
 def summarise(rows_by_tracker: dict[str, list[RecordRow]], ms_by_tracker: dict[str, float],
@@ -89,7 +110,7 @@ def summarise(rows_by_tracker: dict[str, list[RecordRow]], ms_by_tracker: dict[s
             "scenes": scenes,
             "reinits": _reinits(rows),
             "reinits_over_seeds": _spread(per_seed_reinits),
-            "ms_per_frame": ms_by_tracker[name]}
+            "ms_per_frame": ms_by_tracker[name], "first_frame_ms": first_frame_ms(rows)}
     out["comparisons"] = comparisons(rows_by_tracker)
     return out
 
@@ -187,6 +208,9 @@ def table_markdown(summary: dict) -> str:
     lines.append("| reinits | " + " | ".join(f"{_reinit_cell(tr[t])} |  | " for t in trackers) + " |")
     lines.append("| ms/frame | " + " | ".join(
         f"{summary['trackers'][t]['ms_per_frame']:.1f} |  | " for t in trackers) + " |")
+    if all("first_frame_ms" in tr[t] for t in trackers):
+        lines.append("| first frame ms (start-up) | " + " | ".join(
+            f"{tr[t]['first_frame_ms']:.0f} |  | " for t in trackers) + " |")
     samples = ", ".join(f"{t}: {summary['trackers'][t]['all']['samples']}" for t in trackers)
     lines += ["", f"Samples (frame, object): {samples}."]
     if all("ci" in tr[t]["all"] for t in trackers):
