@@ -251,7 +251,13 @@ def track(
     # the options are checked: now the library (numpy, the renderer; torch for the agent)
     from trackagent.data.catalog import open_dataset
     from trackagent.data.objects import load_mesh_object
-    from trackagent.run.rundir import RunLock, check_output_file, check_run_dir, prepare_run_dir
+    from trackagent.run.rundir import (
+        RunLock,
+        check_not_run_file,
+        check_output_file,
+        check_run_dir,
+        prepare_run_dir,
+    )
     from trackagent.run.sequence import plan_sequence, track_to_dir
     from trackagent.runtime import provenance, set_threads
     from trackagent.score.summary import table_markdown
@@ -262,6 +268,7 @@ def track(
         check_output_file(save, "--save", ".rrd", overwrite)
     if poses_out is not None:
         check_output_file(poses_out, "--poses-out", ".csv", overwrite)
+        check_not_run_file(poses_out, out, "--poses-out")
     stop = interrupt_hook("frame")
     set_threads(threads)
     models = None
@@ -595,6 +602,15 @@ def inspect(
         console.print("no failure cases")
     _print_object_intervals(base, records)
     if open_case is not None:
+        from trackagent.run.rundir import read_config
+
+        conf = read_config(base) or {}
+        if conf.get("source_arg"):
+            raise typer.BadParameter(f"{base} tracked a source ({conf['source_arg']}), not a dataset sequence: a replay "
+                                     "re-tracks from the dataset; run `trackagent track --source ... --viz` over the "
+                                     "frames instead", param_hint="--open")
+        if not cases:
+            raise typer.BadParameter("there are no failure cases to open", param_hint="--open")
         if not 0 <= open_case < len(cases):
             raise typer.BadParameter(f"there are {len(cases)} failure cases (0..{len(cases) - 1})",
                                      param_hint="--open")

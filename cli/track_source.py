@@ -87,6 +87,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     from trackagent.run.rundir import (
         RecordsStream,
         RunLock,
+        check_not_run_file,
         check_output_file,
         check_run_dir,
         prepare_run_dir,
@@ -105,6 +106,7 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         check_output_file(save, "--save", ".rrd", overwrite)
     if poses_out is not None:
         check_output_file(poses_out, "--poses-out", ".csv", overwrite)
+        check_not_run_file(poses_out, out, "--poses-out")
     stop = interrupt_hook("frame")
     set_threads(threads)
     paths = parse_models(models)

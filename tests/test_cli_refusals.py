@@ -44,3 +44,29 @@ def test_existing_save_and_poses_out_are_kept_without_overwrite(synth_tiny, tmp_
     res = _run(*base, "--poses-out", csv, "--out", tmp_path / "run", "--overwrite")
     assert res.exit_code == 0, res.output
     assert csv.read_text().startswith("scene_id,im_id,obj_id")
+
+
+def test_poses_out_onto_the_runs_own_results_is_refused_before_tracking(synth_tiny, tmp_path):
+    out = tmp_path / "run"
+    res = _run("track", "48", "--dataset", synth_tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "2",
+               "--out", out, "--poses-out", out / "results.csv")
+    assert res.exit_code == 1 and "is the run's own results.csv" in " ".join(res.output.split()), res.output
+    assert not (out / "records.csv").exists()
+
+
+def test_an_impossible_web_port_is_one_line(tmp_path, monkeypatch):
+    monkeypatch.setenv("TRACKAGENT_WEB_PORT", "70000")
+    from trackagent.viewers.serve import ServeConfig, ViewerError
+
+    with pytest.raises(ViewerError, match="TRACKAGENT_WEB_PORT=70000: a port number is 1-65535"):
+        ServeConfig.from_env()
+
+
+def test_open_on_a_source_run_is_refused(box_sources, tmp_path):
+    root = box_sources[0]
+    out = tmp_path / "run"
+    res = _run("track", "--source", root / "folder", "--model", root / "box.ply", "--init-pose", root / "init.json",
+               "--tracker", "icp", "--out", out, "--max-frames", "3")
+    assert res.exit_code == 0, res.output
+    res = _run("inspect", out, "--open", "0")
+    assert res.exit_code == 2 and "tracked a source" in " ".join(res.output.split())

@@ -41,10 +41,14 @@ class ServeConfig:
     @classmethod
     def from_env(cls, bind: str = DEFAULT_BIND) -> "ServeConfig":
         try:
-            return cls(bind, int(os.environ.get("TRACKAGENT_WEB_PORT", 9090)),
-                       int(os.environ.get("TRACKAGENT_GRPC_PORT", 9876)))
+            cfg = cls(bind, int(os.environ.get("TRACKAGENT_WEB_PORT", 9090)),
+                      int(os.environ.get("TRACKAGENT_GRPC_PORT", 9876)))
         except ValueError:
             raise ViewerError("TRACKAGENT_WEB_PORT / TRACKAGENT_GRPC_PORT must be port numbers") from None
+        for name, port in (("TRACKAGENT_WEB_PORT", cfg.web_port), ("TRACKAGENT_GRPC_PORT", cfg.grpc_port)):
+            if not 1 <= port <= 65535:
+                raise ViewerError(f"{name}={port}: a port number is 1-65535")
+        return cfg
 
     @property
     def host(self) -> str:

@@ -18,7 +18,7 @@ from trackagent.files import write_json
 from trackagent.score.records import COLUMNS, OPTIONAL_COLUMNS, RecordRow, record_cells
 from trackagent.track.tracing import FrameRecord, SequenceInfo, rows_from_records
 
-__all__ = ["OutputError", "RunInterrupted", "check_output_file", "check_output_dir", "prepare_run_dir",
+__all__ = ["OutputError", "RunInterrupted", "check_output_file", "check_not_run_file", "check_output_dir", "prepare_run_dir",
            "check_run_dir", "clear_run_dir", "read_config", "write_config", "set_status", "recording_status", "RecordsStream", "RunLock", "check_lock",
            "LOCK_FILE", "RUN_FILES", "MANIFEST", "STATUSES", "note_files"]
 
@@ -71,6 +71,13 @@ def check_output_file(path: str | Path, option: str, suffix: str | None = None,
         raise OutputError(f"{option} {path}: the file name must end in {suffix}, e.g. {path.with_suffix(suffix)}")
     _check_parent(path, option)
     return path
+
+
+def check_not_run_file(path: str | Path, out: str | Path, option: str) -> None:
+    """OutputError when ``path`` is one of the files a run writes into ``out`` (``RUN_FILES``)."""
+    p = Path(path).resolve()
+    if p.parent == Path(out).resolve() and any(p.match(pattern) for pattern in RUN_FILES):
+        raise OutputError(f"{option} {path} is the run's own {p.name} in --out {out}: give another file name")
 
 
 def check_output_dir(path: str | Path, option: str = "--out") -> Path:
