@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import json
+import logging
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -20,6 +21,8 @@ import numpy as np
 from trackagent.data.paths import cache_root
 from trackagent.files import cached_arrays
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "ObjectModel",
     "YCBV_IDS",
@@ -27,6 +30,7 @@ __all__ = [
     "ycbv_object",
     "ycbv_test_scenes",
     "load_mesh_object",
+    "boundary_edges",
     "ObjectLoadError",
     "decimated_mesh",
 ]
@@ -214,7 +218,23 @@ def load_mesh_object(path: str | Path, units: str = "mm", obj_id: int = 1,
         raise ObjectLoadError(
             f"{path} is {extent:.4g} m across with --model-units {units}, outside {lo * 1000:g} mm .. {hi:g} m: "
             f"{fix}; --force accepts it as it is")
+    merged = trimesh.Trimesh(vertices, np.asarray(mesh.faces), process=True)  # vertices merged: true edges
+    if not merged.area > 1e-10:
+        raise ObjectLoadError(f"{path} has no surface area (every triangle degenerate): give the object's mesh")
+    open_edges = boundary_edges(merged.faces)
+    if open_edges:
+        log.warning("%s is open: %d edges border one triangle only (a hole in the surface). The agent's surface "
+                    "grids assume a closed surface and can diverge on it (ICP does not); close the mesh "
+                    "(e.g. trimesh's fill_holes, MeshLab) for the agent", path, open_edges)
     return _make_model(obj_id, name or path.stem, vertices, np.asarray(mesh.faces), symmetric)
+
+
+def boundary_edges(faces: np.ndarray) -> int:
+    """Edges of a triangle mesh (merged vertices) that border exactly one triangle: 0 for a closed surface."""
+    f = np.asarray(faces, dtype=np.int64)
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int((counts == 1).sum())
 
 
 @functools.lru_cache(maxsize=128)
