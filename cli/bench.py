@@ -40,6 +40,11 @@ def bench_cmd(
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
     warn_oversubscribed(threads)
     if profile:
+        import os
+
+        # libkineto (torch.profiler) prints "USDT: ... profiler_start / profiler_stop" lines on stderr
+        # unless its level is set before torch loads (KINETO_LOG_LEVEL, read at its initialisation)
+        os.environ.setdefault("KINETO_LOG_LEVEL", "6")  # 5 still lets the USDT lines through (torch 2.13)
         return _profile(renamed(n_objects, old_objects), json_out, plot, tracker, checkpoint,
                         renamed(n_frames, old_frames), warmup, threads, load, mask_scale)
     from trackagent.data.catalog import parse_ids

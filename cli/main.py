@@ -31,7 +31,7 @@ from trackagent.cli.common import (
 from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import calibrate_auto_cmd, train_cmd, train_detector_cmd
 from trackagent.cli.view import view_cmd
-from trackagent.run.config import FRAMES, RunConfig
+from trackagent.run.config import FRAMES, TRACKERS, RunConfig
 from trackagent.track.policies import DEFAULT_LIVE
 
 # Only typer and the standard-library config modules are imported above (not rich, numpy,
@@ -349,8 +349,7 @@ def eval_(
     dataset: str = _OPT_DATASET,
     scenes: str = typer.Option("48-59", "--scenes", metavar="IDS", help="Scene ids, e.g. 48-59 or 48,50."),
     trackers: str = typer.Option("trackagent", "--trackers", metavar="NAMES",
-                                 help="Comma-separated trackers: trackagent, reg, ref, early, late, gn, "
-                                 "gn-unquantised, icp."),
+                                 help=f"Comma-separated trackers: {', '.join(TRACKERS)}."),
     checkpoint: Optional[List[str]] = typer.Option(
         None, "--checkpoint", metavar="[TRACKER=]FILE",
         help="TRACKER=FILE (repeatable), or FILE for the single agent tracker; gn=FILE takes the points, "

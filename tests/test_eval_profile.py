@@ -77,3 +77,20 @@ def test_profile_of_the_kernel_updaters_counts_their_frame_as_one_stage():
         stages = set(r["stages_mean_ms"])
         assert {"render", "segment", "update", "kernel", "inputs", "outputs"} <= stages
         assert not stages & {"plane_terms", "solve", "mlp"}  # inside the kernel
+
+
+@pytest.mark.slow
+def test_bench_profile_prints_no_profiler_lines(tmp_path):
+    """libkineto's "USDT: ... profiler_start" lines on stderr are silenced (a fresh process: the
+    level is read when torch loads)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from trackagent.cli.main import app; "
+            "sys.argv = ['trackagent'] + sys.argv[1:]; app()")
+    res = subprocess.run([sys.executable, "-c", code, "bench", "--profile", "--tracker", "gn", "--load", "idle",
+                          "--n-objects", "1", "--n-frames", "2", "--warmup", "0", "--json", str(tmp_path / "p.json")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "torch ops per frame" in res.stdout + res.stderr  # the profiler ran
+    assert "USDT" not in res.stderr and "profiler_start" not in res.stdout + res.stderr

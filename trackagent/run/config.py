@@ -49,8 +49,11 @@ class RunConfig:
     """Agent checkpoint (default: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"
     """Reinit policy: none | every:N | visibility[:TAU_MM,MIN_FRACTION] |
-    auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX] | learned[:P_MIN,WINDOW] (a trigger may end with
-    +budget:N; plain auto is budgeted, +budget:30)."""
+    auto[:TAU_MM,MIN_FRACTION,WINDOW,STEP_MAX] | learned[:P_MIN[,WINDOW[,SPIN[,SPIN_EVERY]]]] (the
+    detector's loss probability; bodies of revolution with spin ambiguity under SPIN every SPIN_EVERY
+    frames). A trigger may end with +budget:N (at most one GT reinit per N tracked frames of an
+    object), learned also with +pool:N (that credit pooled over the objects). Plain auto is
+    auto+budget:30 with the checkpoint's own step threshold; plain learned is learned+pool:30."""
     detector: str | None = None
     """Loss detector file of the learned reinit policy (default: the shipped one of the tracker)."""
     init: str = "gt"
