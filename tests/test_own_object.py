@@ -24,6 +24,11 @@ def test_example_tracks_from_folder_and_bag(tmp_path, egl_renderer_cls):
     for r in res.values():
         assert r["frames"] == 6 and r["add_median_mm"] < 10.0  # tracked, not lost
     assert res["folder"]["add_auc"] == res["bag"]["add_auc"]  # the same depth through both sources
+    from trackagent.data.sources import open_source
+
+    folder = list(open_source(ex.folder, intrinsics=ex.intrinsics))
+    bag = list(open_source(ex.bag))
+    assert all(np.array_equal(a.depth, b.depth) for a, b in zip(folder, bag))  # the writers round alike
 
 
 def test_score_poses_counts_missing_as_failures():

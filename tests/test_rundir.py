@@ -63,3 +63,14 @@ def test_a_run_that_ended_into_out_meanwhile_is_refused_under_the_lock(tmp_path)
         prepare_run_dir(out)
     assert (out / "records.csv").read_text() == "theirs"
     assert json.loads((out / "config.json").read_text())["status"] == "complete"
+
+
+def test_a_run_that_failed_before_its_first_frame_does_not_block_the_retry(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    write_config(out, {"kind": "track", "error": "the depth scale"}, "failed")
+    (out / "records.csv").write_text("scene_id,im_id\n")  # the header, no frame
+    assert check_run_dir(out) is None
+    (out / "records.csv").write_text("scene_id,im_id\n0,0\n")  # one frame tracked: kept unless --overwrite
+    with pytest.raises(OutputError, match="status failed"):
+        check_run_dir(out)

@@ -152,12 +152,29 @@ def check_run_dir(out: str | Path, overwrite: bool = False, resume: bool = False
         if conf is None:
             raise OutputError(f"--resume: {out} holds no run to resume (no readable config.json); drop --resume")
         return conf
-    if out.is_dir() and _own_files(out) and not overwrite:
+    if out.is_dir() and _own_files(out) and not overwrite and not _failed_before_tracking(out):
         conf = read_config(out) or {}
         raise OutputError(f"{out} already holds a run (status {conf.get('status', 'unknown')}); pass "
                           "--overwrite to replace it, " + ("--resume to continue it, " if resumable else "")
                           + "or another --out")
     return None
+
+
+def _failed_before_tracking(out: Path) -> bool:
+    """Whether ``out`` holds only a run that failed before it recorded a frame (a refused input):
+    nothing to keep, so a retry may replace it without ``--overwrite``."""
+    conf = read_config(out) or {}
+    if conf.get("status") != "failed":
+        return False
+    tables = [out / "records.csv", *out.glob("records_*.csv"), out / "jobs"]
+    for t in tables:
+        if t.is_dir() and any(t.iterdir()):
+            return False
+        if t.is_file():
+            with open(t) as f:
+                if sum(1 for _ in zip(range(2), f)) > 1:  # a header and a row
+                    return False
+    return True
 
 
 def _proc_start(pid: int) -> str | None:

@@ -8,7 +8,7 @@ import numpy as np
 
 from trackagent.data.frame import CameraInfo, Frame
 
-__all__ = ["SourceError", "SourceOptionError", "DepthSource", "make_frame"]
+__all__ = ["SourceError", "SourceOptionError", "DepthSource", "make_frame", "depth_units"]
 
 SOURCE_SCENE_ID = 0
 """The ``scene_id`` of every frame of a source that is not a BOP dataset (BOP results CSVs
@@ -47,3 +47,12 @@ def make_frame(index: int, depth_m: np.ndarray, K: np.ndarray, stamp: float | No
     return Frame(scene_id=SOURCE_SCENE_ID, im_id=int(index),
                  camera=CameraInfo(K=np.asarray(K, dtype=np.float64), depth_scale=float(depth_scale_mm)),
                  depth=depth_m, stamp=stamp, color=color)
+
+
+def depth_units(depth_m, mm_per_unit: float = 1.0) -> np.ndarray:
+    """Depth (metres) as 16-bit integer units of ``mm_per_unit`` millimetres, rounded in float64
+    (0 where there is no depth or it does not fit 16 bits): what the depth-folder and the bag
+    writers store, so both hold the same numbers."""
+    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    units = np.round(d * (1000.0 / mm_per_unit))
+    return np.where((units > 0) & (units <= 65535), units, 0).astype(np.uint16)

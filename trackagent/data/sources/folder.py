@@ -13,7 +13,7 @@ import numpy as np
 from PIL import Image
 
 from trackagent.data.frame import Frame
-from trackagent.data.sources.base import SourceError, make_frame
+from trackagent.data.sources.base import SourceError, depth_units, make_frame
 from trackagent.data.sources.intrinsics import check_intrinsics, read_camera, write_intrinsics
 
 __all__ = ["DepthFolder", "write_depth_folder"]
@@ -176,7 +176,6 @@ def write_depth_folder(root: str | Path, depths_m, K: np.ndarray, depth_scale: f
     root = Path(root)
     (root / "depth").mkdir(parents=True, exist_ok=True)
     for i, d in enumerate(depths_m):
-        units = np.clip(np.round(np.asarray(d) * 1000.0 / depth_scale), 0, 65535).astype(np.uint16)
-        Image.fromarray(units).save(root / "depth" / f"{i:06d}.png", compress_level=1)
+        Image.fromarray(depth_units(d, depth_scale)).save(root / "depth" / f"{i:06d}.png", compress_level=1)
     write_intrinsics(root / "intrinsics.json", K)
     return root

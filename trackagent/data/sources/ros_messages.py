@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trackagent.data.sources.base import SourceError
+from trackagent.data.sources.base import SourceError, depth_units
 
 __all__ = ["ENCODINGS", "DEPTH_ENCODINGS", "check_encoding", "depth_of_image", "image_units", "k_of_info",
            "stamp_of", "stamp_parts"]
@@ -47,12 +47,9 @@ def image_units(depth_m: np.ndarray, encoding: str = "16UC1") -> np.ndarray:
     (0 where there is no depth or it does not fit 16 bits), 32FC1 metres."""
     if encoding not in ENCODINGS:
         raise ValueError(f"encoding must be one of {sorted(ENCODINGS)}, got {encoding!r}")
-    dtype = ENCODINGS[encoding][0]
-    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    if dtype == np.uint16:
-        mm = np.round(d * 1000.0)
-        return np.where((mm > 0) & (mm <= 65535), mm, 0).astype(np.uint16)
-    return d.astype(np.float32)
+    if ENCODINGS[encoding][0] == np.uint16:
+        return depth_units(depth_m)
+    return np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
 
 
 def k_of_info(info) -> np.ndarray:
