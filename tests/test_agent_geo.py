@@ -8,12 +8,12 @@ import torch
 
 from trackagent.agent.actions import euler_to_matrix
 from trackagent.agent.geo import (
-    GEO_FEATURES,
     gauss_newton_step,
     knn_normals,
     plane_terms,
 )
 from trackagent.agent.network import FUSIONS, AgentConfig, AgentNet
+from trackagent.agent.spec import GEO_FEATURES
 from trackagent.data.objects import model_point_normals
 
 from conftest import solve_batch

@@ -3,6 +3,8 @@ at inference: the same network outputs, steps and poses to float rounding."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -58,6 +60,41 @@ def test_agent_frame_is_the_torch_forward(fusion, separate, grid):
         assert np.allclose(seg[k], o.seg_logits.numpy(), atol=1e-4) and np.allclose(value[k], o.value.numpy(), atol=1e-4)
         assert np.allclose(A[k], A_t.numpy(), atol=1e-5)
     assert np.abs(A[-1] - np.eye(4)).max() > 1e-3  # it moved
+
+
+SHIPPED = sorted((Path(__file__).resolve().parents[1] / "data" / "checkpoints").glob("*.pt"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_every_shipped_checkpoint_runs_the_same_in_the_kernel_and_in_torch(path):
+    """The two implementations of the forward pass (``agent.spec``: one set of constants, one
+    declared layer order) agree on the shipped weights, every fusion the kernel takes."""
+    from trackagent.agent.checkpoint import load_agent
+    from trackagent.agent.config import kernel_supports
+
+    net, _ = load_agent(path)
+    if not kernel_supports(net.config):
+        pytest.skip(f"{path.name}: {net.config.fusion} / {net.config.encoder} runs in torch only")
+    net.eval()
+    src, exact, _, flat, _ = solve_batch(N=net.config.source_points)
+    targets = net.embed_targets(exact[:, :40], exact, flat)
+    A, rot, trans, value, seg = kernel.run_agent(net, src.numpy(), targets, 3, stop_early=False)
+    for k, (A_t, o) in enumerate(_torch_frame(net, src, targets, 3)):
+        assert torch.allclose(torch.log_softmax(torch.from_numpy(rot[k]).view(-1, 3, 11), -1), o.rot_logits, atol=1e-4)
+        assert torch.allclose(torch.log_softmax(torch.from_numpy(trans[k]).view(-1, 3, 11), -1), o.trans_logits, atol=1e-4)
+        assert np.allclose(seg[k], o.seg_logits.numpy(), atol=1e-4) and np.allclose(value[k], o.value.numpy(), atol=1e-4)
+        assert np.allclose(A[k], A_t.numpy(), atol=1e-5)
+
+
+def test_the_layers_the_kernel_reads_are_every_linear_layer_of_the_network():
+    """``AgentNet.kernel_layers`` names each linear layer once: a layer added to the network and
+    not to that list fails here, not silently in the kernel."""
+    for fusion, separate in (("hybrid", True), ("hybrid", False), ("ref", True)):
+        net = _net(fusion=fusion, separate_trunks=separate)
+        layers = net.kernel_layers()
+        linear = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+        assert len({id(m) for m in layers}) == len(layers) == len(linear)
+        assert {id(m) for m in layers} == {id(m) for m in linear}
 
 
 def test_batched_and_per_object_frames_agree():

@@ -24,9 +24,10 @@ import numpy as np
 import torch
 
 from trackagent.agent.actions import euler_to_matrix, matrix_to_euler
+from trackagent.agent.spec import DAMPING, PLANE_SCALE, ROBUST_FACTOR, ROBUST_FLOOR, STEP_ASINH, STEP_LINEAR
 from trackagent.timing import section
 
-__all__ = ["GEO_FEATURES", "GN_FEATURES", "GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
+__all__ = ["GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
            "correspondences", "plane_terms", "solve_terms", "gauss_newton_step", "robust_weights", "icp_step",
            "icp_step_joint", "compiled_icp_step_joint", "gn_features"]
 
@@ -34,10 +35,6 @@ GRID_EXTENT = 1.5
 """Half-size of the surface grid's cube in the normalised model frame (the object lies within
 about 1 of its centre; the rest leaves room for misaligned source points)."""
 
-GEO_FEATURES = 19
-"""Per-point encoder inputs of ``plane_terms``."""
-GN_FEATURES = 12
-"""Global features of one Gauss-Newton step (``gn_features``)."""
 
 
 def _mark(name: str):
@@ -153,7 +150,7 @@ def knn_normals(pts: torch.Tensor, k: int = 10) -> torch.Tensor:
 
 
 @torch.no_grad()
-def plane_terms(src: torch.Tensor, target, scale: float = 10.0) -> tuple[torch.Tensor, ...]:
+def plane_terms(src: torch.Tensor, target, scale: float = PLANE_SCALE) -> tuple[torch.Tensor, ...]:
     """Point-to-plane terms of every source point against its nearest target point.
 
     src (B, N, 3) and the target ((B, M, 6) points + normals, or a ``GridTarget``), in the
@@ -173,7 +170,7 @@ def plane_terms(src: torch.Tensor, target, scale: float = 10.0) -> tuple[torch.T
 
 @torch.no_grad()
 def gauss_newton_step(J: torch.Tensor, r: torch.Tensor, weights: torch.Tensor,
-                      damping: float = 1e-3) -> torch.Tensor:
+                      damping: float = DAMPING) -> torch.Tensor:
     """One damped Gauss-Newton step of point-to-plane alignment over weighted points:
     J (B, N, 6), r (B, N), weights (B, N) in [0, 1] -> (B, 6) [ω (rad, about the source
     centroid), t (normalised units)] that reduces r. Damping is relative to the mean weight,
@@ -198,7 +195,7 @@ def _eye6(dtype, device) -> torch.Tensor:
     return _EYE[key]
 
 
-def robust_weights(dist: torch.Tensor, factor: float = 3.0, floor: float = 0.01) -> torch.Tensor:
+def robust_weights(dist: torch.Tensor, factor: float = ROBUST_FACTOR, floor: float = ROBUST_FLOOR) -> torch.Tensor:
     """(B, N) 0/1 weights from (B, N) nearest-target distances: the points within ``factor``
     x the median of their cloud (+ ``floor`` normalised units). Without it the background
     points of a segment dominate the solve (measured on the probe set: rotation-sign accuracy
@@ -300,6 +297,6 @@ def compiled_icp_step_joint(backend: str = "inductor"):
 
 
 def gn_features(step: torch.Tensor) -> torch.Tensor:
-    """(B, 6) Gauss-Newton step -> (B, 12) policy inputs: linear (x 20) and log-like
-    (asinh(x / 0.002)), because the action classes are log-spaced (0.00066 ... 0.054)."""
-    return torch.cat([20.0 * step, torch.asinh(step / 0.002)], -1)
+    """(B, 6) Gauss-Newton step -> (B, 12) policy inputs: linear (x ``STEP_LINEAR``) and log-like
+    (asinh(x / ``STEP_ASINH``)), because the action classes are log-spaced (0.00066 ... 0.054)."""
+    return torch.cat([STEP_LINEAR * step, torch.asinh(step / STEP_ASINH)], -1)

@@ -42,6 +42,8 @@ from numba import njit
 
 from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
 from trackagent.agent.geo import GRID_EXTENT, GridTarget
+from trackagent.agent.spec import (DAMPING, GEO_FEATURES, GN_FEATURES, N_LOGITS, PLANE_SCALE, ROBUST_FACTOR,
+                                   ROBUST_FLOOR, STEP_ASINH, STEP_LINEAR)
 from trackagent.rigid import cholesky_solve6, fill_rotation_zyx
 from trackagent.runtime import interruptible
 from trackagent.nearest import nearest_sorted, sort_by_x
@@ -172,7 +174,7 @@ def _terms(P, kind, cloud, grid, base, R, J, r, dist, feats):
     n = np.empty((N, 3), dtype=np.float32)
     _correspond(P, kind, cloud, grid, base, R, q, n)
     c = _centroid(P)
-    scale = _F32(10.0)
+    scale = _F32(PLANE_SCALE)
     for i in range(N):
         p0, p1, p2 = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
         n0, n1, n2 = n[i, 0], n[i, 1], n[i, 2]
@@ -247,7 +249,7 @@ def _gauss_newton(J, r, w):
     for a in range(6):
         g[a] /= s
         for b in range(a + 1):
-            H[a, b] = H[a, b] / s + (1e-3 if a == b else 0.0)
+            H[a, b] = H[a, b] / s + (DAMPING if a == b else 0.0)
     x = np.zeros(6, dtype=np.float32)
     cholesky_solve6(H, g, x, 1e-30)
     return x
@@ -256,7 +258,7 @@ def _gauss_newton(J, r, w):
 @njit(cache=True)
 def _robust(dist, w_in, w):
     """w = w_in x ``geo.robust_weights(dist)``: the points within 3 x the median distance + 0.01."""
-    cut = _F32(3.0) * _lower_median(dist) + _F32(0.01)
+    cut = _F32(ROBUST_FACTOR) * _lower_median(dist) + _F32(ROBUST_FLOOR)
     for i in range(dist.shape[0]):
         w[i] = w_in[i] if dist[i] < cut else _F32(0.0)
 
@@ -272,7 +274,7 @@ def _icp(src, w_in, J, r, dist, kind, cloud, grid, base, R, iterations, out):
     R_acc = _eye(3)
     t_acc = np.zeros(3, dtype=np.float32)
     w = np.empty(N, dtype=np.float32)
-    empty = np.empty((0, 19), dtype=np.float32)
+    empty = np.empty((0, GEO_FEATURES), dtype=np.float32)
     for k in range(iterations):
         if k > 0:
             _terms(cur, kind, cloud, grid, base, R, J, r, dist, empty)
@@ -472,12 +474,12 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
     B, N = src0.shape[0], src0.shape[1]
     E = kinds.shape[0]
     A_out = np.empty((iterations, B, 4, 4), dtype=np.float32)
-    rot_out = np.empty((iterations, B, 33), dtype=np.float32)
-    trans_out = np.empty((iterations, B, 33), dtype=np.float32)
+    rot_out = np.empty((iterations, B, N_LOGITS), dtype=np.float32)
+    trans_out = np.empty((iterations, B, N_LOGITS), dtype=np.float32)
     val_out = np.empty((iterations, B), dtype=np.float32)
     seg_out = np.empty((iterations, B, N), dtype=np.float32)
     F = layout[layers - 1, 2]
-    width = 2 * F + 12
+    width = 2 * F + GN_FEATURES  # spec.state_width (a plain function numba cannot call)
     seg0 = E * layers
     head0 = seg0 + 3
     A = np.empty((B, 4, 4), dtype=np.float32)
@@ -498,7 +500,7 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
         J = np.empty((E, Ba, N, 6), dtype=np.float32)
         r = np.empty((E, Ba, N), dtype=np.float32)
         dist = np.empty((E, Ba, N), dtype=np.float32)
-        feats = np.empty((E, Ba * N, 19), dtype=np.float32)
+        feats = np.empty((E, Ba * N, GEO_FEATURES), dtype=np.float32)
         for i in range(Ba):
             b = act[i]
             src[i] = _apply(A[b], src0[b])
@@ -554,8 +556,8 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
                 _icp(src[i], w, J[e, i], r[e, i], dist[e, i], 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R,
                      gn_iterations, step)
                 for a in range(6):
-                    state[i, o + 2 * F + a] = _F32(20.0) * step[a]
-                    state[i, o + 2 * F + 6 + a] = math.asinh(step[a] / _F32(0.002))
+                    state[i, o + 2 * F + a] = _F32(STEP_LINEAR) * step[a]
+                    state[i, o + 2 * F + 6 + a] = math.asinh(step[a] / _F32(STEP_ASINH))
         hr = _layer(_layer(state, weights, layout, head0, True), weights, layout, head0 + 1, True)
         k = head0 + 2
         ht = hr
@@ -613,7 +615,7 @@ def gn_frame(src0, kind, cloud, grid, bases, R, iterations, gn_iterations, quant
     J = np.empty((N, 6), dtype=np.float32)
     r = np.empty(N, dtype=np.float32)
     dist = np.empty(N, dtype=np.float32)
-    none = np.empty((0, 19), dtype=np.float32)
+    none = np.empty((0, GEO_FEATURES), dtype=np.float32)
     ones = np.ones(N, dtype=np.float32)
     x = np.empty(6, dtype=np.float32)
     for b in range(B):
@@ -667,16 +669,17 @@ def network_weights(net) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pack(net) -> tuple[np.ndarray, np.ndarray]:
-    c = net.config
-    mats = [_linear(layer) for n in net.encoder_names for layer in net.encoders[n].mlp.layers]
-    F0 = c.widths[0]
-    fc1_w, fc1_b = _linear(net.seg.fc1)
-    mats += [(fc1_w[:F0], np.zeros_like(fc1_b)), (fc1_w[F0:], fc1_b), _linear(net.seg.fc2)]
-    head = net.heads[0]
-    parts = [head.trunk[0], head.trunk[2]]
-    if head.trunk_trans is not None:
-        parts += [head.trunk_trans[0], head.trunk_trans[2]]
-    mats += [_linear(x) for x in (*parts, head.rot, head.trans, head.value)]
+    """The network's linear layers (``AgentNet.kernel_layers``, in that order) as one float32
+    buffer and an (L, 3) layout of (offset, rows, columns); the segmentation head's first layer
+    as two products, one on a point's first-layer features and one on the pooled state."""
+    F0 = net.config.widths[0]
+    mats = []
+    for layer in net.kernel_layers():
+        w, b = _linear(layer)
+        if layer is net.seg.fc1:
+            mats += [(w[:F0], np.zeros_like(b)), (w[F0:], b)]
+        else:
+            mats.append((w, b))
     layout, chunks, offset = [], [], 0
     for w, b in mats:
         layout.append((offset, w.shape[0], w.shape[1]))

@@ -28,8 +28,6 @@ from torch import nn
 from trackagent.agent.actions import N_CLASSES
 from trackagent.agent.config import FUSIONS, AgentConfig
 from trackagent.agent.geo import (
-    GEO_FEATURES,
-    GN_FEATURES,
     GridTarget,
     gn_features,
     compiled_icp_step_joint,
@@ -38,6 +36,7 @@ from trackagent.agent.geo import (
     knn_normals,
     plane_terms,
 )
+from trackagent.agent.spec import GEO_FEATURES, GN_FEATURES
 from trackagent.timing import section
 
 __all__ = ["FUSIONS", "SOLVERS", "AgentConfig", "AgentNet", "PolicyOutput"]
@@ -232,6 +231,19 @@ class AgentNet(nn.Module):
                 solve = icp_step_joint if self.solver == "joint" else compiled_icp_step_joint()
                 return solve(source, [jr[1] for _, _, jr in locals_], w, its, [jr[2] for _, _, jr in locals_])
             return [icp_step_joint(source, [jr[1]], w, its, [jr[2]])[0] for _, _, jr in locals_]
+
+    def kernel_layers(self) -> list[nn.Linear]:
+        """The linear layers in the one order the compiled kernel reads them
+        (``agent.kernel._pack``): each encoder's point MLP (``encoder_names`` order), the
+        segmentation head's two layers, the policy head's trunk (then its translation trunk, when
+        separate), its rotation, translation and value layers. A layer added to the network is
+        added here and read in ``agent.kernel.agent_frame`` (docs/architecture.md)."""
+        head = self.heads[0]
+        trunk = [head.trunk[0], head.trunk[2]]
+        if head.trunk_trans is not None:
+            trunk += [head.trunk_trans[0], head.trunk_trans[2]]
+        points = [layer for n in self.encoder_names for layer in self.encoders[n].mlp.layers]
+        return [*points, self.seg.fc1, self.seg.fc2, *trunk, head.rot, head.trans, head.value]
 
     def embed_targets(self, prev: torch.Tensor, model: torch.Tensor, grid: GridTarget | None = None):
         """What the source is compared against, computed once per frame: P_{t-1} and O_t as
