@@ -1,5 +1,5 @@
 import numpy as np
-from trackagent.score.health import LOST_FIT, health, outcome
+from trackagent.score.health import LOST_FRONT, health, outcome
 from trackagent.score.records import RecordRow
 
 
@@ -9,12 +9,12 @@ def _pose(x):
     return T
 
 
-def _row(index, x, event="", reinit=False, fit=0.9, obj_id=1, n_points=300):
+def _row(index, x, event="", reinit=False, front=0.01, obj_id=1, n_points=300):
     return RecordRow(scene_id=1, im_id=index, index=index, obj_id=obj_id, reinit=reinit,
-                     reinit_reason="every:30" if reinit else "", event=event, visibility=0.9, n_points=n_points,
+                     reinit_reason=("init" if index == 0 else "every:30") if reinit else "", event=event, visibility=0.9, n_points=n_points,
                      add_mm=1.0, adi_mm=1.0, render_ms=0, preprocess_ms=0, update_ms=0, total_ms=0,
                      pose=_pose(x) if x is not None else np.full((4, 4), np.nan), gt=_pose(0.0),
-                     signals={"fit_5mm": fit})
+                     signals={"proj_front": front})
 
 
 def test_outcomes_follow_the_events_and_a_nan_pose():
@@ -27,14 +27,14 @@ def test_outcomes_follow_the_events_and_a_nan_pose():
 
 
 def test_a_tracking_run_counts_its_outcomes_and_has_no_problem():
-    rows = [_row(0, 0.0, reinit=True), _row(1, 0.001), _row(2, 0.002, fit=LOST_FIT / 2),
-            _row(3, 0.002, event="empty_segment", n_points=3)]
+    rows = [_row(0, 0.0, reinit=True), _row(1, 0.001), _row(2, 0.002, front=2 * LOST_FRONT),
+            _row(3, 0.002, event="empty_segment", n_points=3), _row(4, 0.05, reinit=True)]
     h = health(rows)
-    assert h.counts == {"updated": 3, "empty": 1, "no_depth": 0, "nan": 0, "lost": 0, "no_pose": 0}
-    assert (h.reinit, h.judged_lost, h.moved) == (1, 1, 2)
+    assert h.counts == {"updated": 4, "empty": 1, "no_depth": 0, "nan": 0, "lost": 0, "no_pose": 0}
+    assert (h.reinit, h.judged_lost, h.moved) == (1, 1, 2)  # the initial pose is not a re-initialisation
     assert h.problems() == []
     line = h.line()
-    assert line.startswith("4 object-frames: 3 updated, 1 held (empty segment)") and "1 judged lost" in line
+    assert line.startswith("5 object-frames: 4 updated, 1 held (empty segment)") and "1 judged lost" in line
 
 
 def test_every_segment_empty_is_a_problem_even_with_reinits():

@@ -10,9 +10,10 @@ Every (frame, object) row of a records table has one outcome (``OUTCOMES``):
 - ``lost``: a reinit trigger fired and no pose could be taken (live sources: held);
 - ``no_pose``: the object has no pose (never initialised, or a reinit found no pose to take).
 
-Two counts overlap them: ``reinit`` (a pose was (re)taken from the init / reinit source) and
-``judged_lost`` (the pose fails the fit test ``judged_lost``: fewer than ``LOST_FIT`` of its
-segment points lie within 5 mm of the model surface — ``score.quality``'s ``fit_5mm`` signal).
+Two counts overlap them: ``reinit`` (a pose was re-taken from the reinit source, the initial
+poses aside) and ``judged_lost`` (the pose fails the free-space test ``judged_lost``: more than
+``LOST_FRONT`` of the model's surface points that project onto valid depth lie over 2 cm in front
+of it, where the sensor would have seen the object — ``score.quality``'s ``proj_front`` signal).
 
 A run *tracked nothing* when no object-frame was updated, or when no update moved a pose (every
 updated pose equal to the one before it, reinits aside): its numbers then come from the
@@ -30,14 +31,17 @@ import numpy as np
 
 from trackagent.score.records import RecordRow
 
-__all__ = ["OUTCOMES", "LOST_FIT", "Health", "health", "outcome", "judged_lost"]
+__all__ = ["OUTCOMES", "LOST_FRONT", "Health", "health", "outcome", "judged_lost"]
 
 OUTCOMES = ("updated", "empty", "no_depth", "nan", "lost", "no_pose")
 
-LOST_FIT = 0.2
-"""An updated pose is judged lost when fewer than this fraction of its sampled segment points lie
-within 5 mm of the model surface. The value and its precision / recall (lost = ADD error over
-``LOST_DIAMETERS`` of the object's diameter) are in docs/results.md ("The health line")."""
+LOST_FRONT = 0.15
+"""An updated pose is judged lost when more than this fraction of the model's projecting surface
+points lie in front of the observed depth (``proj_front``). Chosen on training rollouts
+(``benchmarks/health_calibration.py`` on synthetic training scenes 1-6, ref / trackagent / icp,
+every:30): 3 % of the tracked object-frames and 74 % of the lost ones (ADI over 10 % of the
+diameter) are judged lost there; its precision and recall on the replica of the test videos are
+in docs/results.md ("The health line")."""
 
 _EVENT_OUTCOME = {"empty_segment": "empty", "no_depth": "no_depth", "nan_pose": "nan", "lost": "lost",
                   "no_reinit_pose": "no_pose"}
@@ -53,9 +57,9 @@ def outcome(row: RecordRow) -> str:
 
 
 def judged_lost(row: RecordRow) -> bool:
-    """Whether an updated row's pose fails the fit test (False where the row has no fit signal)."""
-    fit = row.signals.get("fit_5mm", math.nan) if row.signals else math.nan
-    return bool(math.isfinite(fit) and fit < LOST_FIT)
+    """Whether an updated row's pose fails the free-space test (False without the signal)."""
+    front = row.signals.get("proj_front", math.nan) if row.signals else math.nan
+    return bool(math.isfinite(front) and front > LOST_FRONT)
 
 
 @dataclass(frozen=True)
@@ -80,7 +84,7 @@ class Health:
                                                    ("nan", "held (NaN pose)"), ("lost", "lost (trigger, no pose)"),
                                                    ("no_pose", "without a pose")) if c[k]]
         parts.append(f"{self.reinit} re-initialised")
-        parts.append(f"{self.judged_lost} judged lost (fit_5mm < {LOST_FIT:g})")
+        parts.append(f"{self.judged_lost} judged lost (proj_front > {LOST_FRONT:g})")
         return f"{self.object_frames} object-frames: " + ", ".join(parts)
 
     def problems(self) -> list[str]:
@@ -115,6 +119,6 @@ def health(rows: Iterable[RecordRow]) -> Health:
                 comparable += 1
                 moved += not np.array_equal(r.pose, prev.pose)
     return Health(object_frames=len(rows), counts={k: counts.get(k, 0) for k in OUTCOMES},
-                  reinit=sum(r.reinit for r in rows),
+                  reinit=sum(r.reinit and r.reinit_reason != "init" for r in rows),
                   judged_lost=sum(outcome(r) == "updated" and judged_lost(r) for r in rows), moved=moved,
                   comparable=comparable)
