@@ -248,6 +248,9 @@ def calibrate_auto_cmd(
                                "(plain auto's window)."),
     lost_fraction: float = typer.Option(0.1, "--lost-fraction", min=0.0, metavar="F",
                                         help="A frame is lost when its ADD exceeds F x the object's diameter."),
+    target_rate: Optional[float] = typer.Option(
+        None, "--target-rate", metavar="R", help="Instead of Youden's J, the threshold that fires on this share of the "
+        "object-frames (e.g. 0.033: once per 30, every:30's rate)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out file."),
 ):
     """Calibrate plain `auto`'s step threshold for one checkpoint on its own rollouts (Youden's J
@@ -264,7 +267,7 @@ def calibrate_auto_cmd(
     table = ycbv_table()
     diameters = {oid: float(e["diameter_mm"]) for oid, e in table.items()}
     try:
-        cal = calibrate_step_max(rows, diameters, window=window, lost_fraction=lost_fraction)
+        cal = calibrate_step_max(rows, diameters, window=window, lost_fraction=lost_fraction, target_rate=target_rate)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="RUN_DIR") from None
     cal["records"] = str(path.resolve())

@@ -49,6 +49,13 @@ def test_the_threshold_separates_lost_from_tracked_frames_best():
         calibrate_step_max([r for r in rows if r.add_mm < 10], {1: 100.0}, window=2)
     with pytest.raises(ValueError, match="no step sizes"):
         calibrate_step_max([_row(0, float("nan"), 1.0)], {1: 100.0})
+    # at a stated rate: the threshold fires on that share of the object-frames (here 10 %, the
+    # most uncertain half of the lost ones)
+    rate = calibrate_step_max(rows, {1: 100.0}, window=2, target_rate=0.1)
+    assert rate["fire_rate"] == pytest.approx(0.1, abs=0.005) and rate["rule"] == "rate 0.1"
+    assert rate["step_max"] > cal["step_max"] and rate["fpr"] == 0.0 and rate["tpr"] == pytest.approx(0.5, abs=0.03)
+    with pytest.raises(ValueError, match="target rate"):
+        calibrate_step_max(rows, {1: 100.0}, window=2, target_rate=1.5)
 
 
 class _Updater:

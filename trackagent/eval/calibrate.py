@@ -56,7 +56,7 @@ def window_steps(rows: Iterable[RecordRow], window: int) -> tuple[np.ndarray, np
 
 
 def calibrate_step_max(rows: Iterable[RecordRow], diameters_mm: Mapping[int, float], window: int = 5,
-                       lost_fraction: float = 0.1) -> dict:
+                       lost_fraction: float = 0.1, target_rate: float | None = None) -> dict:
     """The step threshold that maximises Youden's J between lost (ADD > ``lost_fraction`` x the
     object's diameter) and tracked object-frames; ValueError when the records hold no step sizes
     or no frame of one of the two kinds. Returns ``{"step_max", "window", "youden_j", "tpr",
@@ -81,10 +81,16 @@ def calibrate_step_max(rows: Iterable[RecordRow], diameters_mm: Mapping[int, flo
     tpr = lost_above / l.sum()
     fpr = (above - lost_above) / (~l).sum()
     j = tpr - fpr
-    k = int(np.argmax(j))
+    if target_rate is not None:  # the threshold that fires on that share of the object-frames
+        if not 0 < target_rate < 1:
+            raise ValueError(f"the target rate must lie in (0, 1), got {target_rate}")
+        k = int(np.argmin(np.abs(above / len(a) - target_rate)))
+    else:
+        k = int(np.argmax(j))
     return {"step_max": float(candidates[k]), "window": int(window), "youden_j": float(j[k]), "tpr": float(tpr[k]),
             "fpr": float(fpr[k]), "frames": int(lost.size), "lost_frames": int(lost.sum()),
-            "lost_fraction": float(lost_fraction)}
+            "lost_fraction": float(lost_fraction), "fire_rate": float(above[k] / len(a)),
+            "rule": "youden" if target_rate is None else f"rate {target_rate:g}"}
 
 
 def write_calibrated_checkpoint(checkpoint: str | Path, out: str | Path, calibration: dict) -> Path:
