@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
-from trackagent.cli.options import config_option, deprecated_option, renamed
+from trackagent.cli.options import config_option
 from trackagent.track.config import TrackerConfig
 
 
@@ -27,8 +27,6 @@ def bench_cmd(
     warmup: int = typer.Option(5, "--warmup", min=0, metavar="N", help="Untimed frames first."),
     threads: int = threads_option(),
     device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device of the network."),
-    old_objects: Optional[str] = deprecated_option("--objects", "--n-objects", metavar="N,N,..."),
-    old_frames: Optional[int] = deprecated_option("--frames", "--n-frames", min=1, metavar="N"),
     profile: bool = typer.Option(False, "--profile",
                                  help="Per-stage profile of one frame (render, segment, sampling, grid lookups, "
                                       "Gauss-Newton, network layers, ...) for each --tracker (comma-separated, "
@@ -45,8 +43,8 @@ def bench_cmd(
         # libkineto (torch.profiler) prints "USDT: ... profiler_start / profiler_stop" lines on stderr
         # unless its level is set before torch loads (KINETO_LOG_LEVEL, read at its initialisation)
         os.environ.setdefault("KINETO_LOG_LEVEL", "6")  # 5 still lets the USDT lines through (torch 2.13)
-        return _profile(renamed(n_objects, old_objects), json_out, plot, tracker, checkpoint,
-                        renamed(n_frames, old_frames), warmup, threads, load, mask_scale)
+        return _profile(n_objects, json_out, plot, tracker, checkpoint,
+                        n_frames, warmup, threads, load, mask_scale)
     from trackagent.data.catalog import parse_ids
     from trackagent.eval.bench import BenchConfig, run_bench
     from trackagent.files import write_json
@@ -56,7 +54,7 @@ def bench_cmd(
 
     from trackagent.data.objects import YCBV_IDS
 
-    objects = renamed(n_objects, old_objects)
+    objects = n_objects
     counts = tuple(parse_ids(objects))
     if not counts or not all(1 <= n <= len(YCBV_IDS) for n in counts):
         raise typer.BadParameter(f"object counts must be 1..{len(YCBV_IDS)} (the YCB-V objects), e.g. 1,2,4,8,12; "
@@ -65,7 +63,7 @@ def bench_cmd(
     if plot:
         check_output_file(plot, "--plot", ".png")
     set_threads(threads)
-    cfg = BenchConfig(objects=counts, frames=renamed(n_frames, old_frames), warmup=warmup, threads=threads, device=device,
+    cfg = BenchConfig(objects=counts, frames=n_frames, warmup=warmup, threads=threads, device=device,
                       mask_scale=mask_scale)
     updater = make_updater(tracker, checkpoint=checkpoint, device=device)  # checked before the first frame
     make = lambda: updater  # noqa: E731

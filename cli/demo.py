@@ -7,7 +7,6 @@ from typing import Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
-from trackagent.cli.options import deprecated_option, renamed
 from trackagent.run.config import TRACKERS
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Examples that need nothing external.")
@@ -24,7 +23,6 @@ def own_object(
     height: int = typer.Option(480, "--height", min=24, metavar="PX", help="Image height, pixels."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier example in --out (its files only)."),
     threads: int = threads_option(),
-    old_frames: Optional[int] = deprecated_option("--frames", "--n-frames", min=2, metavar="N"),
 ):
     """Render a stand-in "user" mesh (YCB-V's mustard bottle, in clutter, with sensor noise)
     into a depth-PNG folder and a ROS 2 bag, track it from each with --init-pose, and print
@@ -40,7 +38,7 @@ def own_object(
     from trackagent.run.rundir import OutputError, check_output_dir
     from trackagent.track.policies import DEFAULT_LIVE
 
-    frames = renamed(n_frames, old_frames)
+    frames = n_frames
     warn_oversubscribed(threads)
     check_output_dir(out)
     earlier = existing_example_files(out)

@@ -11,7 +11,7 @@ from typing import List, Optional
 
 import typer
 from trackagent.cli.common import console, friendly, interrupt_hook, progress_bar
-from trackagent.cli.options import deprecated_option, one_of, renamed
+from trackagent.cli.options import one_of
 from trackagent.cli.signals import exit_code
 from trackagent.run.config import FRAMES
 
@@ -148,9 +148,8 @@ def ycbv_synth(
     scene_frames: Optional[int] = typer.Option(None, "--scene-frames", min=2, metavar="N",
                                                help="Frames per scene (default 90)."),
     seed: int = typer.Option(0, "--seed", metavar="N", help="Random seed of the scene layouts and sensor noise."),
-    force: bool = typer.Option(False, "--force", help="Delete the split and generate it anew (needed when it "
-                               "holds scenes made with other settings)."),
-    old_frames: Optional[int] = deprecated_option("--frames", "--scene-frames", min=2, metavar="N"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Delete the split and generate it anew (needed when "
+                                   "it holds scenes made with other settings)."),
 ):
     """Deterministic synthetic YCB-V-like dataset in BOP format.
 
@@ -169,19 +168,19 @@ def ycbv_synth(
             cfg = replace(cfg, scenes=tuple(parse_ids(scenes)))
         elif split == "train":
             cfg = replace(cfg, scenes=tuple(range(1, 21)))
-        frames = renamed(scene_frames, old_frames)
+        frames = scene_frames
         if frames:
             cfg = replace(cfg, frames=frames)
     except ValueError as exc:  # SynthConfig's checks, e.g. a test scene outside 48..59
         raise typer.BadParameter(str(exc).replace("split='train'", "--split train"),
                                  param_hint="--scenes") from None
-    if force and (out / split).exists():
+    if overwrite and (out / split).exists():
         shutil.rmtree(out / split)
     status = synth_scene_status(out, cfg)
     other = [s for s, v in status.items() if v == "different"]
     if other:
         raise typer.BadParameter(f"{out / split} holds scene(s) {other} made with other settings or not by "
-                                 f"this generator (see {MANIFEST_NAME}); pass --force to regenerate the split, "
+                                 f"this generator (see {MANIFEST_NAME}); pass --overwrite to regenerate the split, "
                                  "or choose another --out", param_hint="--out")
     done = [s for s in cfg.resolved().scenes if status[s] == "done"]
     if done:
@@ -201,7 +200,7 @@ def replica(
     frames: str = typer.Option("keyframes", "--frames", metavar="keyframes|all", callback=one_of(FRAMES),
                                help="Render the official keyframes or every frame."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N", help="Render at most N frames per scene."),
-    force: bool = typer.Option(False, "--force", help="Overwrite existing scenes."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Render the given scenes anew, replacing them."),
 ):
     """Render depth + masks for existing BOP pose annotations (the "YCB-V replica").
 
@@ -222,16 +221,16 @@ def replica(
     cfg = ReplicaConfig(frames=frames, max_frames=max_frames)
     status = replica_scene_status(poses, out, cfg)
     other = [p for p in poses if p.name.isdigit() and status.get(int(p.name)) == "different"]
-    if other and not force:
+    if other and not overwrite:
         raise typer.BadParameter(f"{', '.join(str(out / 'test' / p.name) for p in other)} exist(s), made from "
-                                 f"other poses or settings (see {MANIFEST_NAME}); pass --force to regenerate",
+                                 f"other poses or settings (see {MANIFEST_NAME}); pass --overwrite to regenerate",
                                  param_hint="--out")
-    if force:
+    if overwrite:
         for p in poses:
             if (out / "test" / p.name).exists():
                 shutil.rmtree(out / "test" / p.name)
     ids = sorted(status)
-    done = [s for s in ids if status[s] == "done" and not force]
+    done = [s for s in ids if status[s] == "done" and not overwrite]
     if done:
         console.print(f"scene(s) {', '.join(map(str, done))} already complete: kept", highlight=False)
     with _stoppable(lambda: replica_scene_status(poses, out, cfg), ids, "run the same command again to resume"), \

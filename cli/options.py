@@ -1,6 +1,5 @@
 """Options read from the configs: a typer option whose default is a config field's default
-and whose help is that field's docstring (one place for both), and the hidden old spelling of
-a renamed option (kept for one release, with a one-line deprecation message on stderr)."""
+and whose help is that field's docstring (one place for both)."""
 
 from __future__ import annotations
 
@@ -13,7 +12,6 @@ from typing import Any
 
 import typer
 
-from trackagent.cli.common import console
 
 MODEL_UNITS = ("mm", "m")
 """The values of ``--model-units``."""
@@ -78,23 +76,3 @@ def config_option(config: Any, path: str, *flags: str, help: str | None = None, 
     text = config_help(config, path)
     return typer.Option(value, *flags, help=f"{text} {help}" if help else text, **kwargs)
 
-
-def deprecation_line(old: str, new: str) -> str:
-    return f"warning: {old} is deprecated: use {new} (the old spelling goes in the next release)"
-
-
-def deprecated_option(old: str, new: str, **kwargs) -> Any:
-    """The hidden old spelling ``old`` of the option now called ``new``: given, it prints one
-    deprecation line on stderr; the command takes its value with ``renamed``."""
-
-    def warn(value):
-        if value is not None:
-            console.print(deprecation_line(old, new), highlight=False, markup=False, soft_wrap=True)
-        return value
-
-    return typer.Option(None, old, hidden=True, callback=warn, **kwargs)
-
-
-def renamed(new_value: Any, old_value: Any) -> Any:
-    """The value of a renamed option: the old spelling's when it was given."""
-    return new_value if old_value is None else old_value

@@ -8,7 +8,7 @@ from typing import List, Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
-from trackagent.cli.options import config_option, deprecated_option, renamed
+from trackagent.cli.options import config_option
 
 from trackagent.train.config import TrainConfig
 
@@ -69,9 +69,6 @@ def train_cmd(
                                           "(e.g. data/checkpoints/trackagent_hybrid.pt)."),
     ddp: int = typer.Option(1, "--ddp", min=1, metavar="N", help="Train data-parallel on N local processes (as torchrun "
                             "--nproc-per-node N; gloo on CPU, nccl on GPUs; --batch-size is split over them)."),
-    old_points: Optional[int] = deprecated_option("--points", "--segment-points", min=16, metavar="N"),
-    old_scenes: Optional[int] = deprecated_option("--scenes", "--n-scenes", min=1, metavar="N"),
-    old_val_scenes: Optional[int] = deprecated_option("--val-scenes", "--n-val-scenes", min=1, metavar="N"),
 ):
     """Train the agent from scratch on synthetic depth; rerun the same command to resume.
 
@@ -90,10 +87,10 @@ def train_cmd(
                         gn_iterations=gn_iterations, model_grid=model_grid if geo else 0,
                         dense_prev=dense_prev,
                         separate_trunks=separate_trunks, final_relu=final_relu, widths=width_tuple,
-                        source_points=renamed(segment_points, old_points), target_points=model_points,
+                        source_points=segment_points, target_points=model_points,
                         iterations=iterations)
         cfg = replace(_C, agent=agent, epochs=epochs, batches_per_epoch=batches, batch_size=batch_size,
-                      scenes=renamed(n_scenes, old_scenes), val_scenes=renamed(n_val_scenes, old_val_scenes),
+                      scenes=n_scenes, val_scenes=n_val_scenes,
                       scene_frames=scene_frames, noise=noise, camera_paths=str(camera_paths) if camera_paths else None,
                       lr=lr, lr_drop_epoch=lr_drop_epoch, bc_coef=bc_coef, seg_coef=seg_coef,
                       expert_mix=expert_mix, expert_mix_final=expert_mix_final, expert_mix_epochs=expert_mix_epochs,

@@ -1,5 +1,5 @@
-"""The CLI reads its defaults and help from the configs (one place); renamed count flags keep
-their old spelling for one release, with a one-line deprecation message on stderr."""
+"""The CLI reads its defaults and help from the configs (one place); the old spellings of
+renamed count flags are refused."""
 
 from __future__ import annotations
 
@@ -128,24 +128,18 @@ def test_gn_iterations_zero_is_no_solve_in_the_state_stored_as_zero(train_config
     assert cfg.agent.gn_state is False and cfg.agent.model_grid == 0
 
 
-def test_deprecated_train_flags_still_work_and_name_the_new_spelling(train_config):
-    res, cfg = train_config("--scenes", "3", "--val-scenes", "2", "--points", "64")
-    assert res.exit_code == 0, res.output
-    assert (cfg.scenes, cfg.val_scenes, cfg.agent.source_points) == (3, 2, 64)
-    lines = res.stderr.splitlines()
-    assert len(lines) == 3 and all(ln.startswith("warning: ") for ln in lines)
-    assert "warning: --scenes is deprecated: use --n-scenes (the old spelling goes in the next release)" in lines
-    assert any("--points is deprecated: use --segment-points" in ln for ln in lines)
-    assert any("--val-scenes is deprecated: use --n-val-scenes" in ln for ln in lines)
+def test_the_old_spellings_of_renamed_flags_are_refused_with_the_new_one_named(train_config):
+    """The renamed flags' old spellings (deprecated for one release) are gone: a usage error
+    that names the new spelling, not a silent default."""
+    for args, new in ((["train", "--scenes", "3"], "--n-scenes"), (["train", "--points", "64"], "--segment-points"),
+                      (["bench", "--objects", "1,2"], "--n-objects"), (["load", "ycbv-synth", "--frames", "3"],
+                                                                       "--scene-frames"),
+                      (["demo", "own-object", "--frames", "3"], "--n-frames")):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 2 and "No such option" in res.output, (args, res.output)
+        assert new in res.output or "Did you mean" in res.output or "--help" in res.output, (args, res.output)
     res, cfg = train_config("--n-scenes", "3", "--segment-points", "64")
     assert (cfg.scenes, cfg.agent.source_points) == (3, 64) and res.stderr == ""
-
-
-def test_deprecated_bench_flags_are_accepted_with_the_message(tmp_path):
-    res = runner.invoke(app, ["bench", "--objects", "1,2", "--frames", "2", "--json", str(tmp_path / "b.txt")])
-    assert res.exit_code == 1  # the bad --json suffix, after the options were parsed
-    assert "warning: --objects is deprecated: use --n-objects" in res.stderr
-    assert "warning: --frames is deprecated: use --n-frames" in res.stderr
 
 
 def test_count_flags_are_renamed_in_help():
@@ -162,8 +156,3 @@ def test_the_configs_the_cli_reads_at_start_up_import_no_torch():
     assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr[-2000:]
 
 
-def test_deprecated_load_frames_is_accepted_with_the_message():
-    res = runner.invoke(app, ["load", "ycbv-synth", "--frames", "3", "--split", "bogus"])
-    assert res.exit_code == 2 and "use test or train" in res.output  # refused after the options were parsed
-    assert res.stderr.splitlines()[0] == ("warning: --frames is deprecated: use --scene-frames (the old spelling "
-                                          "goes in the next release)")

@@ -52,7 +52,7 @@ def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path
     assert hidden(split) == []
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    assert "scene(s) 48 already complete" in res.stderr and "--force" not in res.stderr
+    assert "scene(s) 48 already complete" in res.stderr and "--overwrite" not in res.stderr
     assert BopDataset(tmp_path).scene_ids() == [48, 49] and hidden(split) == []
     assert len(BopDataset(tmp_path).scene(49).im_ids) == 4
 
@@ -60,7 +60,7 @@ def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path
 def test_load_refuses_a_split_made_with_other_settings(egl_renderer_cls, tmp_path):
     generate_synth(tmp_path, SynthConfig(scenes=(48,), frames=3, width=160, height=120))
     res = invoke("load", "ycbv-synth", "--out", tmp_path, "--scenes", "48", "--scene-frames", "3")
-    assert res.exit_code == 2 and "other settings" in res.output and "--force" in res.output
+    assert res.exit_code == 2 and "other settings" in res.output and "--overwrite" in res.output
 
 
 def test_first_use_of_a_scene_generates_just_that_scene(egl_renderer_cls, tmp_path, monkeypatch):
@@ -124,6 +124,6 @@ def test_load_replica_again_keeps_the_scene_and_refuses_other_settings(shared_yc
     again = invoke("load", "replica", "--poses", poses, "--out", tmp_path, "--max-frames", "2")
     assert again.exit_code == 0 and "scene(s) 48 already complete: kept" in again.output
     other = invoke("load", "replica", "--poses", poses, "--out", tmp_path, "--max-frames", "3")
-    assert other.exit_code == 2 and "--force" in other.output
-    forced = invoke("load", "replica", "--poses", poses, "--out", tmp_path, "--max-frames", "3", "--force")
+    assert other.exit_code == 2 and "--overwrite" in other.output
+    forced = invoke("load", "replica", "--poses", poses, "--out", tmp_path, "--max-frames", "3", "--overwrite")
     assert forced.exit_code == 0 and len(BopDataset(tmp_path).scene(48).im_ids) == 3
