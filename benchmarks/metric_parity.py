@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from trackagent.score.metrics import EVAL_POINTS, add_error, add_s_errors, adi_error, auc, evaluation_points, vocap_auc
-from trackagent.data.objects import _surface_points, ycbv_object
+from trackagent.data.objects import surface_points, ycbv_object
 from trackagent.score.records import read_records
 
 
@@ -30,7 +30,7 @@ def model_points(obj_id: int, n: int) -> np.ndarray:
         return m.points
     if n == EVAL_POINTS:
         return evaluation_points(m)
-    return _surface_points(m.vertices, m.faces, n, seed=10_000 + obj_id)
+    return surface_points(m.vertices, m.faces, n, seed=10_000 + obj_id)
 
 
 def errors(rows, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

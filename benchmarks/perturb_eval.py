@@ -5,8 +5,6 @@ moves tracking results (docs/results.md, "The compiled kernel"): compare its rec
 unperturbed run of the same command. ICP (``icp``, ``icp-open3d``) gets its segment scaled by
 1 + 1e-12 (picometres) instead (docs/results.md, "A compiled ICP").
 
-    TRACKAGENT_SOLVER=joint python benchmarks/perturb_eval.py eval --dataset data/ycbv-replica --scenes 48 \\
-        --trackers gn,trackagent --reinit every:30 --frames keyframes --threads 1 --out runs/ctl_perturbed_torch
     python benchmarks/perturb_eval.py eval --dataset data/ycbv-replica --scenes 48-53 --trackers icp-open3d \
         --reinit every:30 --frames keyframes --threads 1 --out runs/ctl_perturbed_icp
 """

@@ -19,8 +19,9 @@ def bench_cmd(
                                   help="Write the medians here (JSON)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also write a stacked-bar plot (PNG); with --profile also FILE_vs_objects.png "
                                 "(ms per frame against objects, idle and loaded)."),
-    tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME",
-                                help="Tracker to time (an agent tracker, gn, ...)."),
+    tracker: str = typer.Option("trackagent", "--trackers", metavar="NAMES",
+                                help="Tracker to time (an agent tracker, gn, ...); with --profile one or more, comma-separated "
+                                     "(e.g. trackagent,icp)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE",
                                               help="Agent checkpoint (default: shipped)."),
     n_frames: int = typer.Option(40, "--n-frames", min=1, metavar="N", help="Timed frames per object count."),
@@ -29,8 +30,7 @@ def bench_cmd(
     device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device of the network."),
     profile: bool = typer.Option(False, "--profile",
                                  help="Per-stage profile of one frame (render, segment, sampling, grid lookups, "
-                                      "Gauss-Newton, network layers, ...) for each --tracker (comma-separated, "
-                                      "e.g. trackagent,icp) and --load."),
+                                      "Gauss-Newton, network layers, ...) for each of --trackers and --load."),
     load: str = typer.Option("idle,loaded", "--load", metavar="idle,loaded",
                              help="--profile: idle, and/or loaded (one CPU-bound busy loop started beside it)."),
     mask_scale: int = config_option(TrackerConfig(), "mask_scale", "--mask-scale", min=1, metavar="N"),
@@ -45,6 +45,9 @@ def bench_cmd(
         os.environ.setdefault("KINETO_LOG_LEVEL", "6")  # 5 still lets the USDT lines through (torch 2.13)
         return _profile(n_objects, json_out, plot, tracker, checkpoint,
                         n_frames, warmup, threads, load, mask_scale)
+    if "," in tracker:
+        raise typer.BadParameter(f"{tracker!r}: the bench times one tracker (several with --profile)",
+                                 param_hint="--trackers")
     from trackagent.data.catalog import parse_ids
     from trackagent.eval.bench import BenchConfig, run_bench
     from trackagent.files import write_json

@@ -8,6 +8,8 @@ import os
 import signal
 import sys
 from collections.abc import Callable
+from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -270,3 +272,46 @@ def progress_bar(con=None):
     con = console.get() if con is None or isinstance(con, _LazyConsole) else con
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=con, transient=False)
+
+
+def check_trackers(names, hint: str) -> None:
+    """A usage error unless every name is a tracker (before anything is loaded)."""
+    from trackagent.errors import EvalError
+    from trackagent.run.config import check_tracker
+
+    try:
+        for name in names:
+            check_tracker(name)
+    except EvalError as exc:
+        raise typer.BadParameter(str(exc), param_hint=hint) from None
+
+
+def viz_serve_config(viz: bool, bind: str):
+    """The viewer's ServeConfig, checked before any work (None without --viz; with a display
+    the native viewer is spawned, so the ports are not checked)."""
+    if not viz:
+        return None
+    return serve_config(bind, check=not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")))
+
+
+def make_viz_tracer(viz: bool, save: Optional[Path], name: str, level: str = "frame", serve_cfg=None):
+    """The Rerun tracer of ``--viz`` / ``--save FILE`` (None without either); prints the web viewer's URL."""
+    if not viz and save is None:
+        return None
+    from trackagent.viewers.rerun_tracer import RerunTracer
+
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+    tracer = RerunTracer(name, save=save, viz=viz, level=level, serve=serve_cfg)
+    if tracer.url:
+        console.print(f"Rerun web viewer (live): [bold]{tracer.url}[/]", highlight=False)
+    return tracer
+
+
+def check_checkpoint_taker(tracker: str, checkpoint) -> None:
+    """``--checkpoint`` with a tracker that reads none (ICP) is a usage error, not ignored."""
+    from trackagent.run.config import AGENT_TRACKERS, GN_TRACKERS
+
+    if checkpoint is not None and tracker not in AGENT_TRACKERS and tracker not in GN_TRACKERS:
+        raise typer.BadParameter(f"tracker {tracker} takes no checkpoint (agent trackers and gn do)",
+                                 param_hint="--checkpoint")

@@ -243,7 +243,8 @@ def replica(
 @app.command("ycbv", epilog=DATA_HELP)
 @friendly
 def ycbv(
-    source: Optional[Path] = typer.Option(None, "--source", metavar="DIR|ARCHIVE", help="Local BOP folder or archive (.zip/.tar.gz)."),
+    source: Optional[Path] = typer.Option(None, "--archive", metavar="DIR|ARCHIVE",
+                                          help="Import from a local BOP folder or archive (.zip/.tar.gz) instead of downloading."),
     out: Optional[Path] = typer.Option(None, "--out", metavar="DIR",
                                        help="Dataset root to write (default: DATA/ycbv, DATA the data folder below)."),
     url: Optional[str] = typer.Option(None, "--url", metavar="URL", help="Download URL (default: the BOP hosting of the YCB-V test split)."),

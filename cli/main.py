@@ -17,15 +17,19 @@ from trackagent.cli.bench import bench_cmd
 from trackagent.cli.node import node_cmd, play_cmd
 from trackagent.cli.common import (
     bind_option,
+    check_checkpoint_taker,
+    check_trackers,
     console,
     exit_if_nothing_tracked,
     force_option,
     friendly,
     interrupt_hook,
+    make_viz_tracer,
     progress_bar,
     report_health,
     serve_config,
     threads_option,
+    viz_serve_config,
     warn_oversubscribed,
 )
 from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_of
@@ -66,18 +70,6 @@ def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logg
                                       help="Print the version and git revision, then exit.")):
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-
-
-def _check_trackers(names, hint: str) -> None:
-    """A usage error unless every name is a tracker (before anything is loaded)."""
-    from trackagent.errors import EvalError
-    from trackagent.run.config import check_tracker
-
-    try:
-        for name in names:
-            check_tracker(name)
-    except EvalError as exc:
-        raise typer.BadParameter(str(exc), param_hint=hint) from None
 
 
 def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
@@ -140,14 +132,6 @@ _OPT_SERVE = typer.Option(False, "--serve", help="With --viz: keep serving the w
                           "without a terminal, until Ctrl+C (or --serve-seconds).")
 _OPT_SERVE_S = typer.Option(None, "--serve-seconds", min=0.0, metavar="S",
                             help="With --viz: keep serving for at most S seconds after tracking (implies --serve).")
-
-
-def _serve_config(viz: bool, bind: str):
-    """The viewer's ServeConfig, checked before any work (None without --viz; with a display
-    the native viewer is spawned, so the ports are not checked)."""
-    if not viz:
-        return None
-    return serve_config(bind, check=not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")))
 
 
 _OPT_SOURCE_HELP = ("Track from your own depth source instead of a dataset sequence: a depth-image folder, "
@@ -218,8 +202,8 @@ def track(
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
     warn_oversubscribed(threads)
-    _check_trackers([tracker], "--tracker")
-    _check_checkpoint_taker(tracker, checkpoint)
+    check_trackers([tracker], "--tracker")
+    check_checkpoint_taker(tracker, checkpoint)
     if source is not None:
         if seq is not None:
             raise typer.BadParameter("give a sequence or --source, not both", param_hint="SEQ")
@@ -234,9 +218,9 @@ def track(
                      depth_topic=depth_topic, info_topic=info_topic, max_frames=max_frames, points=points,
                      mask_scale=mask_scale,
                      viz=viz, save=save, viz_level=viz_level, out=out, overwrite=overwrite, poses_out=poses_out,
-                     jsonl=jsonl, threads=threads, serve_cfg=_serve_config(viz, bind) if viz else None,
+                     jsonl=jsonl, threads=threads, serve_cfg=viz_serve_config(viz, bind) if viz else None,
                      serve=True if (serve or serve_seconds) else None, serve_seconds=serve_seconds,
-                     make_tracer=_make_viz_tracer)
+                     make_tracer=make_viz_tracer)
         return
     if seq is None:
         raise typer.BadParameter("give a sequence (e.g. 48) or --source SOURCE", param_hint="SEQ")
@@ -283,7 +267,7 @@ def track(
                 raise typer.BadParameter("--model needs exactly one object id in --objects", param_hint="--model")
             paths = {cfg.objects[0]: paths[1]}
         models = {oid: load_mesh_object(p, model_units, oid, force=force) for oid, p in paths.items()}
-    serve_cfg = _serve_config(viz, bind)
+    serve_cfg = viz_serve_config(viz, bind)
     _ensure_dataset(dataset, [scene_id])
     from trackagent.run.registry import make_updater
 
@@ -294,7 +278,7 @@ def track(
         prepare_run_dir(out, overwrite, resume)  # checked again holding the lock: a run may have ended there meanwhile
         extra = {"dataset_arg": dataset, "model": None if not models else
                  {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}, "units": model_units, "force": force}}
-        tracer = _make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg)
+        tracer = make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg)
         try:
             with progress_bar(console) as bar:
                 task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
@@ -328,19 +312,6 @@ def track(
         tracer.log_summary(summary)
         tracer.finish(console, serve=True if (serve or serve_seconds) else None, seconds=serve_seconds)
     exit_if_nothing_tracked(problems, force)
-
-
-def _make_viz_tracer(viz: bool, save: Optional[Path], name: str, level: str = "frame", serve_cfg=None):
-    if not viz and save is None:
-        return None
-    from trackagent.viewers.rerun_tracer import RerunTracer
-
-    if save is not None:
-        save.parent.mkdir(parents=True, exist_ok=True)
-    tracer = RerunTracer(name, save=save, viz=viz, level=level, serve=serve_cfg)
-    if tracer.url:
-        console.print(f"Rerun web viewer (live): [bold]{tracer.url}[/]", highlight=False)
-    return tracer
 
 
 @app.command("eval")
@@ -402,7 +373,7 @@ def eval_(
         if not names:
             raise typer.BadParameter("name at least one tracker, e.g. --trackers trackagent,icp",
                                      param_hint="--trackers")
-        _check_trackers(names, "--trackers")
+        check_trackers(names, "--trackers")
         protocol = dict(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
                         run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
                                         init_noise, points, detector=detector, mask_scale=mask_scale),
@@ -472,15 +443,6 @@ def _read_recorded_eval(path: Path) -> dict:
         raise RunError(f"--from {path}: no such file; give an eval directory's config.json") from None
     except (ValueError, KeyError, TypeError):
         raise RunError(f"--from {path}: not the config.json of a `trackagent eval` run") from None
-
-
-def _check_checkpoint_taker(tracker: str, checkpoint) -> None:
-    """``--checkpoint`` with a tracker that reads none (ICP) is a usage error, not ignored."""
-    from trackagent.run.config import AGENT_TRACKERS, GN_TRACKERS
-
-    if checkpoint is not None and tracker not in AGENT_TRACKERS and tracker not in GN_TRACKERS:
-        raise typer.BadParameter(f"tracker {tracker} takes no checkpoint (agent trackers and gn do)",
-                                 param_hint="--checkpoint")
 
 
 def _seeds(text: Optional[str]) -> tuple:
@@ -564,7 +526,7 @@ def inspect(
     save: Optional[Path] = typer.Option(None, "--save", metavar="FILE.rrd",
                                         help="With --open: write the replay to an .rrd instead of viewing."),
     bind: str = _OPT_BIND,
-    plot: bool = typer.Option(False, "--plot", help="Write per-object error / visibility plots (PNG)."),
+    plot: bool = typer.Option(False, "--plots", help="Write per-object error / visibility plots (PNG) into the run's plots/."),
 ):
     """List a run's failure cases (error windows, events, reinits); replay or plot them."""
     from rich.console import Console
@@ -588,7 +550,7 @@ def inspect(
     if save is not None:
         check_output_file(save, "--save", ".rrd")
     if plot:
-        check_output_dir(plots, "--plot into")
+        check_output_dir(plots, "--plots into")
     rows = read_records(records)
     cases = failure_cases(rows, threshold_mm / 1000.0)
     table = Table(title=f"failure cases in {records} (ADD > {threshold_mm:g} mm, events, reinits)")
@@ -614,7 +576,7 @@ def inspect(
             raise typer.BadParameter(f"there are {len(cases)} failure cases (0..{len(cases) - 1})",
                                      param_hint="--open")
         case = cases[open_case]
-        serve_cfg = _serve_config(save is None, bind)
+        serve_cfg = viz_serve_config(save is None, bind)
         replay = replay_window(records if tracker else run_dir, case, margin, tracker=tracker, plan_only=True)
     if plot:
         from trackagent.viewers.plots import plot_run
@@ -629,7 +591,7 @@ def inspect(
     if open_case is not None:
         from trackagent.track.tracing import FrameCounter, TracerList
 
-        tracer = _make_viz_tracer(save is None, save, f"inspect_{case.scene_id}_{open_case}", "iteration", serve_cfg)
+        tracer = make_viz_tracer(save is None, save, f"inspect_{case.scene_id}_{open_case}", "iteration", serve_cfg)
         try:
             with progress_bar(console) as bar:
                 task = bar.add_task(f"replay case {open_case}", total=None)

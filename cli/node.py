@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from trackagent.cli.common import console, error_line, threads_option
+from trackagent.cli.common import console, error_line, force_option, threads_option
 from trackagent.cli.options import MODEL_UNITS, one_of
 from trackagent.cli.signals import exit_code
 from trackagent.track.policies import DEFAULT_LIVE
@@ -63,7 +63,7 @@ def node_cmd(
                                     help="An object to track: a mesh (PLY/OBJ/STL), ID=MESH, or a YCB-V id (1-21); repeat for several."),
     model_units: str = typer.Option("mm", "--model-units", metavar="mm|m", callback=one_of(MODEL_UNITS),
                                     help="Units of the mesh files."),
-    force: bool = typer.Option(False, "--force", help="Accept a mesh outside 5 mm .. 3 m (units check)."),
+    force: bool = force_option("a --model outside 5 mm .. 3 m (units check)"),
     tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME", help="trackagent (default), gn, icp, "
                                 "or a fusion variant (reg, ref, early, late)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent weights (default: the shipped ones)."),
@@ -100,11 +100,11 @@ def node_cmd(
 ):
     """Track objects on a live ROS 2 depth topic; publish each object's pose, TF and status.
     ROS arguments go after the options: `--ros-args -p tracker:=gn -r __ns:=/robot`."""
-    from trackagent.cli.main import _check_checkpoint_taker, _check_trackers, _make_viz_tracer, _serve_config
+    from trackagent.cli.common import check_checkpoint_taker, check_trackers, make_viz_tracer, viz_serve_config
     from trackagent.track.policies import parse_reinit_policy
 
-    _check_trackers([tracker], "--tracker")
-    _check_checkpoint_taker(tracker, checkpoint)
+    check_trackers([tracker], "--tracker")
+    check_checkpoint_taker(tracker, checkpoint)
     try:
         parse_reinit_policy(reinit or DEFAULT_LIVE)
     except ValueError as exc:
@@ -115,7 +115,7 @@ def node_cmd(
         check_output_file(save, "--save", ".rrd", overwrite)
     if summary_out is not None:
         check_output_file(summary_out, "--summary-out", ".json", overwrite)
-    serve_cfg = _serve_config(viz, "127.0.0.1") if viz else None
+    serve_cfg = viz_serve_config(viz, "127.0.0.1") if viz else None
     profile = _ros_or_exit(discovery)
 
     import time
@@ -143,7 +143,7 @@ def node_cmd(
                                    "checkpoint": None if checkpoint is None else str(checkpoint)}, context=context)
         p = node.params
         if p["tracker"] != tracker:
-            _check_trackers([p["tracker"]], "tracker (ROS parameter)")
+            check_trackers([p["tracker"]], "tracker (ROS parameter)")
         updater = make_updater(p["tracker"], checkpoint=p["checkpoint"],
                                trace_iterations=viz_level == "iteration" and (viz or save is not None))
         t0 = time.perf_counter()
@@ -151,7 +151,7 @@ def node_cmd(
         size = (640, 480) if K is None else (int(round(2 * K[0, 2] + 1)), int(round(2 * K[1, 2] + 1)))
         warm_up(objects, updater, K, size, tracker_config)
         console.print(f"warmed up in {time.perf_counter() - t0:.1f} s", highlight=False)
-        tracer = _make_viz_tracer(viz, save, f"node_{name}", viz_level, serve_cfg)
+        tracer = make_viz_tracer(viz, save, f"node_{name}", viz_level, serve_cfg)
         trk = Tracker(objects, updater, init_pose=poses, reinit=p["reinit"], on_lost=on_lost, force=force,
                       config=tracker_config, tracer=tracer, keep_records=False)
         node.attach(trk, names, K=K, init_poses=poses)

@@ -204,19 +204,23 @@ def _run(cfg, out: Path, restart: bool, cache: Optional[Path], export: Optional[
 def train_detector_cmd(
     records: List[Path] = typer.Argument(..., metavar="RECORDS...", help="Records tables (records.csv, "
                                          "records_<tracker>.csv) or run directories of runs with ground truth."),
-    out: Path = typer.Option(Path("runs/loss_detector.json"), "--out", metavar="FILE", help="Detector file to write."),
+    out: Path = typer.Option(Path("runs/loss_detector.json"), "--detector-out", metavar="FILE.json",
+                              help="The detector file to write."),
     lost_mm: float = typer.Option(30.0, "--lost-mm", min=0.0, metavar="MM",
                                   help="A sample is lost when its ADD after the frame exceeds this."),
     tracker: Optional[str] = typer.Option(None, "--tracker", metavar="NAME",
                                           help="Tracker the rollouts are of (recorded in the file; default: from "
                                           "the records' names)."),
     l2: float = typer.Option(1e-2, "--l2", min=0.0, metavar="W", help="L2 penalty on the standardised weights."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --detector-out file."),
 ):
     """Fit a loss detector (what --reinit learned reads) on labelled rollouts: the records of
     track / eval runs on scenes with ground truth. Prints its held-out precision / recall."""
+    from trackagent.run.rundir import check_output_file
     from trackagent.score.records import find_records
     from trackagent.train.detector import train_detector
 
+    check_output_file(out, "--detector-out", ".json", overwrite)
     paths = [find_records(p, tracker) if p.is_dir() else p for p in records]
     name = tracker or next((p.stem[len("records_"):] for p in paths if p.stem.startswith("records_")), "")
     try:
@@ -238,7 +242,8 @@ def calibrate_auto_cmd(
     run_dir: Path = typer.Argument(..., metavar="RUN_DIR", help="An eval / track run of the checkpoint with "
                                    "--reinit every:N on scenes with ground truth (not test scenes)."),
     checkpoint: Path = typer.Option(..., "--checkpoint", metavar="FILE.pt", help="The checkpoint the run tracked with."),
-    out: Path = typer.Option(..., "--out", metavar="FILE.pt", help="The calibrated copy of the checkpoint to write."),
+    out: Path = typer.Option(..., "--checkpoint-out", metavar="FILE.pt",
+                              help="The calibrated copy of the checkpoint to write."),
     tracker: Optional[str] = typer.Option(None, "--tracker", metavar="NAME",
                                           help="Which tracker's records in RUN_DIR (default: its only one)."),
     window: int = typer.Option(5, "--window", min=1, metavar="N", help="Frames the step size is averaged over "
@@ -248,7 +253,7 @@ def calibrate_auto_cmd(
     target_rate: Optional[float] = typer.Option(
         None, "--target-rate", metavar="R", help="Instead of Youden's J, the threshold that fires on this share of the "
         "object-frames (e.g. 0.033: once per 30, every:30's rate)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out file."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --checkpoint-out file."),
 ):
     """Calibrate plain `auto`'s step threshold for one checkpoint on its own rollouts (Youden's J
     between lost and tracked frames) and store it in a copy of the checkpoint, where `--reinit
@@ -258,7 +263,7 @@ def calibrate_auto_cmd(
     from trackagent.run.rundir import check_output_file
     from trackagent.score.records import find_records, read_records
 
-    check_output_file(out, "--out", ".pt", overwrite)
+    check_output_file(out, "--checkpoint-out", ".pt", overwrite)
     path = find_records(run_dir, tracker) if run_dir.is_dir() else run_dir
     rows = read_records(path)
     table = ycbv_table()

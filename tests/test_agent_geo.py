@@ -176,62 +176,6 @@ def test_joint_batched_solve_agrees_with_per_object_solves():
         assert torch.allclose(no_firsts[e], per_object, atol=1e-6, rtol=0)
 
 
-def test_agent_solvers_give_the_same_actions():
-    """The net's ``joint``, ``per_encoder`` and ``reference`` Gauss-Newton solvers: same policy
-    outputs to 1e-5 (the state differs only by float rounding)."""
-    from trackagent.agent.geo import GridTarget
-
-    torch.manual_seed(0)
-    net = AgentNet(AgentConfig(encoder="geo", gn_state=True, model_grid=16, **SMALL)).eval()
-    src, exact, grid, flat, _ = solve_batch(N=24)
-    prev = exact[:, :40]
-    outs = {}
-    for solver in ("reference", "per_encoder", "joint"):
-        net.solver = solver
-        with torch.no_grad():
-            targets = net.embed_targets(prev, exact, flat if solver != "reference" else grid)
-            outs[solver] = net(src, targets)
-    for solver in ("per_encoder", "joint"):
-        assert torch.allclose(outs[solver].rot_logits, outs["reference"].rot_logits, atol=1e-5)
-        assert torch.allclose(outs[solver].trans_logits, outs["reference"].trans_logits, atol=1e-5)
-    assert isinstance(grid, GridTarget)
-
-
-def test_compiled_joint_solve_traces_in_one_graph_and_agrees():
-    """``compiled_icp_step_joint`` (the ``compiled`` solver): dynamo captures the whole joint
-    solve as one graph (the stage marks step aside while it traces), and its steps equal the
-    eager ones. Traced with the ``eager`` backend here (inductor's C++ compile takes ~30-60 s
-    on the dev machine; its numbers are in docs/results.md, "torch.compile")."""
-    from trackagent.agent.geo import compiled_icp_step_joint, icp_step_joint
-    from trackagent.timing import record
-
-    src, exact, grid, flat, w = solve_batch()
-    firsts = [plane_terms(src, t)[1:] for t in (exact, flat)]
-    eager = icp_step_joint(src, [exact, flat], w, 3, firsts)
-    torch._dynamo.reset()
-    with record() as rec:  # the marks recording around a compiled call do not break its graph
-        compiled = compiled_icp_step_joint("eager")(src, [exact, flat], w, 3, firsts)
-    for a, b in zip(eager, compiled, strict=True):
-        assert a.abs().max() > 1e-3
-        assert torch.allclose(a, b, atol=1e-6, rtol=0)
-    assert not any(k.endswith("solve") for k in rec.ms)  # no marks recorded inside the graph
-
-
-def test_solver_switch_from_the_environment(monkeypatch):
-    """TRACKAGENT_SOLVER picks the agent's solver for every entry point; a bad value is named."""
-    from trackagent.agent.updater import AgentUpdater
-
-    net = AgentNet(AgentConfig(encoder="geo", gn_state=True, model_grid=8, **SMALL))
-    monkeypatch.delenv("TRACKAGENT_SOLVER", raising=False)
-    assert AgentUpdater(net, kernel=False).net.solver == "joint" and "solver" not in AgentUpdater(net, kernel=False).config_dict()
-    monkeypatch.setenv("TRACKAGENT_SOLVER", "compiled")
-    up = AgentUpdater(net)
-    assert up.net.solver == "compiled" and up.config_dict()["solver"] == "compiled" and not up.kernel
-    monkeypatch.setenv("TRACKAGENT_SOLVER", "fast")
-    with pytest.raises(ValueError, match="TRACKAGENT_SOLVER"):
-        AgentUpdater(net)
-
-
 def test_surface_grids_are_kept_on_disk_for_the_next_process(tmp_path, monkeypatch):
     """A second process (the in-memory grids cleared, building made impossible) reads the
     object's grid from the data folder, bit for bit the one built; another resolution builds."""

@@ -188,13 +188,6 @@ def test_a_subclassed_network_keeps_its_own_forward():
     assert not AgentUpdater(_net(encoder="pointnet", gn_state=False, model_grid=0), kernel=True).kernel  # unsupported: torch
 
 
-def test_environment_selects_the_torch_solve(monkeypatch):
-    monkeypatch.setenv("TRACKAGENT_SOLVER", "joint")
-    assert not AgentUpdater(_net()).kernel and not GnUpdater().kernel
-    monkeypatch.setenv("TRACKAGENT_SOLVER", "kernel")
-    assert AgentUpdater(_net()).kernel and GnUpdater().kernel
-
-
 def test_packed_weights_follow_the_network():
     """The kernel's copy of the weights is kept between frames and renewed when the network
     changes (an optimiser step)."""

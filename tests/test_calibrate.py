@@ -107,10 +107,10 @@ def test_calibrate_auto_cli_writes_the_checkpoint(tmp_path):
     (tmp_path / "run").mkdir()
     write_records(tmp_path / "run" / "records.csv", rows)
     res = CliRunner().invoke(app, ["calibrate-auto", str(tmp_path / "run"), "--checkpoint", str(SHIPPED),
-                                   "--out", str(tmp_path / "cal.pt")])
+                                   "--checkpoint-out", str(tmp_path / "cal.pt")])
     assert res.exit_code == 0, res.output
     cal = load_checkpoint(tmp_path / "cal.pt").stats["auto"]
     assert 0.02 <= cal["step_max"] < 0.2 and cal["tpr"] == 1.0 and cal["fpr"] == 0.0
     again = CliRunner().invoke(app, ["calibrate-auto", str(tmp_path / "run"), "--checkpoint", str(SHIPPED),
-                                     "--out", str(tmp_path / "cal.pt")])
+                                     "--checkpoint-out", str(tmp_path / "cal.pt")])
     assert again.exit_code != 0 and "--overwrite" in again.output

@@ -202,7 +202,7 @@ def test_eval_sweep_and_inspect_replot(tiny, tmp_path):
 
 def test_inspect_plot(tracked):
     run, _, _ = tracked
-    res = invoke("inspect", run, "--plot")
+    res = invoke("inspect", run, "--plots")
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in (run / "plots").glob("*.png")) == ["obj01_scene48.png", "obj06_scene48.png"]
 
@@ -225,10 +225,10 @@ def test_load_replica_several_scenes_after_one_option(shared_ycbv, tmp_path, egl
 
 
 def test_load_ycbv_from_folder(tiny, tmp_path):
-    res = invoke("load", "ycbv", "--source", tiny, "--out", tmp_path / "real")
+    res = invoke("load", "ycbv", "--archive", tiny, "--out", tmp_path / "real")
     assert res.exit_code == 0, res.output
     assert "000048" in res.output
-    one_error_line(invoke("load", "ycbv", "--source", tmp_path / "missing.zip", "--out", tmp_path / "x"),
+    one_error_line(invoke("load", "ycbv", "--archive", tmp_path / "missing.zip", "--out", tmp_path / "x"),
                    "missing.zip")
 
 
@@ -310,7 +310,7 @@ def test_train_detector_and_track_with_it(tracked, tiny, tmp_path):
     run, _, _ = tracked
     adds = sorted(r.add_mm for r in read_records(run))
     det = tmp_path / "det.json"
-    res = invoke("train-detector", run, "--lost-mm", (adds[4] + adds[5]) / 2, "--out", det)
+    res = invoke("train-detector", run, "--lost-mm", (adds[4] + adds[5]) / 2, "--detector-out", det)
     assert res.exit_code == 0, res.output
     assert "10 samples (5 lost" in res.output and det.is_file()
     assert "step" not in json.loads(det.read_text())["signals"]  # ICP reports no step size

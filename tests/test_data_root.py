@@ -80,7 +80,7 @@ def test_help_names_the_variable(cmd):
 def test_load_prints_the_data_folder(monkeypatch, tmp_path):
     """Without --out, `load` says where the dataset goes (here before it fails on a missing archive)."""
     monkeypatch.setenv("TRACKAGENT_DATA", str(tmp_path / "store"))
-    res = CliRunner().invoke(app, ["load", "ycbv", "--source", str(tmp_path / "missing.zip")], env={"COLUMNS": "300"})
+    res = CliRunner().invoke(app, ["load", "ycbv", "--archive", str(tmp_path / "missing.zip")], env={"COLUMNS": "300"})
     assert res.exit_code == 1, res.output
     squeeze = lambda s: _flat(s).replace(" ", "")  # noqa: E731 (a long path may wrap anywhere)
     assert squeeze(f"dataset folder: {tmp_path / 'store' / 'ycbv'}") in squeeze(res.output)

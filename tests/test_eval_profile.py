@@ -88,7 +88,7 @@ def test_bench_profile_prints_no_profiler_lines(tmp_path):
 
     code = ("import sys; from trackagent.cli.main import app; "
             "sys.argv = ['trackagent'] + sys.argv[1:]; app()")
-    res = subprocess.run([sys.executable, "-c", code, "bench", "--profile", "--tracker", "gn", "--load", "idle",
+    res = subprocess.run([sys.executable, "-c", code, "bench", "--profile", "--trackers", "gn", "--load", "idle",
                           "--n-objects", "1", "--n-frames", "2", "--warmup", "0", "--json", str(tmp_path / "p.json")],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr

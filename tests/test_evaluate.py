@@ -18,7 +18,7 @@ from trackagent.data.catalog import (
 )
 from trackagent.data.frame import CameraInfo, ObjectAnnotation
 from trackagent.errors import EvalError
-from trackagent.run.sequence import RunConfig, _frame_ids
+from trackagent.run.sequence import RunConfig, run_frame_ids
 from trackagent.score.records import RecordRow
 from trackagent.score.summary import METRICS_NOTE, summarise, table_markdown
 
@@ -87,7 +87,7 @@ def test_open_dataset_missing_names_hint(monkeypatch, tmp_path: Path):
         open_dataset(str(tmp_path / "nope"))
 
 
-# ------------------------------------------------------------------------------- _frame_ids
+# ------------------------------------------------------------------------------- run_frame_ids
 
 K = np.array([[10.0, 0, 2], [0, 10.0, 2], [0, 0, 1]])
 
@@ -109,15 +109,15 @@ def tiny_ds(tmp_path: Path) -> BopDataset:
 
 def test_frame_ids_all_and_max_frames(tiny_ds):
     s = tiny_ds.scene(48)
-    assert _frame_ids(s, RunConfig(frames="all")) == list(range(1, 9))
-    assert _frame_ids(s, RunConfig(frames="all", max_frames=3)) == [1, 2, 3]
-    assert _frame_ids(s, RunConfig(frames="all", max_frames=100)) == list(range(1, 9))
+    assert run_frame_ids(s, RunConfig(frames="all")) == list(range(1, 9))
+    assert run_frame_ids(s, RunConfig(frames="all", max_frames=3)) == [1, 2, 3]
+    assert run_frame_ids(s, RunConfig(frames="all", max_frames=100)) == list(range(1, 9))
 
 
 def test_frame_ids_keyframes(tiny_ds):
     s = tiny_ds.scene(48)
-    assert _frame_ids(s, RunConfig()) == [2, 4, 6, 8]  # keyframes is the default protocol
-    assert _frame_ids(s, RunConfig(frames="keyframes", max_frames=2)) == [2, 4]
+    assert run_frame_ids(s, RunConfig()) == [2, 4, 6, 8]  # keyframes is the default protocol
+    assert run_frame_ids(s, RunConfig(frames="keyframes", max_frames=2)) == [2, 4]
 
 
 def test_frame_ids_keyframes_file_txt(tiny_ds, tmp_path: Path):
@@ -126,42 +126,42 @@ def test_frame_ids_keyframes_file_txt(tiny_ds, tmp_path: Path):
                  "data/0049/000001\n")
     s = tiny_ds.scene(48)
     # overrides keyframes.json; ids outside the scene are dropped; sorted
-    assert _frame_ids(s, RunConfig(keyframes_file=str(f))) == [3, 5]
-    assert _frame_ids(tiny_ds.scene(49), RunConfig(keyframes_file=str(f))) == [1]
-    assert _frame_ids(s, RunConfig(keyframes_file=str(f), max_frames=1)) == [3]
+    assert run_frame_ids(s, RunConfig(keyframes_file=str(f))) == [3, 5]
+    assert run_frame_ids(tiny_ds.scene(49), RunConfig(keyframes_file=str(f))) == [1]
+    assert run_frame_ids(s, RunConfig(keyframes_file=str(f), max_frames=1)) == [3]
 
 
 def test_frame_ids_keyframes_file_json(tiny_ds, tmp_path: Path):
     f = tmp_path / "keyframes.json"
     f.write_text(json.dumps({"keyframes": [7, 1]}))
-    assert _frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(f))) == [1, 7]
+    assert run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(f))) == [1, 7]
     # a keyframes.json applies to any scene, and gives a scene without keyframes.json some
-    assert _frame_ids(tiny_ds.scene(49), RunConfig(keyframes_file=str(f))) == [1]
+    assert run_frame_ids(tiny_ds.scene(49), RunConfig(keyframes_file=str(f))) == [1]
 
 
 def test_frame_ids_keyframes_file_errors(tiny_ds, tmp_path: Path):
     f = tmp_path / "keyframe.txt"
     f.write_text("data/0050/000001\n")
     with pytest.raises(EvalError, match="lists no keyframes of scene 48"):
-        _frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(f)))
+        run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(f)))
     g = tmp_path / "other.txt"
     g.write_text("data/0048/000050\n")
     with pytest.raises(EvalError, match="none of the keyframes of scene 48"):
-        _frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(g)))
+        run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(g)))
     with pytest.raises((EvalError, BopError), match="keyframe file not found"):
-        _frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(tmp_path / "missing.txt")))
+        run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(tmp_path / "missing.txt")))
 
 
 def test_frame_ids_missing_keyframes_explains(tiny_ds):
     with pytest.raises(EvalError, match="--frames all") as exc:
-        _frame_ids(tiny_ds.scene(49), RunConfig(frames="keyframes"))
+        run_frame_ids(tiny_ds.scene(49), RunConfig(frames="keyframes"))
     assert "scene 49" in str(exc.value) and "keyframes.json" in str(exc.value)
-    assert _frame_ids(tiny_ds.scene(49), RunConfig(frames="all")) == [1, 2, 3]
+    assert run_frame_ids(tiny_ds.scene(49), RunConfig(frames="all")) == [1, 2, 3]
 
 
 def test_frame_ids_bad_frames_option(tiny_ds):
     with pytest.raises(EvalError, match="use keyframes or all"):
-        _frame_ids(tiny_ds.scene(48), RunConfig(frames="every"))
+        run_frame_ids(tiny_ds.scene(48), RunConfig(frames="every"))
 
 
 # -------------------------------------------------------------------------------- summarise

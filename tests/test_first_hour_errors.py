@@ -73,8 +73,8 @@ def test_truncated_png_in_a_source_folder(box_sources, tmp_path):
 
 @pytest.mark.parametrize("objects", ["0", "0,2", "30"])
 def test_bench_bad_object_counts(objects, tmp_path):
-    res = invoke("bench", "--objects", objects, "--json", tmp_path / "b.json")
-    clean(res, 2, "--objects", "1..21")
+    res = invoke("bench", "--n-objects", objects, "--json", tmp_path / "b.json")
+    clean(res, 2, "--n-objects", "1..21")
     assert not (tmp_path / "b.json").exists()
 
 

@@ -152,3 +152,67 @@ def test_third_party_local_imports_are_optional_or_costly_and_say_why():
                 if top not in THIRD_PARTY_LOCAL_OK or "# local:" not in near:
                     bad.append(f"{rel}:{node.lineno} {mod}")
     assert not bad, f"hoist these imports, or make them local with a '# local: reason' comment: {bad}"
+
+
+PACKAGE_DIRS = {"trackagent": CORE, "trackagent.cli": REPO / "cli", "trackagent.viewers": REPO / "viewers",
+                "trackagent.ros2": REPO / "ros2"}
+"""Where each package's sources live (pyproject.toml's package-dir)."""
+
+
+def _modules() -> dict[str, Path]:
+    """Module name -> file, for the core and the three adapter packages."""
+    out = {}
+    for pkg, root in PACKAGE_DIRS.items():
+        for path in root.rglob("*.py"):
+            parts = path.relative_to(root).with_suffix("").parts
+            if pkg == "trackagent" and parts[0] in ("cli", "viewers", "ros2"):
+                continue
+            out[".".join((pkg, *parts)).removesuffix(".__init__")] = path
+    return out
+
+
+def private_imports(modules: dict[str, Path], root: Path = REPO) -> list[str]:
+    """`file: module._name` for every private name one module imports from another (files
+    relative to ``root``)."""
+    bad = []
+    for path in modules.values():
+        for node, mod in _imports(path):
+            if isinstance(node, ast.ImportFrom) and mod.startswith("trackagent"):
+                bad += [f"{path.relative_to(root)}: {mod}.{a.name}" for a in node.names
+                        if a.name.startswith("_") and not a.name.startswith("__")]
+    return bad
+
+
+def test_no_private_name_is_imported_across_modules():
+    bad = private_imports(_modules())
+    assert not bad, "make these public (a name without the underscore) or keep them in their module:\n" + "\n".join(bad)
+
+
+def test_the_private_import_check_finds_one(tmp_path):
+    (tmp_path / "a.py").write_text("from trackagent.files import _hidden, __version__, write_json\n")
+    assert private_imports({"x": tmp_path / "a.py"}, tmp_path) == ["a.py: trackagent.files._hidden"]
+
+
+def listed_modules(doc: str) -> set[str]:
+    """The module paths named in the first column of docs/architecture.md's table (a folder
+    ending in / covers its files)."""
+    import re
+
+    names = set()
+    for cell in re.findall(r"^\| (.+?) \|", doc, re.M):
+        names.update(re.findall(r"`([^`]+\.py|[^`]+/)`", cell))
+    return names
+
+
+def test_architecture_lists_every_module():
+    names = listed_modules((REPO / "docs" / "architecture.md").read_text(encoding="utf-8"))
+    missing = []
+    for mod, path in _modules().items():
+        if path.name == "__init__.py":
+            continue
+        root = PACKAGE_DIRS["trackagent"] if mod.startswith("trackagent.") and not mod.startswith(
+            ("trackagent.cli.", "trackagent.viewers.", "trackagent.ros2.")) else REPO
+        rel = str(path.relative_to(root))
+        if rel not in names and not any(n.endswith("/") and rel.startswith(n) for n in names):
+            missing.append(rel)
+    assert not missing, f"docs/architecture.md's module table lacks: {sorted(missing)}"

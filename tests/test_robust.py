@@ -330,10 +330,10 @@ def test_inspect_eval_folder_tracker_plot_open(tiny, tmp_path):
                                                      f"'late'; {out} has records of icp, trackagent")):
         res = invoke("inspect", target, "--tracker", "late")
         assert res.exit_code == 2 and needle in " ".join(res.output.replace("│", " ").split()), res.output
-    res = invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--plot")
+    res = invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--plots")
     assert res.exit_code == 0, res.output
     assert len(list((out / "plots" / "icp").glob("*.png"))) == 5
-    res = invoke("inspect", out / "records_trackagent.csv", "--tracker", "trackagent", "--plot")  # the file itself
+    res = invoke("inspect", out / "records_trackagent.csv", "--tracker", "trackagent", "--plots")  # the file itself
     assert res.exit_code == 0, res.output
     assert len(list((out / "plots" / "trackagent").glob("*.png"))) == 5
     rrd = tmp_path / "case.rrd"

@@ -30,7 +30,7 @@ from trackagent.render import Renderer
 from trackagent.run.registry import make_updater
 from trackagent.runtime import DEFAULT_THREADS, set_threads
 from trackagent.track.detector import load_detector
-from trackagent.track.loop import TrackerConfig, TrackingLoop, _light
+from trackagent.track.loop import TrackerConfig, TrackingLoop, light_record
 from trackagent.track.plausibility import check_frame_depth, diagnose
 from trackagent.track.policies import DEFAULT_LIVE
 from trackagent.track.reinit import (
@@ -227,7 +227,7 @@ class Tracker:
                 raise SourceError(problem + " (--force / force=True goes on)")
         rec = self._session.step(frame)
         if self.keep_records:
-            self.records.append(_light(rec))
+            self.records.append(light_record(rec))
         return {o.obj_id: PoseEstimate.of(frame, o) for o in rec.objects}
 
     @staticmethod

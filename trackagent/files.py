@@ -60,25 +60,25 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
 
 def write_json(path: str | Path, obj) -> None:
     """Write strict JSON atomically (NaN / inf become null)."""
-    write_text_atomic(path, json.dumps(_finite(obj), indent=2, default=_json_default, allow_nan=False))
+    write_text_atomic(path, json.dumps(json_finite(obj), indent=2, default=json_default, allow_nan=False))
 
 
-def _finite(o):
+def json_finite(o):
     """NaN / inf floats -> None (strict JSON readers reject bare NaN)."""
     if isinstance(o, float) and not math.isfinite(o):
         return None
     if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
+        return {k: json_finite(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
+        return [json_finite(v) for v in o]
     return o
 
 
-def _json_default(o):
+def json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return _finite(o.item())
+        return json_finite(o.item())
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o)}")

@@ -5,7 +5,6 @@ and docstrings at start-up."""
 from __future__ import annotations
 
 import importlib.util
-import os
 from dataclasses import asdict, dataclass
 
 __all__ = ["FUSIONS", "ENCODERS", "KERNEL_FUSIONS", "AgentConfig", "kernel_supports", "use_kernel"]
@@ -105,8 +104,5 @@ def kernel_supports(config: AgentConfig) -> bool:
 
 def use_kernel(device, supported: bool = True) -> bool:
     """Whether an updater runs its frames in the compiled kernel: on the CPU, where numba is
-    installed, unless ``TRACKAGENT_SOLVER`` names a torch solver (``joint``, ...; ``kernel`` or
-    unset: the kernel)."""
-    solver = os.environ.get("TRACKAGENT_SOLVER", "").strip()
-    return (supported and str(device) == "cpu" and solver in ("", "kernel")
-            and importlib.util.find_spec("numba") is not None)
+    installed (elsewhere, or with an updater's ``kernel=False``, the torch forward)."""
+    return supported and str(device) == "cpu" and importlib.util.find_spec("numba") is not None

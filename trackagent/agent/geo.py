@@ -29,7 +29,7 @@ from trackagent.timing import section
 
 __all__ = ["GRID_EXTENT", "nearest", "knn_normals", "surface_grid", "GridTarget",
            "correspondences", "plane_terms", "solve_terms", "gauss_newton_step", "robust_weights", "icp_step",
-           "icp_step_joint", "compiled_icp_step_joint", "gn_features"]
+           "icp_step_joint", "gn_features"]
 
 GRID_EXTENT = 1.5
 """Half-size of the surface grid's cube in the normalised model frame (the object lies within
@@ -278,22 +278,6 @@ def icp_step_joint(src: torch.Tensor, targets: list, weights: torch.Tensor, iter
         return [torch.zeros(B, 6, dtype=src.dtype, device=src.device) for _ in targets]
     trans = (R_acc @ c0.unsqueeze(-1)).squeeze(-1) + t_acc - c0
     return list(torch.cat([matrix_to_euler(R_acc), trans], -1).split(B))
-
-
-_COMPILED: dict[str, object] = {}
-
-
-def compiled_icp_step_joint(backend: str = "inductor"):
-    """``icp_step_joint`` under ``torch.compile`` (one graph, ``fullgraph``; made on first use):
-    the ~200 small torch ops of a solve fused into a few C++ kernels (inductor needs a C++
-    compiler). Each new input shape (objects in the batch, objects in the grid bank) compiles
-    once, ~30-60 s on the 2-core dev machine; after that a frame's update took ~20-30 % less
-    time there, with the same poses (docs/results.md, "torch.compile"). ``backend="eager"``
-    traces without compiling (the tests)."""
-    fn = _COMPILED.get(backend)
-    if fn is None:
-        fn = _COMPILED[backend] = torch.compile(icp_step_joint, backend=backend, fullgraph=True, dynamic=False)
-    return fn
 
 
 def gn_features(step: torch.Tensor) -> torch.Tensor:

@@ -133,8 +133,7 @@ class GnUpdater:
         """The tracker samples this many points per segment."""
         self.kernel = use_kernel(self.device) if kernel is None else bool(kernel)
         """Run each frame's steps in the compiled kernel (``trackagent.agent.kernel.gn_frame``);
-        False (``kernel=False``, or ``TRACKAGENT_SOLVER=joint`` or another torch solver): the
-        torch solve."""
+        False (``kernel=False``, or off the CPU): the torch solve."""
         self.bank = ObjectBank(self.config.target_points, self.config.model_grid, flat_grids=self.kernel)
         self.seed = seed
         self._rng = np.random.default_rng(seed)

@@ -30,8 +30,6 @@ from trackagent.agent.config import FUSIONS, AgentConfig
 from trackagent.agent.geo import (
     GridTarget,
     gn_features,
-    compiled_icp_step_joint,
-    icp_step,
     icp_step_joint,
     knn_normals,
     plane_terms,
@@ -39,10 +37,7 @@ from trackagent.agent.geo import (
 from trackagent.agent.spec import GEO_FEATURES, GN_FEATURES
 from trackagent.timing import section
 
-__all__ = ["FUSIONS", "SOLVERS", "AgentConfig", "AgentNet", "PolicyOutput"]
-
-SOLVERS = ("joint", "compiled", "per_encoder", "reference")
-"""The values of ``AgentNet.solver``."""
+__all__ = ["FUSIONS", "AgentConfig", "AgentNet", "PolicyOutput"]
 
 class PointEncoder(nn.Module):
     """Shared per-point MLP (ReLU), returning (first-layer features, last-layer features)."""
@@ -174,16 +169,11 @@ class GeoEncoder(nn.Module):
             first, last = self.mlp(feats)
         return first, last, (source, target, (J, r, dist))
 
-    def pool(self, last: torch.Tensor, solve_inputs, inliers: torch.Tensor,
-             step: torch.Tensor | None = None) -> torch.Tensor:
-        """(B, out_features) global feature over the inlier points; ``step``: the (B, 6)
-        Gauss-Newton step when already solved (``AgentNet.solver``)."""
+    def pool(self, last: torch.Tensor, inliers: torch.Tensor, step: torch.Tensor | None) -> torch.Tensor:
+        """(B, out_features) global feature over the inlier points; ``step``: the encoder's (B, 6)
+        Gauss-Newton step of the inliers (``AgentNet._solve``; None without ``gn_state``)."""
         parts = [_masked_mean(last, inliers), _masked_max(last, inliers)]
         if self.gn_state:
-            if step is None:
-                source, target, terms = solve_inputs
-                with section("gauss_newton"):
-                    step = icp_step(source, target, inliers.to(source.dtype), self.gn_iterations, terms)
             parts.append(gn_features(step))
         return torch.cat(parts, -1)
 
@@ -206,31 +196,21 @@ class AgentNet(nn.Module):
                                            for n in names})
             state_per_encoder = 2 * (F + MOMENTS)
         self.seg = SegmentationHead(c.widths[0], F, c.seg_width)
-        self.solver = "joint"
-        """How the geo encoders' Gauss-Newton steps (``gn_state``) are solved: ``joint`` (all
-        encoders' alignments of a batch in one batch of systems, ``icp_step_joint``),
-        ``compiled`` (the joint solve under ``torch.compile``: ``compiled_icp_step_joint``; each
-        new batch shape compiles first, ~30-60 s), ``per_encoder`` (the same solve, one call per
-        encoder) or ``reference`` (``icp_step`` per encoder: the original code). The same steps
-        to float rounding; a runtime choice, not part of the checkpoint."""
         if c.fusion == "late":
             self.heads = nn.ModuleList(PolicyHead(state_per_encoder, c.head_width, c.separate_trunks) for _ in names)
         else:
             self.heads = nn.ModuleList([PolicyHead(state_per_encoder * len(names), c.head_width, c.separate_trunks)])
 
     def _solve(self, locals_, inliers: torch.Tensor) -> list:
-        """Each geo encoder's Gauss-Newton step of the inliers (None: the encoder solves its
-        own in ``pool``, the ``reference`` solver)."""
-        if not self.config.gn_state or self.solver == "reference":
+        """Each geo encoder's Gauss-Newton step of the inliers, all encoders' alignments of a
+        batch in one batch of systems (``icp_step_joint``; None without ``gn_state``)."""
+        if not self.config.gn_state:
             return [None] * len(locals_)
         source = locals_[0][2][0]
         w = inliers.to(source.dtype)
         its = self.config.gn_iterations
         with section("gauss_newton"):
-            if self.solver in ("joint", "compiled"):
-                solve = icp_step_joint if self.solver == "joint" else compiled_icp_step_joint()
-                return solve(source, [jr[1] for _, _, jr in locals_], w, its, [jr[2] for _, _, jr in locals_])
-            return [icp_step_joint(source, [jr[1]], w, its, [jr[2]])[0] for _, _, jr in locals_]
+            return icp_step_joint(source, [jr[1] for _, _, jr in locals_], w, its, [jr[2] for _, _, jr in locals_])
 
     def kernel_layers(self) -> list[nn.Linear]:
         """The linear layers in the one order the compiled kernel reads them
@@ -280,7 +260,7 @@ class AgentNet(nn.Module):
             inliers = (seg_logits > 0).detach()
             inliers = inliers | ~inliers.any(1, keepdim=True)  # none predicted: use every point
             steps = self._solve(locals_, inliers)
-            states = [self.encoders[n].pool(la, jr, inliers, st)
+            states = [self.encoders[n].pool(la, inliers, st)
                       for n, (_, la, jr), st in zip(self.encoder_names, locals_, steps)]
             return states, seg_logits
         first_name = self.encoder_names[0]

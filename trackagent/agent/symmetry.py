@@ -15,7 +15,7 @@ import functools
 import numpy as np
 from scipy.spatial import cKDTree
 
-from trackagent.data.objects import ObjectModel, _surface_points
+from trackagent.data.objects import ObjectModel, surface_points
 from trackagent.data.paths import cache_root
 from trackagent.files import cached_arrays
 from trackagent.geometry import make_transform, rotation_angle, rotation_from_axis_angle
@@ -38,7 +38,7 @@ def _self_fit(model: ObjectModel, tolerance: float):
     diameter."""
     pts, centre = model.points, model.center
     tree = cKDTree(pts)
-    other = _surface_points(model.vertices, model.faces, len(pts), seed=model.obj_id + 7919)
+    other = surface_points(model.vertices, model.faces, len(pts), seed=model.obj_id + 7919)
     limit = float(tree.query(other, k=1)[0].mean()) + tolerance * model.diameter
     return lambda R: float(tree.query((pts - centre) @ R.T + centre, k=1)[0].mean()) < limit
 

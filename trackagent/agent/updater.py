@@ -3,7 +3,6 @@ network together, 10 iterations, argmax actions; per-iteration records for the t
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Sequence
 
@@ -20,7 +19,7 @@ from trackagent.agent.align import ObjectBank, apply_transform, clouds, refined_
 from trackagent.agent.geo import GridTarget, plane_terms, robust_weights
 from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.config import kernel_supports, use_kernel
-from trackagent.agent.network import SOLVERS, AgentNet
+from trackagent.agent.network import AgentNet
 from trackagent.files import shipped_path
 from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
@@ -62,13 +61,8 @@ class AgentUpdater:
         supported = kernel_supports(net.config) and type(net) is AgentNet
         self.kernel = use_kernel(self.device, supported) if kernel is None else bool(kernel) and supported
         """Run each frame's steps in the compiled kernel (``trackagent.agent.kernel``); False: the
-        torch forward with ``net.solver`` (``TRACKAGENT_SOLVER``), and always for a subclass of
-        ``AgentNet`` (its own ``forward``). ``kernel``: None = where ``use_kernel`` says."""
-        solver = os.environ.get("TRACKAGENT_SOLVER", "").strip()
-        if solver and solver != "kernel":  # the switch of every entry point (CLI, API): e.g. TRACKAGENT_SOLVER=joint
-            if solver not in SOLVERS:
-                raise ValueError(f"TRACKAGENT_SOLVER must be one of kernel, {', '.join(SOLVERS)}; got {solver!r}")
-            self.net.solver = solver
+        torch forward, and always for a subclass of ``AgentNet`` (its own ``forward``).
+        ``kernel``: None = where ``use_kernel`` says."""
 
     def reset(self) -> None:
         """Start a new sequence: reseed the point resampling, so every sequence's result is
@@ -84,9 +78,7 @@ class AgentUpdater:
         return updater
 
     def config_dict(self) -> dict:
-        solver = "kernel" if self.kernel else getattr(self.net, "solver", "joint")
-        return {"checkpoint": self.checkpoint, **self.config.to_dict(),
-                **({"solver": solver} if solver != "joint" else {})}
+        return {"checkpoint": self.checkpoint, **self.config.to_dict(), **({"solver": "kernel"} if self.kernel else {})}
 
     def _inputs(self, requests: Sequence[UpdateRequest]):
         src, prev, model, norms = [], [], [], []

@@ -194,7 +194,7 @@ def remove_stale_staging(folder: str | Path) -> list[Path]:
 
 
 @contextlib.contextmanager
-def _temp_sibling(target: Path) -> Iterator[Path]:
+def temp_sibling(target: Path) -> Iterator[Path]:
     """An empty hidden folder beside ``target``; removed on exit unless renamed away."""
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = _staging_name(target, "tmp")
@@ -206,7 +206,7 @@ def _temp_sibling(target: Path) -> Iterator[Path]:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _replace_dir(src: Path, dst: Path) -> None:
+def replace_dir(src: Path, dst: Path) -> None:
     """Move folder ``src`` to ``dst`` by rename, replacing an existing ``dst``."""
     if dst.exists():
         old = _staging_name(dst, "old")
@@ -217,14 +217,14 @@ def _replace_dir(src: Path, dst: Path) -> None:
         os.replace(src, dst)
 
 
-def _scene_dirs(split_dir: Path) -> dict[int, Path]:
+def scene_dirs(split_dir: Path) -> dict[int, Path]:
     """6-digit scene folders of a split folder, by scene id."""
     if not split_dir.is_dir():
         return {}
-    return {int(d.name): d for d in sorted(split_dir.iterdir()) if _SCENE_RE.fullmatch(d.name) and d.is_dir()}
+    return {int(d.name): d for d in sorted(split_dir.iterdir()) if SCENE_RE.fullmatch(d.name) and d.is_dir()}
 
 
-_SCENE_RE = re.compile(r"\d{6}")
+SCENE_RE = re.compile(r"\d{6}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -396,7 +396,7 @@ class BopDataset:
         if not self._split_dir.is_dir():
             raise BopError(f"split folder not found: {self._split_dir}; available: "
                            f"{', '.join(_split_candidates(self.root)) or 'none'}")
-        self._scene_paths = _scene_dirs(self._split_dir)
+        self._scene_paths = scene_dirs(self._split_dir)
         self._scenes: dict[int, BopScene] = {}
 
     root: Path
@@ -442,7 +442,7 @@ def _parse_instances(entries: object, infos: object, where: str) -> tuple[Object
 def _split_candidates(root: Path) -> list[str]:
     """Sub-folders of ``root`` (not ``models*``) that hold 6-digit scene folders."""
     return [d.name for d in sorted(root.iterdir())
-            if d.is_dir() and not d.name.startswith("models") and _scene_dirs(d)]
+            if d.is_dir() and not d.name.startswith("models") and scene_dirs(d)]
 
 
 def _detect_split(root: Path) -> str:
@@ -453,7 +453,7 @@ def _detect_split(root: Path) -> str:
         return splits[0]
     if splits:
         raise BopError(f"{root} holds several splits ({', '.join(splits)}); pass split=NAME")
-    hint = " (this looks like a split folder: pass its parent)" if _scene_dirs(root) else ""
+    hint = " (this looks like a split folder: pass its parent)" if scene_dirs(root) else ""
     raise BopError(f"no BOP split under {root}{hint}; expected ROOT/test/000048/scene_camera.json")
 
 
@@ -483,9 +483,9 @@ def write_scene(scene_dir: str | Path, frames: Iterable[SceneFrame], keyframes: 
     scene_dir = Path(scene_dir)
     if not depth_scale > 0:
         raise ValueError(f"depth_scale must be > 0 mm per unit, got {depth_scale}")
-    with _temp_sibling(scene_dir) as tmp:
+    with temp_sibling(scene_dir) as tmp:
         _write_scene_files(tmp, scene_dir, frames, keyframes, float(depth_scale))
-        _replace_dir(tmp, scene_dir)
+        replace_dir(tmp, scene_dir)
     log.info("wrote BOP scene %s", scene_dir)
 
 

@@ -22,11 +22,11 @@ from collections.abc import Callable
 from pathlib import Path, PurePosixPath
 
 from trackagent.data.bop import (
-    _SCENE_RE,
+    SCENE_RE,
     BopDataset,
-    _replace_dir,
-    _scene_dirs,
-    _temp_sibling,
+    replace_dir,
+    scene_dirs,
+    temp_sibling,
 )
 
 __all__ = ["DEFAULT_YCBV_URL", "DatasetError", "import_ycbv", "download"]
@@ -65,7 +65,7 @@ def import_ycbv(source: Path, dest: Path, scenes: list[int] | None = None) -> Pa
         raise DatasetError(f"source not found: {source}; pass a BOP folder (with test/000048/...) "
                            "or the ycbv_test_bop19.zip archive")
     wanted = None if scenes is None else {int(s) for s in scenes}
-    with _temp_sibling(dest) as tmp:
+    with temp_sibling(dest) as tmp:
         if source.is_dir():
             found = source
         else:
@@ -76,13 +76,13 @@ def import_ycbv(source: Path, dest: Path, scenes: list[int] | None = None) -> Pa
         _stage(split_dir, root, wanted, move=found is not source, source=source)
         _check_scenes(root)  # BopError on unreadable data, before anything lands in dest
         _commit(root, dest)
-    log.info("imported YCB-V scenes %s into %s", sorted(_scene_dirs(dest / SPLIT)), dest)
+    log.info("imported YCB-V scenes %s into %s", sorted(scene_dirs(dest / SPLIT)), dest)
     return dest
 
 
 def _scenes_in(split_dir: Path) -> dict[int, Path]:
     """Scene folders (6-digit name, with scene_camera.json) of a split folder, by id."""
-    return {i: d for i, d in _scene_dirs(split_dir).items() if (d / "scene_camera.json").is_file()}
+    return {i: d for i, d in scene_dirs(split_dir).items() if (d / "scene_camera.json").is_file()}
 
 
 def _find_split(folder: Path, source: Path) -> Path:
@@ -143,9 +143,9 @@ def _commit(root: Path, dest: Path) -> None:
         return
     (dest / SPLIT).mkdir(parents=True, exist_ok=True)
     for d in sorted((root / SPLIT).iterdir()):
-        _replace_dir(d, dest / SPLIT / d.name)
+        replace_dir(d, dest / SPLIT / d.name)
     if (root / "models").is_dir():
-        _replace_dir(root / "models", dest / "models")
+        replace_dir(root / "models", dest / "models")
 
 
 def _extract(archive: Path, out: Path, wanted: set[int] | None) -> None:
@@ -185,7 +185,7 @@ def _member_target(name: str, out: Path, wanted: set[int] | None) -> Path | None
     if not parts or PurePosixPath(name).is_absolute() or ".." in parts:
         return None
     for i, part in enumerate(parts[:-1]):
-        if _SCENE_RE.fullmatch(part):
+        if SCENE_RE.fullmatch(part):
             if wanted is not None and int(part) not in wanted:
                 return None
             if i + 1 < len(parts) - 1 and parts[i + 1] in _SKIPPED:

@@ -98,7 +98,7 @@ def _surface_samples(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int)
     return np.einsum("nk,nkd->nd", w, tri[f]), f
 
 
-def _surface_points(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
+def surface_points(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
     """Area-weighted uniform surface sampling with a fixed seed; (n, 3)."""
     return _surface_samples(vertices, faces, n, seed)[0]
 
@@ -123,7 +123,7 @@ def _make_model(obj_id: int, name: str, vertices: np.ndarray, faces: np.ndarray,
         faces=faces,
         diameter=float(diameter) if diameter else _diameter(vertices),
         symmetric=symmetric,
-        points=_surface_points(vertices, faces, MODEL_POINTS, seed=obj_id),
+        points=surface_points(vertices, faces, MODEL_POINTS, seed=obj_id),
     )
 
 

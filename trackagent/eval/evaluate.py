@@ -22,9 +22,9 @@ from trackagent.run.registry import load_updater
 from trackagent.run.rundir import recording_status, write_config
 from trackagent.run.sequence import (
     RunConfig,
-    _as_json,
-    _changed,
-    _frame_ids,
+    settings_json,
+    changed_settings,
+    run_frame_ids,
     plan_sequence,
     run_config_from_dict,
     tracker_settings,
@@ -84,7 +84,7 @@ def eval_config_from_dict(d: dict) -> EvalConfig:
 
 
 def _check_resumable(prev: dict, conf: dict, out: Path) -> None:
-    keys = _changed(prev, conf, ("eval", "resolved"))
+    keys = changed_settings(prev, conf, ("eval", "resolved"))
     if keys:
         raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
                         "repeat its command, or pass --overwrite to start afresh")
@@ -124,7 +124,7 @@ def evaluate(cfg: EvalConfig, out_dir: str | Path,
     if resume is not None:
         _check_resumable(resume, conf, out)
     if expect is not None:
-        diff = [n for n in cfg.trackers if expect.get("resolved", {}).get(n) != _as_json(conf["resolved"][n])]
+        diff = [n for n in cfg.trackers if expect.get("resolved", {}).get(n) != settings_json(conf["resolved"][n])]
         if diff:
             raise EvalError(f"the recorded run's settings of {', '.join(diff)} differ from what would run now "
                             "(a changed checkpoint or default?): compare config.json's \"resolved\" entries")
@@ -163,7 +163,7 @@ def check_evaluation(cfg: EvalConfig, executor=None) -> BopDataset:
     if missing:
         raise EvalError(f"scene(s) {missing} not in {dataset.root} (it has {dataset.scene_ids()})")
     for s in cfg.scenes:
-        _frame_ids(dataset.scene(s), cfg.run)
+        run_frame_ids(dataset.scene(s), cfg.run)
     try:
         parse_reinit_source(cfg.run.init)
     except (ValueError, BopError) as exc:

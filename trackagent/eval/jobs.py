@@ -23,7 +23,7 @@ from trackagent.errors import EvalError
 from trackagent.eval.executors import ExecutorSpec, JobFailure, run_jobs
 from trackagent.eval.worker_data import DatasetRef, dataset_ref, open_ref
 from trackagent.files import write_text_atomic
-from trackagent.run.registry import _stamp, load_updater
+from trackagent.run.registry import checkpoint_stamp, load_updater
 from trackagent.run.sequence import track_sequence
 from trackagent.score.records import RecordRow
 
@@ -58,7 +58,7 @@ class EvalJob:
 
     def spec(self) -> dict:
         return {"dataset": self.data.path, "data_mode": self.data.mode, "scene_id": self.scene_id,
-                "run": asdict(self.run), "checkpoint_stamp": _stamp(self.run.checkpoint)}
+                "run": asdict(self.run), "checkpoint_stamp": checkpoint_stamp(self.run.checkpoint)}
 
 
 class JobsFailed(RuntimeError):

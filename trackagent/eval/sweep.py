@@ -363,9 +363,13 @@ def run_sweep(cfg: SweepConfig, out_dir: str | Path,
     return rows
 
 
+TIMING_KEYS = ("ms_per_frame", "first_frame_ms")
+"""The summary fields that are wall times (they differ between any two runs)."""
+
+
 def sweep_outputs(out_dir: str | Path) -> dict:
     """``sweep.json`` and every setting's ``summary.json`` of a sweep directory, by relative
-    path, without the timings (``ms_per_frame``): what every executor must reproduce."""
+    path, without the timings (``TIMING_KEYS``): what every executor must reproduce."""
     out = Path(out_dir)
     files = [out / SWEEP_JSON, *sorted(out.glob("runs/*/summary.json"))]
     return {str(f.relative_to(out)): _without_timings(json.loads(f.read_text())) for f in files}
@@ -373,7 +377,7 @@ def sweep_outputs(out_dir: str | Path) -> dict:
 
 def _without_timings(obj):
     if isinstance(obj, dict):
-        return {k: _without_timings(v) for k, v in obj.items() if k != "ms_per_frame"}
+        return {k: _without_timings(v) for k, v in obj.items() if k not in TIMING_KEYS}
     if isinstance(obj, list):
         return [_without_timings(v) for v in obj]
     return obj

@@ -13,7 +13,7 @@ from trackagent.run.sequence import RunConfig, plan_sequence, run_plan
 from trackagent.score.records import (
     RecordRow,
     RunError,
-    _windows,
+    record_windows,
     find_records,
     read_records,
     since_last_reinit,
@@ -47,11 +47,11 @@ def failure_cases(rows: Sequence[RecordRow], add_threshold: float = 0.05) -> lis
     thr_mm = add_threshold * 1000
     for (oid, scene), mine in sorted(by_obj.items()):
         mine.sort(key=lambda r: r.index)
-        for w in _windows(mine, lambda r: r.add_mm > thr_mm):
+        for w in record_windows(mine, lambda r: r.add_mm > thr_mm):
             worst = max(r.add_mm for r in w)
             cases.append(FailureCase(oid, scene, "error", w[0].index, w[-1].index, w[0].im_id, w[-1].im_id,
                                      f"{len(w)} frames, max ADD {worst:.1f} mm"))
-        for w in _windows(mine, lambda r: r.event or ""):
+        for w in record_windows(mine, lambda r: r.event or ""):
             cases.append(FailureCase(oid, scene, w[0].event, w[0].index, w[-1].index, w[0].im_id,
                                      w[-1].im_id, f"{len(w)} frames"))
         for r in mine:

@@ -70,13 +70,13 @@ _UPDATERS: dict[tuple, object] = {}
 def load_updater(tracker: str, checkpoint: str | None = None):
     """This process's pose updater of (tracker, checkpoint), made once (reset by the
     tracker at every sequence). EvalError explains an unknown tracker or a missing / wrong checkpoint."""
-    key = (tracker, checkpoint, tuple(_stamp(checkpoint) or ()))
+    key = (tracker, checkpoint, tuple(checkpoint_stamp(checkpoint) or ()))
     if key not in _UPDATERS:
         _UPDATERS[key] = make_updater(tracker, checkpoint=checkpoint)
     return _UPDATERS[key]  # the tracker resets it at every sequence (``TrackingLoop.start``)
 
 
-def _stamp(path: str | None) -> list | None:
+def checkpoint_stamp(path: str | None) -> list | None:
     """Size and mtime of a checkpoint file: a retrained checkpoint is a different job."""
     try:
         st = os.stat(path) if path else None

@@ -19,7 +19,7 @@ from trackagent.data.bop import (
 )
 from trackagent.data.objects import ObjectModel, ycbv_object
 from trackagent.errors import EvalError
-from trackagent.files import _finite, _json_default, write_json
+from trackagent.files import json_finite, json_default, write_json
 from trackagent.run.config import FRAMES, RunConfig
 from trackagent.run.registry import make_updater
 from trackagent.run.rundir import (
@@ -61,7 +61,7 @@ class TrackRun:
     ms_per_frame: float
 
 
-def _frame_ids(scene, cfg: RunConfig) -> list[int]:
+def run_frame_ids(scene, cfg: RunConfig) -> list[int]:
     if cfg.frames not in FRAMES:
         raise EvalError(f"bad --frames {cfg.frames!r}: use {' or '.join(FRAMES)}")
     ids = scene.im_ids
@@ -111,7 +111,7 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
         scene = dataset.scene(scene_id)
     except BopError as exc:
         raise EvalError(str(exc)) from None
-    ids = _frame_ids(scene, cfg)
+    ids = run_frame_ids(scene, cfg)
     annotated = scene.obj_ids()
     obj_ids = list(cfg.objects) if cfg.objects else annotated
     unknown = [o for o in obj_ids if o not in annotated and not (models and o in models)]
@@ -180,16 +180,16 @@ def run_config_from_dict(d: dict) -> RunConfig:
     return RunConfig(**d, tracker_config=tc)
 
 
-def _as_json(obj):
+def settings_json(obj):
     """``obj`` as it reads back from a JSON file (tuples -> lists, NaN -> None ...)."""
 
 
-    return json.loads(json.dumps(_finite(obj), default=_json_default))
+    return json.loads(json.dumps(json_finite(obj), default=json_default))
 
 
-def _changed(prev: dict, conf: dict, keys: Sequence[str]) -> list[str]:
+def changed_settings(prev: dict, conf: dict, keys: Sequence[str]) -> list[str]:
     """The ``keys`` whose recorded value in ``prev`` differs from ``conf``'s."""
-    return [k for k in keys if prev.get(k) != _as_json(conf.get(k))]
+    return [k for k in keys if prev.get(k) != settings_json(conf.get(k))]
 
 
 def _resume_state(rows: Sequence[RecordRow], obj_ids: Sequence[int]):
@@ -231,7 +231,7 @@ def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: b
     path = out / "records.csv"
     if resume:
         prev = read_config(out) or {}
-        keys = _changed(prev, conf, ("run", "updater", "dataset", "scene_id", "objects"))
+        keys = changed_settings(prev, conf, ("run", "updater", "dataset", "scene_id", "objects"))
         if keys:
             raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
                             "repeat its command, or pass --overwrite to start afresh")

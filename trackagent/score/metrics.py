@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from trackagent.data.objects import _surface_points
+from trackagent.data.objects import surface_points
 from trackagent.geometry import transform_points
 
 __all__ = ["add_error", "adi_error", "pose_errors_mm", "add_s_errors", "auc", "auc_scores", "vocap_auc", "auc_curve", "evaluation_points",
@@ -84,7 +84,7 @@ def evaluation_points(model) -> np.ndarray:
     """(EVAL_POINTS, 3) metric points of an ``ObjectModel``, metres: area-uniform surface
     samples with a fixed seed per object (cached per model)."""
 
-    pts = _surface_points(model.vertices, model.faces, EVAL_POINTS, seed=10_000 + int(model.obj_id))
+    pts = surface_points(model.vertices, model.faces, EVAL_POINTS, seed=10_000 + int(model.obj_id))
     pts.setflags(write=False)
     return pts
 

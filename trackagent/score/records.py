@@ -201,7 +201,7 @@ def since_last_reinit(rows: Sequence[RecordRow], upto: int) -> int:
     return n
 
 
-def _windows(rows: Sequence[RecordRow], pred):
+def record_windows(rows: Sequence[RecordRow], pred):
     """Maximal runs of consecutive rows (by index) for which ``pred`` holds."""
     for flag, grp in groupby(rows, key=pred):
         grp = list(grp)

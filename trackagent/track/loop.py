@@ -33,6 +33,7 @@ from trackagent.score.quality import STEP_WINDOW, SurfaceIndex, detector_signals
 from trackagent.timing import section
 from trackagent.track.config import TrackerConfig
 from trackagent.track.detector import LossDetector
+from trackagent.track.plausibility import depth_agreement
 from trackagent.track.policies import AutoTrigger
 from trackagent.track.reinit import GtSource, ReinitPolicy, ReinitSource
 from trackagent.track.tracing import (
@@ -50,7 +51,7 @@ __all__ = ["TrackerConfig", "TrackingLoop"]
 log = logging.getLogger("trackagent")
 
 
-def _light(rec: FrameRecord) -> FrameRecord:
+def light_record(rec: FrameRecord) -> FrameRecord:
     """The record without its arrays (segments, images)."""
     objs = tuple(replace(o, segment=None, segment_inliers=None, prev_segment=None) for o in rec.objects)
     return replace(rec, objects=objs, rendered_ids=None, visible_ids=None)
@@ -231,7 +232,7 @@ class TrackingLoop:
         try:
             for frame in frames:
                 rec = session.step(frame)
-                records.append(rec if self.config.history_arrays else _light(rec))
+                records.append(rec if self.config.history_arrays else light_record(rec))
         finally:
             session.close()
         return records
@@ -252,8 +253,6 @@ class TrackingLoop:
         (``track.plausibility.DepthAgreement``), rendered at the masks' resolution and compared
         with the depth sampled to it. Call it before the first ``step``: it renders, and a mask
         pass submitted at the end of a frame must be the renderer's next result."""
-        from trackagent.track.plausibility import depth_agreement
-
         keyed = [(oid, np.asarray(T, dtype=np.float64)) for oid, T in poses.items() if T is not None]
         if not keyed:
             return {}

@@ -43,7 +43,8 @@ from trackagent.agent.network import AgentNet
 from trackagent.agent.updater import AgentUpdater
 from trackagent.data.bop import BopDataset
 from trackagent.data.objects import YCBV_IDS, ycbv_object
-from trackagent.data.synth import SynthConfig, _synth_plan
+from trackagent.data.synth import SynthConfig
+from trackagent.data.synth.scenes import synth_plan
 from trackagent.files import atomic_path
 from trackagent.geometry import invert_transform, perturb_transform, rotation_angle
 from trackagent.score.metrics import add_error
@@ -120,7 +121,7 @@ def _probe_scene_ids(synth: SynthConfig, objects: tuple[int, ...], max_scenes: i
     ids = []
     for k in range(1, max_scenes + 1):
         sid = PROBE_SCENE_BASE + k
-        shown = set(int(o) for o in _synth_plan(synth, sid).obj_ids)
+        shown = set(int(o) for o in synth_plan(synth, sid).obj_ids)
         if cover_only and not (shown & set(objects)) - seen:
             continue
         ids.append(sid)

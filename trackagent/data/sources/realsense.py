@@ -23,7 +23,7 @@ from PIL import Image
 from trackagent.data.frame import Frame
 from trackagent.data.sources.base import SourceError, make_frame
 from trackagent.data.sources.intrinsics import read_intrinsics
-from trackagent.data.sources.rosbag import _typestore
+from trackagent.data.sources.rosbag import bag_typestore
 
 __all__ = ["RealSenseSource", "frame_from_realsense", "write_realsense_recording"]
 
@@ -67,7 +67,7 @@ def read_db3_recording(path: str | Path) -> Iterator[tuple[np.ndarray, float, np
     ``key=value;`` string with the frame number and its timestamp (ms);
     ``.../option/Depth_Units/value`` the units. The SDK's ``pipeline`` playback of such a file
     dropped its last frame in 3 of 20 plays here; this reader returns every recorded frame."""
-    ts = _typestore()
+    ts = bag_typestore()
     con = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
     try:
         topics = {name: (tid, typ) for tid, name, typ in con.execute("SELECT id, name, type FROM topics")}

@@ -32,7 +32,7 @@ IMAGE = "sensor_msgs/msg/Image"
 INFO = "sensor_msgs/msg/CameraInfo"
 
 
-def _typestore(ros1: bool = False):
+def bag_typestore(ros1: bool = False):
     from rosbags.typesys import (  # local: rosbags only for bag sources
         Stores,
         get_typestore,
@@ -76,7 +76,7 @@ class RosbagSource:
         from rosbags.highlevel import AnyReader  # local: rosbags only for bag sources
 
         try:
-            reader = AnyReader(_reader_paths(self.path), default_typestore=_typestore())
+            reader = AnyReader(_reader_paths(self.path), default_typestore=bag_typestore())
             reader.open()
         except Exception as exc:  # rosbags raises its own error types per format
             raise SourceError(f"{self.path}: not a readable ROS 1 / ROS 2 bag or MCAP file ({exc})") from None
@@ -168,7 +168,7 @@ def write_depth_bag(path: str | Path, depths_m: Sequence[np.ndarray], K: np.ndar
     ``encoding`` 16UC1 (mm) or 32FC1 (m); ``info=False`` leaves CameraInfo out (tests)."""
     path = Path(path)
     ros1 = fmt == "ros1"
-    ts = _typestore(ros1)
+    ts = bag_typestore(ros1)
     T = ts.types
     Image, Info = T[IMAGE], T[INFO]
     Header, Time, Roi = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"], T["sensor_msgs/msg/RegionOfInterest"]

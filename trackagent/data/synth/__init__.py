@@ -18,16 +18,14 @@ GT-rendered depth: the statistics the noise model is calibrated on).
 Everything is metres / radians internally; BOP's millimetres only appear in ``bop``.
 """
 
-from trackagent.data.synth.background import BackgroundConfig, _affine, _background, _Part, _unit_meshes
-from trackagent.data.synth.camera import _k_matrix, _keyframes, _look_at, _smooth_wave, camera_path, read_tum_path, scale_intrinsics
-from trackagent.data.synth.config import _TEST_SCENES, _TRAIN_SCENES, DEPTH_SCALE, YCBV_K, Progress, ReplicaConfig, SynthConfig
-from trackagent.data.synth.frames import _aabb_corners, _count_mesh, _FrameRenderer, _Job, _rendered_frames, _ScenePlan
-from trackagent.data.synth.layout import _footprint, _hull_vertices, _layout, _overlap, _place, _rot_z, _stable_rotations, fit_support_plane
-from trackagent.data.synth.noise import NOISE_PRESETS, NoiseConfig, _blob_field, _edge_band, _extremum3, _normals_cos, _projector_shadow, apply_depth_noise
-from trackagent.data.synth.manifest import MANIFEST_NAME, SCENE_STATES, _write_manifest, read_manifest, scene_status
-from trackagent.data.synth.replica import _replica_ids, _replica_plan, _replica_task_plan, _up_hint, make_replica, replica_scene_status
-from trackagent.data.synth.scenes import _scene_objects, _synth_plan, generate_synth, synth_scene_frames, synth_scene_status, with_camera_motion
-from trackagent.data.synth.writer import _auto_workers, _init_worker, _PlanTask, _render_in_processes, _render_scenes, _scene_worker, _write_scenes, log
+from trackagent.data.synth.background import BackgroundConfig
+from trackagent.data.synth.camera import camera_path, read_tum_path, scale_intrinsics
+from trackagent.data.synth.config import DEPTH_SCALE, YCBV_K, Progress, ReplicaConfig, SynthConfig
+from trackagent.data.synth.layout import fit_support_plane
+from trackagent.data.synth.noise import NOISE_PRESETS, NoiseConfig, apply_depth_noise
+from trackagent.data.synth.manifest import MANIFEST_NAME, SCENE_STATES, read_manifest, scene_status
+from trackagent.data.synth.replica import make_replica, replica_scene_status
+from trackagent.data.synth.scenes import generate_synth, synth_scene_frames, synth_scene_status, with_camera_motion
 
 __all__ = [
     "NoiseConfig",

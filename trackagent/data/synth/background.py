@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from trackagent.data.synth.layout import _place, _rot_z
+from trackagent.data.synth.layout import place_footprint, rot_z
 from trackagent.geometry import make_transform
 
 __all__ = ["BackgroundConfig"]
@@ -38,7 +38,7 @@ class BackgroundConfig:
 
 
 @dataclass(frozen=True, eq=False)
-class _Part:
+class Part:
     """A background primitive: a unit mesh under an affine ``world_from_part`` (scaled)."""
 
     key: str
@@ -47,7 +47,7 @@ class _Part:
     """False when it cannot hide an object: support planes seen from above, a wall behind."""
 
 
-def _unit_meshes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def unit_meshes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Unit primitives: box and cylinder with base at z = 0 (1 x 1 x 1), quad in z = 0."""
     import trimesh  # local: trimesh (~0.3 s to import) only for mesh I/O
 
@@ -68,8 +68,8 @@ def _affine(R: np.ndarray, t: np.ndarray, scale: Sequence[float]) -> np.ndarray:
     return T
 
 
-def _background(rng: np.random.Generator, cfg: BackgroundConfig, obstacles: list[np.ndarray],
-                cam_xy: np.ndarray) -> list[_Part]:
+def make_background(rng: np.random.Generator, cfg: BackgroundConfig, obstacles: list[np.ndarray],
+                cam_xy: np.ndarray) -> list[Part]:
     """Floor, table, clutter and an optional back wall, in the table frame (z up, top z = 0).
 
     ``obstacles``: footprints (M, 2) of the objects; ``cam_xy`` (N, 2) camera positions
@@ -78,15 +78,15 @@ def _background(rng: np.random.Generator, cfg: BackgroundConfig, obstacles: list
     pts = np.concatenate(obstacles)
     centre = 0.5 * (pts.min(0) + pts.max(0))
     r_obj = float(np.linalg.norm(pts - centre, axis=1).max())
-    floor = _Part("prim:quad", _affine(np.eye(3), [0, 0, -cfg.table_height_m], (20.0, 20.0, 1.0)), False)
-    parts: list[_Part] = []
+    floor = Part("prim:quad", _affine(np.eye(3), [0, 0, -cfg.table_height_m], (20.0, 20.0, 1.0)), False)
+    parts: list[Part] = []
 
     l0, l1, w0, w1 = cfg.table_size_m
     size = np.maximum([rng.uniform(l0, l1), rng.uniform(w0, w1)], 2 * r_obj + 0.1)
-    R_tab = _rot_z(rng.uniform(-np.pi, np.pi))
+    R_tab = rot_z(rng.uniform(-np.pi, np.pi))
     slack = np.maximum(size / 2 - r_obj - 0.05, 0.0)
     t_centre = centre + R_tab[:2, :2] @ (rng.uniform(-1, 1, 2) * slack)
-    parts.append(_Part("prim:quad", _affine(R_tab, [*t_centre, 0.0], (*size, 1.0)), False))
+    parts.append(Part("prim:quad", _affine(R_tab, [*t_centre, 0.0], (*size, 1.0)), False))
 
     def on_table(poly: np.ndarray) -> bool:
         return bool(np.all(np.abs((poly - t_centre) @ R_tab[:2, :2]) < size / 2))
@@ -101,12 +101,12 @@ def _background(rng: np.random.Generator, cfg: BackgroundConfig, obstacles: list
         sy = sy if is_box else sx
         h = rng.uniform(*cfg.clutter_height_m)
         fp = square * [sx, sy] if is_box else circle * sx
-        spot = _place(rng, fp, placed, centre, r_obj + cfg.clutter_ring_m, 2 * cfg.margin_m, inside=on_table)
+        spot = place_footprint(rng, fp, placed, centre, r_obj + cfg.clutter_ring_m, 2 * cfg.margin_m, inside=on_table)
         if spot is not None:
             yaw, xy, poly = spot
             placed.append(poly)
-            parts.append(_Part("prim:box" if is_box else "prim:cylinder",
-                               _affine(_rot_z(yaw), [*xy, 0.0], (sx, sy, h)), True))
+            parts.append(Part("prim:box" if is_box else "prim:cylinder",
+                               _affine(rot_z(yaw), [*xy, 0.0], (sx, sy, h)), True))
 
     toward = cam_xy.mean(0) - centre if len(cam_xy) else np.zeros(2)
     if rng.random() < cfg.wall_prob and np.linalg.norm(toward) > 1e-6:
@@ -117,5 +117,5 @@ def _background(rng: np.random.Generator, cfg: BackgroundConfig, obstacles: list
             height = 2.5
             origin = [*(centre - dist * a), -cfg.table_height_m + height / 2]
             # Every object is on the cameras' side of the wall plane: it can never hide one.
-            parts.append(_Part("prim:quad", _affine(R, origin, (4.0, height, 1.0)), False))
+            parts.append(Part("prim:quad", _affine(R, origin, (4.0, height, 1.0)), False))
     return parts + [floor]  # drawn last: mostly hidden, so early depth test rejects it

@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 __all__ = ["scale_intrinsics", "camera_path", "read_tum_path"]
 
 
-def _k_matrix(fx_fy_cx_cy: Sequence[float]) -> np.ndarray:
+def k_matrix(fx_fy_cx_cy: Sequence[float]) -> np.ndarray:
     fx, fy, cx, cy = fx_fy_cx_cy
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
@@ -71,7 +71,7 @@ def camera_path(rng: np.random.Generator, n_frames: int, target: np.ndarray, cfg
     return np.stack([_look_at(pos[i], look[i], roll[i]) for i in range(n_frames)])
 
 
-def _keyframes(rng: np.random.Generator, im_ids: Sequence[int], gap: tuple[int, int]) -> list[int]:
+def pick_keyframes(rng: np.random.Generator, im_ids: Sequence[int], gap: tuple[int, int]) -> list[int]:
     """The first id, then ids at random gaps in ``gap`` (inclusive)."""
     out, k = [], 0
     while k < len(im_ids):

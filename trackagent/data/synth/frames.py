@@ -1,4 +1,4 @@
-"""A scene as a render plan (``_ScenePlan`` of per-frame ``_Job``s) and the renderer that turns
+"""A scene as a render plan (``ScenePlan`` of per-frame ``RenderJob``s) and the renderer that turns
 it into noisy ``SceneFrame``s with masks and visib_fract."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 from trackagent.data.bop import SceneFrame
 from trackagent.data.frame import CameraInfo, ObjectAnnotation
 from trackagent.data.objects import decimated_mesh, ycbv_object
-from trackagent.data.synth.background import _Part, _unit_meshes
+from trackagent.data.synth.background import Part, unit_meshes
 from trackagent.data.synth.config import DEPTH_SCALE
 from trackagent.data.synth.noise import NoiseConfig, apply_depth_noise
 from trackagent.geometry import transform_points
@@ -19,7 +19,7 @@ from trackagent.render import Renderer
 
 
 @dataclass(frozen=True, eq=False)
-class _Job:
+class RenderJob:
     """One frame to render: GT objects are (obj_id, cam_from_model (4, 4)) in GT order."""
 
     im_id: int
@@ -29,12 +29,12 @@ class _Job:
 
 
 @dataclass(frozen=True, eq=False)
-class _ScenePlan:
+class ScenePlan:
     """Everything needed to render one scene; ``noise_seed`` spawns one stream per image."""
 
     scene_id: int
-    jobs: list[_Job]
-    parts: list[_Part]
+    jobs: list[RenderJob]
+    parts: list[Part]
     keyframes: list[int] | None
     obj_ids: list[int]
     noise_seed: np.random.SeedSequence
@@ -52,7 +52,7 @@ def _aabb_corners(vertices: np.ndarray) -> np.ndarray:
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
-class _FrameRenderer:
+class FrameRenderer:
     """Renders GT objects + background parts into clean-depth ``SceneFrame``s."""
 
     def __init__(self, width: int, height: int):
@@ -60,7 +60,7 @@ class _FrameRenderer:
         self.renderer = Renderer(width, height)
         self.size = (width, height)
         self.corners: dict[Hashable, np.ndarray] = {}
-        for key, (v, f) in _unit_meshes().items():
+        for key, (v, f) in unit_meshes().items():
             self.renderer.add_mesh(key, v, f)
             self.corners[key] = _aabb_corners(v)
 
@@ -97,7 +97,7 @@ class _FrameRenderer:
                 and b[4] < a[5] for j, b in enumerate(rects)))
         return out
 
-    def frame(self, job: _Job, parts: Sequence[_Part]) -> tuple[SceneFrame, np.ndarray]:
+    def frame(self, job: RenderJob, parts: Sequence[Part]) -> tuple[SceneFrame, np.ndarray]:
         """Render one frame: depth (exact), visible masks from the instance map, and
         visib_fract = visible / unoccluded pixels (the object rendered alone with a 2k-face
         decimated mesh: about 1 % fewer pixels than the full mesh, so slightly high).
@@ -122,7 +122,7 @@ class _FrameRenderer:
                           masks_visib=masks), out.incidence
 
 
-def _rendered_frames(fr: _FrameRenderer, plan: _ScenePlan, noise: NoiseConfig | None,
+def rendered_frames(fr: FrameRenderer, plan: ScenePlan, noise: NoiseConfig | None,
                      on_frame: Callable[[], None]) -> Iterator[SceneFrame]:
     """Render the plan's frames and apply the sensor model (one random stream per image,
     so a frame's noise does not depend on which other frames are rendered).

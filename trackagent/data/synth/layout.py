@@ -15,13 +15,13 @@ from trackagent.geometry import make_transform
 __all__ = ["fit_support_plane"]
 
 
-def _rot_z(angle: float) -> np.ndarray:
+def rot_z(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 @functools.lru_cache(maxsize=64)
-def _hull_vertices(obj_id: int) -> np.ndarray:
+def hull_vertices(obj_id: int) -> np.ndarray:
     """(M, 3) convex-hull vertices of a YCB-V model, metres (cheap stand-in for the mesh)."""
     v = ycbv_object(obj_id).vertices
     return v[ConvexHull(v).vertices]
@@ -40,7 +40,7 @@ def _stable_rotations(obj_id: int) -> tuple[np.ndarray, np.ndarray]:
 
     model = ycbv_object(obj_id)
     mesh = trimesh.Trimesh(model.vertices, model.faces, process=False)
-    hull_pts = _hull_vertices(obj_id)
+    hull_pts = hull_vertices(obj_id)
     com = mesh.center_mass if mesh.is_watertight else trimesh.convex.convex_hull(hull_pts).center_mass
     snapped = np.unique(np.round(hull_pts / 0.003), axis=0) * 0.003
     transforms, probs = trimesh.poses.compute_stable_poses(trimesh.convex.convex_hull(snapped), center_mass=com)
@@ -51,7 +51,7 @@ def _stable_rotations(obj_id: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(transforms)[keep, :3, :3], probs
 
 
-def _footprint(pts_xy: np.ndarray) -> np.ndarray:
+def footprint_hull(pts_xy: np.ndarray) -> np.ndarray:
     """(M, 2) convex polygon (counter-clockwise) of (N, 2) points."""
     return pts_xy[ConvexHull(pts_xy).vertices]
 
@@ -72,7 +72,7 @@ def _overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
     return True
 
 
-def _place(rng: np.random.Generator, footprint: np.ndarray, placed: list[np.ndarray], centre: np.ndarray,
+def place_footprint(rng: np.random.Generator, footprint: np.ndarray, placed: list[np.ndarray], centre: np.ndarray,
            radius: float, margin: float, inside=None, tries: int = 200, grow: float = 0.0):
     """Rejection-sample a yaw and an xy position for ``footprint`` (M, 2, centred) in a disk
     of ``radius`` metres (growing by ``grow`` every 20 tries) around ``centre``, clear of
@@ -82,7 +82,7 @@ def _place(rng: np.random.Generator, footprint: np.ndarray, placed: list[np.ndar
         yaw = rng.uniform(-np.pi, np.pi)
         rho, phi = r * np.sqrt(rng.random()), rng.uniform(-np.pi, np.pi)
         xy = centre + rho * np.array([np.cos(phi), np.sin(phi)])
-        poly = footprint @ _rot_z(yaw)[:2, :2].T + xy
+        poly = footprint @ rot_z(yaw)[:2, :2].T + xy
         if inside is not None and not inside(poly):
             continue
         if not any(_overlap(poly, p, margin) for p in placed):
@@ -90,23 +90,23 @@ def _place(rng: np.random.Generator, footprint: np.ndarray, placed: list[np.ndar
     return None
 
 
-def _layout(rng: np.random.Generator, obj_ids: Sequence[int], margin: float) -> list[tuple[int, np.ndarray]]:
+def object_layout(rng: np.random.Generator, obj_ids: Sequence[int], margin: float) -> list[tuple[int, np.ndarray]]:
     """Stable, non-overlapping resting poses on the table: [(obj_id, world_from_model)]."""
     items = []
     for oid in obj_ids:
         rots, probs = _stable_rotations(oid)
         R = rots[rng.choice(len(rots), p=probs)]
-        fp = _footprint((_hull_vertices(oid) @ R.T)[:, :2])
+        fp = footprint_hull((hull_vertices(oid) @ R.T)[:, :2])
         c = 0.5 * (fp.min(0) + fp.max(0))
         items.append((oid, R, fp - c, c))
     items.sort(key=lambda it: -np.ptp(it[2], axis=0).prod())  # largest footprint first
     placed, poses = [], {}
     for oid, R, fp, c in items:
-        spot = _place(rng, fp, placed, np.zeros(2), 0.06, margin, tries=600, grow=0.015)
+        spot = place_footprint(rng, fp, placed, np.zeros(2), 0.06, margin, tries=600, grow=0.015)
         if spot is None:  # pragma: no cover - the disk grows to 0.5 m
             raise RuntimeError(f"could not place object {oid} without overlap (600 tries)")
         yaw, xy, poly = spot
-        Rz = _rot_z(yaw)
+        Rz = rot_z(yaw)
         t = np.append(xy, 0.0) - Rz @ np.append(c, 0.0)
         t[2] = -(ycbv_object(oid).vertices @ R[2]).min()  # the lowest vertex touches z = 0
         placed.append(poly)

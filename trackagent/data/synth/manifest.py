@@ -78,7 +78,7 @@ def scene_status(split_dir: str | Path, kind: str, config: dict, scenes: dict[in
     return out
 
 
-def _write_manifest(split_dir: Path, kind: str, config: dict, scenes: dict[int, dict],
+def write_manifest(split_dir: Path, kind: str, config: dict, scenes: dict[int, dict],
                     pending: dict[int, dict] | None = None) -> None:
     """Record finished ``scenes`` (id -> extra entry fields) in ROOT/<split>/synth_config.json
     and drop them from its pending list; ``pending`` adds the scenes a generation is about to

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from trackagent.data.bop import BopError, BopScene
-from trackagent.data.synth.background import _background, _Part
+from trackagent.data.synth.background import make_background, Part
 from trackagent.data.synth.camera import scale_intrinsics
 from trackagent.data.synth.config import Progress, ReplicaConfig
-from trackagent.data.synth.frames import _Job, _ScenePlan
-from trackagent.data.synth.layout import _footprint, _hull_vertices, fit_support_plane
+from trackagent.data.synth.frames import RenderJob, ScenePlan
+from trackagent.data.synth.layout import footprint_hull, hull_vertices, fit_support_plane
 from trackagent.data.synth.manifest import scene_status
-from trackagent.data.synth.writer import _SceneSpec, _write_scenes
+from trackagent.data.synth.writer import SceneSpec, write_scenes
 from trackagent.geometry import invert_transform, transform_points
 
 __all__ = ["make_replica", "replica_scene_status"]
@@ -42,7 +42,7 @@ def _up_hint(centre: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
     return to_cam
 
 
-def _replica_plan(src: BopScene, ids: list[int], cfg: ReplicaConfig) -> _ScenePlan:
+def _replica_plan(src: BopScene, ids: list[int], cfg: ReplicaConfig) -> ScenePlan:
     """Real poses and cameras of ``ids``, a table fitted under the objects, clutter."""
     cams = {}
     for im in ids:
@@ -56,36 +56,36 @@ def _replica_plan(src: BopScene, ids: list[int], cfg: ReplicaConfig) -> _ScenePl
         world_from_cam = invert_transform(cams[im].cam_from_world)
         for a in src.gt(im):
             per_obj.setdefault(a.obj_id, []).append(
-                transform_points(world_from_cam @ a.cam_from_model, _hull_vertices(a.obj_id)))
+                transform_points(world_from_cam @ a.cam_from_model, hull_vertices(a.obj_id)))
     if not per_obj:
         raise BopError(f"{src.path / 'scene_gt.json'} has no object poses for the selected frames")
     pts = [np.concatenate(v) for v in per_obj.values()]
     cam_pos = np.stack([invert_transform(c.cam_from_world)[:3, 3] for c in cams.values()])
     world_from_table = fit_support_plane(pts, _up_hint(np.concatenate(pts).mean(0), cam_pos))
     table_from_world = invert_transform(world_from_table)
-    footprints = [_footprint(transform_points(table_from_world, p)[:, :2]) for p in pts]
+    footprints = [footprint_hull(transform_points(table_from_world, p)[:, :2]) for p in pts]
     cam_xy = transform_points(table_from_world, cam_pos)[:, :2]
     ss_bg, ss_noise = np.random.SeedSequence([cfg.seed, 2, src.scene_id]).spawn(2)
-    parts = [_Part(p.key, world_from_table @ p.world_from_part, p.occluder)
-             for p in _background(np.random.default_rng(ss_bg), cfg.background, footprints, cam_xy)]
-    jobs = [_Job(im, scale_intrinsics(cams[im].K, cfg.source_size, cfg.size), cams[im].cam_from_world,
+    parts = [Part(p.key, world_from_table @ p.world_from_part, p.occluder)
+             for p in make_background(np.random.default_rng(ss_bg), cfg.background, footprints, cam_xy)]
+    jobs = [RenderJob(im, scale_intrinsics(cams[im].K, cfg.source_size, cfg.size), cams[im].cam_from_world,
                  tuple((a.obj_id, a.cam_from_model) for a in src.gt(im))) for im in ids]
     keyframes = sorted(set(src.keyframes or []) & set(ids)) or None
-    return _ScenePlan(src.scene_id, jobs, parts, keyframes, sorted(per_obj), ss_noise)
+    return ScenePlan(src.scene_id, jobs, parts, keyframes, sorted(per_obj), ss_noise)
 
 
-def _replica_task_plan(path: str, scene_id: int, ids: list[int], cfg: ReplicaConfig) -> _ScenePlan:
+def _replica_task_plan(path: str, scene_id: int, ids: list[int], cfg: ReplicaConfig) -> ScenePlan:
     return _replica_plan(BopScene(Path(path), scene_id), ids, cfg)
 
 
-def _replica_specs(poses_dirs: Sequence[str | Path], cfg: ReplicaConfig) -> list[_SceneSpec]:
+def _replica_specs(poses_dirs: Sequence[str | Path], cfg: ReplicaConfig) -> list[SceneSpec]:
     specs = []
     for d in map(Path, poses_dirs):
         if not d.name.isdigit():
             raise BopError(f"{d}: the folder name must be the scene id (e.g. 000048)")
         src = BopScene(d, int(d.name))
         ids = _replica_ids(src, cfg)
-        specs.append(_SceneSpec(src.scene_id, (_replica_task_plan, (str(src.path), src.scene_id, ids, cfg)), len(ids),
+        specs.append(SceneSpec(src.scene_id, (_replica_task_plan, (str(src.path), src.scene_id, ids, cfg)), len(ids),
                                 {"source": str(src.path.resolve()), "frames": len(ids)}))
     return specs
 
@@ -102,7 +102,7 @@ def make_replica(poses_dirs: Sequence[str | Path], out_root: str | Path, cfg: Re
     config is kept. ``progress`` and ``workers`` as there. Returns the scene ids.
     """
     cfg = cfg or ReplicaConfig()
-    return _write_scenes(Path(out_root), cfg.split, "replica", asdict(cfg), _replica_specs(poses_dirs, cfg), cfg.size,
+    return write_scenes(Path(out_root), cfg.split, "replica", asdict(cfg), _replica_specs(poses_dirs, cfg), cfg.size,
                          cfg.noise_model if cfg.noise else None, progress, workers)
 
 

@@ -11,23 +11,23 @@ import numpy as np
 
 from trackagent.data.bop import SceneFrame
 from trackagent.data.objects import YCBV_IDS, ycbv_test_scenes
-from trackagent.data.synth.background import _background
+from trackagent.data.synth.background import make_background
 from trackagent.data.synth.camera import (
-    _k_matrix,
-    _keyframes,
+    k_matrix,
+    pick_keyframes,
     camera_path,
     scale_intrinsics,
 )
 from trackagent.data.synth.config import Progress, SynthConfig
 from trackagent.data.synth.frames import (
-    _FrameRenderer,
-    _Job,
-    _rendered_frames,
-    _ScenePlan,
+    FrameRenderer,
+    RenderJob,
+    rendered_frames,
+    ScenePlan,
 )
-from trackagent.data.synth.layout import _footprint, _hull_vertices, _layout
+from trackagent.data.synth.layout import footprint_hull, hull_vertices, object_layout
 from trackagent.data.synth.manifest import scene_status
-from trackagent.data.synth.writer import _SceneSpec, _write_scenes
+from trackagent.data.synth.writer import SceneSpec, write_scenes
 from trackagent.geometry import invert_transform, transform_points
 
 __all__ = ["generate_synth", "synth_scene_status", "synth_scene_frames", "with_camera_motion"]
@@ -40,27 +40,27 @@ def _scene_objects(cfg: SynthConfig, scene_id: int, rng: np.random.Generator) ->
     return sorted(int(i) for i in rng.choice(YCBV_IDS, size=min(n, len(YCBV_IDS)), replace=False))
 
 
-def _synth_plan(cfg: SynthConfig, scene_id: int) -> _ScenePlan:
+def synth_plan(cfg: SynthConfig, scene_id: int) -> ScenePlan:
     """Layout, camera path, background and keyframes of one synthetic scene."""
     split_code = 0 if cfg.split == "test" else 1
     s_layout, s_path, s_bg, s_noise, s_keys = np.random.SeedSequence([cfg.seed, split_code, scene_id]).spawn(5)
     rng = np.random.default_rng(s_layout)
-    objects = _layout(rng, _scene_objects(cfg, scene_id, rng), cfg.background.margin_m)
-    world_pts = [transform_points(T, _hull_vertices(oid)) for oid, T in objects]
+    objects = object_layout(rng, _scene_objects(cfg, scene_id, rng), cfg.background.margin_m)
+    world_pts = [transform_points(T, hull_vertices(oid)) for oid, T in objects]
     allpts = np.concatenate(world_pts)
     cams = camera_path(np.random.default_rng(s_path), cfg.frames, 0.5 * (allpts.min(0) + allpts.max(0)), cfg)
     cam_xy = np.stack([invert_transform(T)[:2, 3] for T in cams])
-    parts = _background(np.random.default_rng(s_bg), cfg.background,
-                        [_footprint(p[:, :2]) for p in world_pts], cam_xy)
-    K = scale_intrinsics(_k_matrix(cfg.intrinsics), cfg.intrinsics_size, (cfg.width, cfg.height))
+    parts = make_background(np.random.default_rng(s_bg), cfg.background,
+                        [footprint_hull(p[:, :2]) for p in world_pts], cam_xy)
+    K = scale_intrinsics(k_matrix(cfg.intrinsics), cfg.intrinsics_size, (cfg.width, cfg.height))
     im_ids = list(range(1, cfg.frames + 1))
-    jobs = [_Job(im, K, T, tuple((oid, T @ P) for oid, P in objects)) for im, T in zip(im_ids, cams)]
-    keyframes = _keyframes(np.random.default_rng(s_keys), im_ids, cfg.keyframe_gap)
-    return _ScenePlan(scene_id, jobs, parts, keyframes, [oid for oid, _ in objects], s_noise)
+    jobs = [RenderJob(im, K, T, tuple((oid, T @ P) for oid, P in objects)) for im, T in zip(im_ids, cams)]
+    keyframes = pick_keyframes(np.random.default_rng(s_keys), im_ids, cfg.keyframe_gap)
+    return ScenePlan(scene_id, jobs, parts, keyframes, [oid for oid, _ in objects], s_noise)
 
 
-def _synth_specs(cfg: SynthConfig) -> list[_SceneSpec]:
-    return [_SceneSpec(sid, (_synth_plan, (cfg, sid)), cfg.frames) for sid in cfg.scenes]
+def _synth_specs(cfg: SynthConfig) -> list[SceneSpec]:
+    return [SceneSpec(sid, (synth_plan, (cfg, sid)), cfg.frames) for sid in cfg.scenes]
 
 
 def generate_synth(root: str | Path, cfg: SynthConfig | None = None, progress: Progress | None = None,
@@ -75,7 +75,7 @@ def generate_synth(root: str | Path, cfg: SynthConfig | None = None, progress: P
     bigger jobs; the output does not depend on it). Returns the config's scene ids.
     """
     cfg = (cfg or SynthConfig()).resolved()
-    return _write_scenes(Path(root), cfg.split, "synth", asdict(cfg), _synth_specs(cfg), (cfg.width, cfg.height),
+    return write_scenes(Path(root), cfg.split, "synth", asdict(cfg), _synth_specs(cfg), (cfg.width, cfg.height),
                          cfg.noise_model if cfg.noise else None, progress, workers)
 
 
@@ -90,7 +90,7 @@ def synth_scene_status(root: str | Path, cfg: SynthConfig | None = None) -> dict
     return scene_status(split_dir, "synth", asdict(cfg), {sid: {} for sid in ids})
 
 
-def with_camera_motion(plan: _ScenePlan, world_from_cam: np.ndarray) -> _ScenePlan:
+def with_camera_motion(plan: ScenePlan, world_from_cam: np.ndarray) -> ScenePlan:
     """The plan re-shot along a real camera trajectory: the relative motion of
     ``world_from_cam`` (n, 4, 4) (e.g. a YCB-V training video's path) replaces the synthetic
     path, starting from the plan's first camera. Frames beyond the path's length are dropped."""
@@ -100,7 +100,7 @@ def with_camera_motion(plan: _ScenePlan, world_from_cam: np.ndarray) -> _ScenePl
     jobs = []
     for job, w_from_c in zip(plan.jobs, world_from_cam):
         cam_from_world = invert_transform(base @ rel0 @ w_from_c)
-        jobs.append(_Job(job.im_id, job.K, cam_from_world,
+        jobs.append(RenderJob(job.im_id, job.K, cam_from_world,
                          tuple((oid, cam_from_world @ P) for oid, P in world_from_model)))
     return replace(plan, jobs=jobs, keyframes=None)
 
@@ -110,14 +110,14 @@ def synth_scene_frames(cfg: SynthConfig, scene_id: int,
     """One synthetic scene rendered in memory (nothing written): its object ids and an
     iterator of its noisy ``SceneFrame`` s. ``world_from_cam`` (n, 4, 4) replaces the
     synthetic camera path by a real one's motion (``with_camera_motion``)."""
-    plan = _synth_plan(cfg, scene_id)
+    plan = synth_plan(cfg, scene_id)
     if world_from_cam is not None:
         plan = with_camera_motion(plan, world_from_cam)
 
     def frames() -> Iterator[SceneFrame]:
-        fr = _FrameRenderer(cfg.width, cfg.height)
+        fr = FrameRenderer(cfg.width, cfg.height)
         try:
-            yield from _rendered_frames(fr, plan, cfg.noise_model if cfg.noise else None, lambda: None)
+            yield from rendered_frames(fr, plan, cfg.noise_model if cfg.noise else None, lambda: None)
         finally:
             fr.close()
 

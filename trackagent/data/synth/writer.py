@@ -26,8 +26,8 @@ from trackagent.data.bop import (
 )
 from trackagent.data.objects import ycbv_object
 from trackagent.data.synth.config import DEPTH_SCALE, Progress
-from trackagent.data.synth.frames import _FrameRenderer, _rendered_frames, _ScenePlan
-from trackagent.data.synth.manifest import MANIFEST_NAME, _write_manifest, scene_status
+from trackagent.data.synth.frames import FrameRenderer, rendered_frames, ScenePlan
+from trackagent.data.synth.manifest import MANIFEST_NAME, write_manifest, scene_status
 from trackagent.data.synth.noise import NoiseConfig
 
 __all__ = ["MANIFEST_NAME"]
@@ -35,7 +35,7 @@ __all__ = ["MANIFEST_NAME"]
 log = logging.getLogger("trackagent")
 
 
-_PlanTask = tuple[Callable[..., _ScenePlan], tuple]
+_PlanTask = tuple[Callable[..., ScenePlan], tuple]
 """A picklable recipe for one scene: (top-level plan builder, its arguments)."""
 
 
@@ -50,11 +50,11 @@ def _render_scenes(tasks: Sequence[_PlanTask], root: Path, split: str, size: tup
     process; ``tick()`` after every frame, ``on_scene`` after every scene. Returns
     (scene_id, obj_ids) per scene."""
     out = []
-    fr = _FrameRenderer(*size)
+    fr = FrameRenderer(*size)
     try:
         for build, args in tasks:
             plan = build(*args)
-            write_scene(root / split / f"{plan.scene_id:06d}", _rendered_frames(fr, plan, noise, tick),
+            write_scene(root / split / f"{plan.scene_id:06d}", rendered_frames(fr, plan, noise, tick),
                         keyframes=plan.keyframes, depth_scale=DEPTH_SCALE)
             out.append((plan.scene_id, plan.obj_ids))
             log.info("scene %d: objects %s, %d frames", plan.scene_id, plan.obj_ids, len(plan.jobs))
@@ -158,7 +158,7 @@ class _Interrupt:
 
 
 @dataclass(frozen=True)
-class _SceneSpec:
+class SceneSpec:
     """One scene a generator asks for: its id, the picklable recipe, the manifest fields
     beyond kind / config (a replica's source), and its frame count (progress)."""
 
@@ -177,10 +177,10 @@ def _add_models(models_dir: Path, obj_ids: Sequence[int]) -> None:
 
 
 class _Generation:
-    """One ``_write_scenes`` call: frame progress, the scenes finished so far (recorded in the
+    """One ``write_scenes`` call: frame progress, the scenes finished so far (recorded in the
     manifest with their models as they finish) and the interrupt checks."""
 
-    def __init__(self, root: Path, split_dir: Path, kind: str, config: dict, todo: Sequence[_SceneSpec],
+    def __init__(self, root: Path, split_dir: Path, kind: str, config: dict, todo: Sequence[SceneSpec],
                  progress: Progress | None):
         self.root, self.split_dir, self.kind, self.config = root, split_dir, kind, config
         self.entries = {s.scene_id: s.entry for s in todo}
@@ -199,11 +199,11 @@ class _Generation:
 
     def on_scene(self, sid: int, obj_ids: list[int]) -> None:
         _add_models(self.root / "models", obj_ids)
-        _write_manifest(self.split_dir, self.kind, self.config, {sid: {**self.entries[sid], "objects": list(obj_ids)}})
+        write_manifest(self.split_dir, self.kind, self.config, {sid: {**self.entries[sid], "objects": list(obj_ids)}})
         self.finished.add(sid)
         self.interrupt.check()
 
-    def render(self, todo: Sequence[_SceneSpec], workers: int, args: tuple) -> None:
+    def render(self, todo: Sequence[SceneSpec], workers: int, args: tuple) -> None:
         """Over processes when ``workers`` > 1 (in this process when they cannot start), then
         whatever is left here; staging folders of terminated workers removed at the end."""
         try:
@@ -216,7 +216,7 @@ class _Generation:
         finally:
             remove_stale_staging(self.split_dir)
 
-    def _in_processes(self, todo: Sequence[_SceneSpec], workers: int, args: tuple) -> None:
+    def _in_processes(self, todo: Sequence[SceneSpec], workers: int, args: tuple) -> None:
 
         try:
             _render_in_processes([s.task for s in todo], workers, args, self.report, self.on_scene)
@@ -227,7 +227,7 @@ class _Generation:
             self.done = sum(self.frames[sid] for sid in self.finished)
 
 
-def _write_scenes(root: Path, split: str, kind: str, config: dict, specs: Sequence[_SceneSpec],
+def write_scenes(root: Path, split: str, kind: str, config: dict, specs: Sequence[SceneSpec],
                   size: tuple[int, int], noise: NoiseConfig | None, progress: Progress | None,
                   workers: int | None) -> list[int]:
     """Render and write the scenes of ``specs`` that are not complete with these settings
@@ -243,6 +243,6 @@ def _write_scenes(root: Path, split: str, kind: str, config: dict, specs: Sequen
     run = _Generation(root, split_dir, kind, config, todo, progress)
     run.report(0)
     if todo:
-        _write_manifest(split_dir, kind, config, {}, pending=run.entries)
+        write_manifest(split_dir, kind, config, {}, pending=run.entries)
         run.render(todo, _auto_workers(workers, len(todo), run.total), (root, split, size, noise))
     return [s.scene_id for s in specs]
