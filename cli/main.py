@@ -161,8 +161,8 @@ def track(
     model: Optional[List[str]] = typer.Option(
         None, "--model", metavar="MESH|ID=MESH", help="Mesh of your object (PLY/OBJ/STL), or ID=PATH; repeat for "
         "several objects (ids 1, 2, ... in order). On a dataset: one, with one --objects id."),
-    model_units: str = typer.Option("mm", "--model-units", metavar="mm|m", callback=one_of(MODEL_UNITS),
-                                    help="Units of --model: mm | m."),
+    model_units: str = typer.Option("mm", "--model-units", metavar="mm|cm|in|m", callback=one_of(MODEL_UNITS),
+                                    help="Units of the --model mesh files' coordinates: mm | cm | in (inches) | m."),
     force: bool = force_option("a --model outside 5 mm .. 3 m (units check), a run that tracked nothing "
                                "(exit 0, not 3)"),
     source: Optional[str] = typer.Option(None, "--source", metavar="SOURCE", help=_OPT_SOURCE_HELP),

@@ -61,8 +61,8 @@ def node_cmd(
     ctx: typer.Context,
     model: List[str] = typer.Option(..., "--model", metavar="MESH|ID=MESH|YCBV_ID",
                                     help="An object to track: a mesh (PLY/OBJ/STL), ID=MESH, or a YCB-V id (1-21); repeat for several."),
-    model_units: str = typer.Option("mm", "--model-units", metavar="mm|m", callback=one_of(MODEL_UNITS),
-                                    help="Units of the mesh files."),
+    model_units: str = typer.Option("mm", "--model-units", metavar="mm|cm|in|m", callback=one_of(MODEL_UNITS),
+                                    help="Units of the mesh files' coordinates: mm | cm | in (inches) | m."),
     force: bool = force_option("a --model outside 5 mm .. 3 m (units check)"),
     tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME", help="trackagent (default), gn, icp, "
                                 "or a fusion variant (reg, ref, early, late)."),

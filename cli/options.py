@@ -13,7 +13,7 @@ from typing import Any
 import typer
 
 
-MODEL_UNITS = ("mm", "m")
+MODEL_UNITS = ("mm", "cm", "in", "m")
 """The values of ``--model-units``."""
 
 

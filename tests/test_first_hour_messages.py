@@ -27,7 +27,7 @@ def text(res) -> str:
     (["track", "48", "--frames", "foo"], "'foo' is not one of keyframes, all"),
     (["eval", "--frames", "foo"], "'foo' is not one of keyframes, all"),
     (["load", "replica", "--poses", ".", "--frames", "foo"], "'foo' is not one of keyframes, all"),
-    (["track", "48", "--model-units", "cm"], "'cm' is not one of mm, m"),
+    (["track", "48", "--model-units", "ft"], "'ft' is not one of mm, cm, in, m"),
 ])
 def test_choice_options_are_usage_errors(args, needle, tmp_path):
     res = invoke(*args, "--out", tmp_path / "o")

@@ -49,6 +49,35 @@ def test_custom_mesh_units(tmp_path):
     assert m.points.shape == (MODEL_POINTS, 3)
 
 
+@pytest.mark.parametrize("units, scale", [("cm", 10.0), ("in", 25.4), ("m", 1000.0)])
+def test_mesh_in_other_units(tmp_path, units, scale):
+    path = tmp_path / "box.ply"
+    trimesh.creation.box(extents=(100 / scale, 50 / scale, 20 / scale)).export(path)  # a 100 mm box
+    m = load_mesh_object(path, units)
+    assert np.allclose(m.vertices.max(0) - m.vertices.min(0), [0.1, 0.05, 0.02])
+
+
+def test_a_cm_mesh_read_as_mm_is_warned_with_the_units_that_fit(tmp_path, caplog):
+    path = tmp_path / "can.ply"
+    trimesh.creation.box(extents=(10.2, 6.6, 6.6)).export(path)  # a 102 mm can, in cm
+    with caplog.at_level("WARNING", logger="trackagent.data.objects"):
+        m = load_mesh_object(path, "mm")
+    assert m.diameter < 0.02  # loaded as asked
+    assert "10.2 mm across" in caplog.text and "--model-units cm: 102 mm" in caplog.text
+    caplog.clear()
+    trimesh.creation.box(extents=(102, 66, 66)).export(path)
+    with caplog.at_level("WARNING", logger="trackagent.data.objects"):
+        load_mesh_object(path, "mm")
+    assert "smaller than most objects" not in caplog.text  # a hand-sized object in mm: no warning
+
+
+def test_out_of_range_names_the_unit_that_fits(tmp_path):
+    path = tmp_path / "big.ply"
+    trimesh.creation.box(extents=(0.1, 0.05, 0.05)).export(path)  # 10 cm in metres, read as mm: 0.1 mm
+    with pytest.raises(ObjectLoadError, match=r"try --model-units m: 100 mm across"):
+        load_mesh_object(path, "mm")
+
+
 def test_custom_mesh_errors(tmp_path):
     with pytest.raises(ObjectLoadError, match="not found"):
         load_mesh_object(tmp_path / "nope.ply")
@@ -56,8 +85,8 @@ def test_custom_mesh_errors(tmp_path):
     bad.write_text("this is not a mesh")
     with pytest.raises(ObjectLoadError, match="bad.ply"):
         load_mesh_object(bad)
-    with pytest.raises(ObjectLoadError, match="mm' or 'm"):
-        load_mesh_object(bad, units="cm")
+    with pytest.raises(ObjectLoadError, match="one of mm, cm, in, m"):
+        load_mesh_object(bad, units="ft")
 
 
 def test_decimated_mesh_keeps_shape():

@@ -183,19 +183,37 @@ MODEL_SIZE_RANGE_M = (0.005, 3.0)
 """Plausible object sizes (largest bounding-box extent, metres): outside it the mesh's
 units are almost certainly wrong (``--model-units``)."""
 
+SMALL_OBJECT_M = 0.03
+"""An object smaller than this (largest extent) is loaded with a warning that names the units
+that would make it a hand-sized object: a mesh in cm or inches read as mm is 10-25x too small
+and still inside ``MODEL_SIZE_RANGE_M`` (the YCB-V objects are 40-330 mm across)."""
+
+MODEL_UNIT_SCALE = {"mm": 1e-3, "cm": 1e-2, "in": 0.0254, "m": 1.0}
+"""Metres per unit of a mesh file's coordinates (``--model-units``)."""
+
+
+def _other_units(extent_m: float, units: str, lo: float, hi: float) -> list[tuple[str, float]]:
+    """(unit, extent in metres) of the other units under which the mesh's extent would lie in
+    [lo, hi], closest to a 10 cm object first."""
+    raw = extent_m / MODEL_UNIT_SCALE[units]
+    out = [(u, raw * s) for u, s in MODEL_UNIT_SCALE.items() if u != units and lo <= raw * s <= hi]
+    return sorted(out, key=lambda us: abs(np.log(us[1] / 0.1)))
+
 
 def load_mesh_object(path: str | Path, units: str = "mm", obj_id: int = 1,
                      name: str | None = None, symmetric: bool = False, force: bool = False) -> ObjectModel:
     """Load a custom object from a mesh file (PLY, OBJ, STL, ... via trimesh).
 
-    ``units`` is the unit of the file's coordinates: ``"mm"`` or ``"m"``. An object whose
-    largest extent lies outside ``MODEL_SIZE_RANGE_M`` is refused (wrong units) unless ``force``.
+    ``units`` is the unit of the file's coordinates (``MODEL_UNIT_SCALE``: mm, cm, in or m).
+    An object whose largest extent lies outside ``MODEL_SIZE_RANGE_M`` is refused (wrong units)
+    unless ``force``, naming the units that would fit; one under ``SMALL_OBJECT_M`` is loaded
+    with a warning that names them.
     """
     import trimesh  # local: trimesh (~0.3 s to import) only for mesh I/O
 
     path = Path(path)
-    if units not in ("mm", "m"):
-        raise ObjectLoadError(f"--model-units must be 'mm' or 'm', got {units!r}")
+    if units not in MODEL_UNIT_SCALE:
+        raise ObjectLoadError(f"--model-units must be one of {', '.join(MODEL_UNIT_SCALE)}, got {units!r}")
     if not path.is_file():
         raise ObjectLoadError(f"mesh file not found: {path}")
     try:
@@ -204,20 +222,24 @@ def load_mesh_object(path: str | Path, units: str = "mm", obj_id: int = 1,
         raise ObjectLoadError(f"could not load mesh {path}: {exc}; give a PLY/OBJ/STL triangle mesh") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ObjectLoadError(f"{path} holds no triangles; give a PLY/OBJ/STL triangle mesh")
-    scale = 1e-3 if units == "mm" else 1.0
-    vertices = np.asarray(mesh.vertices, dtype=np.float64) * scale
+    vertices = np.asarray(mesh.vertices, dtype=np.float64) * MODEL_UNIT_SCALE[units]
     if not np.isfinite(vertices).all():
         raise ObjectLoadError(f"{path} has non-finite vertex coordinates")
     extent = float((vertices.max(0) - vertices.min(0)).max())
     lo, hi = MODEL_SIZE_RANGE_M
     if not force and not lo <= extent <= hi:
-        other = "m" if units == "mm" else "mm"
-        rescaled = extent * (1000.0 if units == "mm" else 1e-3)
-        fix = (f"the units are probably wrong (try --model-units {other})" if lo <= rescaled <= hi
-               else "check the mesh's scale")
+        others = _other_units(extent, units, lo, hi)
+        fix = (f"the units are probably wrong (try --model-units {others[0][0]}: {others[0][1] * 1000:.4g} mm across)"
+               if others else "check the mesh's scale")
         raise ObjectLoadError(
             f"{path} is {extent:.4g} m across with --model-units {units}, outside {lo * 1000:g} mm .. {hi:g} m: "
             f"{fix}; --force accepts it as it is")
+    if extent < SMALL_OBJECT_M:
+        others = _other_units(extent, units, SMALL_OBJECT_M, 1.0)
+        if others:
+            log.warning("%s is %.3g mm across with --model-units %s, smaller than most objects: if its coordinates "
+                        "are in other units, say so (%s)", path, extent * 1000, units,
+                        "; ".join(f"--model-units {u}: {e * 1000:.4g} mm" for u, e in others))
     merged = trimesh.Trimesh(vertices, np.asarray(mesh.faces), process=True)  # vertices merged: true edges
     if not merged.area > 1e-10:
         raise ObjectLoadError(f"{path} has no surface area (every triangle degenerate): give the object's mesh")
