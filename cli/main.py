@@ -27,7 +27,6 @@ from trackagent.cli.common import (
     make_viz_tracer,
     progress_bar,
     report_health,
-    serve_config,
     threads_option,
     viz_serve_config,
     warn_oversubscribed,

@@ -253,3 +253,34 @@ def read_rrd(path):
                 continue
             cols.setdefault(name, []).extend(rb.column(name).to_pylist())
     return out
+
+
+def invoke(*args, catch: bool = True, **env):
+    """``trackagent ARGS...`` in this process (typer's CliRunner), with the environment variables
+    ``env`` set for it; ``catch=False`` lets an unexpected exception propagate with its traceback."""
+    from trackagent.cli.main import app
+    from typer.testing import CliRunner
+
+    return CliRunner().invoke(app, [str(a) for a in args], env={k: str(v) for k, v in env.items()} or None,
+                              catch_exceptions=catch)
+
+
+def one_error_line(res, *needles, code: int = 1):
+    """Exit ``code``, no traceback, and (for exit 1) exactly one ``error:`` line, whose text (with
+    its wrapped continuation lines) holds every one of ``needles``; ``warning:`` lines aside."""
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+    lines = [ln for ln in res.output.splitlines() if ln.strip() and not ln.startswith("warning:")]
+    if code == 1:
+        errors = [i for i, ln in enumerate(lines) if ln.startswith("error:")]
+        assert len(errors) == 1, res.output
+        text = " ".join(" ".join(lines[errors[0]:]).split())
+        for n in needles:
+            assert n in text, res.output
+
+
+@pytest.fixture(scope="module")
+def tiny(synth_tiny):
+    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (``synth_tiny``, shared)."""
+    return synth_tiny

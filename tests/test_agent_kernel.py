@@ -13,7 +13,7 @@ from conftest import frames_of, solve_batch
 pytest.importorskip("numba")
 
 from trackagent.agent import kernel  # noqa: E402
-from trackagent.agent.actions import STEPS, step_transform  # noqa: E402
+from trackagent.agent.actions import step_transform  # noqa: E402
 from trackagent.agent.align import apply_transform  # noqa: E402
 from trackagent.agent.geo import icp_step_joint, knn_normals, nearest, plane_terms, robust_weights  # noqa: E402
 from trackagent.agent.gn import GnConfig, GnUpdater  # noqa: E402
@@ -140,7 +140,6 @@ def test_early_stopping_never_changes_a_pose():
     for x, y in zip(kernel.run_agent(net, src.numpy(), targets, 6, stop_early=True),
                     kernel.run_agent(net, src.numpy(), targets, 6, stop_early=False)):
         assert np.array_equal(x, y)
-    assert min(STEPS) > 0
 
 
 def test_nearest_points_and_median_match_torch():

@@ -5,20 +5,8 @@ import shutil
 
 import numpy as np
 import pytest
-from trackagent.cli.main import app
-from typer.testing import CliRunner
+from conftest import invoke, one_error_line
 
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
-
-
-@pytest.fixture(scope="module")
-def tiny(synth_tiny):
-    """A synthetic dataset made by the CLI itself: scenes 48 and 49, 8 frames (conftest, shared)."""
-    return synth_tiny
 
 
 @pytest.fixture(scope="module")
@@ -34,10 +22,16 @@ def tracked(tiny, tmp_path_factory):
 def test_track_writes_run_directory(tracked):
     run, rrd, out = tracked
     assert "All Frames" in out and "002_master_chef_can" in out
-    for name in ("records.csv", "results.csv", "config.json", "summary.json"):
-        assert (run / name).is_file()
-    assert rrd.stat().st_size > 0
+    from conftest import read_rrd
+    from trackagent.data.bop import read_results_csv
     from trackagent.score.records import read_records
+
+    assert json.loads((run / "config.json").read_text())["status"] == "complete"
+    assert json.loads((run / "summary.json").read_text())["trackers"]["icp"]["all"]["samples"] == 10
+    assert {(r.obj_id, r.im_id) for r in read_results_csv(run / "results.csv")} == \
+        {(o, im) for o in (1, 6) for im in range(1, 6)}  # frames 1..5 of each object
+    data = read_rrd(rrd)  # the recording draws both objects' segments and estimates
+    assert {f"/world/camera/objects/{o}/{part}" for o in (1, 6) for part in ("estimate", "segment/inliers")} <= set(data)
 
     rows = read_records(run)
     assert len(rows) == 10 and {r.obj_id for r in rows} == {1, 6}
@@ -95,16 +89,6 @@ def test_track_custom_model(tiny, tmp_path):
     assert cfg["init_noise_deg"] == 5.0 and cfg["init_noise_mm"] == 10.0
     res = invoke("track", "48", "--dataset", tiny, "--init-noise", "5")
     assert res.exit_code == 2 and "DEG,MM" in res.output
-
-
-def one_error_line(res, *needles):
-    assert res.exit_code == 1, res.output
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    errors = [i for i, ln in enumerate(lines) if ln.startswith("error:")]
-    assert len(errors) == 1, res.output  # one error line, no traceback
-    text = " ".join(" ".join(lines[errors[0]:]).split())
-    for n in needles:
-        assert n in text, res.output
 
 
 def test_bad_dataset_sequence_object(tiny, tmp_path):
@@ -261,8 +245,16 @@ def trained(tmp_path_factory, egl_renderer_cls):
 
 
 def test_train_cli_writes_checkpoint_log_and_plot(trained):
-    for name in ("final.pt", "last.pt", "log.jsonl", "training.png", "config.json", "shipped.pt"):
-        assert (trained / name).is_file(), name
+    from PIL import Image
+    from trackagent.agent.checkpoint import load_checkpoint
+
+    final, last = load_checkpoint(trained / "final.pt"), load_checkpoint(trained / "last.pt")
+    assert final.agent.widths == last.agent.widths == (8, 16)  # the run's network
+    assert load_checkpoint(trained / "shipped.pt").agent == final.agent  # --export: the same network
+    assert [json.loads(ln)["epoch"] for ln in (trained / "log.jsonl").read_text().splitlines()] == [1]
+    assert json.loads((trained / "config.json").read_text())["epochs"] == 1
+    with Image.open(trained / "training.png") as im:
+        assert im.format == "PNG" and im.size[0] >= 400
     res = invoke("train", "--out", trained, "--n-scenes", "1", "--n-val-scenes", "1", "--scene-frames", "12",
                  "--epochs", "1", "--batches-per-epoch", "1", "--batch-size", "1", "--widths", "8,32",
                  "--segment-points", "32", "--model-points", "32", "--model-grid", "16", "--threads", "1",
@@ -283,7 +275,10 @@ def test_agent_track_eval_and_bench(trained, tiny, tmp_path):
     assert len(rows) == 3 and all(np.isfinite(r.step_size) for r in rows)
     cfg = json.loads((tmp_path / "t" / "config.json").read_text())
     assert cfg["tracker"] == "trackagent" and cfg["updater"]["checkpoint"] == str(ckpt)
-    assert rrd.stat().st_size > 0
+    from conftest import read_rrd
+
+    data = read_rrd(rrd)  # --viz-level iteration: every alignment iteration and the action distributions
+    assert "/world/camera/objects/1/iteration" in data and any(k.startswith("/actions/1/rotation") for k in data)
     res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "trackagent,icp", "--checkpoint",
                  ckpt, "--frames", "all", "--max-frames", "2", "--out", tmp_path / "e")
     assert res.exit_code == 0, res.output
@@ -314,14 +309,19 @@ def test_train_detector_and_track_with_it(tracked, tiny, tmp_path):
     assert res.exit_code == 0, res.output
     assert "10 samples (5 lost" in res.output and det.is_file()
     assert "step" not in json.loads(det.read_text())["signals"]  # ICP reports no step size
-    out = tmp_path / "learned"
-    res = invoke("track", "48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "4",
-                 "--objects", "1", "--reinit", "learned:0.5+budget:2", "--detector", det, "--out", out)
-    assert res.exit_code == 0, res.output
-    cfg = json.loads((out / "config.json").read_text())
-    assert cfg["reinit"] == "learned:0.5,1+budget:2" and cfg["detector"] == str(det.resolve()) and cfg["detector_sha256"]
-    rows = read_records(out)
-    assert all(0 <= r.p_lost <= 1 for r in rows)
+    fired = {}
+    for p_min in (0.5, 0.01):  # a bar these good frames stay under, and a low one that fires on them
+        out = tmp_path / f"learned_{p_min}"
+        res = invoke("track", "48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "4",
+                     "--objects", "1", "--reinit", f"learned:{p_min}", "--detector", det, "--out", out)
+        assert res.exit_code == 0, res.output
+        cfg = json.loads((out / "config.json").read_text())
+        assert cfg["reinit"] == f"learned:{p_min},1" and cfg["detector"] == str(det.resolve()) and cfg["detector_sha256"]
+        rows = sorted(read_records(out), key=lambda r: r.index)
+        # the policy read the detector: a frame re-initialises exactly when the one before it was judged lost
+        fired[p_min] = [nxt.reinit for nxt in rows[1:]]
+        assert fired[p_min] == [r.p_lost > p_min for r in rows[:-1]], [(r.index, r.p_lost, r.reinit) for r in rows]
+    assert not any(fired[0.5]) and any(fired[0.01])
     one_error_line(invoke("track", "48", "--dataset", tiny, "--tracker", "icp", "--reinit", "learned",
                           "--detector", tmp_path / "none.json", "--out", tmp_path / "x"), "no loss detector at")
 

@@ -7,23 +7,8 @@ import json
 import sys
 
 import pytest
-from trackagent.cli.main import app
-from typer.testing import CliRunner
+from conftest import invoke, one_error_line
 
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
-
-
-def one_error_line(res, *needles):
-    assert res.exit_code == 1, res.output
-    # warning lines aside (e.g. --ddp 3 on fewer cores: cli/common.py warn_oversubscribed)
-    lines = [ln for ln in res.output.splitlines() if ln.strip() and not ln.startswith("warning:")]
-    assert len(lines) == 1 and lines[0].startswith("error:"), res.output
-    for n in needles:
-        assert n in lines[0], res.output
 
 
 @pytest.mark.parametrize("args,needles", [

@@ -12,12 +12,9 @@ from typer.testing import CliRunner
 
 from trackagent.data.bop import BopDataset
 from trackagent.data.synth import SynthConfig, generate_synth, read_manifest
+from conftest import invoke
 
 runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
 
 
 def hidden(folder: Path) -> list[str]:

@@ -9,17 +9,11 @@ import re
 import shutil
 
 import pytest
-from typer.testing import CliRunner
 
 from trackagent.agent.checkpoint import CheckpointError, load_checkpoint
-from trackagent.cli.main import app
 from trackagent.score.records import read_records
+from conftest import invoke
 
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def clean(res, code: int, *needles: str) -> None:

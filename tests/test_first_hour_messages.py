@@ -8,15 +8,9 @@ import json
 import re
 
 import pytest
-from typer.testing import CliRunner
 
-from trackagent.cli.main import app
+from conftest import invoke
 
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def text(res) -> str:

@@ -59,7 +59,11 @@ def test_demo_prints_whole_commands_that_run(tmp_path, egl_renderer_cls):
     assert bag[-4:] == ["--tracker", "icp", "--poses-out", str(out / "poses.csv")]
     res = runner.invoke(app, bag[1:])
     assert res.exit_code == 0, res.output
-    assert (out / "poses.csv").is_file()
+    from trackagent.data.bop import read_results_csv
+
+    poses = read_results_csv(out / "poses.csv")  # one BOP row per frame, each a finite pose near the camera
+    assert len(poses) == 2 and all(np.isfinite(r.cam_from_model).all() and 0.2 < r.cam_from_model[2, 3] < 3
+                                   for r in poses)
     # a second demo into the same folder is refused, the first's files kept; --overwrite replaces
     # the example's files only
     before = (out / "results.json").read_text()

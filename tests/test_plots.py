@@ -13,12 +13,17 @@ from trackagent.eval.sweep import SweepRow
 from trackagent.score.records import RecordRow
 
 
-def _png_ok(path, min_bytes=10_000):
-    assert path.is_file() and path.stat().st_size > min_bytes
+def _png_ok(path):
+    """A PNG of a figure's size with something drawn on it: several colours (the axes, the lines or
+    bars, the text), not a blank or one-colour canvas."""
     with Image.open(path) as im:
         assert im.format == "PNG"
         w, h = im.size
+        px = np.asarray(im.convert("RGB"))
     assert w >= 400 and h >= 250
+    inked = (px < 230).any(-1).mean()  # pixels darker than the white background
+    colours = len(np.unique(px.reshape(-1, 3)[::7], axis=0))
+    assert 0.01 < inked < 0.9 and colours > 20, (inked, colours)
     return w, h
 
 
@@ -45,7 +50,7 @@ def test_plot_sweep_edge_cases(tmp_path):
     nan_row = SweepRow("visibility:10,0.9", "visibility", {"vis_tau": 10.0, "vis_min": 0.9}, math.nan,
                        math.nan, 3, 0, math.nan)
     _png_ok(plot_sweep(rows + [nan_row], tmp_path / "nan.png"))
-    _png_ok(plot_sweep([], tmp_path / "empty.png"), min_bytes=3_000)
+    _png_ok(plot_sweep([], tmp_path / "empty.png"))
     with pytest.raises(ValueError, match="use add or adi"):
         plot_sweep(rows, tmp_path / "x.png", metric="auc")
 
@@ -80,7 +85,7 @@ def test_plot_run_one_file_per_scene_object(tmp_path):
 def test_plot_run_without_threshold_or_gt(tmp_path):
     rows = [_row(50, 3, i, math.nan, math.nan if i == 2 else 0.5) for i in range(5)]
     (p,) = plot_run(rows, tmp_path)
-    _png_ok(p, min_bytes=5_000)
+    _png_ok(p)
     assert plot_run([], tmp_path / "none") == []
 
 

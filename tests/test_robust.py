@@ -13,33 +13,8 @@ import numpy as np
 import pytest
 import trimesh
 from trackagent.cli.main import app
-from typer.testing import CliRunner
+from conftest import invoke, one_error_line
 
-runner = CliRunner()
-
-
-def invoke(*args, **env):
-    return runner.invoke(app, [str(a) for a in args], env={k: str(v) for k, v in env.items()} or None)
-
-
-def one_line(res, code, *needles):
-    """Exit ``code``, no traceback, and (for exit 1) exactly one error line holding ``needles``."""
-    assert res.exit_code == code, res.output
-    assert "Traceback" not in res.output
-    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
-    lines = [ln for ln in res.output.splitlines() if ln.strip() and not ln.startswith("warning:")]
-    if code == 1:
-        errors = [ln for ln in lines if ln.startswith("error:")]
-        assert len(errors) == 1, res.output
-        text = " ".join(" ".join(lines[lines.index(errors[0]):]).split())
-        for n in needles:
-            assert n in text, res.output
-
-
-@pytest.fixture(scope="module")
-def tiny(synth_tiny):
-    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (conftest, shared)."""
-    return synth_tiny
 
 
 def _mesh(path: Path, extent_units: float) -> Path:
@@ -62,29 +37,27 @@ def test_bad_inputs_one_line_before_work(tiny, tmp_path):
     a_file = tmp_path / "a_file.txt"
     a_file.write_text("x")
     d = ("--dataset", tiny)
-    one_line(invoke("track", "48", *d, "--tracker", "icp", "--out", a_file), 1, "--out", "is a file")
-    one_line(invoke("track", "48", *d, "--save", tmp_path), 1, "--save", "is a directory")
-    one_line(invoke("track", "48", *d, "--save", tmp_path / "x.txt"), 1, ".rrd")
-    one_line(invoke("track", "48", *d, "--out", a_file / "sub"), 1, "is a file")
-    one_line(invoke("bench", "--json", tmp_path), 1, "--json", "is a directory")
+    one_error_line(invoke("track", "48", *d, "--tracker", "icp", "--out", a_file), "--out", "is a file")
+    one_error_line(invoke("track", "48", *d, "--save", tmp_path), "--save", "is a directory")
+    one_error_line(invoke("track", "48", *d, "--save", tmp_path / "x.txt"), ".rrd")
+    one_error_line(invoke("track", "48", *d, "--out", a_file / "sub"), "is a file")
+    one_error_line(invoke("bench", "--json", tmp_path), "--json", "is a directory")
     assert not Path(str(tmp_path) + ".tmp").exists()
-    one_line(invoke("bench", "--json", tmp_path / "b.json", "--plot", tmp_path), 1, "--plot")
-    one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "big.ply", 100_000)),
-             1, "big.ply", "100 m across", "--force")  # a 100 m object
-    one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "cm.ply", 150),
-                    "--model-units", "m"), 1, "cm.ply", "try --model-units mm")  # mm read as metres
-    one_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "small.ply", 0.1)),
-             1, "small.ply", "try --model-units m")  # metres read as mm
-    one_line(invoke("eval", *d, "--scenes", "48", "--trackers", "icp,reg", "--checkpoint",
-                    f"reg={tmp_path / 'missing.pt'}", "--out", tmp_path / "e"), 1, "missing.pt")
+    one_error_line(invoke("bench", "--json", tmp_path / "b.json", "--plot", tmp_path), "--plot")
+    one_error_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "big.ply", 100_000)), "big.ply", "100 m across", "--force")  # a 100 m object
+    one_error_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "cm.ply", 150),
+                    "--model-units", "m"), "cm.ply", "try --model-units mm")  # mm read as metres
+    one_error_line(invoke("track", "48", *d, "--objects", "1", "--model", _mesh(tmp_path / "small.ply", 0.1)), "small.ply", "try --model-units m")  # metres read as mm
+    one_error_line(invoke("eval", *d, "--scenes", "48", "--trackers", "icp,reg", "--checkpoint",
+                    f"reg={tmp_path / 'missing.pt'}", "--out", tmp_path / "e"), "missing.pt")
     assert not (tmp_path / "e").exists()  # the second tracker's checkpoint is checked before the first runs
-    one_line(invoke("eval", *d, "--scenes", "48", "--sweep", "vis_min=0.2:0.8:2", "--workers", "4096",
-                    "--out", tmp_path / "s"), 1, "--workers 4096", "cores")
-    one_line(invoke("eval", "--from", tmp_path / "nope.json", "--out", tmp_path / "f"), 1, "nope.json")
-    one_line(invoke("track", "48", *d, "--overwrite", "--resume", "--out", tmp_path / "o"), 1, "exclude")
-    one_line(invoke("track", "48", *d, "--resume", "--out", tmp_path / "o"), 1, "no run to resume")
-    one_line(invoke("track", "48", *d, "--max-frames", "0"), 2)  # typer usage error
-    one_line(invoke("eval", *d, "--threads", "0"), 2)
+    one_error_line(invoke("eval", *d, "--scenes", "48", "--sweep", "vis_min=0.2:0.8:2", "--workers", "4096",
+                    "--out", tmp_path / "s"), "--workers 4096", "cores")
+    one_error_line(invoke("eval", "--from", tmp_path / "nope.json", "--out", tmp_path / "f"), "nope.json")
+    one_error_line(invoke("track", "48", *d, "--overwrite", "--resume", "--out", tmp_path / "o"), "exclude")
+    one_error_line(invoke("track", "48", *d, "--resume", "--out", tmp_path / "o"), "no run to resume")
+    one_error_line(invoke("track", "48", *d, "--max-frames", "0"), code=2)  # typer usage error
+    one_error_line(invoke("eval", *d, "--threads", "0"), code=2)
 
 
 def test_viewer_port_busy_and_bind(tiny, tmp_path):
@@ -97,10 +70,10 @@ def test_viewer_port_busy_and_bind(tiny, tmp_path):
         env = {"DISPLAY": "", "WAYLAND_DISPLAY": "", "TRACKAGENT_WEB_PORT": busy,
                "TRACKAGENT_GRPC_PORT": free_port("127.0.0.1", 20000)}
         res = invoke("track", "48", "--dataset", tiny, "--viz", "--out", tmp_path / "r", **env)
-        one_line(res, 1, f"port {busy}", "TRACKAGENT_WEB_PORT=")
+        one_error_line(res, f"port {busy}", "TRACKAGENT_WEB_PORT=")
     res = invoke("track", "48", "--dataset", tiny, "--viz", "--bind", "192.0.2.1", "--out", tmp_path / "r",
                  DISPLAY="", WAYLAND_DISPLAY="")
-    one_line(res, 1, "--bind 192.0.2.1")
+    one_error_line(res, "--bind 192.0.2.1")
     assert "warning:" in res.output and not (tmp_path / "r").exists()
 
 
@@ -110,7 +83,7 @@ def test_existing_out_refused_then_overwrite_clears_stale_files(tiny, tmp_path):
     res = invoke(*base, "--trackers", "icp,trackagent", "--out", out)
     assert res.exit_code == 0, res.output
     assert json.loads((out / "config.json").read_text())["status"] == "complete"
-    one_line(invoke(*base, "--trackers", "icp", "--out", out), 1, "already holds a run", "--overwrite")
+    one_error_line(invoke(*base, "--trackers", "icp", "--out", out), "already holds a run", "--overwrite")
     (out / "notes.txt").write_text("mine")
     res = invoke(*base, "--trackers", "icp", "--out", out, "--overwrite")
     assert res.exit_code == 0, res.output
@@ -323,7 +296,7 @@ def test_inspect_eval_folder_tracker_plot_open(tiny, tmp_path):
     res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp,trackagent", "--frames", "all",
                  "--max-frames", "4", "--out", out)
     assert res.exit_code == 0, res.output
-    one_line(invoke("inspect", out), 1, "several trackers", "--tracker")
+    one_error_line(invoke("inspect", out), "several trackers", "--tracker")
     # an unknown --tracker is a usage error naming the trackers there, also on a records file
     for target, needle in ((out, f"{out} has no records of tracker 'late': it has icp, trackagent"),
                            (out / "records_icp.csv", f"{out / 'records_icp.csv'} holds the records of icp, not "
@@ -346,8 +319,7 @@ def test_inspect_eval_folder_tracker_plot_open(tiny, tmp_path):
     conf["dataset"] = str(tmp_path / "gone")
     (out / "config.json").write_text(json.dumps(conf))
     bad = tmp_path / "bad.rrd"
-    one_line(invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--open", "0", "--save", bad),
-             1, "dataset not found")
+    one_error_line(invoke("inspect", out, "--tracker", "icp", "--threshold-mm", "0.001", "--open", "0", "--save", bad), "dataset not found")
     assert not bad.exists()
 
 
@@ -399,7 +371,7 @@ def test_a_full_disk_ends_in_one_line_failed_and_resume_continues(tiny, tmp_path
     args = ("track", "seq48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--objects", "1",
             "--out", tmp_path / "t")
     res = invoke(*args)
-    one_line(res, 1, "No space left on device", "--resume")
+    one_error_line(res, "No space left on device", "--resume")
     assert read_config(tmp_path / "t")["status"] == "failed"
     text = (tmp_path / "t" / "records.csv").read_text()
     assert text.endswith("\n")  # the half-written frame was cut away

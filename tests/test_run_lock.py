@@ -10,16 +10,10 @@ import subprocess
 import sys
 
 import pytest
-from typer.testing import CliRunner
 
-from trackagent.cli.main import app
 from trackagent.run.rundir import LOCK_FILE, OutputError, RunLock, check_lock
+from conftest import invoke
 
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def _error_lines(res):

@@ -106,12 +106,6 @@ def test_sigint_honoured_when_inherited_as_ignored(long_folder, tmp_path):
     _assert_interrupted(out, text, proc.returncode)
 
 
-@pytest.fixture(scope="module")
-def tiny(synth_tiny):
-    """Synthetic scenes 48 and 49, 8 frames each, made by the CLI (conftest, shared)."""
-    return synth_tiny
-
-
 def _signal_eval_after_first_job(tiny, out: Path, scenes: str, trackers: str, sig: int, **popen) -> tuple[int, str]:
     """Start ``eval`` into ``out``, send ``sig`` once its first job is stored; return the exit
     code and the output."""

@@ -9,14 +9,18 @@ from trackagent.timing import Sections, active, record, section
 
 def test_sections_record_self_time_by_path():
     with record() as rec:
+        t0 = time.perf_counter()
         with section("a"):
             time.sleep(0.002)
             with section("b"):
                 time.sleep(0.004)
+        outer_ms = (time.perf_counter() - t0) * 1000
         with section("a"):
             pass
     assert set(rec.ms) == {"a", "a/b"} and rec.calls == {"a": 2, "a/b": 1}
-    assert rec.ms["a/b"] >= 4.0 and 2.0 <= rec.ms["a"] < rec.ms["a"] + rec.ms["a/b"]
+    assert rec.ms["a/b"] >= 4.0 and rec.ms["a"] >= 2.0
+    # a's self time leaves out b's: together they are the outer block's wall time, not more
+    assert rec.ms["a"] + rec.ms["a/b"] <= outer_ms + 0.5
     assert active() is None
 
 

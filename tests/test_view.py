@@ -12,16 +12,10 @@ import urllib.request
 
 import pytest
 import rerun as rr
-from typer.testing import CliRunner
 
-from trackagent.cli.main import app
 from trackagent.viewers.serve import free_port
+from conftest import invoke
 
-runner = CliRunner()
-
-
-def invoke(*args, **env):
-    return runner.invoke(app, [str(a) for a in args], env=env or None)
 
 
 @pytest.fixture

@@ -20,7 +20,7 @@ Everything is metres / radians internally; BOP's millimetres only appear in ``bo
 
 from trackagent.data.synth.background import BackgroundConfig
 from trackagent.data.synth.camera import camera_path, read_tum_path, scale_intrinsics
-from trackagent.data.synth.config import DEPTH_SCALE, YCBV_K, Progress, ReplicaConfig, SynthConfig
+from trackagent.data.synth.config import ReplicaConfig, SynthConfig
 from trackagent.data.synth.layout import fit_support_plane
 from trackagent.data.synth.noise import NOISE_PRESETS, NoiseConfig, apply_depth_noise
 from trackagent.data.synth.manifest import MANIFEST_NAME, SCENE_STATES, read_manifest, scene_status
