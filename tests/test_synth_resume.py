@@ -90,18 +90,20 @@ def test_staging_folders_of_dead_writers_are_removed(tmp_path):
 def test_sigint_stops_process_workers_and_the_rerun_completes(egl_renderer_cls, tmp_path):
     """Ctrl-C with scenes rendering in worker processes: the parent stops them at once; no
     staging folder is left; calling again finishes the rest."""
-    # the parent prints a line as soon as a first scene is in the manifest; the test sends a
-    # real SIGINT on that line (scenes of 20 frames each are still rendering then)
-    script = ("import sys\nfrom pathlib import Path\n"
+    # the parent prints a line as soon as a first scene is in the manifest and then waits in its
+    # progress callback (so it is surely running, with scenes left, when the test's real SIGINT
+    # arrives: no race between the line and the signal); a rerun renders the rest
+    script = ("import sys, time\nfrom pathlib import Path\n"
               "from trackagent.data.synth import SynthConfig, generate_synth, read_manifest\n"
               "cfg = SynthConfig(scenes=(48, 49, 50, 51), frames=20, width=160, height=120)\n"
               "said = []\n"
               "def progress(done, total):\n"
               "    if not said and read_manifest(Path(sys.argv[1]) / 'test')['scenes']:\n"
               "        said.append(print('first scene recorded', flush=True))\n"
+              "        if len(sys.argv) > 2: time.sleep(60)  # the test's SIGINT ends this wait\n"
               "generate_synth(sys.argv[1], cfg, workers=2, progress=progress)\n")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], env=env,
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path), "wait"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     split = tmp_path / "test"
