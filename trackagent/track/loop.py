@@ -106,6 +106,38 @@ class _ObjectState:
         """The loss detector's probabilities since the last reinit (the ``learned`` window)."""
 
 
+class _FrameWork:
+    """One frame's working values, handed from stage to stage of ``TrackingLoop._track_frame``:
+    each stage fills the fields the later ones read."""
+
+    __slots__ = ("frame", "obj_ids", "states", "depth", "reasons", "events", "held", "masks", "vis", "valid",
+                 "has_depth", "requests", "req_ids", "segments", "n_points", "dense", "results", "by_id",
+                 "start_poses", "prev_segments", "step_avgs", "render_ms", "preprocess_ms", "update_ms")
+
+    def __init__(self, frame: Frame, obj_ids, states: dict[int, _ObjectState]):
+        self.frame, self.obj_ids, self.states = frame, obj_ids, states
+        self.depth = frame.depth  # float32 metres, 0 = no depth (``Frame`` validated it)
+        self.reasons: dict[int, str] = {}
+        self.events: dict[int, str] = {}
+        self.held: dict[int, str] = {}
+        """Triggers that fired without a pose to reinit from (pose held)."""
+        self.masks: dict[int, _Crop] = {}
+        self.vis: dict = {}
+        self.valid: np.ndarray | None = None
+        self.has_depth = False
+        self.requests: list[UpdateRequest] = []
+        self.req_ids: list[int] = []
+        self.segments: dict[int, np.ndarray] = {}
+        self.n_points: dict[int, int] = {}
+        self.dense: dict[int, np.ndarray | None] = {}
+        self.results: list = []
+        self.by_id: dict = {}
+        self.start_poses: dict[int, np.ndarray | None] = {}
+        self.prev_segments: dict[int, np.ndarray | None] = {}
+        self.step_avgs: dict[int, float | None] = {}
+        self.render_ms = self.preprocess_ms = self.update_ms = 0.0
+
+
 class TrackingLoop:
     """Tracks a set of objects through a sequence of frames with one pose updater."""
 
@@ -303,19 +335,41 @@ class TrackingLoop:
         return float(ok.sum()) / crop.pixels, ok
 
     def _track_frame(self, frame: Frame, index: int, obj_ids, states, id_images: bool = True) -> FrameRecord:
-        """Track one frame. ``id_images``: also build the record's ``rendered_ids`` /
+        """Track one frame, stage by stage (each a method, in this order): the reinits the
+        policy schedules, the masks' pass (with the reinits visibility triggers), the
+        segments, the pose update, the poses adopted (and the next frame's masks submitted),
+        then the scores and records. ``id_images``: also build the record's ``rendered_ids`` /
         ``visible_ids`` images (only a viewer draws them; they never change a pose)."""
         t0 = time.perf_counter()
-        depth = frame.depth  # float32 metres, 0 = no depth (``Frame`` validated it)
-        reasons: dict[int, str] = {}
-        events: dict[int, str] = {}
-        held: dict[int, str] = {}  # triggers that fired without a pose to reinit from (pose held)
-        for oid in obj_ids:
-            st = states[oid]
-            reason = self._scheduled_reinit(oid, states) or ("external" if self.source.requested(oid) else "")
-            if reason:
-                self._apply_reinit(frame, oid, st, reason, reasons, events, held)
+        work = _FrameWork(frame, obj_ids, states)
+        self._stage_reinit(work)
+        self._stage_masks(work)
+        self._stage_segments(work)
+        self._stage_update(work)
+        self._stage_poses(work)
+        obj_records = self._stage_scoring(work)
+        rendered_ids, visible_ids = self._stage_id_images(work) if id_images else (None, None)
+        total_ms = (time.perf_counter() - t0) * 1000
+        return FrameRecord(
+            scene_id=frame.scene_id, im_id=frame.im_id, index=index, objects=tuple(obj_records),
+            timings_ms={"render": work.render_ms, "preprocess": work.preprocess_ms, "update": work.update_ms,
+                        "total": total_ms},
+            seed=self.config.seed, rendered_ids=rendered_ids, visible_ids=visible_ids)
 
+    def _stage_reinit(self, work: _FrameWork) -> None:
+        """Reinitialise the objects the policy schedules (``_scheduled_reinit``) or the source
+        asks for (``external``), in ``obj_ids`` order, before anything is rendered."""
+        for oid in work.obj_ids:
+            st = work.states[oid]
+            reason = self._scheduled_reinit(oid, work.states) or ("external" if self.source.requested(oid) else "")
+            if reason:
+                self._apply_reinit(work.frame, oid, st, reason, work.reasons, work.events, work.held)
+
+    def _stage_masks(self, work: _FrameWork) -> None:
+        """The masks' pass: render all posed objects (the prefetched pass where it matches),
+        score each object's visibility, and, under a visibility policy on a frame with depth,
+        reinitialise the objects it judges lost, then render and score again."""
+        frame, obj_ids, states, depth = work.frame, work.obj_ids, work.states, work.depth
         t_r = time.perf_counter()
         with section("render"):
             out, masks = self._render(frame, obj_ids, states)
@@ -327,62 +381,75 @@ class TrackingLoop:
         valid = depth > 0
         has_depth = bool(valid.any())  # a sensor dropout is not a loss: no visibility trigger
         if self.policy.uses_visibility and has_depth:
-            lost = {oid: why for oid in obj_ids if oid not in reasons and states[oid].pose is not None
+            lost = {oid: why for oid in obj_ids if oid not in work.reasons and states[oid].pose is not None
                     and (why := self._budgeted(oid, states, self.policy.lost(vis[oid][0])))}
             for oid, why in lost.items():
-                self._apply_reinit(frame, oid, states[oid], why, reasons, events, held)
+                self._apply_reinit(frame, oid, states[oid], why, work.reasons, work.events, work.held)
             if lost:
                 t_r = time.perf_counter()
                 out, masks = self._render(frame, obj_ids, states)
                 render_ms += (time.perf_counter() - t_r) * 1000
                 vis = {oid: self._visibility(out, masks.get(oid), depth, tau) for oid in obj_ids}
+        work.masks, work.vis, work.valid, work.has_depth = masks, vis, valid, has_depth
+        work.render_ms = render_ms
 
+    def _stage_segments(self, work: _FrameWork) -> None:
+        """Each posed object's segment: its observed points under its rendered mask, sampled
+        to ``points_per_segment`` (and the dense P_{t-1} where the updater asks for it), and
+        its ``UpdateRequest``; an object without a pose, mask or enough points gets none."""
+        frame, states, depth, events = work.frame, work.states, work.depth, work.events
         t_p = time.perf_counter()
-        requests, req_ids, segments, n_points, dense = [], [], {}, {}, {}
-        if not has_depth:  # a sensor dropout: every object holds its pose
-            for oid in obj_ids:
+        if not work.has_depth:  # a sensor dropout: every object holds its pose
+            for oid in work.obj_ids:
                 events.setdefault(oid, "no_depth")
-        for oid in obj_ids:
+        for oid in work.obj_ids:
             st = states[oid]
-            crop = masks.get(oid)
+            crop = work.masks.get(oid)
             if st.pose is None or crop is None:
-                n_points[oid] = 0
+                work.n_points[oid] = 0
                 events.setdefault(oid, "empty_segment")
                 continue
             with section("segment"):  # depth_to_points' numbers (pixels without depth skipped), compiled
                 from trackagent.pixels import masked_points  # local: numba (~0.5 s) not at the CLI's start
 
                 pts = masked_points(depth[crop.box], frame.K, crop.mask, origin=crop.origin)
-            n_points[oid] = len(pts)
+            work.n_points[oid] = len(pts)
             if len(pts) < self.config.min_segment_points:
                 events.setdefault(oid, "empty_segment")
                 st.prev_segment = st.prev_dense = None
                 continue
             with section("sampling"):
                 seg = sample_points(pts, self.config.points_per_segment, self._rng)
-            segments[oid] = seg
+            work.segments[oid] = seg
             if self._dense_points:
                 with section("dense_prev"):
-                    pn = depth_points_normals(depth, frame.K, crop.full(depth.shape, crop.mask & valid[crop.box]))
-                    dense[oid] = sample_points(pn, self._dense_points, self._dense_rng) if len(pn) else None
-            requests.append(UpdateRequest(self.models[oid], seg, st.prev_segment, st.pose.copy(),
-                                          oid in reasons, st.prev_dense))
-            req_ids.append(oid)
-        preprocess_ms = (time.perf_counter() - t_p) * 1000
+                    pn = depth_points_normals(depth, frame.K, crop.full(depth.shape, crop.mask & work.valid[crop.box]))
+                    work.dense[oid] = sample_points(pn, self._dense_points, self._dense_rng) if len(pn) else None
+            work.requests.append(UpdateRequest(self.models[oid], seg, st.prev_segment, st.pose.copy(),
+                                               oid in work.reasons, st.prev_dense))
+            work.req_ids.append(oid)
+        work.preprocess_ms = (time.perf_counter() - t_p) * 1000
 
+    def _stage_update(self, work: _FrameWork) -> None:
+        """The pose updater refines all the frame's requests in one batch."""
         t_u = time.perf_counter()
         with section("update"):
-            results = self.updater.update(requests) if requests else []
-        update_ms = (time.perf_counter() - t_u) * 1000
+            results = self.updater.update(work.requests) if work.requests else []
+        work.update_ms = (time.perf_counter() - t_u) * 1000
+        work.results = results
 
-        start_poses = {oid: (states[oid].pose.copy() if states[oid].pose is not None else None)
-                       for oid in obj_ids}
-        by_id = dict(zip(req_ids, results))
-        prev_segments = {r_id: req.prev_segment for r_id, req in zip(req_ids, requests)}
-        step_avgs: dict[int, float | None] = {}
-        for oid in obj_ids:  # the frame's poses first, so the next masks' pass can start
+    def _stage_poses(self, work: _FrameWork) -> None:
+        """Adopt the updater's poses (a non-finite one is held), step sizes and segments, count
+        the tracked frames, and submit the next frame's masks at the new poses
+        (``prefetch_masks``), so they rasterise while this frame is scored."""
+        states = work.states
+        work.start_poses = {oid: (states[oid].pose.copy() if states[oid].pose is not None else None)
+                            for oid in work.obj_ids}
+        work.by_id = dict(zip(work.req_ids, work.results))
+        work.prev_segments = {r_id: req.prev_segment for r_id, req in zip(work.req_ids, work.requests)}
+        for oid in work.obj_ids:  # the frame's poses first, so the next masks' pass can start
             st = states[oid]
-            res = by_id.get(oid)
+            res = work.by_id.get(oid)
             step_avg = None
             if res is not None:
                 if res.step_size is not None:
@@ -392,68 +459,71 @@ class TrackingLoop:
                 if np.isfinite(res.cam_from_model).all():
                     st.pose = res.cam_from_model
                 else:
-                    events[oid] = "nan_pose"
+                    work.events[oid] = "nan_pose"
                     log.warning("scene %d image %d object %d: updater returned a non-finite pose; held",
-                                frame.scene_id, frame.im_id, oid)
-                st.prev_segment = segments[oid]
-                st.prev_dense = dense.get(oid)
+                                work.frame.scene_id, work.frame.im_id, oid)
+                st.prev_segment = work.segments[oid]
+                st.prev_dense = work.dense.get(oid)
             if st.pose is not None:
                 st.since_init += 1
                 st.tracked += 1
-            step_avgs[oid] = step_avg
+            work.step_avgs[oid] = step_avg
         if self.prefetch_masks:
             t_r = time.perf_counter()
             with section("render"):
-                self._submit_next(frame, obj_ids, states)
-            render_ms += (time.perf_counter() - t_r) * 1000
+                self._submit_next(work.frame, work.obj_ids, states)
+            work.render_ms += (time.perf_counter() - t_r) * 1000
 
-        obj_records = []
-        gt = {a.obj_id: a.cam_from_model for a in reversed(frame.gt)}
-        for oid in obj_ids:  # then their scores and records, while the masks rasterise
-            st = states[oid]
-            res = by_id.get(oid)
-            step_avg = step_avgs[oid]
-            pose = st.pose if st.pose is not None else np.full((4, 4), np.nan)
-            start = start_poses[oid] if start_poses[oid] is not None else pose
-            with section("errors"):  # ADD / ADI against the ground truth, where a frame has it
-                add_mm, adi_mm = pose_errors_mm(self.models[oid], pose, gt.get(oid))
-            signals, p_lost = {}, None
-            if res is not None:
-                with section("quality"):
-                    quality = pose_quality(self.models[oid], pose, start, segments[oid], depth, frame.K,
-                                           n_points[oid], masks[oid].pixels, self._surfaces)
-                    recent = st.steps[-STEP_WINDOW:] if res.step_size is not None else []
-                    signals = detector_signals(vis[oid][0], res.step_size,
-                                               float(np.mean(recent)) if recent else None, n_points[oid], quality)
-                if self.detector is not None:
-                    p_lost = self.detector.probability(signals)
-                    st.p_lost.append(p_lost)
-            obj_records.append(ObjectFrameRecord(
-                obj_id=oid, cam_from_model=pose.copy(), cam_from_model_init=start,
-                cam_from_model_gt=gt.get(oid), visibility=vis[oid][0], n_points=n_points[oid],
-                reinit=oid in reasons, reinit_reason=reasons.get(oid, held.get(oid, "")), event=events.get(oid, ""),
-                segment=segments.get(oid), prev_segment=prev_segments.get(oid),
-                segment_inliers=res.inliers if res is not None else None,
-                iterations=res.iterations if res is not None else (),
-                info=res.info if res is not None else {},
-                step_size=res.step_size if res is not None else None, step_size_avg=step_avg,
-                add_mm=add_mm, adi_mm=adi_mm, signals=signals, p_lost=p_lost))
+    def _stage_scoring(self, work: _FrameWork) -> list[ObjectFrameRecord]:
+        """Each object's record, in ``obj_ids`` order, while the next masks rasterise
+        (``_score_object``)."""
+        gt = {a.obj_id: a.cam_from_model for a in reversed(work.frame.gt)}
+        return [self._score_object(work, oid, gt) for oid in work.obj_ids]
 
-        rendered_ids = visible_ids = None
-        if id_images:
-            with section("id_images"):
-                rendered_ids = np.zeros(depth.shape, dtype=np.int16)
-                visible_ids = np.zeros(depth.shape, dtype=np.int16)
-                for oid, crop in masks.items():
-                    rendered_ids[crop.box][crop.mask] = oid
-                    if vis[oid][1] is not None:
-                        visible_ids[crop.box][vis[oid][1]] = oid
-        total_ms = (time.perf_counter() - t0) * 1000
-        return FrameRecord(
-            scene_id=frame.scene_id, im_id=frame.im_id, index=index, objects=tuple(obj_records),
-            timings_ms={"render": render_ms, "preprocess": preprocess_ms, "update": update_ms,
-                        "total": total_ms},
-            seed=self.config.seed, rendered_ids=rendered_ids, visible_ids=visible_ids)
+    def _score_object(self, work: _FrameWork, oid: int, gt: dict) -> ObjectFrameRecord:
+        """One object's record: its errors against the ground truth, and for an updated object
+        its quality, the detector's signals and (with a detector) its probability of being lost."""
+        st = work.states[oid]
+        res = work.by_id.get(oid)
+        step_avg = work.step_avgs[oid]
+        pose = st.pose if st.pose is not None else np.full((4, 4), np.nan)
+        start = work.start_poses[oid] if work.start_poses[oid] is not None else pose
+        with section("errors"):  # ADD / ADI against the ground truth, where a frame has it
+            add_mm, adi_mm = pose_errors_mm(self.models[oid], pose, gt.get(oid))
+        signals, p_lost = {}, None
+        if res is not None:
+            n_points = work.n_points[oid]
+            with section("quality"):
+                quality = pose_quality(self.models[oid], pose, start, work.segments[oid], work.depth, work.frame.K,
+                                       n_points, work.masks[oid].pixels, self._surfaces)
+                recent = st.steps[-STEP_WINDOW:] if res.step_size is not None else []
+                signals = detector_signals(work.vis[oid][0], res.step_size,
+                                           float(np.mean(recent)) if recent else None, n_points, quality)
+            if self.detector is not None:
+                p_lost = self.detector.probability(signals)
+                st.p_lost.append(p_lost)
+        return ObjectFrameRecord(
+            obj_id=oid, cam_from_model=pose.copy(), cam_from_model_init=start,
+            cam_from_model_gt=gt.get(oid), visibility=work.vis[oid][0], n_points=work.n_points[oid],
+            reinit=oid in work.reasons, reinit_reason=work.reasons.get(oid, work.held.get(oid, "")),
+            event=work.events.get(oid, ""),
+            segment=work.segments.get(oid), prev_segment=work.prev_segments.get(oid),
+            segment_inliers=res.inliers if res is not None else None,
+            iterations=res.iterations if res is not None else (),
+            info=res.info if res is not None else {},
+            step_size=res.step_size if res is not None else None, step_size_avg=step_avg,
+            add_mm=add_mm, adi_mm=adi_mm, signals=signals, p_lost=p_lost)
+
+    def _stage_id_images(self, work: _FrameWork) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's instance-id images: each object's rendered mask and its visible part."""
+        with section("id_images"):
+            rendered_ids = np.zeros(work.depth.shape, dtype=np.int16)
+            visible_ids = np.zeros(work.depth.shape, dtype=np.int16)
+            for oid, crop in work.masks.items():
+                rendered_ids[crop.box][crop.mask] = oid
+                if work.vis[oid][1] is not None:
+                    visible_ids[crop.box][work.vis[oid][1]] = oid
+        return rendered_ids, visible_ids
 
     def _apply_reinit(self, frame, oid, st: _ObjectState, reason: str, reasons, events, held) -> None:
         pose = self._init_pose(frame, oid)
