@@ -18,6 +18,7 @@ from trackagent.agent.align import apply_transform  # noqa: E402
 from trackagent.agent.geo import icp_step_joint, knn_normals, nearest, plane_terms, robust_weights  # noqa: E402
 from trackagent.agent.gn import GnConfig, GnUpdater  # noqa: E402
 from trackagent.agent.network import AgentConfig, AgentNet  # noqa: E402
+from trackagent.agent.config import KERNEL_FUSIONS, kernel_supports  # noqa: E402
 from trackagent.agent.updater import AgentUpdater  # noqa: E402
 from trackagent.track.loop import TrackingLoop  # noqa: E402
 from trackagent.track.reinit import GtSource, parse_reinit_policy  # noqa: E402
@@ -44,12 +45,17 @@ def _torch_frame(net, src0, targets, iterations):
     return out
 
 
-@pytest.mark.parametrize("fusion,separate,grid", [("hybrid", True, True), ("hybrid", False, False),
-                                                  ("ref", True, True), ("early", False, False)])
-def test_agent_frame_is_the_torch_forward(fusion, separate, grid):
-    """Every step's logits, segmentation logits, value and transform agree with ``AgentNet`` to
-    float rounding (one compiled kernel for every network shape and fusion)."""
-    net = _net(fusion=fusion, separate_trunks=separate)
+@pytest.mark.parametrize("fusion", KERNEL_FUSIONS)
+@pytest.mark.parametrize("separate", [True, False], ids=["two_trunks", "one_trunk"])
+@pytest.mark.parametrize("final_relu", [True, False], ids=["final_relu", "linear_last"])
+@pytest.mark.parametrize("grid", [True, False], ids=["grid", "cloud"])
+def test_agent_frame_is_the_torch_forward(fusion, separate, final_relu, grid):
+    """Every network the kernel takes (``kernel_supports``: each fusion of ``KERNEL_FUSIONS``,
+    one or two trunks, with or without the last layer's ReLU, O_t as a grid or a cloud): every
+    step's logits, segmentation logits, value and transform agree with ``AgentNet`` to float
+    rounding (one compiled kernel for every network shape and fusion)."""
+    net = _net(fusion=fusion, separate_trunks=separate, final_relu=final_relu)
+    assert kernel_supports(net.config)
     src, exact, _, flat, _ = solve_batch(N=48)
     targets = net.embed_targets(exact[:, :40], exact, flat if grid else None)
     A, rot, trans, value, seg = kernel.run_agent(net, src.numpy(), targets, 4)
@@ -160,12 +166,17 @@ def test_nearest_points_and_median_match_torch():
         assert kernel._lower_median(x) == torch.from_numpy(x).median().item()
 
 
-def test_updaters_track_alike_with_and_without_the_kernel(moving_box):
-    """A tracked sequence: the agent's and gn's poses with the kernel are the torch updaters'
-    to float rounding (the discrete actions are the same here)."""
+@pytest.mark.parametrize("dense_prev", [0, 64], ids=["resampled_prev", "dense_prev"])
+def test_updaters_track_alike_with_and_without_the_kernel(moving_box, dense_prev):
+    """A tracked sequence, every iteration traced (what the viewer draws at ``--viz-level
+    iteration``): the agent's and gn's poses with the kernel are the torch updaters' to float
+    rounding, frame by frame and iteration by iteration (the discrete actions are the same here);
+    with P_{t-1} as a resampled segment and as the dense pixel-grid cloud (``dense_prev``)."""
     model, poses, depths = moving_box
-    made = {"agent": lambda k: AgentUpdater(_net(source_points=64, iterations=4), kernel=k),
-            "gn": lambda k: GnUpdater(GnConfig(source_points=64, model_grid=16, iterations=4), kernel=k)}
+    made = {"agent": lambda k: AgentUpdater(_net(source_points=64, iterations=4, dense_prev=dense_prev),
+                                            trace_iterations=True, kernel=k),
+            "gn": lambda k: GnUpdater(GnConfig(source_points=64, model_grid=16, iterations=4),
+                                      trace_iterations=True, kernel=k)}
     for name, make in made.items():
         recs = {}
         for k in (False, True):
@@ -173,9 +184,18 @@ def test_updaters_track_alike_with_and_without_the_kernel(moving_box):
             assert up.kernel is k and (up.config_dict().get("solver") == "kernel") is k
             loop = TrackingLoop({1: model}, up, parse_reinit_policy("none"), GtSource())
             recs[k] = loop.track(frames_of(poses, depths), [1])
-        for a, b in zip(recs[False], recs[True]):
-            assert np.allclose(a.objects[0].cam_from_model, b.objects[0].cam_from_model, atol=1e-5), name
-            assert a.objects[0].step_size == pytest.approx(b.objects[0].step_size, rel=1e-4, abs=1e-6)
+        for a, b in zip(recs[False], recs[True], strict=True):
+            oa, ob = a.objects[0], b.objects[0]
+            assert np.allclose(oa.cam_from_model, ob.cam_from_model, atol=1e-5), name
+            assert oa.step_size == pytest.approx(ob.step_size, rel=1e-4, abs=1e-6)
+            assert len(oa.iterations) == len(ob.iterations) == 4, name
+            for ia, ib in zip(oa.iterations, ob.iterations, strict=True):
+                assert ia.iteration == ib.iteration
+                assert np.allclose(ia.cam_from_model, ib.cam_from_model, atol=1e-5), (name, ia.iteration)
+                if name == "agent":  # the actions and distributions the viewer's bar charts show
+                    assert ia.info["action"] == ib.info["action"]
+                    for key in ("rotation_probs", "translation_probs", "value"):  # inputs apart by the poses' rounding
+                        assert np.allclose(ia.info[key], ib.info[key], atol=1e-3), key
 
 
 def test_a_subclassed_network_keeps_its_own_forward():
