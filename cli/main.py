@@ -4,6 +4,7 @@ function, prints. All work happens in ``trackagent``; drawing happens in ``track
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -231,86 +232,57 @@ def track(
     scene_id = parse_scene(seq)
     cfg = _run_config(tracker, reinit or _RUN.reinit, init, frames, max_frames, objects, keyframes, init_noise,
                       points, checkpoint, detector, mask_scale, seed)
+    paths = _dataset_models(model, cfg.objects) if model else None
+    serve_cfg = viz_serve_config(viz, bind)
+    stop = interrupt_hook("frame")
     # the options are checked: now the library (numpy, the renderer; torch for the agent)
-    from trackagent.data.catalog import open_dataset
-    from trackagent.data.objects import load_mesh_object
-    from trackagent.run.rundir import (
-        RunLock,
-        check_not_run_file,
-        check_output_file,
-        check_run_dir,
-        prepare_run_dir,
-    )
-    from trackagent.run.sequence import plan_sequence, track_to_dir
-    from trackagent.runtime import provenance, set_threads
+    from trackagent.run.source import track_sequence_run
     from trackagent.score.summary import table_markdown
 
-    out = out or Path("runs") / f"track_{scene_id:06d}_{tracker}"
-    check_run_dir(out, overwrite, resume)
-    if save is not None:
-        check_output_file(save, "--save", ".rrd", overwrite)
-    if poses_out is not None:
-        check_output_file(poses_out, "--poses-out", ".csv", overwrite)
-        check_not_run_file(poses_out, out, "--poses-out")
-    stop = interrupt_hook("frame")
-    set_threads(threads)
-    models = None
-    if model:
-        from trackagent.cli.track_source import parse_models
+    @contextlib.contextmanager
+    def progress(total: int):
+        with progress_bar(console) as bar:
+            task = bar.add_task(f"{tracker} scene {scene_id}", total=total)
+            first: list[int] = []  # frames done before this run (a resumed run's)
 
-        if len(model) != 1:
-            raise typer.BadParameter("on a dataset, give one --model (with one --objects id)", param_hint="--model")
-        paths = parse_models(model)
-        if "=" not in model[0]:
-            if not cfg.objects or len(cfg.objects) != 1:
-                raise typer.BadParameter("--model needs exactly one object id in --objects", param_hint="--model")
-            paths = {cfg.objects[0]: paths[1]}
-        models = {oid: load_mesh_object(p, model_units, oid, force=force) for oid, p in paths.items()}
-    serve_cfg = viz_serve_config(viz, bind)
-    _ensure_dataset(dataset, [scene_id])
-    from trackagent.run.registry import make_updater
+            def update(done: int, total: int) -> None:
+                first[:] = first or [done]
+                bar.update(task, completed=done, total=total)
+                if done > first[0]:
+                    stop(done - first[0])  # the interrupt hook counts this run's frames
 
-    updater = make_updater(tracker, trace_iterations=viz_level == "iteration" and (viz or save is not None),
-                           checkpoint=checkpoint)
-    plan = plan_sequence(open_dataset(dataset), scene_id, cfg, models=models, updater=updater)
-    with RunLock(out):  # one run per output folder
-        prepare_run_dir(out, overwrite, resume)  # checked again holding the lock: a run may have ended there meanwhile
-        extra = {"dataset_arg": dataset, "model": None if not models else
-                 {"paths": {k: str(Path(v).resolve()) for k, v in paths.items()}, "units": model_units, "force": force}}
-        tracer = make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg)
-        try:
-            with progress_bar(console) as bar:
-                task = bar.add_task(f"{tracker} scene {scene_id}", total=len(plan.frame_ids))
-                first: list[int] = []  # frames done before this run (a resumed run's)
+            yield update
 
-                def progress(done: int, total: int) -> None:
-                    first[:] = first or [done]
-                    bar.update(task, completed=done, total=total)
-                    if done > first[0]:
-                        stop(done - first[0])  # the interrupt hook counts this run's frames
-
-                summary = track_to_dir(plan, out, tracer, resume=resume, extra=extra, provenance=provenance(),
-                                       progress=progress)
-        except BaseException:
-            if tracer is not None:
-                tracer.close()
-            raise
-    if poses_out is not None:
-        import shutil
-
-        shutil.copyfile(out / "results.csv", poses_out)
+    run = track_sequence_run(dataset, scene_id, cfg, out, models=paths, model_units=model_units, force=force,
+                             trace_iterations=viz_level == "iteration" and (viz or save is not None),
+                             overwrite=overwrite, resume=resume, save=save, poses_out=poses_out, threads=threads,
+                             prepare=lambda: _ensure_dataset(dataset, [scene_id]), progress=progress,
+                             make_tracer=lambda: make_viz_tracer(viz, save, f"track_{scene_id}", viz_level, serve_cfg))
+    summary, tracer = run.summary, run.tracer
     if any(o["samples"] for o in summary["trackers"][tracker]["objects"].values()):
         print(table_markdown(summary))
     t = summary["trackers"][tracker]
     console.print(f"{t['ms_per_frame']:.1f} ms/frame after the first (the first {t['first_frame_ms'] / 1000:.2f} s: "
-                  f"start-up); run directory: {out}", highlight=False)
-    from trackagent.score.records import read_records
-
-    problems = report_health({tracker: read_records(out / "records.csv")})
+                  f"start-up); run directory: {run.out}", highlight=False)
+    problems = report_health({tracker: run.rows})
     if tracer is not None:
         tracer.log_summary(summary)
         tracer.finish(console, serve=True if (serve or serve_seconds) else None, seconds=serve_seconds)
     exit_if_nothing_tracked(problems, force)
+
+
+def _dataset_models(model: List[str], objects) -> dict:
+    """``--model`` on a dataset: one mesh, its id given (``ID=PATH``) or the one ``--objects`` id."""
+    from trackagent.cli.track_source import parse_models
+
+    if len(model) != 1:
+        raise typer.BadParameter("on a dataset, give one --model (with one --objects id)", param_hint="--model")
+    paths = parse_models(model)
+    if "=" not in model[0]:
+        if not objects or len(objects) != 1:
+            raise typer.BadParameter("--model needs exactly one object id in --objects", param_hint="--model")
+        paths = {objects[0]: paths[1]}
+    return paths
 
 
 @app.command("eval")
