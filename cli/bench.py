@@ -9,6 +9,7 @@ import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
 from trackagent.cli.options import config_option
 from trackagent.track.config import TrackerConfig
+from trackagent.run.config import DEFAULT_TRACKER
 
 
 @friendly
@@ -19,7 +20,7 @@ def bench_cmd(
                                   help="Write the medians here (JSON)."),
     plot: Optional[Path] = typer.Option(None, "--plot", metavar="FILE.png", help="Also write a stacked-bar plot (PNG); with --profile also FILE_vs_objects.png "
                                 "(ms per frame against objects, idle and loaded)."),
-    tracker: str = typer.Option("trackagent", "--trackers", metavar="NAMES",
+    tracker: str = typer.Option(DEFAULT_TRACKER, "--trackers", metavar="NAMES",
                                 help="Tracker to time (an agent tracker, gn, ...); with --profile one or more, comma-separated "
                                      "(e.g. trackagent,icp)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE",

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
-from trackagent.run.config import TRACKERS
+from trackagent.run.config import DEFAULT_TRACKER, TRACKERS
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Examples that need nothing external.")
 
@@ -17,7 +17,7 @@ app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Examples th
 def own_object(
     out: Path = typer.Option(Path("runs/own_object"), "--out", metavar="DIR", help="Where the example's files go."),
     n_frames: int = typer.Option(90, "--n-frames", min=2, metavar="N", help="Frames rendered (30 fps)."),
-    tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME", help=" | ".join(TRACKERS) + "."),
+    tracker: str = typer.Option(DEFAULT_TRACKER, "--tracker", metavar="NAME", help=" | ".join(TRACKERS) + "."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent checkpoint (default: shipped)."),
     width: int = typer.Option(640, "--width", min=32, metavar="PX", help="Image width, pixels."),
     height: int = typer.Option(480, "--height", min=24, metavar="PX", help="Image height, pixels."),

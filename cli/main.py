@@ -35,7 +35,7 @@ from trackagent.cli.common import (
 from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import calibrate_auto_cmd, train_cmd, train_detector_cmd
 from trackagent.cli.view import view_cmd
-from trackagent.run.config import FRAMES, TRACKERS, RunConfig
+from trackagent.run.config import DEFAULT_TRACKER, FRAMES, TRACKERS, RunConfig
 from trackagent.track.policies import DEFAULT_LIVE
 
 # Only typer and the standard-library config modules are imported above (not rich, numpy,
@@ -290,7 +290,7 @@ def _dataset_models(model: List[str], objects) -> dict:
 def eval_(
     dataset: str = _OPT_DATASET,
     scenes: str = typer.Option("48-59", "--scenes", metavar="IDS", help="Scene ids, e.g. 48-59 or 48,50."),
-    trackers: str = typer.Option("trackagent", "--trackers", metavar="NAMES",
+    trackers: str = typer.Option(DEFAULT_TRACKER, "--trackers", metavar="NAMES",
                                  help=f"Comma-separated trackers: {', '.join(TRACKERS)}."),
     checkpoint: Optional[List[str]] = typer.Option(
         None, "--checkpoint", metavar="[TRACKER=]FILE",

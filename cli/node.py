@@ -13,6 +13,7 @@ from trackagent.cli.common import console, error_line, force_option, threads_opt
 from trackagent.cli.options import MODEL_UNITS, one_of
 from trackagent.cli.signals import exit_code
 from trackagent.track.policies import DEFAULT_LIVE
+from trackagent.run.config import DEFAULT_TRACKER
 
 DISCOVERY = ("localhost", "subnet")
 _DISCOVERY_HELP = ("DDS discovery: localhost (default: nothing leaves this host) or subnet (the robot's network; "
@@ -64,8 +65,8 @@ def node_cmd(
     model_units: str = typer.Option("mm", "--model-units", metavar="mm|cm|in|m", callback=one_of(MODEL_UNITS),
                                     help="Units of the mesh files' coordinates: mm | cm | in (inches) | m."),
     force: bool = force_option("a --model outside 5 mm .. 3 m (units check)"),
-    tracker: str = typer.Option("trackagent", "--tracker", metavar="NAME", help="trackagent (default), gn, icp, "
-                                "or a fusion variant (reg, ref, early, late)."),
+    tracker: str = typer.Option(DEFAULT_TRACKER, "--tracker", metavar="NAME", help=f"{DEFAULT_TRACKER} (default), "
+                                "trackagent (the hybrid), gn, icp, or a fusion variant (reg, early, late)."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent weights (default: the shipped ones)."),
     reinit: Optional[str] = typer.Option(None, "--reinit", metavar="POLICY", help="Reinit triggers (default: "
                                          f"{DEFAULT_LIVE}); a trigger marks the object lost (its pose is not published)."),

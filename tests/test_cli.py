@@ -266,8 +266,11 @@ def test_agent_track_eval_and_bench(trained, tiny, tmp_path):
     ckpt = trained / "final.pt"
     rrd = tmp_path / "a.rrd"
     res = invoke("track", "48", "--dataset", tiny, "--checkpoint", ckpt, "--frames", "all", "--max-frames", "3",
-                 "--objects", "1", "--save", rrd, "--viz-level", "iteration", "--out", tmp_path / "t",
-                 "--reinit", "auto:10,0.2,2,0.5")
+                 "--objects", "1", "--save", rrd, "--viz-level", "iteration", "--out", tmp_path / "t")
+    one_error_line(res, "tracker ref needs a ref checkpoint", "holds a hybrid network", "--tracker trackagent")
+    res = invoke("track", "48", "--dataset", tiny, "--tracker", "trackagent", "--checkpoint", ckpt, "--frames", "all",
+                 "--max-frames", "3", "--objects", "1", "--save", rrd, "--viz-level", "iteration",
+                 "--out", tmp_path / "t", "--overwrite", "--reinit", "auto:10,0.2,2,0.5")
     assert res.exit_code == 0, res.output
     from trackagent.score.records import read_records
 
@@ -283,7 +286,7 @@ def test_agent_track_eval_and_bench(trained, tiny, tmp_path):
                  ckpt, "--frames", "all", "--max-frames", "2", "--out", tmp_path / "e")
     assert res.exit_code == 0, res.output
     assert "trackagent ADD" in res.output and "icp ADD" in res.output
-    res = invoke("bench", "--checkpoint", ckpt, "--n-objects", "1,2", "--n-frames", "2", "--warmup", "1",
+    res = invoke("bench", "--trackers", "trackagent", "--checkpoint", ckpt, "--n-objects", "1,2", "--n-frames", "2", "--warmup", "1",
                  "--json", tmp_path / "b.json", "--plot", tmp_path / "b.png")
     assert res.exit_code == 0, res.output
     assert set(json.loads((tmp_path / "b.json").read_text())["objects"]) == {"1", "2"}

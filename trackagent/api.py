@@ -27,6 +27,7 @@ from trackagent.data.sources.checks import check_setup
 from trackagent.data.sources.poses import check_rigid
 from trackagent.geometry import make_transform
 from trackagent.render import Renderer
+from trackagent.run.config import DEFAULT_TRACKER
 from trackagent.run.registry import make_updater
 from trackagent.runtime import DEFAULT_THREADS, set_threads
 from trackagent.track.detector import load_detector
@@ -177,7 +178,7 @@ class Tracker:
 
     @classmethod
     def from_checkpoint(cls, models: Iterable[ModelSpec] | Mapping[int, ModelSpec],
-                        checkpoint: str | Path | None = None, *, tracker: str = "trackagent",
+                        checkpoint: str | Path | None = None, *, tracker: str = DEFAULT_TRACKER,
                         trace_iterations: bool = False, threads: int | None = DEFAULT_THREADS,
                         **kwargs) -> "Tracker":
         """A tracker with an agent checkpoint (default: the shipped one of ``tracker``'s fusion

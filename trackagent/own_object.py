@@ -21,6 +21,7 @@ from trackagent.data.sources.folder import write_depth_folder
 from trackagent.data.sources.rosbag import write_depth_bag
 from trackagent.data.synth import SynthConfig, synth_scene_frames
 from trackagent.track.policies import DEFAULT_LIVE
+from trackagent.run.config import DEFAULT_TRACKER
 from trackagent.runtime import DEFAULT_THREADS
 from trackagent.score.metrics import add_error, adi_error, auc, evaluation_points
 
@@ -109,7 +110,7 @@ def score_poses(points: np.ndarray, estimates: Sequence[np.ndarray], gt: np.ndar
             "add_median_mm": float(np.median(add) * 1000), "add_max_mm": float(np.max(add) * 1000)}
 
 
-def run_own_object_demo(example: OwnObjectExample, tracker: str = "trackagent", checkpoint: str | Path | None = None,
+def run_own_object_demo(example: OwnObjectExample, tracker: str = DEFAULT_TRACKER, checkpoint: str | Path | None = None,
                         reinit: str = DEFAULT_LIVE, progress: Callable[[str, int, int], None] | None = None,
                         threads: int | None = DEFAULT_THREADS) -> dict:
     """Track the example's object from its folder and from its bag (the ``Tracker`` API, as

@@ -18,6 +18,7 @@ from trackagent.errors import EvalError
 from trackagent.eval.executors import check_executor
 from trackagent.eval.jobs import plan_jobs, run_eval_jobs
 from trackagent.files import write_json, write_text_atomic
+from trackagent.run.config import DEFAULT_TRACKER
 from trackagent.run.registry import load_updater
 from trackagent.run.rundir import recording_status, write_config
 from trackagent.run.sequence import (
@@ -54,7 +55,7 @@ class EvalConfig:
 
     dataset: str = "ycbv-synth"
     scenes: tuple[int, ...] = tuple(range(48, 60))
-    trackers: tuple[str, ...] = ("trackagent",)
+    trackers: tuple[str, ...] = (DEFAULT_TRACKER,)
     run: RunConfig = field(default_factory=RunConfig)
     checkpoints: tuple[tuple[str, str], ...] = ()
     """(tracker, checkpoint path) pairs overriding the shipped checkpoints."""

@@ -11,7 +11,7 @@ from trackagent.errors import EvalError
 from trackagent.track.config import TrackerConfig
 from trackagent.track.policies import ReinitPolicy, parse_reinit_policy
 
-__all__ = ["AGENT_TRACKERS", "GN_TRACKERS", "ICP_TRACKERS", "TRACKERS", "STEP_SIZE_TRACKERS", "FRAMES", "check_tracker",
+__all__ = ["DEFAULT_TRACKER", "AGENT_TRACKERS", "GN_TRACKERS", "ICP_TRACKERS", "TRACKERS", "STEP_SIZE_TRACKERS", "FRAMES", "check_tracker",
            "RunConfig"]
 
 AGENT_TRACKERS = {"trackagent": "hybrid", "reg": "reg", "ref": "ref", "early": "early", "late": "late"}
@@ -27,6 +27,14 @@ STEP_SIZE_TRACKERS = (*AGENT_TRACKERS, *GN_TRACKERS)
 """Trackers that report a final step size (what the ``auto`` reinit policy's uncertainty
 part and its sweep parameters need)."""
 
+DEFAULT_TRACKER = "ref"
+"""The tracker of every command and of the API unless one is named: the refinement-only agent
+(``data/checkpoints/trackagent_ref.pt``), the best tracker on real depth and on the replica,
+measured with seeds and paired intervals (docs/results.md, "Current figures", 2026-12-22: ref −
+trackagent +4.3 [+1.5, +12.2] ADD on real_dev over 10 tracker seeds, +3.3 [+1.4, +5.4] on the
+replica 48-53 over 5; above gn and ICP on both, for each of three training seeds).
+``trackagent`` stays the paper's hybrid (registration + refinement)."""
+
 FRAMES = ("keyframes", "all")
 """``--frames``: the official keyframes (the headline protocol) or every frame."""
 
@@ -41,10 +49,10 @@ def check_tracker(name: str) -> None:
 class RunConfig:
     """What to track and how (shared by ``track`` and ``eval``)."""
 
-    tracker: str = "trackagent"
-    """Pose updater: trackagent (the shipped hybrid agent) | reg | ref | early | late | gn |
-    gn-unquantised (the agent's Gauss-Newton solve, no network) | icp | icp-open3d (the same
-    ICP in Open3D)."""
+    tracker: str = DEFAULT_TRACKER
+    """Pose updater: ref (the default: the refinement-only agent) | trackagent (the paper's hybrid
+    agent) | reg | early | late | gn | gn-unquantised (the agent's Gauss-Newton solve, no network)
+    | icp | icp-open3d (the same ICP in Open3D)."""
     checkpoint: str | None = None
     """Agent checkpoint (default: the shipped one of the tracker's fusion variant)."""
     reinit: str = "every:30"

@@ -22,7 +22,7 @@ from trackagent.data.bop import ResultsCsvStream, write_results_csv
 from trackagent.data.catalog import open_dataset
 from trackagent.data.objects import ObjectModel, load_mesh_object
 from trackagent.data.sources import open_source, read_init_poses
-from trackagent.run.config import RunConfig
+from trackagent.run.config import DEFAULT_TRACKER, RunConfig
 from trackagent.run.registry import make_updater
 from trackagent.run.rundir import (
     RecordsStream,
@@ -143,7 +143,7 @@ class SourceConfig:
     model_units: str = "mm"
     force: bool = False
     """Go on past the plausibility checks (mesh size, first frame's depth, depth units)."""
-    tracker: str = "trackagent"
+    tracker: str = DEFAULT_TRACKER
     checkpoint: Path | None = None
     trace_iterations: bool = False
     reinit: str = DEFAULT_LIVE
