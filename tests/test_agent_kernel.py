@@ -12,7 +12,7 @@ from conftest import frames_of, solve_batch
 
 pytest.importorskip("numba")
 
-from trackagent.agent import kernel  # noqa: E402
+from trackagent.agent import kernel, kernel_geometry, kernel_normals  # noqa: E402
 from trackagent.agent.actions import step_transform  # noqa: E402
 from trackagent.agent.align import apply_transform  # noqa: E402
 from trackagent.agent.geo import icp_step_joint, knn_normals, nearest, plane_terms, robust_weights  # noqa: E402
@@ -159,11 +159,11 @@ def test_nearest_points_and_median_match_torch():
     d2, idx = nearest(torch.from_numpy(pts), torch.from_numpy(cloud[..., :3]))
     for b in range(2):
         q, n = np.empty((50, 3), np.float32), np.empty((50, 3), np.float32)
-        kernel._correspond(pts[b], 0, sorted_[b], np.zeros((1, 6), np.float32), 0, 0, q, n)
+        kernel_geometry._correspond(pts[b], 0, sorted_[b], np.zeros((1, 6), np.float32), 0, 0, q, n)
         assert np.allclose(q, cloud[b, idx[b].numpy(), :3]) and np.allclose(n, cloud[b, idx[b].numpy(), 3:])
     for n in (7, 8, 128):
         x = rng.integers(0, 5, size=n).astype(np.float32)  # ties
-        assert kernel._lower_median(x) == torch.from_numpy(x).median().item()
+        assert kernel_geometry._lower_median(x) == torch.from_numpy(x).median().item()
 
 
 @pytest.mark.parametrize("dense_prev", [0, 64], ids=["resampled_prev", "dense_prev"])
@@ -240,7 +240,7 @@ def test_smallest_eigenvector_is_lapack_s(spread):
         R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
         lam = np.asarray(spread) * rng.uniform(0.9, 1.1, size=3)
         A = (R * lam) @ R.T
-        n = kernel.smallest_eigenvector(A.astype(np.float32))
+        n = kernel_normals.smallest_eigenvector(A.astype(np.float32))
         assert abs(np.linalg.norm(n) - 1) < 1e-12
         w, V = np.linalg.eigh(A.astype(np.float32).astype(np.float64))
         if w[1] - w[0] > 1e-3 * w[2]:
@@ -248,7 +248,7 @@ def test_smallest_eigenvector_is_lapack_s(spread):
         else:  # a double (or triple) smallest: n within the eigenspace of the small ones
             small = V[:, w < w[0] + 1e-3 * w[2] + 1e-12]
             assert np.linalg.norm(small.T @ n) > 1 - 1e-6
-    assert np.array_equal(np.abs(kernel.smallest_eigenvector(np.eye(3, dtype=np.float32))), [1.0, 0.0, 0.0])
+    assert np.array_equal(np.abs(kernel_normals.smallest_eigenvector(np.eye(3, dtype=np.float32))), [1.0, 0.0, 0.0])
 
 
 def test_previous_segment_neighbours_are_the_brute_force_scan_s():
@@ -266,7 +266,7 @@ def test_previous_segment_neighbours_are_the_brute_force_scan_s():
         k = [1, 5, 10, 16, 64, 128][trial]
         best, idx = np.empty(k, dtype=np.float32), np.empty(k, dtype=np.int64)
         for i in range(len(P)):
-            kernel._nearest_k(P, order, pos, i, best, idx)
+            kernel_normals._nearest_k(P, order, pos, i, best, idx)
             d = P - P[i]
             d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
             ref = np.lexsort((np.arange(len(P)), d2))[:k]

@@ -244,6 +244,7 @@ def trained(tmp_path_factory, egl_renderer_cls):
     return out
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_train_cli_writes_checkpoint_log_and_plot(trained):
     from PIL import Image
     from trackagent.agent.checkpoint import load_checkpoint
@@ -262,6 +263,7 @@ def test_train_cli_writes_checkpoint_log_and_plot(trained):
     one_error_line(res, "other settings (widths)", "--restart")
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_agent_track_eval_and_bench(trained, tiny, tmp_path):
     ckpt = trained / "final.pt"
     rrd = tmp_path / "a.rrd"

@@ -149,6 +149,7 @@ def test_count_flags_are_renamed_in_help():
         assert new in out and f"{gone} " not in out, (name, gone)
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_the_configs_the_cli_reads_at_start_up_import_no_torch():
     code = ("import sys, trackagent.cli.main, trackagent.train.config, trackagent.agent.config; "
             "print('torch' in sys.modules)")

@@ -25,6 +25,7 @@ def cli(*args) -> list[str]:
     return [sys.executable, "-m", "trackagent.cli.main", *map(str, args)]
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_ctrl_c_in_load_then_the_same_command_resumes(egl_renderer_cls, tmp_path):
     """A real SIGINT while scene 49 renders: the interrupt hook (cli/common.py) holds the
     generation after rendered frame 6 of 8 (scene 48 complete) and says so on stderr; the
@@ -93,6 +94,7 @@ def test_a_scene_left_by_an_interrupted_generation_is_named_with_the_fix(egl_ren
     assert "interrupted" in res.output and f"trackagent load ycbv-synth --out {tmp_path} --scenes 49 --scene-frames 3" in res.output
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_ctrl_c_in_first_use_generation_then_the_next_track_generates_and_tracks(egl_renderer_cls, tmp_path,
                                                                                  monkeypatch):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "TRACKAGENT_DATA": str(tmp_path)}

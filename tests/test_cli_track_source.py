@@ -119,6 +119,7 @@ def test_bad_inputs_one_line_nothing_written(box, tmp_path, case, match):
     assert not (tmp_path / "p.csv").exists() and not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_sigint_keeps_partial_results(box, tmp_path):
     """A real SIGINT on a (long) source: exit 130, one line, the poses so far on disk. The
     interrupt hook (TRACKAGENT_INTERRUPT_AT=frame:5:wait, cli/common.py) holds the run after
@@ -148,6 +149,7 @@ def test_sigint_keeps_partial_results(box, tmp_path):
     assert conf["status"] == "interrupted" and conf["frames_tracked"] == 5
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_jsonl_reader_closing_the_pipe_stops_the_run_early(box, tmp_path):
     """`--jsonl | head -1`: the reader takes one line and closes the pipe. The run stops at the
     next write with exit 141 (128 + SIGPIPE) and one line; config.json says interrupted, reason

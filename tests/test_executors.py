@@ -131,6 +131,7 @@ def _dispatch(i: int, x: int) -> int:
     return dies(x) if i == 1 else square(x)
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_ray_same_results_retries_and_failures(ray_local, tmp_path):
     import ray.cloudpickle
 

@@ -29,6 +29,7 @@ ALLOWED_LOCAL = {
 }
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_import_contracts_are_kept():
     exe = Path(sys.executable).with_name("lint-imports")
     proc = subprocess.run([str(exe), "--config", str(REPO / ".importlinter"), "--no-cache"], capture_output=True,

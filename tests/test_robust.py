@@ -98,6 +98,7 @@ def _cli(*args) -> list[str]:
     return [sys.executable, "-c", "from trackagent.cli.main import run; run()", *map(str, args)]
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_ctrl_c_stops_with_one_line_and_exit_130(tiny, tmp_path):
     """Ctrl-C after the first of four eval jobs (TRACKAGENT_INTERRUPT_AT, cli/common.py, raises
     the same KeyboardInterrupt a Ctrl-C does, at a known point): exit 130, one line, the
@@ -323,6 +324,7 @@ def test_inspect_eval_folder_tracker_plot_open(tiny, tmp_path):
     assert not bad.exists()
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_soak_benchmark_interrupt_and_resume_lose_nothing(tiny, tmp_path):
     """benchmarks/soak.py on 8 frames: a real SIGINT at frame 4, resumed; every frame once."""
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "soak.py"

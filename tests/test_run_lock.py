@@ -57,6 +57,7 @@ def test_lock_is_exclusive_and_released(tmp_path, holder):
     assert not fresh.exists()
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_stale_lock_is_taken_over(tmp_path):
     out = tmp_path / "stale"
     out.mkdir()
@@ -85,6 +86,7 @@ def test_track_and_eval_into_a_busy_out_refused(box_sources, holder, tmp_path):
     assert res.exit_code == 1 and f"pid {pid}" in res.output, res.output
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_track_over_a_stale_lock_runs_and_releases(box_sources, tmp_path):
     root = box_sources[0]
     out = tmp_path / "run"

@@ -40,6 +40,7 @@ def _setup(root: Path, *args: str) -> subprocess.CompletedProcess:
                           timeout=120, env={"PATH": "/usr/bin:/bin", "PYTHON": sys.executable})
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_dry_run_names_every_step_and_the_pinned_dependencies(tmp_path):
     root = _layout(tmp_path / "fresh", venv=False)
     res = _setup(root, "--dry-run")
@@ -58,6 +59,7 @@ def test_dry_run_names_every_step_and_the_pinned_dependencies(tmp_path):
     assert not (root / ".venv").exists()  # nothing was made
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_the_stamp_skips_pip_and_says_so(tmp_path):
     root = _layout(tmp_path / "done", venv=True, stamped=True)
     res = _setup(root, "--dry-run")
@@ -67,6 +69,7 @@ def test_the_stamp_skips_pip_and_says_so(tmp_path):
     assert "pip install" not in res.stdout
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_unknown_option_is_a_usage_error(tmp_path):
     res = _setup(_layout(tmp_path / "x", venv=False), "--fast")
     assert res.returncode == 2 and "unknown option --fast" in res.stderr

@@ -79,6 +79,7 @@ def _assert_interrupted(out: Path, text: str, code: int) -> None:
     assert code in (129, 130, 143)
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_sigterm_on_track_source_like_ctrl_c(long_folder, tmp_path):
     root, folder = long_folder
     out = tmp_path / "run"
@@ -93,6 +94,7 @@ def test_sigterm_on_track_source_like_ctrl_c(long_folder, tmp_path):
     assert (out / "results.csv").is_file()  # partial results kept
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_sigint_honoured_when_inherited_as_ignored(long_folder, tmp_path):
     """A background job of a shell script starts with SIGINT ignored; `kill -INT` still stops it."""
     root, folder = long_folder
@@ -119,6 +121,7 @@ def _signal_eval_after_first_job(tiny, out: Path, scenes: str, trackers: str, si
     return proc.returncode, output
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_sighup_on_eval_is_an_interrupt_and_nohup_keeps_running(tiny, tmp_path):
     """The terminal closing (SIGHUP) stops an eval like Ctrl-C: exit 129, status interrupted,
     not 'running' (which would block the folder). Under nohup (SIGHUP ignored) it runs on."""
@@ -131,6 +134,7 @@ def test_sighup_on_eval_is_an_interrupt_and_nohup_keeps_running(tiny, tmp_path):
     assert json.loads((tmp_path / "n" / "config.json").read_text())["status"] == "complete"
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_sigterm_on_eval_keeps_finished_jobs(tiny, tmp_path):
     """SIGTERM after the first of two jobs (the second, the agent's, is running): exit 143, one
     line, status interrupted, the finished job kept for --resume (tests/test_robust.py resumes)."""
@@ -152,6 +156,7 @@ def _group_alive(pgid: int) -> bool:
         return False
 
 
+@pytest.mark.slow  # starts processes or trains
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_viewer_child_ends_with_its_parent(tmp_path, sig):
     """The `rerun --serve-web` child (and the viewer binary under it) ends when the process
@@ -180,6 +185,7 @@ def test_viewer_child_ends_with_its_parent(tmp_path, sig):
     assert _port_free("127.0.0.1", web) and _port_free("127.0.0.1", grpc)
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_sigterm_on_load_keeps_finished_scenes(tmp_path, egl_renderer_cls):
     """SIGTERM while `load ycbv-synth` renders its second scene: exit 143, one line, the first
     scene complete and kept, the interrupted one left unfinished (the same command resumes)."""

@@ -39,6 +39,7 @@ def cli_modules(*args: str) -> tuple[int, set[str], str]:
     return res["code"], set(res["modules"]), head + proc.stderr
 
 
+@pytest.mark.slow  # starts processes or trains
 @pytest.mark.parametrize("args", [["--version"], ["--help"], ["track", "--help"], ["eval", "--help"],
                                   ["load", "--help"], ["load", "ycbv-synth", "--help"], ["train", "--help"]],
                          ids=" ".join)
@@ -49,6 +50,7 @@ def test_version_and_help_import_nothing_heavy(args):
     assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
 
 
+@pytest.mark.slow  # starts processes or trains
 @pytest.mark.parametrize("args,option", [
     (["track", "48", "--frames", "foo"], "--frames"),
     (["track", "48", "--tracker", "nosuch"], "--tracker"),
@@ -66,6 +68,7 @@ def test_usage_error_before_any_work(args, option, tmp_path, monkeypatch):
     assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_probe_sees_heavy_imports():
     """The probe can fail: a command that does load the library shows numpy among its modules."""
     code, modules, out = cli_modules("track", "foo")  # a bad sequence: EvalError, exit 1
@@ -74,6 +77,7 @@ def test_probe_sees_heavy_imports():
     assert "numpy" in modules
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_version_is_pyprojects_and_needs_no_metadata_scan():
     """``trackagent.__version__`` is pyproject.toml's version, and ``--version`` prints it
     without importing ``importlib.metadata`` (a scan of the installed distributions)."""

@@ -202,6 +202,7 @@ def test_run_sweep_end_to_end_and_deterministic(tiny_dataset, tmp_path):
 
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_same_outputs_from_serial_processes_and_ray(tiny_dataset, tmp_path, ray_local):
     base = EvalConfig(dataset=str(tiny_dataset), scenes=(48,), trackers=("icp",),
                       run=RunConfig(frames="all", max_frames=4))

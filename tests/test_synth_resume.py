@@ -87,6 +87,7 @@ def test_staging_folders_of_dead_writers_are_removed(tmp_path):
     assert live.is_dir() and scene.is_dir()
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_sigint_stops_process_workers_and_the_rerun_completes(egl_renderer_cls, tmp_path):
     """Ctrl-C with scenes rendering in worker processes: the parent stops them at once; no
     staging folder is left; calling again finishes the rest."""

@@ -142,6 +142,7 @@ def test_rewards_gae_and_buffer():
     assert len(buf.drain().rot) == 5 and len(buf) == 0
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_train_runs_a_tiny_epoch_and_resumes(tmp_path, train_scene_cache):
     cfg = TrainConfig(**TINY)
     calls = []

@@ -25,6 +25,7 @@ def _rank_train(cfg: TrainConfig, out, cache) -> None:
     train(cfg, out, cache_dir=cache)
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_two_processes_same_weights_resume_and_single_process_load(train_scene_cache, tmp_path):
     from trackagent.agent.checkpoint import load_agent
 

@@ -38,6 +38,7 @@ def test_shipped_agent_tracks_the_stand_in_and_the_net_stays_in_training_mode(bo
     assert untrained["real_samples"] == 2 * len(obj_ids)
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_training_logs_real_depth_every_epoch(bop_root, tmp_path, train_scene_cache):
     from test_train import TINY
 

@@ -61,6 +61,7 @@ def test_view_serves_for_the_seconds_given_on_loopback(recording, ports):
     assert free_port("127.0.0.1", web) == web and free_port("127.0.0.1", grpc) == grpc  # stopped
 
 
+@pytest.mark.slow  # starts processes or trains
 def test_view_serves_the_web_viewer_until_ctrl_c(recording, ports):
     """A real process: the printed URL answers over HTTP while it serves; SIGINT stops it
     (exit 0, the ports free again)."""

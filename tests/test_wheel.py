@@ -45,6 +45,7 @@ def test_checkpoints_found_in_the_source_tree():
     assert path.is_file() and path.parent == REPO / "data" / "checkpoints"
 
 
+@pytest.mark.slow  # starts processes or trains
 @pytest.mark.skipif(os.environ.get("TRACKAGENT_WHEEL_TEST") != "1",
                     reason="builds and installs a wheel (1-3 min): set TRACKAGENT_WHEEL_TEST=1")
 def test_wheel_installs_and_tracks_outside_the_repo(tmp_path, egl_renderer_cls):
