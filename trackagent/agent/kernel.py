@@ -27,13 +27,18 @@ float rounding (``tests/test_agent_kernel.py``: logits, steps and transforms to 
 the torch forward), so a discrete action can differ where two logits tie to rounding. Supported:
 the ``geo`` encoder with ``gn_state`` and one policy head (fusions ``hybrid``, ``reg``, ``ref``,
 ``early``); the updaters fall back to torch for anything else (``agent.config.kernel_supports``).
+
+The pieces, by what they compute: ``kernel_geometry`` (rigid transforms, correspondences,
+point-to-plane terms, the robust Gauss-Newton solve), ``kernel_normals`` (P_{t-1}'s normals) and
+``kernel_network`` (the dense layers, the argmax action, the weights' layout); numba compiles
+them into the two frame kernels here, and its cache keys a kernel on this file alone, so
+``scripts/setup.sh`` rebuilds every cache when any of them changed (its ``kfiles``).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import weakref
 from pathlib import Path
 
 import numpy as np
@@ -41,12 +46,14 @@ import torch
 from numba import njit
 
 from trackagent.agent.actions import STEP_VALUES, STEPS, ZERO_CLASS
-from trackagent.agent.geo import GRID_EXTENT, GridTarget
-from trackagent.agent.spec import (DAMPING, GEO_FEATURES, GN_FEATURES, N_LOGITS, PLANE_SCALE, ROBUST_FACTOR,
-                                   ROBUST_FLOOR, STEP_ASINH, STEP_LINEAR)
-from trackagent.rigid import cholesky_solve6, fill_rotation_zyx
+from trackagent.agent.geo import GridTarget
+from trackagent.agent.kernel_geometry import (centroid, icp_step, identity, matmul, motion, plane_terms, robust_weights,
+                                              target_row, transform_points)
+from trackagent.agent.kernel_network import argmax_classes, dense_layer, network_weights
+from trackagent.agent.kernel_normals import knn_normals
+from trackagent.agent.spec import GEO_FEATURES, GN_FEATURES, N_LOGITS, STEP_ASINH, STEP_LINEAR
 from trackagent.runtime import interruptible
-from trackagent.nearest import nearest_sorted, sort_by_x
+from trackagent.nearest import sort_by_x
 
 __all__ = ["agent_frame", "gn_frame", "knn_normals", "network_weights", "run_agent", "run_gn"]
 
@@ -57,405 +64,7 @@ _VALUES = np.asarray(STEP_VALUES, dtype=np.float32)
 _F32 = np.float32
 
 
-# -- rotations and transforms -------------------------------------------------------------------
-
-@njit(cache=True)
-def _euler_to_matrix(ax, ay, az):
-    """Extrinsic x-y-z Euler angles -> R = Rz Ry Rx (``actions.euler_to_matrix``)."""
-    R = np.empty((3, 3), dtype=np.float32)
-    fill_rotation_zyx(ax, ay, az, R)
-    return R
-
-
-@njit(cache=True)
-def _matrix_to_euler(R, out):
-    """(3, 3) -> out[0:3] extrinsic x-y-z Euler angles (``actions.matrix_to_euler``)."""
-    out[1] = math.asin(min(max(-R[2, 0], -1.0), 1.0))
-    out[0] = math.atan2(R[2, 1], R[2, 2])
-    out[2] = math.atan2(R[1, 0], R[0, 0])
-
-
-@njit(cache=True)
-def _centroid(P):
-    c = np.zeros(3, dtype=np.float32)
-    for i in range(P.shape[0]):
-        for a in range(3):
-            c[a] += P[i, a]
-    return c / _F32(P.shape[0])
-
-
-@njit(cache=True)
-def _motion(rot, trans, centroid):
-    """(4, 4) step: rotate by Euler ``rot`` about ``centroid``, then translate (``motion_transform``)."""
-    R = _euler_to_matrix(rot[0], rot[1], rot[2])
-    S = _eye(4)
-    for a in range(3):
-        for k in range(3):
-            S[a, k] = R[a, k]
-        S[a, 3] = centroid[a] - (R[a, 0] * centroid[0] + R[a, 1] * centroid[1] + R[a, 2] * centroid[2]) + trans[a]
-    return S
-
-
-@njit(cache=True)
-def _eye(n):
-    """(n, n) float32 identity (loops: numpy's constructors cost seconds of compile time each)."""
-    E = np.zeros((n, n), dtype=np.float32)
-    for a in range(n):
-        E[a, a] = 1.0
-    return E
-
-
-@njit(cache=True)
-def _mm(X, Y):
-    """Small square matrix product (no BLAS call)."""
-    n = X.shape[0]
-    Z = np.zeros((n, n), dtype=np.float32)
-    for i in range(n):
-        for k in range(n):
-            for j in range(n):
-                Z[i, j] += X[i, k] * Y[k, j]
-    return Z
-
-
-@njit(cache=True)
-def _mv(X, v):
-    """(3, 3) @ (3,)."""
-    out = np.empty(3, dtype=np.float32)
-    for a in range(3):
-        out[a] = X[a, 0] * v[0] + X[a, 1] * v[1] + X[a, 2] * v[2]
-    return out
-
-
-@njit(cache=True)
-def _apply(A, P):
-    """(4, 4) transform applied to (N, 3) points."""
-    out = np.empty_like(P)
-    for i in range(P.shape[0]):
-        for a in range(3):
-            out[i, a] = A[a, 0] * P[i, 0] + A[a, 1] * P[i, 1] + A[a, 2] * P[i, 2] + A[a, 3]
-    return out
-
-
-# -- correspondences and point-to-plane terms ----------------------------------------------------
-
-@njit(cache=True)
-def _correspond(P, kind, cloud, grid, base, R, q, n):
-    """Nearest target point q and normal n of every point of P: ``kind`` 0 = the (M, 6) cloud,
-    its rows sorted by x (``_by_x``; exact, as ``geo.nearest``: ``trackagent.nearest``), 1 =
-    the flat float32 surface grid from row ``base`` (``GridTarget.lookup``)."""
-    N = P.shape[0]
-    if kind == 1:
-        scale = _F32(R / (2 * GRID_EXTENT))
-        for i in range(N):
-            idx = base
-            mul = R * R
-            for a in range(3):
-                c = int((P[i, a] + _F32(GRID_EXTENT)) * scale)
-                c = min(max(c, 0), R - 1)
-                idx += c * mul
-                mul //= R
-            for a in range(3):
-                q[i, a] = grid[idx, a]
-                n[i, a] = grid[idx, 3 + a]
-        return
-    for i in range(N):
-        arg = nearest_sorted(cloud, P[i, 0], P[i, 1], P[i, 2])[0]
-        for a in range(3):
-            q[i, a] = cloud[arg, a]
-            n[i, a] = cloud[arg, 3 + a]
-
-
-@njit(cache=True)
-def _terms(P, kind, cloud, grid, base, R, J, r, dist, feats):
-    """``geo.plane_terms`` of P (N, 3): J (N, 6), r (N,), dist (N,), and the 19 encoder features
-    (when ``feats`` has rows)."""
-    N = P.shape[0]
-    q = np.empty((N, 3), dtype=np.float32)
-    n = np.empty((N, 3), dtype=np.float32)
-    _correspond(P, kind, cloud, grid, base, R, q, n)
-    c = _centroid(P)
-    scale = _F32(PLANE_SCALE)
-    for i in range(N):
-        p0, p1, p2 = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
-        n0, n1, n2 = n[i, 0], n[i, 1], n[i, 2]
-        d0, d1, d2 = q[i, 0] - P[i, 0], q[i, 1] - P[i, 1], q[i, 2] - P[i, 2]
-        ri = d0 * n0 + d1 * n1 + d2 * n2
-        x0, x1, x2 = p1 * n2 - p2 * n1, p2 * n0 - p0 * n2, p0 * n1 - p1 * n0
-        J[i, 0], J[i, 1], J[i, 2], J[i, 3], J[i, 4], J[i, 5] = x0, x1, x2, n0, n1, n2
-        r[i] = ri
-        dist[i] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if feats.shape[0]:
-            rs = ri * scale
-            f = feats[i]
-            f[0], f[1], f[2], f[3], f[4], f[5] = p0, p1, p2, n0, n1, n2
-            f[6], f[7], f[8], f[9] = d0 * scale, d1 * scale, d2 * scale, rs
-            f[10], f[11], f[12] = x0, x1, x2
-            f[13], f[14], f[15] = rs * x0, rs * x1, rs * x2
-            f[16], f[17], f[18] = rs * n0, rs * n1, rs * n2
-
-
-@njit(cache=True)
-def _row(cloud, b):
-    """Object b's target cloud (row 0 of a placeholder when the target is the grid)."""
-    return cloud[min(b, cloud.shape[0] - 1)]
-
-
-@njit(cache=True)
-def _lower_median(x):
-    """torch.median's value: the lower of the two middle values for an even count (quickselect
-    on a copy)."""
-    a = x.copy()
-    k = (a.shape[0] - 1) // 2
-    lo, hi = 0, a.shape[0] - 1
-    while lo < hi:
-        pivot = a[(lo + hi) // 2]
-        i, j = lo, hi
-        while i <= j:
-            while a[i] < pivot:
-                i += 1
-            while a[j] > pivot:
-                j -= 1
-            if i <= j:
-                a[i], a[j] = a[j], a[i]
-                i += 1
-                j -= 1
-        if k <= j:
-            hi = j
-        elif k >= i:
-            lo = i
-        else:
-            break
-    return a[k]
-
-
-@njit(cache=True)
-def _gauss_newton(J, r, w):
-    """``geo.gauss_newton_step``: the damped weighted 6x6 solve (Cholesky, float64)."""
-    N = J.shape[0]
-    H = np.zeros((6, 6))
-    g = np.zeros(6)
-    s = 0.0
-    for i in range(N):
-        wi = w[i]
-        if wi == 0:
-            continue
-        s += wi
-        for a in range(6):
-            ja = wi * J[i, a]
-            g[a] += ja * r[i]
-            for b in range(a + 1):
-                H[a, b] += ja * J[i, b]
-    s = max(s, 1.0)
-    for a in range(6):
-        g[a] /= s
-        for b in range(a + 1):
-            H[a, b] = H[a, b] / s + (DAMPING if a == b else 0.0)
-    x = np.zeros(6, dtype=np.float32)
-    cholesky_solve6(H, g, x, 1e-30)
-    return x
-
-
-@njit(cache=True)
-def _robust(dist, w_in, w):
-    """w = w_in x ``geo.robust_weights(dist)``: the points within 3 x the median distance + 0.01."""
-    cut = _F32(ROBUST_FACTOR) * _lower_median(dist) + _F32(ROBUST_FLOOR)
-    for i in range(dist.shape[0]):
-        w[i] = w_in[i] if dist[i] < cut else _F32(0.0)
-
-
-@njit(cache=True)
-def _icp(src, w_in, J, r, dist, kind, cloud, grid, base, R, iterations, out):
-    """``geo.icp_step`` of one object: robust point-to-plane iterations from the terms (J, r,
-    dist) at ``src``; the accumulated motion as out[0:6] (Euler angles about the source
-    centroid, translation)."""
-    N = src.shape[0]
-    cur = src
-    c0 = _centroid(src)
-    R_acc = _eye(3)
-    t_acc = np.zeros(3, dtype=np.float32)
-    w = np.empty(N, dtype=np.float32)
-    empty = np.empty((0, GEO_FEATURES), dtype=np.float32)
-    for k in range(iterations):
-        if k > 0:
-            _terms(cur, kind, cloud, grid, base, R, J, r, dist, empty)
-        _robust(dist, w_in, w)
-        x = _gauss_newton(J, r, w)
-        Rk = _euler_to_matrix(x[0], x[1], x[2])
-        c = _centroid(cur)
-        t = c - _mv(Rk, c) + x[3:]
-        if k + 1 < iterations:
-            nxt = np.empty_like(cur)
-            for i in range(N):
-                for a in range(3):
-                    nxt[i, a] = Rk[a, 0] * cur[i, 0] + Rk[a, 1] * cur[i, 1] + Rk[a, 2] * cur[i, 2] + t[a]
-            cur = nxt
-        R_acc = _mm(Rk, R_acc)
-        t_acc = _mv(Rk, t_acc) + t
-    _matrix_to_euler(R_acc, out)
-    tr = _mv(R_acc, c0) + t_acc - c0
-    out[3], out[4], out[5] = tr[0], tr[1], tr[2]
-
-
-@njit(cache=True)
-def _nearest_k(P, order, pos, i, best, idx):
-    """The k = len(idx) nearest rows of the (M, 3) cloud P to its row i (itself included), in
-    the order of a brute-force scan (squared distance, then row) into ``idx`` / ``best``:
-    searched in the x order ``order`` (``pos`` its inverse) outwards from row i, each side
-    until the x gap alone exceeds the k-th distance (a float32 sum of squares is never below
-    its first term)."""
-    M, k = P.shape[0], idx.shape[0]
-    best[:] = np.inf
-    idx[:] = M
-    lo, hi = pos[i] - 1, pos[i]
-    while lo >= 0 or hi < M:
-        for side in range(2):
-            s = hi if side == 0 else lo
-            if s < 0 or s >= M:
-                continue
-            j = order[s]
-            d0, d1, d2 = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
-            if d0 * d0 > best[k - 1]:  # every later row on this side is farther
-                if side == 0:
-                    hi = M
-                else:
-                    lo = -1
-                continue
-            v = d0 * d0 + d1 * d1 + d2 * d2
-            if v < best[k - 1] or (v == best[k - 1] and j < idx[k - 1]):
-                m = k - 1
-                while m > 0 and (best[m - 1] > v or (best[m - 1] == v and idx[m - 1] > j)):
-                    best[m], idx[m] = best[m - 1], idx[m - 1]
-                    m -= 1
-                best[m], idx[m] = v, j
-            if side == 0:
-                hi += 1
-            else:
-                lo -= 1
-
-
-@njit(cache=True)
-def smallest_eigenvector(A):
-    """Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix, in closed form
-    (float64; 10x cheaper than a LAPACK call per point): the eigenvalue by the trigonometric
-    method (O. K. Smith, "Eigenvalues of a symmetric 3 x 3 matrix", Comm. ACM 4(4), 1961), the
-    vector as the largest cross product of two rows of A - lambda I (when that eigenvalue is
-    double, a unit vector orthogonal to the largest row; when triple, the x axis). Its sign
-    is arbitrary."""
-    a00, a01, a02 = np.float64(A[0, 0]), np.float64(A[0, 1]), np.float64(A[0, 2])
-    a11, a12, a22 = np.float64(A[1, 1]), np.float64(A[1, 2]), np.float64(A[2, 2])
-    out = np.zeros(3)
-    q = (a00 + a11 + a22) / 3.0
-    b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
-    if p2 <= 0.0:  # a multiple of the identity: every vector is an eigenvector
-        out[0] = 1.0
-        return out
-    p = np.sqrt(p2)
-    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02))
-    r = min(max(det / (2.0 * p2 * p), -1.0), 1.0)
-    lam = q + 2.0 * p * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
-    x00, x11, x22 = a00 - lam, a11 - lam, a22 - lam  # A - lambda I: rows (x00, a01, a02), (a01, x11, a12), (a02, a12, x22)
-    c = np.empty((3, 3))  # the cross products of the row pairs (0, 1), (0, 2), (1, 2)
-    c[0, 0], c[0, 1], c[0, 2] = a01 * a12 - a02 * x11, a02 * a01 - x00 * a12, x00 * x11 - a01 * a01
-    c[1, 0], c[1, 1], c[1, 2] = a01 * x22 - a02 * a12, a02 * a02 - x00 * x22, x00 * a12 - a01 * a02
-    c[2, 0], c[2, 1], c[2, 2] = x11 * x22 - a12 * a12, a12 * a02 - a01 * x22, a01 * a12 - x11 * a02
-    best, k = -1.0, 0
-    for i in range(3):
-        n2 = c[i, 0] * c[i, 0] + c[i, 1] * c[i, 1] + c[i, 2] * c[i, 2]
-        if n2 > best:
-            best, k = n2, i
-    m = np.array([x00 * x00 + a01 * a01 + a02 * a02, a01 * a01 + x11 * x11 + a12 * a12,
-                  a02 * a02 + a12 * a12 + x22 * x22])
-    big = np.argmax(m)
-    if best > 1e-20 * m[big] * m[big]:
-        s = 1.0 / np.sqrt(best)
-        out[0], out[1], out[2] = c[k, 0] * s, c[k, 1] * s, c[k, 2] * s
-        return out
-    # a double smallest eigenvalue (A - lambda I has rank 1): a unit vector orthogonal to its largest row
-    u = np.array([[x00, a01, a02], [a01, x11, a12], [a02, a12, x22]])[big]
-    j = np.argmin(np.abs(u))
-    out[(j + 1) % 3], out[(j + 2) % 3] = u[(j + 2) % 3], -u[(j + 1) % 3]  # u x e_j
-    return out / np.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
-
-
-@njit(cache=True)
-def knn_normals(pts, k):
-    """``geo.knn_normals`` of a (B, M, 3) float32 cloud: per point the smallest-eigenvalue eigenvector of
-    its k nearest neighbours' covariance (itself included), oriented away from the centroid.
-
-    The neighbours come from ``_nearest_k`` (the x-sorted search): the brute-force scan's
-    neighbours in its order, so the same covariance bit for bit, with 2-3x fewer distances for
-    128 points (``tests/test_agent_kernel.py``); the eigenvector from ``smallest_eigenvector``
-    (LAPACK's float32 ``eigh`` took 85 % of this function's time)."""
-    B, M = pts.shape[0], pts.shape[1]
-    k = min(k, M)
-    out = np.empty((B, M, 3), dtype=np.float32)
-    idx = np.empty(k, dtype=np.int64)
-    best = np.empty(k, dtype=np.float32)
-    for b in range(B):
-        P = pts[b]
-        c = _centroid(P)
-        order = np.argsort(P[:, 0], kind="mergesort")
-        pos = np.empty(M, dtype=np.int64)
-        for s in range(M):
-            pos[order[s]] = s
-        for i in range(M):
-            _nearest_k(P, order, pos, i, best, idx)
-            mean = np.zeros(3, dtype=np.float32)
-            for m in range(k):
-                for a in range(3):
-                    mean[a] += P[idx[m], a]
-            mean /= _F32(k)
-            cov = np.zeros((3, 3), dtype=np.float32)
-            for m in range(k):
-                for a in range(3):
-                    for e in range(3):
-                        cov[a, e] += (P[idx[m], a] - mean[a]) * (P[idx[m], e] - mean[e])
-            for a in range(3):
-                cov[a, a] += _F32(1e-9)
-            n = smallest_eigenvector(cov)
-            if n[0] * (P[i, 0] - c[0]) + n[1] * (P[i, 1] - c[1]) + n[2] * (P[i, 2] - c[2]) < 0:
-                n = -n
-            for a in range(3):
-                out[b, i, a] = _F32(n[a])
-    return out
-
-
-# -- the network ------------------------------------------------------------------------------
-
-@njit(cache=True)
-def _dense(x, Wt, b, relu):
-    """x (N, I) @ Wt (I, O) + b, ReLU or not (the product through BLAS: 5-10x faster than loops
-    here; ``run_agent`` keeps BLAS to the caller's thread count)."""
-    y = x @ Wt
-    for i in range(y.shape[0]):
-        for j in range(y.shape[1]):
-            v = y[i, j] + b[j]
-            y[i, j] = max(v, _F32(0.0)) if relu else v
-    return y
-
-
-@njit(cache=True)
-def _layer(x, weights, layout, k, relu):
-    """Dense layer k of the buffer: ``layout[k]`` = (offset, inputs, outputs); the weights
-    transposed (inputs, outputs), then the bias."""
-    o, I, O = layout[k, 0], layout[k, 1], layout[k, 2]
-    return _dense(x, weights[o:o + I * O].reshape(I, O), weights[o + I * O:o + I * O + O], relu)
-
-
-@njit(cache=True)
-def _argmax_classes(logits):
-    """(33,) logits -> (3,) argmax class per axis, as signed step values."""
-    C = _VALUES.shape[0]
-    out = np.empty(3, dtype=np.float32)
-    for a in range(3):
-        best = 0
-        for k in range(1, C):
-            if logits[a * C + k] > logits[a * C + best]:
-                best = k
-        out[a] = _VALUES[best]
-    return out
-
+# -- the frame kernels ----------------------------------------------------------------------------
 
 @njit(cache=True)
 def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, layers, final_relu, separate,
@@ -484,7 +93,7 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
     head0 = seg0 + 3
     A = np.empty((B, 4, 4), dtype=np.float32)
     for b in range(B):
-        A[b] = _eye(4)
+        A[b] = identity(4)
     moving = np.ones(B, dtype=np.bool_)
     step = np.empty(6, dtype=np.float32)
     for it in range(iterations):
@@ -503,17 +112,17 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
         feats = np.empty((E, Ba * N, GEO_FEATURES), dtype=np.float32)
         for i in range(Ba):
             b = act[i]
-            src[i] = _apply(A[b], src0[b])
+            src[i] = transform_points(A[b], src0[b])
             for e in range(E):
-                cloud = _row(cloud0, b) if kinds[e] == 0 else _row(cloud1, b)
-                _terms(src[i], 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R, J[e, i], r[e, i], dist[e, i],
+                cloud = target_row(cloud0, b) if kinds[e] == 0 else target_row(cloud1, b)
+                plane_terms(src[i], 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R, J[e, i], r[e, i], dist[e, i],
                        feats[e, i * N:(i + 1) * N])
         lasts = []  # each encoder's last layer as computed: numba's slice assignment into one
         first = np.empty((0, 0), dtype=np.float32)  # (E, Ba * N, F) array took 12 of 52 ms (5 objects)
         for e in range(E):
             x = feats[e]
             for l in range(layers):
-                x = _layer(x, weights, layout, e * layers + l, l + 1 < layers or final_relu)
+                x = dense_layer(x, weights, layout, e * layers + l, l + 1 < layers or final_relu)
                 if l == 0 and e == 0:
                     first = x
             lasts.append(x)
@@ -524,13 +133,13 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
                 row = lasts[0][i * N + n]
                 for j in range(F):
                     glob[i, j] = max(glob[i, j], row[j])
-        gproj = _layer(glob, weights, layout, seg0 + 1, False)  # fc1's global part (with fc1's bias), per object
-        h = _layer(first, weights, layout, seg0, False)
+        gproj = dense_layer(glob, weights, layout, seg0 + 1, False)  # fc1's global part (with fc1's bias), per object
+        h = dense_layer(first, weights, layout, seg0, False)
         for i in range(Ba):
             for n in range(N):
                 for j in range(h.shape[1]):
                     h[i * N + n, j] = max(h[i * N + n, j] + gproj[i, j], _F32(0.0))
-        logits = _layer(h, weights, layout, seg0 + 2, False)[:, 0].copy()
+        logits = dense_layer(h, weights, layout, seg0 + 2, False)[:, 0].copy()
         state = np.empty((Ba, E * width), dtype=np.float32)
         for i in range(Ba):
             b = act[i]
@@ -552,33 +161,33 @@ def agent_frame(src0, kinds, cloud0, cloud1, grid, bases, R, weights, layout, la
                             mx[j] = max(mx[j], row[j])
                 state[i, o:o + F] = sm / cnt
                 state[i, o + F:o + 2 * F] = mx
-                cloud = _row(cloud0, b) if kinds[e] == 0 else _row(cloud1, b)
-                _icp(src[i], w, J[e, i], r[e, i], dist[e, i], 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R,
+                cloud = target_row(cloud0, b) if kinds[e] == 0 else target_row(cloud1, b)
+                icp_step(src[i], w, J[e, i], r[e, i], dist[e, i], 1 if kinds[e] == 1 else 0, cloud, grid, bases[b], R,
                      gn_iterations, step)
                 for a in range(6):
                     state[i, o + 2 * F + a] = _F32(STEP_LINEAR) * step[a]
                     state[i, o + 2 * F + 6 + a] = math.asinh(step[a] / _F32(STEP_ASINH))
-        hr = _layer(_layer(state, weights, layout, head0, True), weights, layout, head0 + 1, True)
+        hr = dense_layer(dense_layer(state, weights, layout, head0, True), weights, layout, head0 + 1, True)
         k = head0 + 2
         ht = hr
         if separate:
-            ht = _layer(_layer(state, weights, layout, k, True), weights, layout, k + 1, True)
+            ht = dense_layer(dense_layer(state, weights, layout, k, True), weights, layout, k + 1, True)
             k += 2
-        rot = _layer(hr, weights, layout, k, False)
-        trans = _layer(ht, weights, layout, k + 1, False)
+        rot = dense_layer(hr, weights, layout, k, False)
+        trans = dense_layer(ht, weights, layout, k + 1, False)
         hv = hr
         if separate:
             hv = np.empty((Ba, hr.shape[1] + ht.shape[1]), dtype=np.float32)
             hv[:, :hr.shape[1]] = hr
             hv[:, hr.shape[1]:] = ht
-        value = _layer(hv, weights, layout, k + 2, False)
+        value = dense_layer(hv, weights, layout, k + 2, False)
         for i in range(Ba):
             b = act[i]
             val_out[it, b] = value[i, 0]
             rot_out[it, b] = rot[i]
             trans_out[it, b] = trans[i]
-            rv, tv = _argmax_classes(rot[i]), _argmax_classes(trans[i])
-            A[b] = _mm(_motion(rv, tv, _centroid(src[i])), A[b])
+            rv, tv = argmax_classes(rot[i]), argmax_classes(trans[i])
+            A[b] = matmul(motion(rv, tv, centroid(src[i])), A[b])
             A_out[it, b] = A[b]
             if stop_early and not (rv.any() or tv.any()):  # no move: every later step sees the same source
                 moving[b] = False
@@ -619,13 +228,13 @@ def gn_frame(src0, kind, cloud, grid, bases, R, iterations, gn_iterations, quant
     ones = np.ones(N, dtype=np.float32)
     x = np.empty(6, dtype=np.float32)
     for b in range(B):
-        A = _eye(4)
+        A = identity(4)
         for it in range(iterations):
-            src = _apply(A, src0[b])
-            _terms(src, kind, _row(cloud, b), grid, bases[b], R, J, r, dist, none)
-            _icp(src, ones, J, r, dist, kind, _row(cloud, b), grid, bases[b], R, gn_iterations, x)
+            src = transform_points(A, src0[b])
+            plane_terms(src, kind, target_row(cloud, b), grid, bases[b], R, J, r, dist, none)
+            icp_step(src, ones, J, r, dist, kind, target_row(cloud, b), grid, bases[b], R, gn_iterations, x)
             rot, trans = (_quantise(x[:3]), _quantise(x[3:])) if quantise else (x[:3].copy(), x[3:].copy())
-            A = _mm(_motion(rot, trans, _centroid(src)), A)
+            A = matmul(motion(rot, trans, centroid(src)), A)
             A_out[it, b] = A
             steps[it, b, :3], steps[it, b, 3:] = rot, trans
             size[b] = np.abs(rot).sum() + np.abs(trans).sum()
@@ -633,60 +242,15 @@ def gn_frame(src0, kind, cloud, grid, bases, R, iterations, gn_iterations, quant
                 for later in range(it + 1, iterations):
                     A_out[later, b], steps[later, b] = A, steps[it, b]
                 break
-        src = _apply(A, src0[b])
-        _terms(src, kind, _row(cloud, b), grid, bases[b], R, J, r, dist, none)
+        src = transform_points(A, src0[b])
+        plane_terms(src, kind, target_row(cloud, b), grid, bases[b], R, J, r, dist, none)
         w = np.empty(N, dtype=np.float32)
-        _robust(dist, ones, w)
+        robust_weights(dist, ones, w)
         inliers[b] = w > 0
     return A_out, steps, size, inliers
 
 
 # -- the updaters' side ---------------------------------------------------------------------------
-
-def _t(x) -> np.ndarray:
-    return np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)
-
-
-def _linear(layer) -> tuple[np.ndarray, np.ndarray]:
-    return _t(layer.weight.T), _t(layer.bias)
-
-
-_PACKED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-def network_weights(net) -> tuple[np.ndarray, np.ndarray]:
-    """The dense layers of an ``AgentNet`` as ``agent_frame`` takes them: one float32 buffer of
-    each layer's transposed weights and bias, and the (L, 3) layout (offset, inputs, outputs);
-    one compiled kernel serves every network shape. Packed again whenever a parameter changed
-    (torch's version counters: an optimiser step, ``load_state_dict``), so a network that is
-    still training is always current; packing took 3.3 ms a frame before it was kept."""
-    key = tuple((id(p), p._version) for p in net.parameters())
-    kept = _PACKED.get(net)
-    if kept is not None and kept[0] == key:
-        return kept[1]
-    _PACKED[net] = (key, packed := _pack(net))
-    return packed
-
-
-def _pack(net) -> tuple[np.ndarray, np.ndarray]:
-    """The network's linear layers (``AgentNet.kernel_layers``, in that order) as one float32
-    buffer and an (L, 3) layout of (offset, rows, columns); the segmentation head's first layer
-    as two products, one on a point's first-layer features and one on the pooled state."""
-    F0 = net.config.widths[0]
-    mats = []
-    for layer in net.kernel_layers():
-        w, b = _linear(layer)
-        if layer is net.seg.fc1:
-            mats += [(w[:F0], np.zeros_like(b)), (w[F0:], b)]
-        else:
-            mats.append((w, b))
-    layout, chunks, offset = [], [], 0
-    for w, b in mats:
-        layout.append((offset, w.shape[0], w.shape[1]))
-        chunks += [w.ravel(), b]
-        offset += w.size + b.size
-    return np.concatenate(chunks).astype(np.float32), np.asarray(layout, dtype=np.int64)
-
 
 _NO_CLOUD = np.zeros((1, 1, 6), dtype=np.float32)
 _NO_GRID = np.zeros((1, 6), dtype=np.float32)
