@@ -107,7 +107,7 @@ fi
 # cached beside the module (~70 s for the shipped agent's and gn's; after that a process loads
 # it in under a second). Built here so that no `track`, `eval` or test process compiles it;
 # again only when kernel.py or the other compiled loops (metrics, ICP) change (its own stamp).
-kfiles="trackagent/agent/kernel.py trackagent/agent/kernel_geometry.py trackagent/agent/kernel_normals.py trackagent/agent/kernel_network.py trackagent/agent/spec.py trackagent/agent/actions.py trackagent/nearest.py trackagent/score/kernels.py trackagent/pixels.py trackagent/rigid.py trackagent/track/icp_kernel.py"
+kfiles="trackagent/agent/kernel.py trackagent/agent/kernel_geometry.py trackagent/agent/kernel_normals.py trackagent/agent/kernel_network.py trackagent/agent/spec.py trackagent/agent/actions.py trackagent/agent/geo.py trackagent/nearest.py trackagent/score/kernels.py trackagent/pixels.py trackagent/rigid.py trackagent/track/icp_kernel.py"
 kstamp=".venv/.kernel-$( (cat $kfiles 2>/dev/null || true) | sha256sum | cut -c1-12)"
 if [ -f "$kstamp" ]; then
   step "alignment kernel already built for these sources ($kstamp): skipped"

@@ -214,7 +214,7 @@ class AgentNet(nn.Module):
 
     def kernel_layers(self) -> list[nn.Linear]:
         """The linear layers in the one order the compiled kernel reads them
-        (``agent.kernel._pack``): each encoder's point MLP (``encoder_names`` order), the
+        (``agent.kernel_network._pack``): each encoder's point MLP (``encoder_names`` order), the
         segmentation head's two layers, the policy head's trunk (then its translation trunk, when
         separate), its rotation, translation and value layers. A layer added to the network is
         added here and read in ``agent.kernel.agent_frame`` (docs/architecture.md)."""
