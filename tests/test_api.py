@@ -164,3 +164,80 @@ def test_a_pose_over_missing_depth_is_refused(box_sources):
     tracker = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0])
     with pytest.raises(trackagent.sources.SourceError, match="only 0 % of the .* pixels of its rendered silhouette"):
         tracker.step(_box_frames(box_sources, edit=hole)[0])
+
+
+def _one_box_tracker(**kwargs):
+    from conftest import box_model
+
+    return trackagent.Tracker.from_checkpoint({1: box_model(1)}, tracker="icp", **kwargs)
+
+
+def test_make_frame_takes_k_as_9_numbers_like_an_intrinsics_file(box_sources):
+    from trackagent.data.sources import make_frame
+    from conftest import K
+
+    root, model, poses, depths = box_sources
+    flat = make_frame(0, depths[0], K.ravel())  # read_intrinsics takes {"K": 9 numbers} row by row too
+    assert flat.K.shape == (3, 3) and np.array_equal(flat.K, K)
+    a = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0]).step(flat)[1]
+    b = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0]).step(
+        make_frame(0, depths[0], K))[1]
+    assert a.event == "" and np.array_equal(a.cam_from_model, b.cam_from_model)
+    with pytest.raises(trackagent.sources.SourceError, match=r"K must be \(3, 3\).*got shape \(4,\)"):
+        make_frame(0, depths[0], [267.0, 267.0, 79.5, 59.5])
+    with pytest.raises(trackagent.sources.SourceError, match=r"a transposed K\?"):
+        make_frame(0, depths[0], K.T)
+
+
+@pytest.mark.parametrize("edit, match", [
+    ((0, 0, 0.0), r"focal lengths must be positive and finite, got fx=0 fy=267"),
+    ((1, 1, 0.0), r"focal lengths must be positive and finite, got fx=267 fy=0"),
+    ((0, 0, -267.0), r"focal lengths must be positive and finite, got fx=-267 fy=267"),
+    ((0, 0, np.nan), r"focal lengths must be positive and finite, got fx=nan fy=267"),
+    ((0, 2, np.nan), r"the principal point must be finite, got cx=nan cy=59.5"),
+])
+def test_intrinsics_that_cannot_be_a_camera_are_refused_naming_the_value(box_sources, edit, match):
+    from trackagent.data.frame import CameraInfo, Frame
+    from trackagent.data.sources import make_frame
+    from conftest import K
+
+    _, _, poses, depths = box_sources
+    bad = K.copy()
+    bad[edit[0], edit[1]] = edit[2]
+    with pytest.raises(trackagent.sources.SourceError, match=match):  # it tracked on with empty_segment
+        make_frame(0, depths[0], bad)
+    with pytest.raises(ValueError, match=match):
+        Frame(0, 0, CameraInfo(bad, 1.0), depths[0])
+    frame = make_frame(0, depths[0], K.copy())
+    frame.K[edit[0], edit[1]] = edit[2]  # edited after the frame was made
+    with pytest.raises(trackagent.sources.SourceError, match="frame 0: intrinsics: " + match):
+        _one_box_tracker(init_pose=poses[0]).step(frame)
+
+
+def test_reinit_none_means_the_default_policy(box_sources):
+    from trackagent.api import DEFAULT_REINIT
+    from trackagent.track.policies import parse_reinit_policy
+
+    _, _, poses, _ = box_sources
+    tracker = _one_box_tracker(init_pose=poses[0], reinit=None)
+    assert tracker.resolved_config()["reinit"] == str(parse_reinit_policy(DEFAULT_REINIT))
+    assert tracker.resolved_config()["reinit"] == _one_box_tracker(init_pose=poses[0]).resolved_config()["reinit"]
+
+
+def test_an_init_pose_for_an_object_no_model_has_is_refused_at_construction(box_sources):
+    _, _, poses, _ = box_sources
+    with pytest.raises(ValueError, match=r"init_pose: no model for object id\(s\) \[2\] \(the models are \[1\]\)"):
+        _one_box_tracker(init_pose={2: poses[0]})
+    with pytest.raises(ValueError, match=r"init_pose: keys are object ids \(ints\), got 'box'"):
+        _one_box_tracker(init_pose={"box": poses[0]})
+    _one_box_tracker(init_pose={"1": poses[0]})  # an int-like key, as in an init-pose JSON file, is its id
+
+
+def test_set_pose_refuses_an_id_that_is_not_an_int(box_sources):
+    _, _, poses, _ = box_sources
+    tracker = _one_box_tracker(init_pose=poses[0])
+    with pytest.raises(ValueError, match=r"object ids are ints, got '1'; this tracker's objects are \[1\]"):
+        tracker.set_pose("1", poses[1])
+    with pytest.raises(ValueError, match="object ids are ints, got True"):
+        tracker.set_pose(True, poses[1])
+    tracker.set_pose(np.int64(1), poses[1])  # a numpy integer is an int id

@@ -20,7 +20,7 @@ from typing import Iterable, Mapping, Sequence, Union
 import numpy as np
 
 from trackagent.data.bop import ResultRow
-from trackagent.data.frame import Frame
+from trackagent.data.frame import Frame, intrinsics_problem
 from trackagent.data.objects import ObjectModel, load_mesh_object
 from trackagent.data.sources import SourceError, make_frame, read_init_poses
 from trackagent.data.sources.checks import check_setup
@@ -115,7 +115,18 @@ def _init_source(obj_ids: Sequence[int], init_pose, init: str | None, on_lost: s
         return InitPoseSource(read_init_poses(init_pose, obj_ids), on_lost, name=f"init-pose:{init_pose}")
 
     poses = init_pose if isinstance(init_pose, Mapping) else {obj_ids[0]: init_pose}
-    return InitPoseSource({int(k): check_rigid(v, f"init pose of object {k}") for k, v in poses.items()}, on_lost)
+    ids = {}
+    for k in poses:
+        try:
+            ids[k] = int(k)
+        except (TypeError, ValueError):
+            raise ValueError(f"init_pose: keys are object ids (ints), got {k!r}; the models' ids are "
+                             f"{list(obj_ids)}") from None
+    unknown = sorted(set(ids.values()) - set(obj_ids))
+    if unknown:
+        raise ValueError(f"init_pose: no model for object id(s) {unknown} (the models are {list(obj_ids)}); "
+                         "ids are 1, 2, ... in models order unless models is {id: path}")
+    return InitPoseSource({ids[k]: check_rigid(v, f"init pose of object {k}") for k, v in poses.items()}, on_lost)
 
 
 WARM_UP_K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
@@ -148,22 +159,23 @@ class Tracker:
     """Tracks objects frame by frame. ``step(frame)`` returns every object's ``PoseEstimate``.
 
     ``init_pose``: the first frame's poses (a file ``read_init_poses`` reads, a (4, 4) array for
-    one object, or ``{obj_id: (4, 4)}``); ``init``: ``results:FILE`` (a BOP results CSV, also
-    used for reinits) instead; neither: objects wait for ``set_pose``. ``reinit``: a reinit
-    policy (``trackagent.track.reinit``); ``on_lost``: ``hold`` (keep tracking from the current pose,
+    one object, or ``{obj_id: (4, 4)}`` of some of the models' ids); ``init``: ``results:FILE``
+    (a BOP results CSV, also used for reinits) instead; neither: objects wait for ``set_pose``.
+    ``reinit``: a reinit policy (``trackagent.track.reinit``; None means the default,
+    ``DEFAULT_REINIT``); ``on_lost``: ``hold`` (keep tracking from the current pose,
     record ``lost``) or ``init-pose`` (re-read the initial poses) when a trigger fires;
     ``detector``: the loss detector file of a ``learned`` policy (default: the shipped one of
     the updater's tracker).
     """
 
     def __init__(self, models: Iterable[ModelSpec] | Mapping[int, ModelSpec], updater, *,
-                 init_pose=None, init: str | None = None, reinit: str = DEFAULT_REINIT, on_lost: str = "hold",
+                 init_pose=None, init: str | None = None, reinit: str | None = DEFAULT_REINIT, on_lost: str = "hold",
                  config: TrackerConfig | None = None, tracer: Tracer | None = None, model_units: str = "mm",
                  keep_records: bool = True, detector: str | Path | None = None, force: bool = False):
         self.models = load_models(models, model_units)
         self.obj_ids = sorted(self.models)
         self.source = _init_source(self.obj_ids, init_pose, init, on_lost)
-        policy = parse_reinit_policy(reinit)
+        policy = parse_reinit_policy(DEFAULT_REINIT if reinit is None else reinit)
         self.loop = TrackingLoop(self.models, updater, policy, self.source, config,
                                  detector=load_detector(detector, updater.name) if policy.uses_detector else None)
         self._session = self.loop.start(self.obj_ids, tracer)
@@ -195,6 +207,10 @@ class Tracker:
 
         if not isinstance(self.source, InitPoseSource):
             raise ValueError("set_pose needs a tracker made with init_pose (or neither init_pose nor init)")
+        if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)):
+            raise ValueError(f"set_pose: object ids are ints, got {obj_id!r}; this tracker's objects are "
+                             f"{self.obj_ids}")
+        obj_id = int(obj_id)
         if obj_id not in self.models:
             raise ValueError(f"set_pose: no object {obj_id} in this tracker; its objects are {self.obj_ids}")
         T = check_rigid(cam_from_model, f"set_pose object {obj_id}")
@@ -212,6 +228,9 @@ class Tracker:
             raise TypeError(f"Tracker.step takes a trackagent Frame, got {type(frame).__name__}: make one with "
                             "trackagent.sources.make_frame(index, depth_m, K) or read a source "
                             "(trackagent.sources.open)")
+        problem = intrinsics_problem(frame.K)  # a Frame checks its K when made; this catches one edited since
+        if problem:
+            raise SourceError(f"frame {frame.im_id}: {problem}")
         if not self._checked:
             check_setup(frame, self.source.poses if isinstance(self.source, InitPoseSource) else None)
             if isinstance(self.source, ResultsSource):

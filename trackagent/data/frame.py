@@ -22,6 +22,34 @@ class CameraInfo:
     cam_from_world: np.ndarray | None = None
     """(4, 4) metres, when the dataset gives ``cam_R_w2c``/``cam_t_w2c``."""
 
+    def __post_init__(self):
+        problem = intrinsics_problem(self.K)
+        if problem:
+            raise ValueError(problem)
+
+
+def intrinsics_problem(K) -> str | None:
+    """The one line saying why ``K`` cannot be (3, 3) OpenCV intrinsics in pixels, or None:
+    it must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with finite, positive fx and fy and a
+    finite principal point (the checks of an intrinsics file, ``read_intrinsics``)."""
+    try:
+        K = np.asarray(K, dtype=np.float64)
+    except (TypeError, ValueError):
+        return "intrinsics: K must be a (3, 3) matrix of numbers"
+    if K.shape != (3, 3):
+        return f"intrinsics: K must be (3, 3), got shape {K.shape}"
+    fx, fy, cx, cy = (float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
+    if not (np.isfinite(fx) and np.isfinite(fy) and fx > 0 and fy > 0):
+        return f"intrinsics: focal lengths must be positive and finite, got fx={fx:g} fy={fy:g}"
+    if not (np.isfinite(cx) and np.isfinite(cy)):
+        return f"intrinsics: the principal point must be finite, got cx={cx:g} cy={cy:g}"
+    if not np.isfinite(K).all():
+        return f"intrinsics: K must be finite, got {K.tolist()}"
+    if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        return (f"intrinsics: K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got last rows {K[1].tolist()}, "
+                f"{K[2].tolist()} (a transposed K?); give K row by row")
+    return None
+
 
 @dataclass(frozen=True)
 class ObjectAnnotation:

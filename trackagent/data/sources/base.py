@@ -6,7 +6,7 @@ from typing import Iterator, Protocol
 
 import numpy as np
 
-from trackagent.data.frame import CameraInfo, Frame
+from trackagent.data.frame import CameraInfo, Frame, intrinsics_problem
 
 __all__ = ["SourceError", "SourceOptionError", "DepthSource", "make_frame", "depth_units"]
 
@@ -43,9 +43,22 @@ class DepthSource(Protocol):
 def make_frame(index: int, depth_m: np.ndarray, K: np.ndarray, stamp: float | None = None,
                color: np.ndarray | None = None, depth_scale_mm: float = 1.0) -> Frame:
     """A source's frame record: depth (H, W) metres (0 = no depth; ``Frame`` turns invalid
-    values into 0), (3, 3) intrinsics, ``im_id`` = ``index``."""
+    values into 0), (3, 3) intrinsics (or its 9 numbers row by row, as an intrinsics file may
+    give them), ``im_id`` = ``index``. SourceError for intrinsics that cannot be a camera's
+    (``intrinsics_problem``: a shape other than (3, 3) / (9,), fx or fy not positive, NaN ...)."""
+    try:
+        K = np.asarray(K, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SourceError("intrinsics: K must be a (3, 3) matrix of numbers (or 9 numbers, row by row)") from None
+    if K.shape == (9,):
+        K = K.reshape(3, 3)
+    if K.shape != (3, 3):
+        raise SourceError(f"intrinsics: K must be (3, 3) (or 9 numbers, row by row), got shape {K.shape}")
+    problem = intrinsics_problem(K)
+    if problem:
+        raise SourceError(problem)
     return Frame(scene_id=SOURCE_SCENE_ID, im_id=int(index),
-                 camera=CameraInfo(K=np.asarray(K, dtype=np.float64), depth_scale=float(depth_scale_mm)),
+                 camera=CameraInfo(K=K, depth_scale=float(depth_scale_mm)),
                  depth=depth_m, stamp=stamp, color=color)
 
 
