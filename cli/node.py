@@ -20,6 +20,34 @@ _DISCOVERY_HELP = ("DDS discovery: localhost (default: nothing leaves this host)
                    "or set ROS_AUTOMATIC_DISCOVERY_RANGE yourself).")
 
 
+def ros_topic(optional: bool = False):
+    """An option callback that takes only a valid ROS 2 topic name (``optional``: "" too, the
+    default's stand-in): anything else is a usage error (exit 2) while the options are parsed,
+    before any work or rclpy import, naming the rule."""
+
+    def check(value):
+        from trackagent.ros2.names import TOPIC_RULE, topic_name_problem
+
+        if value is None or (optional and value == ""):
+            return value
+        problem = topic_name_problem(value)
+        if problem is not None:
+            raise typer.BadParameter(f"{value!r} is not a valid ROS topic name: {problem}; {TOPIC_RULE}")
+        return value
+
+    return check
+
+
+def ros_node_name(value):
+    """An option callback that takes only a valid ROS 2 node name (exit 2 otherwise)."""
+    from trackagent.ros2.names import NODE_RULE, node_name_problem
+
+    problem = None if value is None else node_name_problem(value)
+    if problem is not None:
+        raise typer.BadParameter(f"{value!r} is not a valid ROS node name: {problem}; {NODE_RULE}")
+    return value
+
+
 def _ros_or_exit(discovery: str) -> str | None:
     """Discovery range and DDS profile set, the extra checked (one line and exit 1 without it);
     returns the DDS profile file set (None: the user's own)."""
@@ -33,6 +61,20 @@ def _ros_or_exit(discovery: str) -> str | None:
         error_line(str(exc))
         raise typer.Exit(1)
     return profile
+
+
+def _ros_context(args: List[str], cleanup=None):
+    """``ros_init(args)``; one line and exit 1 where rcl refuses the ROS arguments (``cleanup``
+    called first)."""
+    from trackagent.ros2.node import RosArgumentError, ros_init
+
+    try:
+        return ros_init(args)
+    except RosArgumentError as exc:
+        if cleanup is not None:
+            cleanup()
+        error_line(str(exc))
+        raise typer.Exit(1)
 
 
 def resolve_models(specs: List[str], units: str, force: bool) -> dict:
@@ -75,15 +117,16 @@ def node_cmd(
                                 "init-pose (re-initialise from the last pose given)."),
     init_pose: Optional[Path] = typer.Option(None, "--init-pose", metavar="FILE", help="First poses (camera-from-model, "
                                              "metres; as `track --init-pose`); without it objects wait for ~/init/<name>."),
-    depth_topic: str = typer.Option("/camera/depth/image_rect_raw", "--depth-topic", metavar="TOPIC",
+    depth_topic: str = typer.Option("/camera/depth/image_rect_raw", "--depth-topic", metavar="TOPIC", callback=ros_topic(),
                                     help="The depth sensor_msgs/Image topic (16UC1 mm or 32FC1 m)."),
-    info_topic: str = typer.Option("", "--info-topic", metavar="TOPIC", help="Its CameraInfo topic (default: the "
-                                   "depth topic's sibling camera_info)."),
+    info_topic: str = typer.Option("", "--info-topic", metavar="TOPIC", callback=ros_topic(optional=True),
+                                   help="Its CameraInfo topic (default: the depth topic's sibling camera_info)."),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE",
                                               help="Fixed intrinsics (JSON) instead of the CameraInfo topic."),
     slop: float = typer.Option(0.02, "--slop", min=0.0, metavar="S", help="Seconds between a depth image's and "
                                "its CameraInfo's stamps that still pair them."),
-    name: str = typer.Option("trackagent", "--name", metavar="NODE", help="Node name (the topics' prefix)."),
+    name: str = typer.Option("trackagent", "--name", metavar="NODE", callback=ros_node_name,
+                             help="Node name (the topics' prefix)."),
     points: int = typer.Option(128, "--points", min=1, metavar="N", help="Points sampled per object segment."),
     max_frames: int = typer.Option(0, "--max-frames", min=0, metavar="N", help="Stop after N tracked frames (0: until stopped)."),
     idle_exit: Optional[float] = typer.Option(None, "--idle-exit", min=0.0, metavar="S",
@@ -124,8 +167,8 @@ def node_cmd(
     from trackagent.api import Tracker, warm_up
     from trackagent.data.sources import read_init_poses
     from trackagent.data.sources.intrinsics import read_intrinsics
-    from trackagent.ros2.names import object_names
-    from trackagent.ros2.node import NodeSettings, TrackNode, ros_init
+    from trackagent.ros2.names import RosNameError, object_names
+    from trackagent.ros2.node import NodeSettings, TrackNode
     from trackagent.run.registry import make_updater
     from trackagent.runtime import set_threads
     from trackagent.track.loop import TrackerConfig
@@ -135,13 +178,18 @@ def node_cmd(
     poses = read_init_poses(init_pose, sorted(objects)) if init_pose is not None else None
     K = read_intrinsics(intrinsics) if intrinsics is not None else None
     names = object_names({oid: m.name for oid, m in objects.items()})
-    context = ros_init(["trackagent_node", *ctx.args])
+    context = _ros_context(["trackagent_node", *ctx.args])
     node = tracer = None
     try:
-        node = TrackNode(name, NodeSettings(depth_topic=depth_topic, info_topic=info_topic, slop=slop,
-                                            max_frames=max_frames),
-                         defaults={"tracker": tracker, "reinit": reinit or DEFAULT_LIVE, "points": points,
-                                   "checkpoint": None if checkpoint is None else str(checkpoint)}, context=context)
+        try:  # -p depth_topic:=... and the namespace are checked here, before the warm-up
+            node = TrackNode(name, NodeSettings(depth_topic=depth_topic, info_topic=info_topic, slop=slop,
+                                                max_frames=max_frames),
+                             defaults={"tracker": tracker, "reinit": reinit or DEFAULT_LIVE, "points": points,
+                                       "checkpoint": None if checkpoint is None else str(checkpoint)},
+                             context=context)
+        except RosNameError as exc:
+            error_line(str(exc))
+            raise typer.Exit(1)
         p = node.params
         if p["tracker"] != tracker:
             check_trackers([p["tracker"]], "tracker (ROS parameter)")
@@ -193,10 +241,10 @@ def play_cmd(
     source: str = typer.Argument(..., metavar="SOURCE", help="A depth-image folder, a bag / MCAP, or a RealSense recording "
                                  "(what `track --source` reads)."),
     rate: float = typer.Option(30.0, "--rate", min=0.001, metavar="HZ", help="Frames per second."),
-    depth_topic: str = typer.Option("/camera/depth/image_rect_raw", "--depth-topic", metavar="TOPIC",
+    depth_topic: str = typer.Option("/camera/depth/image_rect_raw", "--depth-topic", metavar="TOPIC", callback=ros_topic(),
                                     help="The depth Image topic to publish."),
-    info_topic: str = typer.Option("", "--info-topic", metavar="TOPIC", help="The CameraInfo topic (default: the "
-                                   "depth topic's sibling camera_info)."),
+    info_topic: str = typer.Option("", "--info-topic", metavar="TOPIC", callback=ros_topic(optional=True),
+                                   help="The CameraInfo topic (default: the depth topic's sibling camera_info)."),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", metavar="FILE", help="Intrinsics of a folder "
                                               "(default: its own intrinsics.json or scene_camera.json)."),
     depth_scale: Optional[float] = typer.Option(None, "--depth-scale", metavar="MM", help="Folder images: mm per unit."),
@@ -219,19 +267,24 @@ def play_cmd(
 
     _ros_or_exit(discovery)
     from trackagent.data.sources import SourceOptionError, open_source
-    from trackagent.ros2.node import ros_init
+    from trackagent.ros2.names import RosNameError
     from trackagent.ros2.player import Player, PlaySettings
 
     try:
         src = open_source(source, intrinsics=intrinsics, depth_scale=depth_scale)
     except SourceOptionError as exc:
         raise typer.BadParameter(exc.reason, param_hint=exc.option) from None
-    context = ros_init(["trackagent_play", *ctx.args])
+    context = _ros_context(["trackagent_play", *ctx.args], src.close)
     player = None
     interrupted = False
     try:
-        player = Player(PlaySettings(depth_topic=depth_topic, info_topic=info_topic, rate=rate, frame_id=frame_id,
-                                     encoding=encoding, start_stamp=start_stamp, wait_subscribers=wait), context=context)
+        try:
+            player = Player(PlaySettings(depth_topic=depth_topic, info_topic=info_topic, rate=rate, frame_id=frame_id,
+                                         encoding=encoding, start_stamp=start_stamp, wait_subscribers=wait),
+                            context=context)
+        except RosNameError as exc:
+            error_line(str(exc))
+            raise typer.Exit(1)
         if wait > 0 and not player.wait_for_subscriber():
             console.print(f"no subscriber on {depth_topic} after {wait:g} s; publishing anyway", highlight=False)
         frames = itertools.islice(src, max_frames) if max_frames else src

@@ -23,6 +23,7 @@ behind the camera.
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -32,7 +33,9 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TransformStamped
+from rclpy.exceptions import NameValidationException
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, Image
@@ -41,10 +44,10 @@ from std_srvs.srv import Trigger
 from trackagent.data.sources.base import SourceError, make_frame
 from trackagent.data.sources.ros_messages import depth_of_image, k_of_info, stamp_of
 from trackagent.ros2.convert import matrix_of_pose, pose_message, status_message, transform_message
-from trackagent.ros2.names import CameraTopics
+from trackagent.ros2.names import CameraTopics, RosNameError, check_node_name
 from trackagent.ros2.sync import InfoMatcher, LatestSlot
 
-__all__ = ["NodeSettings", "TrackNode", "ros_init"]
+__all__ = ["NodeSettings", "TrackNode", "ros_init", "resolved_topics", "RosArgumentError"]
 
 try:  # a sourced ROS 2 installation has tf2_msgs; the PyPI wheels do not
     from tf2_msgs.msg import TFMessage
@@ -79,8 +82,17 @@ class TrackNode(Node):
 
     def __init__(self, node_name: str, settings: NodeSettings, defaults: Mapping[str, object] | None = None,
                  context=None):
+        check_node_name(node_name)
         super().__init__(node_name, context=context)
-        self.settings = self._declare(settings)
+        try:
+            self.settings = self._declare(settings)
+            # the topics after ``-p`` overrides, checked before any work (the subscriptions come later)
+            self.settings.check("depth_topic (ROS parameter)", "info_topic (ROS parameter)")
+            resolved_topics(self, {"depth_topic (ROS parameter)": self.settings.depth_topic,
+                                   "the CameraInfo topic": self.settings.resolved_info_topic()})
+        except RosNameError:
+            self.destroy_node()
+            raise
         self.params = {k: self._param(k, v) for k, v in (defaults or {}).items()}
         """The tracker's parameters (tracker, reinit, checkpoint, points ...) after ROS overrides."""
         self.slot = LatestSlot()
@@ -257,12 +269,42 @@ class TrackNode(Node):
                 "latency_ms_p95": float(np.percentile(lat, 95)) if lat.size else None}
 
 
+class RosArgumentError(ValueError):
+    """rcl refused the ROS arguments (``--ros-args ...``): the message is rcl's reason, one line."""
+
+
+def _rcl_reason(exc: BaseException) -> str:
+    """rcl's message without its source locations (``, at /project/src/rcl/x.c:42``)."""
+    return re.sub(r",? at /\S+\.c(pp)?:\d+", "", " ".join(str(exc).split()))
+
+
+def resolved_topics(node: Node, topics: Mapping[str, str]) -> dict[str, str]:
+    """The fully qualified names ``node`` will use for ``topics`` (by what to call each in an
+    error: an option, a parameter), after its namespace and the remap rules; RosNameError naming
+    the first that does not resolve to a valid name (``{ns}/x`` in the root namespace is ``//x``)."""
+    out = {}
+    for what, topic in topics.items():
+        try:
+            out[what] = node.resolve_topic_name(topic)
+        except (_rclpy.RCLError, NameValidationException) as exc:
+            reason = _rcl_reason(exc).removeprefix("failed to resolve name: ")
+            raise RosNameError(f"{what} {topic!r} is not a valid ROS topic name in the namespace "
+                               f"{node.get_namespace()!r}: {reason}") from None
+    return out
+
+
 def ros_init(args: list[str] | None = None):
     """An rclpy context of its own, without rclpy's signal handlers (the CLI's handle SIGINT,
-    SIGTERM and SIGHUP: one exit path)."""
+    SIGTERM and SIGHUP: one exit path). RosArgumentError where rcl refuses ``args`` (a remap rule
+    such as ``-r __ns:=robot``: a namespace starts with ``/``)."""
     from rclpy.signals import SignalHandlerOptions
 
     context = rclpy.Context()
-    rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    except _rclpy.RCLError as exc:
+        reason = _rcl_reason(exc).removeprefix("failed to initialize rcl: ").split(". Error:")[0]
+        raise RosArgumentError(f"the ROS arguments were refused: {reason} (ROS 2's command-line arguments: "
+                               "https://docs.ros.org/en/rolling/How-To-Guides/Node-arguments.html)") from None
     return context
 

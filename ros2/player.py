@@ -14,7 +14,8 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from trackagent.data.sources.ros_messages import stamp_parts
 from trackagent.ros2.convert import header, image_message, info_message
-from trackagent.ros2.names import CameraTopics
+from trackagent.ros2.names import CameraTopics, RosNameError, check_node_name
+from trackagent.ros2.node import resolved_topics
 
 __all__ = ["PlaySettings", "Player"]
 
@@ -34,10 +35,18 @@ class PlaySettings(CameraTopics):
 
 class Player(Node):
     def __init__(self, settings: PlaySettings, node_name: str = "trackagent_play", context=None):
-        super().__init__(node_name, context=context)
-        self.s = settings
         if not settings.rate > 0:
             raise ValueError(f"--rate must be > 0 frames per second, got {settings.rate}")
+        check_node_name(node_name)
+        settings.check()
+        super().__init__(node_name, context=context)
+        self.s = settings
+        try:  # the names as this node's namespace and remap rules resolve them
+            resolved_topics(self, {"depth_topic": settings.depth_topic,
+                                   "the CameraInfo topic": settings.resolved_info_topic()})
+        except RosNameError:
+            self.destroy_node()
+            raise
         self.depth_pub = self.create_publisher(Image, settings.depth_topic, qos_profile_sensor_data)
         self.info_pub = self.create_publisher(CameraInfo, settings.resolved_info_topic(), qos_profile_sensor_data)
         self.published = 0
