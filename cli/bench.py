@@ -35,6 +35,7 @@ def bench_cmd(
     load: str = typer.Option("idle,loaded", "--load", metavar="idle,loaded",
                              help="--profile: idle, and/or loaded (one CPU-bound busy loop started beside it)."),
     mask_scale: int = config_option(TrackerConfig(), "mask_scale", "--mask-scale", min=1, metavar="N"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing --json / --plot files."),
 ):
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
     warn_oversubscribed(threads)
@@ -45,7 +46,7 @@ def bench_cmd(
         # unless its level is set before torch loads (KINETO_LOG_LEVEL, read at its initialisation)
         os.environ.setdefault("KINETO_LOG_LEVEL", "6")  # 5 still lets the USDT lines through (torch 2.13)
         return _profile(n_objects, json_out, plot, tracker, checkpoint,
-                        n_frames, warmup, threads, load, mask_scale)
+                        n_frames, warmup, threads, load, mask_scale, overwrite)
     if "," in tracker:
         raise typer.BadParameter(f"{tracker!r}: the bench times one tracker (several with --profile)",
                                  param_hint="--trackers")
@@ -63,9 +64,9 @@ def bench_cmd(
     if not counts or not all(1 <= n <= len(YCBV_IDS) for n in counts):
         raise typer.BadParameter(f"object counts must be 1..{len(YCBV_IDS)} (the YCB-V objects), e.g. 1,2,4,8,12; "
                                  f"got {objects!r}", param_hint="--n-objects")
-    check_output_file(json_out, "--json", ".json")
+    check_output_file(json_out, "--json", ".json", overwrite)
     if plot:
-        check_output_file(plot, "--plot", ".png")
+        check_output_file(plot, "--plot", ".png", overwrite)
     set_threads(threads)
     cfg = BenchConfig(objects=counts, frames=n_frames, warmup=warmup, threads=threads, device=device,
                       mask_scale=mask_scale)
@@ -89,7 +90,7 @@ def bench_cmd(
     console.print(f"wrote {json_out}")
 
 
-def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threads, load, mask_scale):
+def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threads, load, mask_scale, overwrite):
     from trackagent.data.catalog import parse_ids
     from trackagent.eval.profile import ProfileConfig, run_profile
     from trackagent.files import write_json
@@ -97,9 +98,10 @@ def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threa
     from trackagent.run.rundir import check_output_file
     from trackagent.runtime import set_threads
 
-    check_output_file(json_out, "--json", ".json")
+    check_output_file(json_out, "--json", ".json", overwrite)
     if plot:
-        check_output_file(plot, "--plot", ".png")
+        check_output_file(plot, "--plot", ".png", overwrite)
+        check_output_file(plot.with_name(plot.stem + "_vs_objects.png"), "--plot (its _vs_objects.png)", ".png", overwrite)
     set_threads(threads)
     try:
         cfg = ProfileConfig(trackers=tuple(t.strip() for t in tracker.split(",") if t.strip()),

@@ -19,8 +19,8 @@ def own_object(
     n_frames: int = typer.Option(90, "--n-frames", min=2, metavar="N", help="Frames rendered (30 fps)."),
     tracker: str = typer.Option(DEFAULT_TRACKER, "--tracker", metavar="NAME", help=" | ".join(TRACKERS) + "."),
     checkpoint: Optional[Path] = typer.Option(None, "--checkpoint", metavar="FILE", help="Agent checkpoint (default: shipped)."),
-    width: int = typer.Option(640, "--width", min=32, metavar="PX", help="Image width, pixels."),
-    height: int = typer.Option(480, "--height", min=24, metavar="PX", help="Image height, pixels."),
+    width: int = typer.Option(640, "--width", min=32, max=4096, metavar="PX", help="Image width, pixels."),
+    height: int = typer.Option(480, "--height", min=24, max=4096, metavar="PX", help="Image height, pixels."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier example in --out (its files only)."),
     threads: int = threads_option(),
 ):

@@ -32,7 +32,7 @@ from trackagent.cli.common import (
     viz_serve_config,
     warn_oversubscribed,
 )
-from trackagent.cli.options import MODEL_UNITS, config_help, config_option, one_of
+from trackagent.cli.options import MAX_POINTS, MODEL_UNITS, config_help, config_option, one_of
 from trackagent.cli.train import calibrate_auto_cmd, train_cmd, train_detector_cmd
 from trackagent.cli.view import view_cmd
 from trackagent.run.config import DEFAULT_TRACKER, FRAMES, TRACKERS, RunConfig
@@ -72,6 +72,20 @@ def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logg
                         format="%(levelname)s %(name)s: %(message)s")
 
 
+def _init_noise(text: Optional[str]) -> tuple[float, float]:
+    """``--init-noise DEG,MM`` as (degrees, mm); (0, 0) when not given; a usage error otherwise."""
+    if not text:
+        return 0.0, 0.0
+    try:
+        deg, mm = (float(x) for x in text.split(","))
+    except ValueError:
+        raise typer.BadParameter("use DEG,MM, e.g. --init-noise 5,10", param_hint="--init-noise")
+    if not (math.isfinite(deg) and math.isfinite(mm) and deg >= 0 and mm >= 0):
+        raise typer.BadParameter(f"{text!r}: the perturbation sizes must be finite and >= 0 (degrees, mm), "
+                                 "e.g. --init-noise 5,10", param_hint="--init-noise")
+    return deg, mm
+
+
 def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, init_noise, points,
                 checkpoint=None, detector=None, mask_scale=1, seed=0):
     """The RunConfig of track / eval; a malformed option is a usage error, raised before any
@@ -80,15 +94,10 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
     from trackagent.track.config import TrackerConfig
     from trackagent.track.policies import parse_reinit_policy
 
-    deg = mm = 0.0
-    if init_noise:
-        try:
-            deg, mm = (float(x) for x in init_noise.split(","))
-        except ValueError:
-            raise typer.BadParameter("use DEG,MM, e.g. --init-noise 5,10", param_hint="--init-noise")
-        if not (math.isfinite(deg) and math.isfinite(mm) and deg >= 0 and mm >= 0):
-            raise typer.BadParameter(f"{init_noise!r}: the perturbation sizes must be finite and >= 0 (degrees, mm), "
-                                     "e.g. --init-noise 5,10", param_hint="--init-noise")
+    deg, mm = _init_noise(init_noise)
+    if keyframes is not None and frames != "keyframes":
+        raise typer.BadParameter(f"a keyframe list is read with --frames keyframes; --frames {frames} tracks every frame",
+                                 param_hint="--keyframes")
     try:
         policy = parse_reinit_policy(reinit)  # parsed once, here at the edge; RunConfig keeps the object
     except ValueError as exc:
@@ -123,7 +132,7 @@ _OPT_KEYS = config_option(_RUN, "keyframes_file", "--keyframes", metavar="FILE")
 _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
                           help=f"Perturb every (re)init by DEG,MM: {config_help(_RUN, 'tracker_config.init_noise_deg')} "
                                f"{config_help(_RUN, 'tracker_config.init_noise_mm')}")
-_OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", min=1, metavar="N",
+_OPT_POINTS = config_option(_RUN, "tracker_config.points_per_segment", "--points", min=1, max=MAX_POINTS, metavar="N",
                             help="(The agent's size is recorded in config.json.)")
 _OPT_MASK_SCALE = config_option(_RUN, "tracker_config.mask_scale", "--mask-scale", min=1, metavar="N")
 _OPT_OVERWRITE = typer.Option(False, "--overwrite", help="Replace an earlier run in --out (its files are removed) and an existing --save / --poses-out file.")
@@ -210,13 +219,18 @@ def track(
         if resume:
             raise typer.BadParameter("--resume continues a dataset sequence; a source is tracked afresh "
                                      "(--overwrite replaces the run)", param_hint="--resume")
+        for given, name, why in ((objects, "--objects", "its objects are the --model meshes (ID=MESH for an id)"),
+                                 (keyframes, "--keyframes", "every frame of a source is tracked (--max-frames N: the first N)")):
+            if given is not None:
+                raise typer.BadParameter(f"is for dataset sequences, not --source: {why}", param_hint=name)
+        deg, mm = _init_noise(init_noise)
         from trackagent.cli.track_source import track_source
 
         track_source(source, models=model or [], model_units=model_units, force=force, tracker=tracker,
                      checkpoint=checkpoint, reinit=reinit or DEFAULT_LIVE, init=None if init == "gt" else init,
                      init_pose=init_pose, on_lost=on_lost, intrinsics=intrinsics, depth_scale=depth_scale,
                      depth_topic=depth_topic, info_topic=info_topic, max_frames=max_frames, points=points,
-                     mask_scale=mask_scale,
+                     mask_scale=mask_scale, seed=seed, init_noise=(deg, mm), detector=detector,
                      viz=viz, save=save, viz_level=viz_level, out=out, overwrite=overwrite, poses_out=poses_out,
                      jsonl=jsonl, threads=threads, serve_cfg=viz_serve_config(viz, bind) if viz else None,
                      serve=True if (serve or serve_seconds) else None, serve_seconds=serve_seconds,
@@ -464,6 +478,7 @@ def compare(
                                            help="Compare only these trackers of the runs (comma-separated)."),
     json_out: Optional[Path] = typer.Option(None, "--json", metavar="FILE.json",
                                             help="Also write the comparison (summary.json's shape) here."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --json file."),
 ):
     """Compare runs made apart as one evaluation: each tracker's AUC with its 95 % interval and
     every pair's paired difference and verdict. Refuses runs of different datasets, scenes,
@@ -475,7 +490,7 @@ def compare(
 
     names = tuple(t.strip() for t in trackers.split(",") if t.strip()) if trackers else None
     if json_out is not None:
-        check_output_file(json_out, "--json", ".json")
+        check_output_file(json_out, "--json", ".json", overwrite)
     summary = compare_runs(run_dirs, names)
     print(table_markdown(summary))
     if json_out is not None:
@@ -493,7 +508,7 @@ def inspect(
     threshold_mm: float = typer.Option(50.0, "--threshold-mm", min=0.0, metavar="MM",
                                        help="ADD error that counts as a failure."),
     open_case: Optional[int] = typer.Option(None, "--open", metavar="K", help="Replay failure case K into Rerun."),
-    margin: int = typer.Option(5, "--margin", metavar="N", help="Frames replayed before and after the case."),
+    margin: int = typer.Option(5, "--margin", min=0, metavar="N", help="Frames replayed before and after the case."),
     save: Optional[Path] = typer.Option(None, "--save", metavar="FILE.rrd",
                                         help="With --open: write the replay to an .rrd instead of viewing."),
     bind: str = _OPT_BIND,
@@ -530,6 +545,10 @@ def inspect(
     for k, c in enumerate(cases):
         table.add_row(str(k), str(c.scene_id), str(c.obj_id), c.kind, f"{c.start_im}-{c.end_im}", c.detail)
     Console(emoji=False).print(table)
+    if rows and not any(math.isfinite(r.add_mm) for r in rows):
+        console.print("note: this run has no ground truth (a --source run): its ADD is unknown, so its failure cases "
+                      "are its events and reinits only; its health line's 'judged lost' is the estimate without ground "
+                      "truth", highlight=False)
     if not cases:
         console.print("no failure cases")
     _print_object_intervals(base, records)

@@ -10,7 +10,7 @@ from typing import List, Optional
 
 import typer
 from trackagent.cli.common import console, error_line, force_option, threads_option
-from trackagent.cli.options import MODEL_UNITS, one_of
+from trackagent.cli.options import MAX_POINTS, MODEL_UNITS, one_of
 from trackagent.cli.signals import exit_code
 from trackagent.track.policies import DEFAULT_LIVE
 from trackagent.run.config import DEFAULT_TRACKER
@@ -127,7 +127,7 @@ def node_cmd(
                                "its CameraInfo's stamps that still pair them."),
     name: str = typer.Option("trackagent", "--name", metavar="NODE", callback=ros_node_name,
                              help="Node name (the topics' prefix)."),
-    points: int = typer.Option(128, "--points", min=1, metavar="N", help="Points sampled per object segment."),
+    points: int = typer.Option(128, "--points", min=1, max=MAX_POINTS, metavar="N", help="Points sampled per object segment."),
     max_frames: int = typer.Option(0, "--max-frames", min=0, metavar="N", help="Stop after N tracked frames (0: until stopped)."),
     idle_exit: Optional[float] = typer.Option(None, "--idle-exit", min=0.0, metavar="S",
                                               help="Stop when no image came for S seconds after the first (a recording's end)."),

@@ -13,6 +13,10 @@ from typing import Any
 import typer
 
 
+MAX_POINTS = 65_536
+"""The largest ``--points``: the points sampled per object segment (the agent is trained at
+128, ICP samples 1,024; more than a 640x480 mask holds is memory, not accuracy)."""
+
 MODEL_UNITS = ("mm", "cm", "in", "m")
 """The values of ``--model-units``."""
 

@@ -44,7 +44,8 @@ def parse_models(specs: List[str]) -> dict[int, Path]:
 def track_source(source: str, *, models: List[str], model_units: str, force: bool, tracker: str,
                  checkpoint: Optional[Path], reinit: str, init: Optional[str], init_pose: Optional[Path], on_lost: str,
                  intrinsics: Optional[Path], depth_scale: Optional[float], depth_topic: Optional[str],
-                 info_topic: Optional[str], max_frames: Optional[int], points: int, mask_scale: int, viz: bool,
+                 info_topic: Optional[str], max_frames: Optional[int], points: int, mask_scale: int,
+                 seed: int, init_noise: tuple, detector: Optional[Path], viz: bool,
                  save: Optional[Path], viz_level: str, out: Optional[Path], overwrite: bool,
                  poses_out: Optional[Path], jsonl: bool, threads: int, serve_cfg, serve: Optional[bool],
                  serve_seconds: Optional[float], make_tracer) -> None:
@@ -98,8 +99,9 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
                        trace_iterations=viz_level == "iteration" and (viz or save is not None), reinit=reinit,
                        init=init, init_pose=init_pose, on_lost=on_lost, intrinsics=intrinsics,
                        depth_scale=depth_scale, depth_topic=depth_topic, info_topic=info_topic,
-                       max_frames=max_frames,
-                       tracker_config=TrackerConfig(points_per_segment=points, mask_scale=mask_scale))
+                       max_frames=max_frames, detector=detector,
+                       tracker_config=TrackerConfig(points_per_segment=points, mask_scale=mask_scale, seed=seed,
+                                                    init_noise_deg=init_noise[0], init_noise_mm=init_noise[1]))
     try:
         run = track_source_to_dir(cfg, out, make_tracker=Tracker, overwrite=overwrite, save=save,
                                   poses_out=poses_out, threads=threads, progress=progress,

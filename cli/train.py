@@ -80,6 +80,8 @@ def train_cmd(
             width_tuple = tuple(int(w) for w in widths.split(","))
         except ValueError:
             raise typer.BadParameter(f"--widths {widths!r}: give comma-separated integers, e.g. 32,64,128")
+        if not width_tuple or min(width_tuple) < 1:
+            raise typer.BadParameter(f"--widths {widths!r}: every layer needs at least one unit, e.g. 32,64,128")
         geo = encoder == "geo"
         # --gn-iterations 0: no solve in the state (gn_state off), stored as 0 iterations;
         # --model-grid is a geo setting (stored as 0 for pointnet)

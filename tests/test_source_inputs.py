@@ -260,3 +260,13 @@ def test_cli_folder_without_any_intrinsics_is_one_line_nothing_written(box_sourc
     assert "carries no intrinsics; pass --intrinsics" in re.sub(r"[\s│╭╮╰╯─]+", " ", res.output)
     assert "Traceback" not in res.output
     assert not (tmp_path / "p.csv").exists() and not (tmp_path / "run").exists()
+
+
+def test_a_pixel_aspect_far_from_square_is_refused():
+    """fy = 3 fx tracked 48-95 mm off with exit 0 (newcomer trial 2026-12-24): now refused."""
+    from trackagent.data.sources.intrinsics import check_intrinsics
+
+    K = np.array([[266.7, 0, 80], [0, 800.0, 60], [0, 0, 1]])
+    with pytest.raises(SourceError, match="fy / fx = 3"):
+        check_intrinsics(K, (120, 160), "intrinsics.json")
+    check_intrinsics(np.array([[266.7, 0, 80], [0, 268.0, 60], [0, 0, 1]]), (120, 160), "intrinsics.json")

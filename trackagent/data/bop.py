@@ -273,7 +273,10 @@ class BopScene:
             if "cam_R_w2c" in entry and "cam_t_w2c" in entry:
                 cam_from_world = _pose_from_mm(_numbers(entry, "cam_R_w2c", 9, where),
                                                _numbers(entry, "cam_t_w2c", 3, where))
-            cameras[im_id] = CameraInfo(K=K, depth_scale=depth_scale, cam_from_world=cam_from_world)
+            try:
+                cameras[im_id] = CameraInfo(K=K, depth_scale=depth_scale, cam_from_world=cam_from_world)
+            except ValueError as exc:  # K that cannot be a camera's (frame.intrinsics_problem)
+                raise BopError(f"{where}: {exc}; fix the file") from None
         if not cameras:
             raise BopError(f"{path} lists no images; re-export the scene")
         return cameras

@@ -157,6 +157,8 @@ class SourceConfig:
     depth_topic: str | None = None
     info_topic: str | None = None
     max_frames: int | None = None
+    detector: Path | None = None
+    """The loss detector file of a ``learned`` reinit policy (None: the tracker's shipped one)."""
     tracker_config: TrackerConfig = field(default_factory=TrackerConfig)
 
 
@@ -216,6 +218,7 @@ def track_source_to_dir(cfg: SourceConfig, out: str | Path | None = None, *, mak
         records = RecordsStream(out / "records.csv")
         trk = make_tracker(objects, updater, init_pose=poses, init=None if cfg.init_pose is not None else cfg.init,
                            force=cfg.force, reinit=cfg.reinit, on_lost=cfg.on_lost, config=cfg.tracker_config,
+                           detector=cfg.detector,
                            tracer=TracerList([records] + ([tracer] if tracer else [])), keep_records=False)
         config = {"kind": "track", **trk.resolved_config(), "source": src.description,
                   "source_arg": cfg.source, "objects": _resolved(cfg.models),

@@ -106,9 +106,16 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
     return read_camera(path)[0]
 
 
+ASPECT_RANGE = (0.8, 1.25)
+"""Plausible fy / fx (the pixel aspect ratio): real depth cameras are within ~1 % of square
+(Kinect / Xtion / RealSense; YCB-V's 1066.8 / 1067.5); outside this range the intrinsics are
+another camera's, another image size's, or a typo."""
+
+
 def check_intrinsics(K: np.ndarray, size: tuple[int, int], where: str) -> None:
     """SourceError unless ``K`` can be the intrinsics of (height, width) ``size`` images:
     fx and fy at least 0.2 x the width (smaller ones are normalised, or for another image size),
+    fy / fx within ``ASPECT_RANGE``,
     a principal point not the centre of the transposed image (images saved (W, H)), inside the image."""
     h, w = size
     fx, fy, cx, cy = (float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
@@ -119,6 +126,11 @@ def check_intrinsics(K: np.ndarray, size: tuple[int, int], where: str) -> None:
                               "give them in pixels")
         raise SourceError(f"{where}: {name}={f:.4g} is implausibly small for a {w}-px wide image (at least "
                           f"{_MIN_FOCAL * w:.4g} expected): give the intrinsics of these images, in pixels")
+    lo, hi = ASPECT_RANGE
+    if not lo <= fy / fx <= hi:
+        raise SourceError(f"{where}: fy / fx = {fy / fx:.3g} (fx={fx:.4g}, fy={fy:.4g}): depth cameras have square pixels "
+                          f"to within a few per cent (expected {lo:g}-{hi:g}); check that fx and fy are this "
+                          "camera's, in pixels of this image size, and not swapped with cx / cy")
     if w != h:
         off = max(abs(cx - w / 2) / w, abs(cy - h / 2) / h)
         off_transposed = max(abs(cx - h / 2) / h, abs(cy - w / 2) / w)
