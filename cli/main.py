@@ -214,6 +214,8 @@ def track(
     check_trackers([tracker], "--tracker")
     check_checkpoint_taker(tracker, checkpoint)
     if source is not None:
+        if not source.strip():
+            raise typer.BadParameter("give a depth-image folder, a bag / .mcap / .db3 file or realsense", param_hint="--source")
         if seq is not None:
             raise typer.BadParameter("give a sequence or --source, not both", param_hint="SEQ")
         if resume:
@@ -385,7 +387,7 @@ def eval_(
             _sweep(cfg, sweep, references, spec, resume, worker_data, out)
         return
     if previous is not None and previous.get("status") == "complete":
-        console.print(f"{out} is complete; recomputing its summary from the finished tables")
+        console.print(f"{out} is complete: with the same settings nothing is re-run (its summary is recomputed)")
     bar = progress_bar(console)
     task = bar.add_task(f"eval jobs on {spec.label}", total=None)
     stop = interrupt_hook("job")

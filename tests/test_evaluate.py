@@ -328,3 +328,12 @@ def test_ms_per_frame_leaves_each_sequences_first_frame_to_first_frame_ms():
     assert ms_per_frame(rows) == pytest.approx(20.0)  # (10 + 20 + 30) / 3: objects share a frame's time
     assert first_frame_ms(rows) == pytest.approx(6000.0)
     assert ms_per_frame(rows[:2]) == pytest.approx(7000.0)  # one frame: it is all there is
+
+
+def test_changed_settings_name_the_setting_and_both_values():
+    from trackagent.run.sequence import changed_settings
+
+    prev = {"eval": {"run": {"max_frames": 3, "frames": "all"}, "trackers": ["icp"]}, "resolved": {"a": 1}}
+    conf = {"eval": {"run": {"max_frames": 4, "frames": "all"}, "trackers": ["icp"]}, "resolved": {"a": 1}}
+    assert changed_settings(prev, conf, ("eval", "resolved")) == ["eval.run.max_frames: 3 -> 4"]
+    assert changed_settings(prev, prev, ("eval", "resolved")) == []

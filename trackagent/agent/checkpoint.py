@@ -58,6 +58,9 @@ def save_checkpoint(path: str | Path, ckpt: Checkpoint) -> Path:
 def load_checkpoint(path: str | Path) -> Checkpoint:
     """Read a checkpoint (weights_only); CheckpointError when missing, corrupt or foreign."""
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path} is a directory: give the .pt file (a training run's final.pt, "
+                              "last.pt or epoch_NNN.pt)")
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} not found: train one with `trackagent train` or pass "
                               "--checkpoint PATH")

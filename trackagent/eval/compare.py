@@ -42,6 +42,9 @@ class RunEntry:
 
 def _entries_of(run_dir: Path) -> list[RunEntry]:
     conf = read_config(run_dir)
+    if conf and conf.get("source_arg"):
+        raise EvalError(f"{run_dir}: a `track --source` run (of {conf['source_arg']}): it has no ground truth, so "
+                        "there is no ADD to compare; compare runs on a dataset with ground truth")
     if not conf or not isinstance(conf.get("run"), dict):
         raise EvalError(f"{run_dir}: not a run directory of `trackagent track`, `eval` or a sweep setting "
                         "(no config.json with the run's settings)")

@@ -87,7 +87,8 @@ def eval_config_from_dict(d: dict) -> EvalConfig:
 def _check_resumable(prev: dict, conf: dict, out: Path) -> None:
     keys = changed_settings(prev, conf, ("eval", "resolved"))
     if keys:
-        raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
+        raise EvalError(f"--resume: the run in {out} was made with other settings ({'; '.join(keys[:4])}"
+                        f"{f'; {len(keys) - 4} more' if len(keys) > 4 else ''}); "
                         "repeat its command, or pass --overwrite to start afresh")
 
 

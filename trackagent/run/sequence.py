@@ -188,8 +188,20 @@ def settings_json(obj):
 
 
 def changed_settings(prev: dict, conf: dict, keys: Sequence[str]) -> list[str]:
-    """The ``keys`` whose recorded value in ``prev`` differs from ``conf``'s."""
-    return [k for k in keys if prev.get(k) != settings_json(conf.get(k))]
+    """Each setting under ``keys`` whose recorded value in ``prev`` differs from ``conf``'s, as a
+    dotted path with both values (``eval.run.max_frames: 3 -> 4``)."""
+    out: list[str] = []
+
+    def walk(a, b, path: str) -> None:
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b), key=str):
+                walk(a.get(k), b.get(k), f"{path}.{k}")
+        elif a != b:
+            out.append(f"{path}: {json.dumps(a)} -> {json.dumps(b)}")
+
+    for k in keys:
+        walk(prev.get(k), settings_json(conf.get(k)), k)
+    return out
 
 
 def _resume_state(rows: Sequence[RecordRow], obj_ids: Sequence[int]):
@@ -233,7 +245,8 @@ def track_to_dir(plan: SequencePlan, out_dir: str | Path, tracer=None, resume: b
         prev = read_config(out) or {}
         keys = changed_settings(prev, conf, ("run", "updater", "dataset", "scene_id", "objects"))
         if keys:
-            raise EvalError(f"--resume: the run in {out} was made with other settings ({', '.join(keys)} differ); "
+            raise EvalError(f"--resume: the run in {out} was made with other settings ({'; '.join(keys[:4])}"
+                            f"{f'; {len(keys) - 4} more' if len(keys) > 4 else ''}); "
                             "repeat its command, or pass --overwrite to start afresh")
         kept, state = _resume_state(read_records(path) if path.is_file() else [], plan.obj_ids)
         write_records(path, kept)

@@ -34,7 +34,8 @@ def check_setup(frame: Frame, init_poses: Mapping[int, np.ndarray] | None = None
         lo, hi = DEPTH_RANGE_M
         if med < lo:
             raise SourceError(f"the first frame's median depth is {med:.4g} m after scaling (expected {lo:g}-{hi:g} m): "
-                              f"is the depth in metres? --depth-scale is millimetres per unit (1000 for metres)")
+                              f"is the depth in metres or centimetres? --depth-scale is millimetres per unit (1000 "
+                              f"for metres, 10 for centimetres)")
         if med > hi:
             raise SourceError(f"the first frame's median depth is {med:.4g} m after scaling (expected {lo:g}-{hi:g} m): "
                               f"--depth-scale is millimetres per unit (e.g. 0.1 for 0.1 mm units)")

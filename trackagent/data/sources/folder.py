@@ -103,6 +103,7 @@ class DepthFolder:
 
     def __init__(self, root: str | Path, intrinsics: str | Path | None = None, depth_scale: float | None = None):
         self.root = Path(root)
+        files = _depth_files(self.root)  # no depth images: say that first (before asking for intrinsics)
         if intrinsics is not None:
             self.K, scale = read_camera(intrinsics)
             k_from = scale_from = Path(intrinsics)
@@ -125,7 +126,7 @@ class DepthFolder:
             self.depth_scale, scale_from = 1.0, "the default"
         if not (np.isfinite(self.depth_scale) and self.depth_scale > 0):
             raise SourceError(f"--depth-scale must be > 0 mm per unit, got {depth_scale}")
-        self.files = _depth_files(self.root)
+        self.files = files
         sizes: dict[tuple[int, int], Path] = {}
         for p in self.files:
             sizes.setdefault(_size(p), p)

@@ -25,8 +25,10 @@ def check_rigid(T: np.ndarray, what: str, tol: float = 1e-3) -> np.ndarray:
         raise SourceError(f"{what}: not a numeric matrix; give {_FORMS}") from None
     if T.shape == (3, 4):
         T = np.vstack([T, [0, 0, 0, 1]])
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise SourceError(f"{what}: expected a finite 4x4 matrix, got shape {T.shape}; give {_FORMS}")
+    if T.shape != (4, 4):
+        raise SourceError(f"{what}: expected a 4x4 matrix, got shape {T.shape}; give {_FORMS}")
+    if not np.isfinite(T).all():
+        raise SourceError(f"{what}: the matrix holds NaN or infinite values; give {_FORMS}")
     R = T[:3, :3]
     if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-6):
         raise SourceError(f"{what}: last row must be 0 0 0 1, got {T[3].tolist()}: not a rigid transform")
