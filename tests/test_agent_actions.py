@@ -34,13 +34,6 @@ def test_action_table_is_symmetric_with_zero_in_the_middle():
     assert STEP_VALUES.max() == pytest.approx(0.054) and STEP_VALUES[ZERO_CLASS + 1] == pytest.approx(0.00066)
 
 
-def test_euler_round_trip():
-    ang = torch.tensor([[0.3, -0.2, 1.1], [0.0, 0.0, 0.0], [-1.0, 0.5, -2.5]])
-    R = euler_to_matrix(ang)
-    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(3, 3, 3), atol=1e-6)
-    assert torch.allclose(matrix_to_euler(R), ang, atol=1e-5)
-
-
 def test_step_rotates_about_the_centroid():
     c = torch.tensor([[0.2, -0.1, 0.5]])
     rot = torch.tensor([[ZERO_CLASS + 5, ZERO_CLASS, ZERO_CLASS]])
@@ -95,14 +88,29 @@ def test_symmetries_of_a_box_and_the_closest_variant():
     assert np.allclose(best, est, atol=1e-6)
 
 
-def test_euler_to_matrix_is_scipys_extrinsic_xyz():
-    """The ~10-op construction (elementary rotations + two matmuls) is R = Rz Ry Rx."""
+def test_every_euler_to_matrix_is_scipys_extrinsic_xyz_and_round_trips():
+    """The rotation of an action's (x, y, z) angles, R = Rz Ry Rx, in its two implementations:
+    the torch ``actions.euler_to_matrix`` (~10 ops: elementary rotations + two matmuls; training)
+    and the compiled ``rigid.fill_rotation_zyx`` (the kernel and the ICP), each in float64 and
+    float32, against scipy; ``matrix_to_euler`` inverts the torch one."""
     from scipy.spatial.transform import Rotation
 
-    a = torch.as_tensor(np.random.default_rng(0).uniform(-3, 3, (7, 3)))
+    from trackagent.rigid import fill_rotation_zyx
+
+    a = np.random.default_rng(0).uniform(-3, 3, (7, 3))
+    want = Rotation.from_euler("xyz", a).as_matrix()
     for dtype, tol in ((torch.float64, 1e-12), (torch.float32, 1e-6)):
-        R = euler_to_matrix(a.to(dtype)).double().numpy()
-        assert np.abs(R - Rotation.from_euler("xyz", a.numpy()).as_matrix()).max() < tol
+        R = euler_to_matrix(torch.as_tensor(a).to(dtype)).double().numpy()
+        assert np.abs(R - want).max() < tol
+    for dtype, tol in ((np.float64, 1e-12), (np.float32, 1e-6)):
+        for k, (ax, ay, az) in enumerate(a):
+            R = np.zeros((3, 3), dtype=dtype)
+            fill_rotation_zyx(ax, ay, az, R)
+            assert np.abs(R - want[k]).max() < tol
+    ang = torch.tensor([[0.3, -0.2, 1.1], [0.0, 0.0, 0.0], [-1.0, 0.5, -2.5]])  # inside (-pi/2, pi/2) for y
+    R = euler_to_matrix(ang)
+    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3).expand(3, 3, 3), atol=1e-6)
+    assert torch.allclose(matrix_to_euler(R), ang, atol=1e-5)
 
 
 def test_symmetries_are_kept_on_disk_for_the_next_process(tmp_path, monkeypatch):

@@ -2,9 +2,8 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
-from trackagent.rigid import cholesky_solve6, fill_rotation_zyx
+from trackagent.rigid import cholesky_solve6  # fill_rotation_zyx: tests/test_agent_actions.py, with its torch twin
 
 
 def test_cholesky_solve6_matches_numpy_with_its_determinant():
@@ -42,11 +41,3 @@ def test_cholesky_solve6_writes_and_reads_back_in_the_output_dtype():
     assert x.dtype == np.float32
 
 
-def test_fill_rotation_zyx_is_rz_ry_rx():
-    rng = np.random.default_rng(0)
-    for dtype in (np.float64, np.float32):
-        for _ in range(5):
-            ax, ay, az = rng.normal(scale=0.5, size=3)
-            R = np.zeros((3, 3), dtype=dtype)
-            fill_rotation_zyx(ax, ay, az, R)
-            np.testing.assert_allclose(R, Rotation.from_euler("ZYX", [az, ay, ax]).as_matrix(), atol=1e-6)
