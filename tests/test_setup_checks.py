@@ -31,7 +31,7 @@ def test_a_trackable_setup_passes():
 
 @pytest.mark.parametrize("frame, poses, match", [
     (_frame(K=np.array([[500.0, 0, 5000], [0, 500.0, 240], [0, 0, 1]])), None, r"principal point \(5000.0, 240.0\)"),
-    (_frame(depth_m=0.0007), None, r"median depth is 0.0007 m .*in metres\? --depth-scale .*1000 for metres"),
+    (_frame(depth_m=0.0007), None, r"median depth is 0.0007 m .*in metres or centimetres\? --depth-scale .*1000 for metres"),
     (_frame(depth_m=70.0), None, r"median depth is 70 m .*0.1 for 0.1 mm units"),
     (_frame(), {3: _pose(z=-1.0)}, r"object 3 puts it behind the camera \(z = -1 m\)"),
     (_frame(), {3: _pose(x=2.0)}, r"object 3 projects to \(1749, 240\) px, outside the 640x480 image"),

@@ -110,9 +110,10 @@ def test_sigint_honoured_when_inherited_as_ignored(long_folder, tmp_path):
 
 def _signal_eval_after_first_job(tiny, out: Path, scenes: str, trackers: str, sig: int, **popen) -> tuple[int, str]:
     """Start ``eval`` into ``out``, send ``sig`` once its first job is stored; return the exit
-    code and the output."""
+    code and the output. Four tracker seeds per (tracker, scene): after the first job (start-up
+    included) the others take ~1 s each, so jobs are left when the signal lands on a loaded machine."""
     args = ["eval", "--dataset", str(tiny), "--scenes", scenes, "--trackers", trackers, "--frames", "all",
-            "--out", str(out)]
+            "--seeds", "0-3", "--out", str(out)]
     proc = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV,
                             **popen)
     _wait_for(lambda: (out / "jobs").is_dir() and any((out / "jobs").glob("*.json")), proc)
@@ -136,15 +137,15 @@ def test_sighup_on_eval_is_an_interrupt_and_nohup_keeps_running(tiny, tmp_path):
 
 @pytest.mark.slow  # starts processes or trains
 def test_sigterm_on_eval_keeps_finished_jobs(tiny, tmp_path):
-    """SIGTERM after the first of two jobs (the second, the agent's, is running): exit 143, one
-    line, status interrupted, the finished job kept for --resume (tests/test_robust.py resumes)."""
+    """SIGTERM after the first of eight jobs (icp and the agent, four seeds each): exit 143, one
+    line, status interrupted, the finished jobs kept for --resume (tests/test_robust.py resumes)."""
     out = tmp_path / "e"
     code, output = _signal_eval_after_first_job(tiny, out, "48", "icp,trackagent", signal.SIGTERM)
     assert code == 143, output
     _assert_interrupted(out, output, code)
     assert f"partial results in {out}" in " ".join(output.split())
     kept = list((out / "jobs").glob("*.json"))
-    assert len(kept) == 1 and not (out / "summary.json").exists()
+    assert 1 <= len(kept) < 8 and not (out / "summary.json").exists()
     assert not (out / ".trackagent.lock").exists()  # the run lock released on the way out
 
 
