@@ -32,13 +32,16 @@ def bench_cmd(
     profile: bool = typer.Option(False, "--profile",
                                  help="Per-stage profile of one frame (render, segment, sampling, grid lookups, "
                                       "Gauss-Newton, network layers, ...) for each of --trackers and --load."),
-    load: str = typer.Option("idle,loaded", "--load", metavar="idle,loaded",
-                             help="--profile: idle, and/or loaded (one CPU-bound busy loop started beside it)."),
+    load: Optional[str] = typer.Option(None, "--load", metavar="idle,loaded",
+                                       help="With --profile: idle, and/or loaded (one CPU-bound busy loop started "
+                                            "beside it); default idle,loaded."),
     mask_scale: int = config_option(TrackerConfig(), "mask_scale", "--mask-scale", min=1, metavar="N"),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing --json / --plot files."),
 ):
     """Time the tracking loop (preprocess, render, network) against the number of objects."""
     warn_oversubscribed(threads)
+    if load is not None and not profile:
+        raise typer.BadParameter("is a setting of --profile; the plain bench runs idle", param_hint="--load")
     if profile:
         import os
 
@@ -46,7 +49,7 @@ def bench_cmd(
         # unless its level is set before torch loads (KINETO_LOG_LEVEL, read at its initialisation)
         os.environ.setdefault("KINETO_LOG_LEVEL", "6")  # 5 still lets the USDT lines through (torch 2.13)
         return _profile(n_objects, json_out, plot, tracker, checkpoint,
-                        n_frames, warmup, threads, load, mask_scale, overwrite)
+                        n_frames, warmup, threads, load or "idle,loaded", mask_scale, overwrite)
     if "," in tracker:
         raise typer.BadParameter(f"{tracker!r}: the bench times one tracker (several with --profile)",
                                  param_hint="--trackers")

@@ -263,5 +263,9 @@ def ycbv(
             datasets.download(url, archive, sha256=sha256,
                               progress=lambda d, t: bar.update(task, completed=d, total=t))
         source = archive
+    elif sha256 is not None:
+        if not Path(source).is_file():
+            raise typer.BadParameter("--sha256 checks an archive file, not a folder", param_hint="--sha256")
+        datasets.check_sha256(Path(source), sha256)
     datasets.import_ycbv(source, out)
     print_summary(out)

@@ -115,9 +115,12 @@ def _ensure_dataset(name: str, scenes) -> None:
     load_cmds.ensure_scenes(name, scenes)
 
 
-_OPT_DATASET = typer.Option("ycbv-synth", "--dataset", metavar="NAME|DIR",
-                            help="Dataset name (ycbv-synth, ycbv-replica, ycbv: folders of $TRACKAGENT_DATA, "
-                                 "else $XDG_CACHE_HOME/trackagent, else ~/.cache/trackagent) or a BOP root path.")
+DEFAULT_DATASET = "ycbv-synth"
+_DATASET_HELP = ("Dataset name (ycbv-synth, ycbv-replica, ycbv: folders of $TRACKAGENT_DATA, "
+                 "else $XDG_CACHE_HOME/trackagent, else ~/.cache/trackagent) or a BOP root path.")
+_OPT_DATASET = typer.Option(DEFAULT_DATASET, "--dataset", metavar="NAME|DIR", help=_DATASET_HELP)
+_OPT_TRACK_DATASET = typer.Option(None, "--dataset", metavar="NAME|DIR",
+                                  help=_DATASET_HELP + f" (Default: {DEFAULT_DATASET}; a dataset sequence only.)")
 # The tracking options of track and eval: defaults and help are RunConfig's (and its
 # TrackerConfig's), the configs they fill in.
 _RUN = RunConfig()
@@ -128,6 +131,8 @@ _OPT_REINIT = config_option(_RUN, "reinit", "--reinit", metavar="POLICY")
 _OPT_DETECTOR = config_option(_RUN, "detector", "--detector", metavar="FILE")
 _OPT_INIT = config_option(_RUN, "init", "--init", metavar="SOURCE")
 _OPT_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all", callback=one_of(FRAMES))
+_OPT_TRACK_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all", callback=one_of(FRAMES),
+                                  default=None, help=f"(Default: {_RUN.frames}; a dataset sequence only.)")
 _OPT_KEYS = config_option(_RUN, "keyframes_file", "--keyframes", metavar="FILE")
 _OPT_NOISE = typer.Option(None, "--init-noise", metavar="DEG,MM",
                           help=f"Perturb every (re)init by DEG,MM: {config_help(_RUN, 'tracker_config.init_noise_deg')} "
@@ -151,7 +156,7 @@ _OPT_SOURCE_HELP = ("Track from your own depth source instead of a dataset seque
 @friendly
 def track(
     seq: Optional[str] = typer.Argument(None, metavar="[SEQ]", help="Sequence: 48, seq48 or 000048 (omit with --source)."),
-    dataset: str = _OPT_DATASET,
+    dataset: Optional[str] = _OPT_TRACK_DATASET,
     objects: Optional[str] = config_option(_RUN, "objects", "--objects", metavar="IDS", help="E.g. 1,6,14."),
     tracker: str = _OPT_TRACKER,
     checkpoint: Optional[Path] = _OPT_CHECKPOINT,
@@ -159,7 +164,7 @@ def track(
                                           help=f"Default: {_RUN.reinit} on a dataset, {DEFAULT_LIVE} with --source."),
     detector: Optional[Path] = _OPT_DETECTOR,
     init: str = _OPT_INIT,
-    frames: str = _OPT_FRAMES,
+    frames: Optional[str] = _OPT_TRACK_FRAMES,
     max_frames: Optional[int] = _OPT_MAX_FRAMES,
     keyframes: Optional[Path] = _OPT_KEYS,
     init_noise: Optional[str] = _OPT_NOISE,
@@ -186,8 +191,9 @@ def track(
                                              "topic (default: the depth topic's camera_info)."),
     init_pose: Optional[Path] = typer.Option(None, "--init-pose", metavar="FILE", help="With --source: the first "
                                              "frame's camera-from-model pose, metres: JSON 4x4 or {\"ID\": 4x4}, .npy, or text."),
-    on_lost: str = typer.Option("hold", "--on-lost", metavar="hold|init-pose", help="With --source, when a reinit "
-                                "trigger fires: hold (keep tracking, record lost) or init-pose (re-read --init-pose)."),
+    on_lost: Optional[str] = typer.Option(None, "--on-lost", metavar="hold|init-pose", help="With --source, when a "
+                                          "reinit trigger fires: hold (keep tracking, record lost; the default) or "
+                                          "init-pose (re-read --init-pose)."),
     poses_out: Optional[Path] = typer.Option(None, "--poses-out", metavar="FILE.csv", help="Write poses as a BOP "
                                              "results CSV, line by line (with --source: scene_id 0, im_id = frame index)."),
     jsonl: bool = typer.Option(False, "--jsonl", help="With --source: one JSON line per frame and object on stdout "
@@ -197,8 +203,9 @@ def track(
     serve: bool = _OPT_SERVE,
     serve_seconds: Optional[float] = _OPT_SERVE_S,
     save: Optional[Path] = typer.Option(None, "--save", metavar="FILE.rrd", help="Write a Rerun recording (.rrd)."),
-    viz_level: str = typer.Option("frame", "--viz-level", metavar="frame|iteration",
-                                  help="Viewer detail: per frame, or every alignment iteration too."),
+    viz_level: Optional[str] = typer.Option(None, "--viz-level", metavar="frame|iteration",
+                                            help="With --viz / --save: per frame (the default), or every alignment "
+                                                 "iteration too."),
     out: Optional[Path] = typer.Option(None, "--out", metavar="DIR",
                                        help="Run directory (default runs/track_<seq>_<tracker>)."),
     overwrite: bool = _OPT_OVERWRITE,
@@ -208,8 +215,11 @@ def track(
 ):
     """Track the objects of one sequence and print its ADD / ADI AUC, or track your own
     objects from a depth source (--source, --model, --init-pose)."""
-    if viz_level not in ("frame", "iteration"):
+    if viz_level is not None and viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
+    if viz_level is not None and not (viz or save is not None):
+        raise typer.BadParameter("sets the detail of --viz / --save; give one of them", param_hint="--viz-level")
+    viz_level = viz_level or "frame"
     warn_oversubscribed(threads)
     check_trackers([tracker], "--tracker")
     check_checkpoint_taker(tracker, checkpoint)
@@ -222,7 +232,9 @@ def track(
             raise typer.BadParameter("--resume continues a dataset sequence; a source is tracked afresh "
                                      "(--overwrite replaces the run)", param_hint="--resume")
         for given, name, why in ((objects, "--objects", "its objects are the --model meshes (ID=MESH for an id)"),
-                                 (keyframes, "--keyframes", "every frame of a source is tracked (--max-frames N: the first N)")):
+                                 (keyframes, "--keyframes", "every frame of a source is tracked (--max-frames N: the first N)"),
+                                 (frames, "--frames", "every frame of a source is tracked (--max-frames N: the first N)"),
+                                 (dataset, "--dataset", "the frames come from --source")):
             if given is not None:
                 raise typer.BadParameter(f"is for dataset sequences, not --source: {why}", param_hint=name)
         deg, mm = _init_noise(init_noise)
@@ -230,7 +242,7 @@ def track(
 
         track_source(source, models=model or [], model_units=model_units, force=force, tracker=tracker,
                      checkpoint=checkpoint, reinit=reinit or DEFAULT_LIVE, init=None if init == "gt" else init,
-                     init_pose=init_pose, on_lost=on_lost, intrinsics=intrinsics, depth_scale=depth_scale,
+                     init_pose=init_pose, on_lost=on_lost or "hold", intrinsics=intrinsics, depth_scale=depth_scale,
                      depth_topic=depth_topic, info_topic=info_topic, max_frames=max_frames, points=points,
                      mask_scale=mask_scale, seed=seed, init_noise=(deg, mm), detector=detector,
                      viz=viz, save=save, viz_level=viz_level, out=out, overwrite=overwrite, poses_out=poses_out,
@@ -240,9 +252,12 @@ def track(
         return
     if seq is None:
         raise typer.BadParameter("give a sequence (e.g. 48) or --source SOURCE", param_hint="SEQ")
-    if init_pose is not None or jsonl:
-        raise typer.BadParameter("--init-pose and --jsonl are for --source; on a dataset use --init "
-                                 "gt | results:FILE", param_hint="--init-pose" if init_pose else "--jsonl")
+    if init_pose is not None or jsonl or on_lost is not None:
+        raise typer.BadParameter("--init-pose, --on-lost and --jsonl are for --source; on a dataset use --init "
+                                 "gt | results:FILE", param_hint="--init-pose" if init_pose else "--jsonl" if jsonl
+                                 else "--on-lost")
+    dataset = dataset or DEFAULT_DATASET
+    frames = frames or _RUN.frames
     from trackagent.data.ids import parse_scene
 
     scene_id = parse_scene(seq)
@@ -335,8 +350,9 @@ def eval_(
     sweep: Optional[List[str]] = typer.Option(None, "--sweep", metavar="PARAM=A:B:N",
                                               help="Sweep a reinit threshold: vis_min=A:B:N, vis_tau=A:B:N (mm), "
                                                    "step_max=C:D:M; repeat for a grid."),
-    references: str = typer.Option("30,90,120", "--references", metavar="N,N,...",
-                                   help="With --sweep: fixed reinit intervals to compare against."),
+    references: Optional[str] = typer.Option(None, "--references", metavar="N,N,...",
+                                             help="With --sweep: fixed reinit intervals to compare against (default "
+                                                  "30,90,120)."),
     workers: Optional[int] = typer.Option(None, "--workers", min=1, metavar="N",
                                           help="Shorthand for --executor processes:N (workers x threads <= cores)."),
     executor: Optional[str] = typer.Option(None, "--executor", metavar="EXECUTOR",
@@ -370,6 +386,8 @@ def eval_(
     from trackagent.run.rundir import RunLock, check_run_dir, prepare_run_dir
     from trackagent.runtime import check_parallelism, provenance, set_threads
 
+    if references is not None and not sweep:
+        raise typer.BadParameter("the fixed intervals a --sweep is compared against; give a --sweep", param_hint="--references")
     spec = executor_option(executor, workers)
     check_parallelism(spec.workers if spec.kind == "processes" else 1, threads)
     check_executor(spec)
@@ -537,9 +555,18 @@ def inspect(
         plots = plots / records.stem[len("records_"):]
     if save is not None:
         check_output_file(save, "--save", ".rrd")
+    rows = read_records(records)
+    if not rows:
+        raise typer.BadParameter(f"{records} holds no rows (a run stopped before its first frame?)", param_hint="DIR")
     if plot:
         check_output_dir(plots, "--plots into")
-    rows = read_records(records)
+        from trackagent.run.rundir import foreign_files
+        from trackagent.viewers.plots import run_plot_name
+
+        mine = foreign_files(base, [plots / run_plot_name(o, s) for s, o in {(r.scene_id, r.obj_id) for r in rows}])
+        if mine:
+            raise typer.BadParameter(f"{mine[0]} exists and trackagent did not write it: move it, or plot into "
+                                     "another run's folder", param_hint="--plots")
     cases = failure_cases(rows, threshold_mm / 1000.0)
     table = Table(title=f"failure cases in {records} (ADD > {threshold_mm:g} mm, events, reinits)")
     for col in ("#", "scene", "object", "kind", "frames (im_id)", "detail"):
@@ -623,7 +650,7 @@ def _sweep(cfg, specs, references, executor, resume, worker_data, out) -> None:
     )
 
     try:
-        refs = tuple(int(x) for x in references.split(",") if x.strip())
+        refs = tuple(int(x) for x in (references or "30,90,120").split(",") if x.strip())
     except ValueError:
         raise typer.BadParameter("use whole numbers, e.g. 30,90,120", param_hint="--references")
     scfg = SweepConfig(base=cfg, sweeps=tuple(parse_sweep(s) for s in specs), references=refs,

@@ -38,6 +38,11 @@ def ros_topic(optional: bool = False):
     return check
 
 
+def _empty_frame_id():
+    raise typer.BadParameter("give the camera's TF frame (e.g. camera_depth_optical_frame): an empty frame_id "
+                             "names no frame")
+
+
 def ros_node_name(value):
     """An option callback that takes only a valid ROS 2 node name (exit 2 otherwise)."""
     from trackagent.ros2.names import NODE_RULE, node_name_problem
@@ -251,7 +256,8 @@ def play_cmd(
     encoding: str = typer.Option("16UC1", "--encoding", metavar="16UC1|32FC1", callback=one_of(("16UC1", "32FC1")),
                                  help="Depth encoding: 16UC1 millimetres or 32FC1 metres."),
     frame_id: str = typer.Option("camera_depth_optical_frame", "--frame-id", metavar="FRAME",
-                                 help="The messages' header frame_id (the camera's optical frame)."),
+                                 help="The messages' header frame_id (the camera's optical frame).",
+                                 callback=lambda v: v if v is None or v.strip() else _empty_frame_id()),
     start_stamp: Optional[float] = typer.Option(None, "--start-stamp", metavar="S", help="First header stamp, seconds "
                                                 "(frame k: S + k / rate); default: the wall clock."),
     wait: float = typer.Option(10.0, "--wait", min=0.0, metavar="S", help="Wait up to S seconds for a subscriber first."),

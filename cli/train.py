@@ -69,6 +69,7 @@ def train_cmd(
                                           "(e.g. data/checkpoints/trackagent_hybrid.pt)."),
     ddp: int = typer.Option(1, "--ddp", min=1, metavar="N", help="Train data-parallel on N local processes (as torchrun "
                             "--nproc-per-node N; gloo on CPU, nccl on GPUs; --batch-size is split over them)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --export file."),
 ):
     """Train the agent from scratch on synthetic depth; rerun the same command to resume.
 
@@ -102,17 +103,17 @@ def train_cmd(
                       real_depth=str(real_depth) if real_depth else None, real_depth_frames=real_depth_frames)
     except ValueError as exc:
         raise typer.BadParameter(str(exc))
-    _start(cfg, out, restart, cache, export, ddp)
+    _start(cfg, out, restart, cache, export, ddp, overwrite)
 
 
 def _start(cfg: TrainConfig, out: Path, restart: bool, cache: Optional[Path], export: Optional[Path],
-           ddp: int) -> None:
+           ddp: int, overwrite: bool = False) -> None:
     """Check the outputs, then train here or in ``ddp`` local processes (a test may replace it)."""
     from trackagent.run.rundir import check_output_dir, check_output_file
 
     check_output_dir(out)
     if export:
-        check_output_file(export, "--export", ".pt")
+        check_output_file(export, "--export", ".pt", overwrite)
     if ddp > 1:
         _launch(ddp, cfg, out, restart, cache, export)
     else:
@@ -239,6 +240,30 @@ def train_detector_cmd(
     console.print(f"wrote {out}")
 
 
+def _check_run_used(run_dir: Path, checkpoint: Path) -> None:
+    """A usage error when the run's config.json records checkpoints (their SHA-256) and none of
+    them is ``checkpoint``: the thresholds would be calibrated on another network's rollouts."""
+    from trackagent.run.rundir import read_config
+    from trackagent.runtime import file_sha256
+
+    found: list[str] = []
+
+    def walk(o) -> None:
+        if isinstance(o, dict):
+            found.extend(v for k, v in o.items() if k == "checkpoint_sha256" and isinstance(v, str))
+            for v in o.values():
+                walk(v)
+        elif isinstance(o, list):
+            for v in o:
+                walk(v)
+
+    walk(read_config(run_dir) or {})
+    if found and file_sha256(checkpoint) not in found:
+        raise typer.BadParameter(f"{checkpoint} is not the checkpoint the run in {run_dir} tracked with (its SHA-256 "
+                                 "differs from every one the run recorded): calibrate on that checkpoint's own "
+                                 "rollouts", param_hint="--checkpoint")
+
+
 @friendly
 def calibrate_auto_cmd(
     run_dir: Path = typer.Argument(..., metavar="RUN_DIR", help="An eval / track run of the checkpoint with "
@@ -267,6 +292,7 @@ def calibrate_auto_cmd(
 
     check_output_file(out, "--checkpoint-out", ".pt", overwrite)
     path = find_records(run_dir, tracker) if run_dir.is_dir() else run_dir
+    _check_run_used(path.parent, checkpoint)
     rows = read_records(path)
     table = ycbv_table()
     diameters = {oid: float(e["diameter_mm"]) for oid, e in table.items()}

@@ -133,3 +133,128 @@ def test_inspect_says_a_run_without_ground_truth_has_no_add(box_sources, tmp_pat
     assert res.exit_code == 0, res.output
     res = invoke("inspect", tmp_path / "run")
     assert res.exit_code == 0 and "no ground truth" in " ".join(res.output.split())
+
+
+# The second newcomer trial of 2026-12-24 (issue 33): each input now refused, or no longer silent.
+
+@pytest.mark.parametrize("args, needle", [
+    (["track", "48", "--on-lost", "hold"], "--on-lost"),
+    (["track", "48", "--viz-level", "iteration"], "--viz --save"),
+    (["bench", "--load", "loaded"], "--profile"),
+    (["eval", "--references", "30"], "--sweep"),
+    (["play", ".", "--frame-id", ""], "frame"),
+])
+def test_options_that_would_be_ignored_are_usage_errors(args, needle, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = invoke(*args)
+    clean(res, 2, *needle.split())
+
+
+@pytest.mark.parametrize("option, value", [("--frames", "all"), ("--dataset", "ycbv-replica")])
+def test_dataset_options_are_refused_with_a_source(box_sources, tmp_path, option, value):
+    root = box_sources[0]
+    clean(invoke("track", *_source_args(root, root / "folder"), option, value, "--out", tmp_path / "r"), 2, option)
+
+
+def _rows(n=3):
+    from trackagent.score.records import RecordRow
+
+    eye = np.eye(4)
+    return [RecordRow(48, i + 1, i, 1, False, "", "", 1.0, 100, 5.0, 4.0, 1.0, 1.0, 1.0, 3.0, eye, eye)
+            for i in range(n)]
+
+
+def test_records_with_negative_errors_or_duplicates_are_refused_and_a_bom_is_read(tmp_path):
+    from dataclasses import replace
+
+    from trackagent.score.records import read_records, write_records
+
+    path = tmp_path / "records.csv"
+    write_records(path, _rows())
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes().replace(b"\n", b"\r\n"))  # a spreadsheet's re-save
+    assert len(read_records(path)) == 3
+    write_records(path, _rows() + _rows()[:1])
+    with pytest.raises(Exception, match="more than once"):
+        read_records(path)
+    write_records(path, [replace(r, add_mm=-5.0) for r in _rows()])
+    with pytest.raises(Exception, match="negative error"):
+        read_records(path)
+
+
+def test_a_detector_is_not_fitted_on_almost_one_class(tmp_path):
+    from trackagent.score.records import write_records
+    from trackagent.train.detector import train_detector
+
+    path = tmp_path / "records.csv"
+    write_records(path, _rows(30))  # every sample tracked (ADD 5 mm), none lost
+    with pytest.raises(ValueError, match="at least 5 lost"):
+        train_detector([path], lost_mm=30)
+
+
+def test_results_init_with_translations_in_metres_is_refused(tmp_path):
+    from trackagent.data.bop import ResultRow, write_results_csv
+    from trackagent.track.reinit import ResultsSource
+
+    T = np.eye(4)
+    T[:3, 3] = (0.0001, 0.0002, 0.0008)  # 0.8 m written as if mm: read back as 0.8 mm
+    write_results_csv(tmp_path / "r.csv", [ResultRow(48, 1, 1, 1.0, T, -1.0)])
+    with pytest.raises(ValueError, match="t in metres"):
+        ResultsSource(tmp_path / "r.csv").check_covers(48, 1, [1])
+
+
+def test_the_viewer_refuses_one_port_for_both_servers():
+    from trackagent.viewers.serve import ServeConfig, ViewerError, check_serve
+
+    with pytest.raises(ViewerError, match="two ports"):
+        check_serve(ServeConfig(web_port=9876, grpc_port=9876))
+
+
+def test_a_folder_camera_file_with_per_image_intrinsics_is_refused(tmp_path):
+    from trackagent.data.sources import SourceError, read_intrinsics
+
+    k = [266.7, 0, 80, 0, 266.7, 60, 0, 0, 1]
+    k2 = [533.4, 0, 80, 0, 266.7, 60, 0, 0, 1]
+    (tmp_path / "scene_camera.json").write_text(json.dumps({"0": {"cam_K": k}, "1": {"cam_K": k2}}))
+    with pytest.raises(SourceError, match="image 1's cam_K differs"):
+        read_intrinsics(tmp_path / "scene_camera.json")
+
+
+def test_export_inspect_plots_and_archive_checksum_do_not_replace_or_skip(box_sources, tmp_path):
+    mine = tmp_path / "mine.pt"
+    mine.write_bytes(b"my weights")
+    clean(invoke("train", "--out", tmp_path / "t", "--export", mine), 1, "--overwrite")
+    assert mine.read_bytes() == b"my weights"
+    root = box_sources[0]
+    run = tmp_path / "run"
+    assert invoke("track", *_source_args(root, root / "folder"), "--max-frames", "2", "--out", run).exit_code == 0
+    (run / "plots").mkdir()
+    (run / "plots" / "obj01_scene00.png").write_bytes(b"my figure")
+    clean(invoke("inspect", run, "--plots"), 2, "trackagent did not write it")
+    assert (run / "plots" / "obj01_scene00.png").read_bytes() == b"my figure"
+    archive = tmp_path / "a.zip"
+    archive.write_bytes(b"not checked before")
+    clean(invoke("load", "ycbv", "--archive", archive, "--sha256", "0" * 64, "--out", tmp_path / "y"), 1, "checksum mismatch")
+
+
+def test_calibrate_auto_refuses_another_checkpoint_than_the_run_s(tmp_path):
+    import typer
+
+    from trackagent.cli.train import _check_run_used
+
+    (tmp_path / "config.json").write_text(json.dumps({"status": "complete", "updater": {"checkpoint_sha256": "0" * 64}}))
+    other = tmp_path / "x.pt"
+    other.write_bytes(b"another network")
+    with pytest.raises(typer.BadParameter, match="not the checkpoint the run"):
+        _check_run_used(tmp_path, other)
+
+
+def test_a_dataset_whose_depth_scale_is_wrong_is_refused_at_its_first_frame(tiny, tmp_path):
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny, ds)
+    cams = ds / "test" / "000048" / "scene_camera.json"
+    table = json.loads(cams.read_text())
+    for entry in table.values():
+        entry["depth_scale"] = entry.get("depth_scale", 1.0) * 10  # 10x too deep
+    cams.write_text(json.dumps(table))
+    clean(invoke("track", "48", "--dataset", ds, "--tracker", "icp", "--frames", "all", "--max-frames", "2",
+                 "--out", tmp_path / "r"), 1, "10x the rendered depth", "depth_scale")

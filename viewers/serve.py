@@ -99,6 +99,9 @@ def free_port(addr: str, start: int, avoid: tuple[int, ...] = ()) -> int | None:
 
 def check_serve(cfg: ServeConfig) -> None:
     """Check the bind address and both ports before any work; ViewerError explains."""
+    if cfg.web_port == cfg.grpc_port:
+        raise ViewerError(f"TRACKAGENT_WEB_PORT and TRACKAGENT_GRPC_PORT are both {cfg.web_port}: the web viewer and "
+                          "its data stream need two ports; set one of them to another")
     try:
         socket.getaddrinfo(cfg.bind, None)
         if not _port_free(cfg.bind, 0):

@@ -296,6 +296,14 @@ def _total_size(response, offset: int) -> int | None:
     return None if length is None else int(length) + (offset if response.status == 206 else 0)
 
 
+def check_sha256(path: Path, sha256: str) -> None:
+    """DatasetError unless the file at ``path`` has this SHA-256 (hex)."""
+    got = _sha256(path)
+    if got != sha256.strip().lower():
+        raise DatasetError(f"checksum mismatch for {path}: expected sha256 {sha256.strip().lower()}, got {got}; "
+                           "a damaged or different archive")
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -20,7 +20,7 @@ from trackagent.track.tracing import FrameRecord, SequenceInfo, rows_from_record
 
 __all__ = ["OutputError", "RunInterrupted", "check_output_file", "check_not_run_file", "check_output_dir", "prepare_run_dir",
            "check_run_dir", "clear_run_dir", "read_config", "write_config", "set_status", "recording_status", "RecordsStream", "RunLock", "check_lock",
-           "LOCK_FILE", "RUN_FILES", "MANIFEST", "STATUSES", "note_files"]
+           "LOCK_FILE", "RUN_FILES", "MANIFEST", "STATUSES", "note_files", "foreign_files"]
 
 STATUSES = ("running", "complete", "interrupted", "failed")
 RUN_FILES = ("config.json", "summary.json", "records.csv", "results.csv", "table.md", "sweep.json", "sweep.md",
@@ -114,6 +114,15 @@ def _manifest(out: Path) -> list[str]:
         return [line for line in (out / MANIFEST).read_text().splitlines() if line.strip()]
     except OSError:
         return []
+
+
+def foreign_files(out: str | Path, paths: Iterable[str | Path]) -> list[Path]:
+    """Those of ``paths`` (inside ``out``) that exist and are not in the run's ``MANIFEST``: files
+    trackagent did not write, which it must not replace."""
+    out = Path(out)
+    known = set(_manifest(out))
+    return [Path(p) for p in paths
+            if Path(p).exists() and str(Path(p).resolve().relative_to(out.resolve())) not in known]
 
 
 def note_files(out: str | Path, paths: Iterable[str | Path]) -> None:

@@ -39,6 +39,7 @@ from trackagent.score.summary import ms_per_frame, result_rows, summarise
 from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop
 from trackagent.track.reinit import ResultsSource, parse_reinit_source
+from trackagent.track.plausibility import diagnose
 from trackagent.track.tracing import (
     FrameCounter,
     NullTracer,
@@ -105,8 +106,10 @@ class SequencePlan:
 
 def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
                   models: dict[int, ObjectModel] | None = None, updater=None,
-                  renderer=None) -> SequencePlan:
-    """Check the sequence, frames, objects and policies of a run; EvalError explains."""
+                  renderer=None, check_depth: bool = True) -> SequencePlan:
+    """Check the sequence, frames, objects and policies of a run; EvalError explains.
+    ``check_depth``: the first frame's depth against the models rendered at its ground truth
+    (``track.plausibility``: the dataset's depth_scale, its intrinsics, a --model's units)."""
     try:
         scene = dataset.scene(scene_id)
     except BopError as exc:
@@ -128,7 +131,24 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
     detector = load_detector(cfg.detector, cfg.tracker) if policy.uses_detector else None
     tracker = TrackingLoop(models, updater or make_updater(cfg.tracker, checkpoint=cfg.checkpoint), policy, source,
                            cfg.tracker_config, renderer=renderer, detector=detector)
+    if check_depth and ids:
+        _check_first_frame(scene, ids[0], obj_ids, tracker)
     return SequencePlan(dataset, scene, cfg, ids, obj_ids, tracker)
+
+
+def _check_first_frame(scene, im_id: int, obj_ids, tracker: TrackingLoop) -> None:
+    """EvalError naming the likely cause when the first frame's depth does not look like the
+    models rendered at its ground-truth poses (no ground truth: nothing to check)."""
+    try:
+        frame = scene.frame(im_id)
+    except BopError as exc:
+        raise EvalError(str(exc)) from None
+    poses = {a.obj_id: a.cam_from_model for a in frame.gt if a.obj_id in obj_ids}
+    for oid, agreement in tracker.depth_agreement(frame, poses).items():
+        problem = diagnose(oid, agreement)
+        if problem:
+            raise EvalError(f"scene {scene.scene_id} image {im_id}, at the ground truth: {problem} (for a dataset: its "
+                            "scene_camera.json depth_scale and cam_K; `track --force` goes on)")
 
 
 def run_plan(plan: SequencePlan, tracer=None, resume=None, start_index: int = 0) -> TrackRun:

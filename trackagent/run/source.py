@@ -114,7 +114,7 @@ def track_sequence_run(dataset: str, scene_id: int, cfg: RunConfig, out: str | P
     if prepare is not None:
         prepare()
     updater = make_updater(cfg.tracker, trace_iterations=trace_iterations, checkpoint=cfg.checkpoint)
-    plan = plan_sequence(open_dataset(dataset), scene_id, cfg, models=objects, updater=updater)
+    plan = plan_sequence(open_dataset(dataset), scene_id, cfg, models=objects, updater=updater, check_depth=not force)
     with RunLock(out):  # one run per output folder
         prepare_run_dir(out, overwrite, resume)  # checked again holding the lock: a run may have ended there meanwhile
         extra = {"dataset_arg": dataset, "model": None if not objects else

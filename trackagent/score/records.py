@@ -168,7 +168,7 @@ def read_records(path: str | Path) -> list[RecordRow]:
                        "`trackagent track --out RUN_DIR`")
     rows = []
     with open(path, newline="") as f:
-        text = f.read()
+        text = f.read().lstrip("\ufeff")  # a byte-order mark (a spreadsheet's re-save) is not a column name
     if text and not text.endswith("\n"):  # a last line cut short (a full disk, a kill mid-write): dropped
         log.warning("%s: its last line is incomplete (the write was cut short); it is ignored", path)
         text = text[:text.rfind("\n") + 1]
@@ -188,6 +188,15 @@ def read_records(path: str | Path) -> list[RecordRow]:
                 float(d.get("p_lost") or "nan"), int(d.get("seed") or 0)))
         except (ValueError, TypeError, KeyError) as exc:
             raise RunError(f"{path}:{reader.line_num}: malformed row ({exc})") from exc
+        r = rows[-1]
+        if r.add_mm < 0 or r.adi_mm < 0:
+            raise RunError(f"{path}:{reader.line_num}: a negative error (add_mm {r.add_mm:g}, adi_mm {r.adi_mm:g}): "
+                           "errors are distances; the table was edited or is not trackagent's")
+    keys = [(r.seed, r.scene_id, r.index, r.obj_id) for r in rows]
+    if len(set(keys)) != len(keys):
+        dup = next(k for k in keys if keys.count(k) > 1)
+        raise RunError(f"{path}: the (seed, scene, frame, object) sample {dup} appears more than once: a table "
+                       "holds each sample once (were two tables concatenated?)")
     return rows
 
 

@@ -77,6 +77,10 @@ class ResultsSource(ReinitSource):
         ``obj_ids`` at image ``im_id`` of scene ``scene_id`` (the first frame a run tracks)."""
         missing = [o for o in obj_ids if (scene_id, im_id, o) not in self._poses]
         if not missing:
+            near = [o for o in obj_ids if np.linalg.norm(self._poses[(scene_id, im_id, o)][:3, 3]) < 0.05]
+            if near and len(near) == len(list(obj_ids)):
+                raise ValueError(f"--init {self.name}: every first-frame pose lies under 50 mm from the camera (objects "
+                                 f"{near}): t in metres? a BOP results CSV gives t in mm")
             return
         if not self._poses:
             raise ValueError(f"--init {self.name}: the file holds no results rows; give a BOP results CSV "

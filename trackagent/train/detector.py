@@ -106,6 +106,11 @@ def precision_recall_table(p: np.ndarray, lost: np.ndarray, thresholds=THRESHOLD
     return out
 
 
+MIN_PER_CLASS = 5
+"""The fewest lost and the fewest tracked samples a detector is fitted on (with fewer, one class
+is all but absent and the fitted weights say nothing)."""
+
+
 def train_detector(records: Sequence[str | Path], lost_mm: float = 30.0, tracker: str = "",
                    l2: float = 1e-2, holdout_every: int = 3) -> tuple[LossDetector, dict]:
     """Fit a detector on records tables; returns it (refitted on every scene) and a report with
@@ -113,8 +118,13 @@ def train_detector(records: Sequence[str | Path], lost_mm: float = 30.0, tracker
     tables = [read_records(p) for p in records]
     samples = detector_samples(tables, lost_mm)
     scenes = np.unique(samples.scene)
+    n_lost = int(samples.lost.sum())
+    if min(n_lost, len(samples.lost) - n_lost) < MIN_PER_CLASS:
+        raise ValueError(f"{len(samples.lost)} samples, {n_lost} of them lost (ADD > {lost_mm:g} mm): a detector needs "
+                         f"at least {MIN_PER_CLASS} lost and {MIN_PER_CLASS} tracked samples; give more rollouts or "
+                         "another --lost-mm")
     report = {"records": [str(p) for p in records], "lost_mm": lost_mm, "samples": int(len(samples.lost)),
-              "lost": int(samples.lost.sum()), "scenes": int(len(scenes)), "l2": l2}
+              "lost": n_lost, "scenes": int(len(scenes)), "l2": l2}
     held = np.isin(samples.scene, scenes[holdout_every - 1::holdout_every]) if holdout_every > 1 else None
     if held is not None and held.any() and (~held).any() and samples.lost[~held].any():
         part = DetectorSamples(samples.x[~held], samples.lost[~held], samples.scene[~held])

@@ -92,6 +92,18 @@ def read_camera(path: str | Path) -> tuple[np.ndarray, float | None]:
         if K is None:
             raise SourceError(f"{path}: image {first} has no cam_K; {_EXPECTED}")
         scale = _bop_depth_scale(obj[first], f"{path} (image {first})")
+        for im, entry in obj.items():  # one camera for every frame: per-image K / depth_scale are not read
+            try:
+                other = _k_of(entry, f"{path} (image {im})") if isinstance(entry, dict) else None
+            except SourceError:  # not a camera matrix: only the first image's is read
+                other = None
+            if other is not None and not np.allclose(other, K, rtol=1e-6, atol=1e-6):
+                raise SourceError(f"{path}: image {im}'s cam_K differs from image {first}'s; a depth source has one "
+                                  "camera for all its frames (split the folder, or give --intrinsics FILE)")
+            if other is not None and "depth_scale" in entry and \
+                    _bop_depth_scale(entry, f"{path} (image {im})") != scale:
+                raise SourceError(f"{path}: image {im}'s depth_scale differs from image {first}'s; a depth source "
+                                  "has one depth scale for all its frames")
     if K is None:
         raise SourceError(f"{path}: no intrinsics found; {_EXPECTED}")
     if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
