@@ -258,3 +258,13 @@ def test_a_dataset_whose_depth_scale_is_wrong_is_refused_at_its_first_frame(tiny
     cams.write_text(json.dumps(table))
     clean(invoke("track", "48", "--dataset", ds, "--tracker", "icp", "--frames", "all", "--max-frames", "2",
                  "--out", tmp_path / "r"), 1, "10x the rendered depth", "depth_scale")
+
+
+def test_a_replica_of_a_scene_whose_camera_table_lacks_an_image_is_refused(tiny, tmp_path):
+    scene = tmp_path / "000048"
+    shutil.copytree(tiny / "test" / "000048", scene)
+    cams = json.loads((scene / "scene_camera.json").read_text())
+    del cams["2"]
+    (scene / "scene_camera.json").write_text(json.dumps(cams))
+    res = invoke("load", "replica", "--poses", scene, "--frames", "all", "--out", tmp_path / "rep")
+    clean(res, 1, "image(s) [2]", "scene_camera.json lacks")

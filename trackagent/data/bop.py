@@ -323,6 +323,10 @@ class BopScene:
 
     # -- public ---------------------------------------------------------------------------------
 
+    def gt_im_ids(self) -> list[int]:
+        """Sorted image ids that ``scene_gt.json`` annotates."""
+        return sorted(self._gt())
+
     def obj_ids(self) -> list[int]:
         """Sorted object ids annotated anywhere in the scene."""
         return sorted({a.obj_id for anns in self._gt().values() for a in anns})

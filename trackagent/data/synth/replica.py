@@ -29,6 +29,11 @@ def _replica_ids(src: BopScene, cfg: ReplicaConfig) -> list[int]:
         ids = list(src.keyframes)
     else:
         ids = list(src.im_ids)
+        lacking = sorted(set(src.gt_im_ids()) - set(ids))
+        if lacking:  # rendering only the images with a camera would drop these without a word
+            raise BopError(f"{src.path / 'scene_gt.json'} has poses of image(s) {lacking[:8]} that "
+                           f"{src.path / 'scene_camera.json'} lacks; the replica renders every annotated image: "
+                           "add their cameras, or remove them from scene_gt.json")
     return ids[: cfg.max_frames] if cfg.max_frames else ids
 
 
