@@ -65,7 +65,7 @@ def test_train_help_shows_the_train_config_defaults_and_docstrings():
             assert p.default is None and "[default:" not in text, flag
         else:
             assert f"[default: {_shown_default(value)}" in text, (flag, text)
-    assert set(TRAIN_FLAGS) | {"--out", "--cache", "--restart", "--export", "--ddp"} == set(params) - {
+    assert set(TRAIN_FLAGS) | {"--out", "--cache", "--restart", "--export", "--ddp", "--overwrite"} == set(params) - {
         "--points", "--scenes", "--val-scenes"}  # every option accounted for (and the hidden old spellings)
 
 
@@ -77,6 +77,8 @@ def test_tracking_options_of_track_and_eval_show_the_run_config(name):
         if name == "eval" and flag in ("--tracker", "--checkpoint"):
             continue  # eval: --trackers NAMES, --checkpoint TRACKER=FILE
         value = config_default(RunConfig(), path)
+        if name == "track" and flag == "--frames":
+            value = None  # track: RunConfig's keyframes on a dataset; refused with --source
         assert params[flag].default == value, flag
         assert params[flag].get_help_record(ctx)[1].startswith(config_help(RunConfig(), path)), flag
     reinit = params["--reinit"]

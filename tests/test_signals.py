@@ -126,7 +126,8 @@ def _signal_eval_after_first_job(tiny, out: Path, scenes: str, trackers: str, si
 def test_sighup_on_eval_is_an_interrupt_and_nohup_keeps_running(tiny, tmp_path):
     """The terminal closing (SIGHUP) stops an eval like Ctrl-C: exit 129, status interrupted,
     not 'running' (which would block the folder). Under nohup (SIGHUP ignored) it runs on."""
-    code, output = _signal_eval_after_first_job(tiny, tmp_path / "e", "48,49", "icp", signal.SIGHUP)
+    code, output = _signal_eval_after_first_job(tiny, tmp_path / "e", "48,49", "icp", signal.SIGHUP,  # a terminal's
+                                                preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_DFL))
     assert code == 129, output
     _assert_interrupted(tmp_path / "e", output, code)
     code, output = _signal_eval_after_first_job(tiny, tmp_path / "n", "48,49", "icp", signal.SIGHUP,
