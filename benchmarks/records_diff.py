@@ -20,9 +20,9 @@ from trackagent.files import write_json
 def _rows(path: str) -> dict[tuple[str, str, str, str], dict]:
     """Rows by (tracker seed, scene, frame, object); a table without a seed column is seed 0."""
     with open(path, newline="") as fh:
-        rows = {(r.get("seed") or "0", r["scene_id"], r["im_id"], r["obj_id"]): r for r in csv.DictReader(fh)}
-    with open(path, newline="") as fh:
-        n = sum(1 for _ in csv.DictReader(fh))
+        table = list(csv.DictReader(fh))
+    rows = {(r.get("seed") or "0", r["scene_id"], r["im_id"], r["obj_id"]): r for r in table}
+    n = len(table)
     if n != len(rows):
         raise SystemExit(f"{path}: {n} rows but {len(rows)} distinct (seed, scene, frame, object) samples")
     return rows

@@ -9,6 +9,7 @@ reads these back.
 
 from __future__ import annotations
 
+import collections
 import csv
 import io
 import json
@@ -192,9 +193,9 @@ def read_records(path: str | Path) -> list[RecordRow]:
         if r.add_mm < 0 or r.adi_mm < 0:
             raise RunError(f"{path}:{reader.line_num}: a negative error (add_mm {r.add_mm:g}, adi_mm {r.adi_mm:g}): "
                            "errors are distances; the table was edited or is not trackagent's")
-    keys = [(r.seed, r.scene_id, r.index, r.obj_id) for r in rows]
-    if len(set(keys)) != len(keys):
-        dup = next(k for k in keys if keys.count(k) > 1)
+    counts = collections.Counter((r.seed, r.scene_id, r.index, r.obj_id) for r in rows)
+    if len(counts) != len(rows):
+        dup = next(k for k, n in counts.items() if n > 1)
         raise RunError(f"{path}: the (seed, scene, frame, object) sample {dup} appears more than once: a table "
                        "holds each sample once (were two tables concatenated?)")
     return rows
