@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
+from trackagent.cli.common import console, device_option, friendly, progress_bar, threads_option, warn_oversubscribed
 from trackagent.cli.options import config_option
 from trackagent.track.config import TrackerConfig
 from trackagent.run.config import DEFAULT_TRACKER
@@ -28,7 +28,7 @@ def bench_cmd(
     n_frames: int = typer.Option(40, "--n-frames", min=1, metavar="N", help="Timed frames per object count."),
     warmup: int = typer.Option(5, "--warmup", min=0, metavar="N", help="Untimed frames first."),
     threads: int = threads_option(),
-    device: str = typer.Option("cpu", "--device", metavar="cpu|cuda", help="Torch device of the network."),
+    device: str = device_option(),
     profile: bool = typer.Option(False, "--profile",
                                  help="Per-stage profile of one frame (render, segment, sampling, grid lookups, "
                                       "Gauss-Newton, network layers, ...) for each of --trackers and --load."),

@@ -82,25 +82,58 @@ def exit_if_nothing_tracked(problems: list[str], force: bool) -> None:
 
 def threads_option(default: int | None = None):
     """The ``--threads N`` option (torch CPU threads; see ``trackagent.runtime.DEFAULT_THREADS``)."""
-    from trackagent.runtime import DEFAULT_THREADS
+    from trackagent.runtime import DEFAULT_THREADS, MAX_THREADS
 
-    return typer.Option(default or DEFAULT_THREADS, "--threads", min=1, metavar="N",
+    return typer.Option(default or DEFAULT_THREADS, "--threads", min=1, max=MAX_THREADS, metavar="N",
                         help="Torch CPU threads (default 1: as fast idle, and several times faster than 2 "
                              "when another job shares the cores).")
 
 
+def device_callback(value: str) -> str:
+    """The ``--device`` option's check (``trackagent.runtime.check_device``) as a usage error."""
+    from trackagent.runtime import DeviceError, check_device
+
+    try:
+        return check_device(value)
+    except DeviceError as exc:
+        raise typer.BadParameter(str(exc)) from None
+
+
+def device_option(default: str = "cpu", help: str = "Torch device of the network."):
+    """The ``--device cpu|cuda[:N]`` option, checked while the options are parsed (a usage
+    error for a malformed device or one this machine lacks; torch is imported only for cuda)."""
+    return typer.Option(default, "--device", metavar="cpu|cuda[:N]", callback=device_callback, help=help)
+
+
+LOOPBACK = "127.0.0.1"
+"""Where the web viewer listens unless ``--bind`` says otherwise."""
+
+
 def bind_option():
-    """The ``--bind ADDR`` option of the web viewer (loopback by default)."""
-    return typer.Option("127.0.0.1", "--bind", metavar="ADDR",
-                        help="Address the web viewer listens on (0.0.0.0 exposes it to the network).")
+    """The ``--bind ADDR`` option of the web viewer (None: not given, ``LOOPBACK``; a command
+    refuses it where nothing is served)."""
+    return typer.Option(None, "--bind", metavar="ADDR",
+                        help=f"Address the web viewer listens on (default {LOOPBACK}; 0.0.0.0 exposes it to the network).")
 
 
-def serve_config(bind: str, check: bool = True):
-    """The web viewer's ``ServeConfig`` for ``--bind`` (ports from $TRACKAGENT_WEB_PORT /
-    $TRACKAGENT_GRPC_PORT): a warning line for an address other than loopback; with ``check``
-    the address and both ports are checked now, before any work (ViewerError)."""
+def refuse_unused(given: dict[str, bool], needs: str) -> None:
+    """A usage error for the first option of ``given`` (flag -> whether the user gave it) that
+    has no effect without ``needs`` (e.g. ``--viz``): an option that does nothing is refused,
+    not ignored."""
+    for flag, was_given in given.items():
+        if was_given:
+            raise typer.BadParameter(f"has no effect without {needs}; give {needs} too, or leave it out",
+                                     param_hint=flag)
+
+
+def serve_config(bind: str | None, check: bool = True):
+    """The web viewer's ``ServeConfig`` for ``--bind`` (None: ``LOOPBACK``; ports from
+    $TRACKAGENT_WEB_PORT / $TRACKAGENT_GRPC_PORT): a warning line for an address other than
+    loopback; with ``check`` the address and both ports are checked now, before any work
+    (ViewerError)."""
     from trackagent.viewers.serve import ServeConfig, check_serve, is_loopback
 
+    bind = bind or LOOPBACK
     cfg = ServeConfig.from_env(bind)
     if not is_loopback(bind):
         console.print(f"[yellow]warning:[/] the web viewer will listen on {bind}: anyone who can reach this "
@@ -141,13 +174,13 @@ def known_errors() -> tuple[type[BaseException], ...]:
     from trackagent.eval.jobs import JobsFailed
     from trackagent.eval.sweep import SweepError
     from trackagent.run.rundir import OutputError
-    from trackagent.runtime import ThreadsError
+    from trackagent.runtime import DeviceError, ThreadsError
     from trackagent.score.records import RunError
     from trackagent.train import TrainError
 
     errors: list[type[BaseException]] = [BopError, EvalError, ObjectLoadError, RunError, SweepError,
                                          CheckpointError, TrainError, ExecutorError, JobsFailed, SourceError,
-                                         OutputError, ThreadsError, ViewerError]
+                                         OutputError, ThreadsError, DeviceError, ViewerError]
     try:
         from trackagent.render import EGLUnavailableError
 

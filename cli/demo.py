@@ -38,6 +38,15 @@ def own_object(
     from trackagent.run.rundir import OutputError, check_output_dir
     from trackagent.track.policies import DEFAULT_LIVE
 
+    from trackagent.cli.common import check_checkpoint_taker, check_trackers
+    from trackagent.data.synth.config import check_image_size
+
+    try:
+        check_image_size(width, height)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--width / --height") from None
+    check_trackers([tracker], "--tracker")
+    check_checkpoint_taker(tracker, checkpoint)
     frames = n_frames
     warn_oversubscribed(threads)
     check_output_dir(out)
@@ -45,6 +54,9 @@ def own_object(
     if earlier and not overwrite:
         raise OutputError(f"{out} already holds an own-object example ({', '.join(p.name for p in earlier)}); "
                           "pass --overwrite to replace it, or another --out")
+    from trackagent.run.registry import make_updater
+
+    make_updater(tracker, checkpoint=checkpoint)  # the checkpoint read before the example is rendered
     if earlier:
         remove_example(out)
 

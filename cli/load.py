@@ -147,7 +147,7 @@ def ycbv_synth(
     split: str = typer.Option("test", "--split", metavar="test|train", help="Which split to generate."),
     scene_frames: Optional[int] = typer.Option(None, "--scene-frames", min=2, metavar="N",
                                                help="Frames per scene (default 90)."),
-    seed: int = typer.Option(0, "--seed", metavar="N", help="Random seed of the scene layouts and sensor noise."),
+    seed: int = typer.Option(0, "--seed", min=0, metavar="N", help="Random seed of the scene layouts and sensor noise."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Delete the split and generate it anew (needed when "
                                    "it holds scenes made with other settings)."),
 ):
@@ -269,3 +269,8 @@ def ycbv(
         datasets.check_sha256(Path(source), sha256)
     datasets.import_ycbv(source, out)
     print_summary(out)
+    from trackagent.data.catalog import own_meshes_note
+
+    note = own_meshes_note(out)
+    if note:
+        console.print(note, highlight=False, soft_wrap=True, markup=False)

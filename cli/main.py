@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from typer.core import TyperGroup
 from trackagent.cli import demo as demo_cmds
 from trackagent.cli import load as load_cmds
 from trackagent.cli.bench import bench_cmd
@@ -27,6 +28,7 @@ from trackagent.cli.common import (
     interrupt_hook,
     make_viz_tracer,
     progress_bar,
+    refuse_unused,
     report_health,
     threads_option,
     viz_serve_config,
@@ -42,7 +44,33 @@ from trackagent.track.policies import DEFAULT_LIVE
 # torch, open3d, ...): `--version`, `--help` and usage errors answer at once. Each command
 # imports the library after its options are checked (tests/test_startup.py).
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+class _Commands(TyperGroup):
+    """The root command group: refuses an option given an empty value (``--out ''``, ``--model=``)
+    before any command runs. No option of trackagent means anything by an empty string, and
+    typer would turn an empty path into ``.``, the working directory. Arguments after
+    ``--ros-args`` (rclpy's) or ``--`` are not looked at."""
+
+    def parse_args(self, ctx, args):
+        for flag, value in _option_values(args):
+            if value == "":
+                raise typer.BadParameter("an empty value: give one, or leave the option out for its default",
+                                         param_hint=flag)
+        return super().parse_args(ctx, args)
+
+
+def _option_values(args: list[str]):
+    """(flag, value) of each ``--flag=value`` and of each ``--flag`` followed by an empty word."""
+    for i, arg in enumerate(args):
+        if arg in ("--", "--ros-args"):
+            return
+        if arg.startswith("--") and "=" in arg:
+            flag, value = arg.split("=", 1)
+            yield flag, value
+        elif arg.startswith("--") and i + 1 < len(args) and args[i + 1] == "":
+            yield arg, ""
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, cls=_Commands,
                   help="Depth-only 6D object pose tracking (TrackAgent toolkit).")
 app.add_typer(load_cmds.app, name="load")
 app.add_typer(demo_cmds.app, name="demo")
@@ -111,8 +139,14 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
 
 
 def _ensure_dataset(name: str, scenes) -> None:
-    """First use of a scene of the embedded dataset generates just that scene."""
+    """First use of a scene of the embedded dataset generates just that scene; a dataset given
+    by path with meshes of its own gets a note that they are not read."""
     load_cmds.ensure_scenes(name, scenes)
+    from trackagent.data.catalog import DATASET_NAMES, own_meshes_note
+
+    note = own_meshes_note(name) if name not in DATASET_NAMES else None
+    if note:
+        console.print(note, highlight=False, soft_wrap=True, markup=False)
 
 
 DEFAULT_DATASET = "ycbv-synth"
@@ -163,14 +197,16 @@ def track(
     reinit: Optional[str] = config_option(_RUN, "reinit", "--reinit", metavar="POLICY", default=None,
                                           help=f"Default: {_RUN.reinit} on a dataset, {DEFAULT_LIVE} with --source."),
     detector: Optional[Path] = _OPT_DETECTOR,
-    init: str = _OPT_INIT,
+    init: Optional[str] = config_option(_RUN, "init", "--init", metavar="SOURCE", default=None,
+                                        help=f"(Default: {_RUN.init} on a dataset; with --source: results:FILE, "
+                                             "else --init-pose.)"),
     frames: Optional[str] = _OPT_TRACK_FRAMES,
     max_frames: Optional[int] = _OPT_MAX_FRAMES,
     keyframes: Optional[Path] = _OPT_KEYS,
     init_noise: Optional[str] = _OPT_NOISE,
     points: int = _OPT_POINTS,
     mask_scale: int = _OPT_MASK_SCALE,
-    seed: int = config_option(_RUN, "tracker_config.seed", "--seed", metavar="N",
+    seed: int = config_option(_RUN, "tracker_config.seed", "--seed", min=0, metavar="N",
                               help="(Several seeds of one sequence: `trackagent eval --scenes S --seeds 0-9`.)"),
     model: Optional[List[str]] = typer.Option(
         None, "--model", metavar="MESH|ID=MESH", help="Mesh of your object (PLY/OBJ/STL), or ID=PATH; repeat for "
@@ -220,6 +256,9 @@ def track(
     if viz_level is not None and not (viz or save is not None):
         raise typer.BadParameter("sets the detail of --viz / --save; give one of them", param_hint="--viz-level")
     viz_level = viz_level or "frame"
+    if not viz:
+        refuse_unused({"--serve": serve, "--serve-seconds": serve_seconds is not None, "--bind": bind is not None},
+                      "--viz")
     warn_oversubscribed(threads)
     check_trackers([tracker], "--tracker")
     check_checkpoint_taker(tracker, checkpoint)
@@ -237,11 +276,14 @@ def track(
                                  (dataset, "--dataset", "the frames come from --source")):
             if given is not None:
                 raise typer.BadParameter(f"is for dataset sequences, not --source: {why}", param_hint=name)
+        if init is not None and not init.startswith("results:"):
+            raise typer.BadParameter(f"{init!r}: a source has no ground truth; give --init results:FILE or "
+                                     "--init-pose FILE", param_hint="--init")
         deg, mm = _init_noise(init_noise)
         from trackagent.cli.track_source import track_source
 
         track_source(source, models=model or [], model_units=model_units, force=force, tracker=tracker,
-                     checkpoint=checkpoint, reinit=reinit or DEFAULT_LIVE, init=None if init == "gt" else init,
+                     checkpoint=checkpoint, reinit=reinit or DEFAULT_LIVE, init=init,
                      init_pose=init_pose, on_lost=on_lost or "hold", intrinsics=intrinsics, depth_scale=depth_scale,
                      depth_topic=depth_topic, info_topic=info_topic, max_frames=max_frames, points=points,
                      mask_scale=mask_scale, seed=seed, init_noise=(deg, mm), detector=detector,
@@ -261,7 +303,7 @@ def track(
     from trackagent.data.ids import parse_scene
 
     scene_id = parse_scene(seq)
-    cfg = _run_config(tracker, reinit or _RUN.reinit, init, frames, max_frames, objects, keyframes, init_noise,
+    cfg = _run_config(tracker, reinit or _RUN.reinit, init or _RUN.init, frames, max_frames, objects, keyframes, init_noise,
                       points, checkpoint, detector, mask_scale, seed)
     paths = _dataset_models(model, cfg.objects) if model else None
     serve_cfg = viz_serve_config(viz, bind)
@@ -404,8 +446,6 @@ def eval_(
         with RunLock(out):
             _sweep(cfg, sweep, references, spec, resume, worker_data, out)
         return
-    if previous is not None and previous.get("status") == "complete":
-        console.print(f"{out} is complete: with the same settings nothing is re-run (its summary is recomputed)")
     bar = progress_bar(console)
     task = bar.add_task(f"eval jobs on {spec.label}", total=None)
     stop = interrupt_hook("job")
@@ -422,6 +462,8 @@ def eval_(
                                expect=recorded)
     finally:
         bar.stop()
+    if previous is not None and previous.get("status") == "complete":
+        console.print(f"{out} was complete: with the same settings nothing was re-run (its summary is recomputed)")
     from trackagent.score.summary import table_markdown
 
     print(table_markdown(summary))
@@ -528,7 +570,8 @@ def inspect(
     threshold_mm: float = typer.Option(50.0, "--threshold-mm", min=0.0, metavar="MM",
                                        help="ADD error that counts as a failure."),
     open_case: Optional[int] = typer.Option(None, "--open", metavar="K", help="Replay failure case K into Rerun."),
-    margin: int = typer.Option(5, "--margin", min=0, metavar="N", help="Frames replayed before and after the case."),
+    margin: Optional[int] = typer.Option(None, "--margin", min=0, metavar="N",
+                                         help="With --open: frames replayed before and after the case (default 5)."),
     save: Optional[Path] = typer.Option(None, "--save", metavar="FILE.rrd",
                                         help="With --open: write the replay to an .rrd instead of viewing."),
     bind: str = _OPT_BIND,
@@ -542,6 +585,12 @@ def inspect(
     from trackagent.run.rundir import check_output_dir, check_output_file
     from trackagent.score.records import TrackerNotInRun, find_records, read_records
 
+    if open_case is None:
+        refuse_unused({"--margin": margin is not None, "--save": save is not None, "--bind": bind is not None},
+                      "--open K")
+    elif save is not None and bind is not None:
+        raise typer.BadParameter("with --save the replay is written to the file, not served: leave --bind out",
+                                 param_hint="--bind")
     if (run_dir / "sweep.json").is_file():
         _replot_sweep(run_dir)
         return
@@ -596,7 +645,8 @@ def inspect(
                                      param_hint="--open")
         case = cases[open_case]
         serve_cfg = viz_serve_config(save is None, bind)
-        replay = replay_window(records if tracker else run_dir, case, margin, tracker=tracker, plan_only=True)
+        replay = replay_window(records if tracker else run_dir, case, 5 if margin is None else margin, tracker=tracker,
+                               plan_only=True)
     if plot:
         from trackagent.viewers.plots import plot_run
 

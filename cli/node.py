@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import List, Optional
 
@@ -36,6 +37,18 @@ def ros_topic(optional: bool = False):
         return value
 
     return check
+
+
+def _check_start_stamp(value):
+    """``--start-stamp``: finite, within what a ROS header holds (int32 seconds, not wrapped)."""
+    if value is None:
+        return value
+    from trackagent.data.sources.ros_messages import MAX_STAMP_S
+
+    if not (math.isfinite(value) and 0 <= value <= MAX_STAMP_S):
+        raise typer.BadParameter(f"{value!r}: a ROS stamp is 0 .. {MAX_STAMP_S} s (int32 seconds; e.g. "
+                                 "--start-stamp 1700000000)")
+    return value
 
 
 def _empty_frame_id():
@@ -258,7 +271,8 @@ def play_cmd(
     frame_id: str = typer.Option("camera_depth_optical_frame", "--frame-id", metavar="FRAME",
                                  help="The messages' header frame_id (the camera's optical frame).",
                                  callback=lambda v: v if v is None or v.strip() else _empty_frame_id()),
-    start_stamp: Optional[float] = typer.Option(None, "--start-stamp", metavar="S", help="First header stamp, seconds "
+    start_stamp: Optional[float] = typer.Option(None, "--start-stamp", metavar="S", callback=_check_start_stamp,
+                                                help="First header stamp, seconds "
                                                 "(frame k: S + k / rate); default: the wall clock."),
     wait: float = typer.Option(10.0, "--wait", min=0.0, metavar="S", help="Wait up to S seconds for a subscriber first."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, metavar="N", help="Publish the first N frames only."),

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from trackagent.cli.common import console, friendly, progress_bar, threads_option, warn_oversubscribed
+from trackagent.cli.common import console, device_callback, friendly, progress_bar, threads_option, warn_oversubscribed
 from trackagent.cli.options import config_option
 
 from trackagent.train.config import TrainConfig
@@ -58,12 +58,12 @@ def train_cmd(
     buffer_fraction: float = _opt("buffer_fraction", "--buffer-fraction", min=0.0, max=1.0, metavar="F"),
     cache: Optional[Path] = typer.Option(None, "--cache", metavar="DIR", help="Scene-pool cache (default OUT/cache; shareable)."),
     snapshot_every: int = _opt("snapshot_every", "--snapshot-every", min=0, metavar="N"),
-    device: str = _opt("device", "--device", metavar="cpu|cuda"),
+    device: str = _opt("device", "--device", metavar="cpu|cuda[:N]", callback=device_callback),
     threads: int = threads_option(_C.threads),
     probe_samples: int = _opt("probe_samples", "--probe-samples", min=0, metavar="N"),
     real_depth: Optional[Path] = _opt("real_depth", "--real-depth", metavar="DIR"),
     real_depth_frames: Optional[int] = _opt("real_depth_frames", "--real-depth-frames", min=1, metavar="N"),
-    seed: int = _opt("seed", "--seed", metavar="N"),
+    seed: int = _opt("seed", "--seed", min=0, metavar="N"),
     restart: bool = typer.Option(False, "--restart", help="Ignore OUT/last.pt and train afresh."),
     export: Optional[Path] = typer.Option(None, "--export", metavar="FILE.pt", help="Also copy the final weights here "
                                           "(e.g. data/checkpoints/trackagent_hybrid.pt)."),

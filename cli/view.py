@@ -19,8 +19,10 @@ def view_cmd(
 ):
     """Serve a saved Rerun recording in the web viewer and print its URL (no display needed;
     with one, `rerun FILE.rrd` opens the native viewer)."""
-    if not recording.is_file():
-        what = "is a directory" if recording.is_dir() else "not found"
+    from trackagent.files import missing_file
+
+    what = missing_file(recording)
+    if what:
         raise typer.BadParameter(f"{recording} {what}: give a recording written by --save FILE.rrd",
                                  param_hint="FILE.rrd")
     if recording.suffix.lower() != ".rrd":

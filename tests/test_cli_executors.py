@@ -48,6 +48,9 @@ def test_eval_resume_and_render_mode(tiny, tmp_path):
     assert "1 jobs on serial" in res.output
     res = invoke(*base, "--out", tmp_path / "a", "--resume")
     assert res.exit_code == 0 and "(1 done before)" in res.output, res.output
+    assert "nothing was re-run" in " ".join(res.output.split())
+    res = invoke(*base, "--max-frames", "2", "--out", tmp_path / "a", "--resume")  # other settings: refused, and
+    assert res.exit_code == 1 and "re-run" not in res.output, res.output  # nothing said to be kept first
     res = invoke(*base, "--out", tmp_path / "b", "--worker-data", "render")
     assert res.exit_code == 0, res.output
 

@@ -184,7 +184,7 @@ def test_download_with_progress(server, tmp_path: Path) -> None:
 def test_download_resumes(server, tmp_path: Path, honour_range: bool) -> None:
     server.truncate_next, server.honour_range = True, honour_range
     dest = tmp_path / "f.zip"
-    with pytest.raises(DatasetError, match=r"could not download .*; check the URL or use --source "
+    with pytest.raises(DatasetError, match=r"could not download .*; check the URL or use --archive "
                                            r"FOLDER/ARCHIVE \(100000 bytes kept .*run again to resume\)"):
         download(server.url, dest, timeout=5)
     assert (tmp_path / "f.zip.part").stat().st_size == 100_000 and not dest.exists()

@@ -268,3 +268,167 @@ def test_a_replica_of_a_scene_whose_camera_table_lacks_an_image_is_refused(tiny,
     (scene / "scene_camera.json").write_text(json.dumps(cams))
     res = invoke("load", "replica", "--poses", scene, "--frames", "all", "--out", tmp_path / "rep")
     clean(res, 1, "image(s) [2]", "scene_camera.json lacks")
+
+
+# The third newcomer trial of 2026-12-24 (issue 33): tracebacks, ignored options and a hang,
+# each now refused before any work with one line, or said.
+
+@pytest.mark.parametrize("args, needles", [
+    (["bench", "--device", "tpu"], ["--device", "use cpu, cuda or cuda:N"]),
+    (["train", "--device", "cuda:x"], ["--device", "use cpu, cuda or cuda:N"]),
+    (["load", "ycbv-synth", "--seed", "-1"], ["--seed"]),
+    (["train", "--seed", "-1"], ["--seed"]),
+    (["track", "48", "--seed", "-2"], ["--seed"]),
+    (["track", "48", "--threads", "1000000"], ["--threads"]),
+    (["play", ".", "--start-stamp", "nan"], ["--start-stamp", "int32 seconds"]),
+    (["play", ".", "--start-stamp", "1e30"], ["--start-stamp", "int32 seconds"]),
+    (["play", ".", "--start-stamp", "-1"], ["--start-stamp", "int32 seconds"]),
+    (["track", "48", "--serve-seconds", "3"], ["--serve-seconds", "without --viz"]),
+    (["track", "48", "--serve"], ["--serve", "without --viz"]),
+    (["track", "48", "--bind", "0.0.0.0"], ["--bind", "without --viz"]),
+    (["track", "--source", ".", "--init", "gt"], ["--init", "no ground truth"]),
+    (["inspect", ".", "--save", "x.rrd"], ["--save", "without --open K"]),
+    (["inspect", ".", "--margin", "3"], ["--margin", "without --open K"]),
+    (["inspect", ".", "--bind", "0.0.0.0"], ["--bind", "without --open K"]),
+    (["inspect", ".", "--open", "0", "--save", "x.rrd", "--bind", "0.0.0.0"], ["--bind", "not served"]),
+    (["demo", "own-object", "--width", "33", "--height", "32"], ["fy / fx = 1.29", "43x32"]),
+    (["demo", "own-object", "--tracker", "nope"], ["--tracker", "unknown tracker"]),
+    (["track", "48", "--out", ""], ["--out", "an empty value"]),
+    (["load", "ycbv-synth", "--out="], ["--out", "an empty value"]),
+])
+def test_inputs_of_the_third_trial_are_usage_errors(args, needles, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    clean(invoke(*args), 2, *needles)
+    assert list(tmp_path.iterdir()) == []  # refused before anything was written
+
+
+def test_a_cuda_device_on_a_machine_without_one_is_refused_by_cli_and_library(tmp_path):
+    import torch
+
+    from trackagent.run.registry import make_updater
+    from trackagent.runtime import DeviceError, check_device
+
+    assert check_device("cpu") == "cpu"
+    for bad in ("tpu", "cpu:0", "cuda:-1", ""):
+        with pytest.raises(DeviceError, match="use cpu, cuda or cuda:N"):
+            check_device(bad)
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device")
+    with pytest.raises(DeviceError, match="sees no CUDA device"):
+        check_device("cuda")
+    with pytest.raises(DeviceError, match="sees no CUDA device"):
+        make_updater("ref", device="cuda")  # the shipped checkpoint: no torch AssertionError
+    clean(invoke("bench", "--device", "cuda", "--json", tmp_path / "b.json"), 2, "sees no CUDA device", "use cpu")
+
+
+def test_negative_seeds_and_too_many_threads_are_refused_by_the_library():
+    from trackagent.data.synth import SynthConfig
+    from trackagent.runtime import MAX_THREADS, ThreadsError, set_threads
+    from trackagent.track.config import TrackerConfig
+    from trackagent.train.config import TrainConfig
+
+    for make in (lambda: TrackerConfig(seed=-1), lambda: SynthConfig(seed=-3), lambda: TrainConfig(seed=-1)):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+            make()
+    with pytest.raises(ThreadsError, match=f"1..{MAX_THREADS}"):
+        set_threads(MAX_THREADS + 1)
+
+
+def test_a_ros_stamp_outside_int32_seconds_is_refused_not_wrapped():
+    from trackagent.data.sources.ros_messages import MAX_STAMP_S, stamp_parts
+
+    assert stamp_parts(MAX_STAMP_S) == (MAX_STAMP_S, 0)
+    for bad in (MAX_STAMP_S + 1.0, -0.5, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="int32 seconds"):
+            stamp_parts(bad)
+
+
+def test_one_mesh_path_is_one_model_not_its_characters(box_sources):
+    from trackagent.api import load_models
+
+    root = box_sources[0]
+    for spec in (str(root / "box.ply"), root / "box.ply"):
+        models = load_models(spec)
+        assert list(models) == [1] and models[1].vertices.shape[1] == 3
+
+
+def test_a_local_ray_with_ray_address_set_is_refused_not_joined(monkeypatch):
+    from trackagent.eval.executors import ExecutorError, check_executor, parse_executor
+
+    monkeypatch.setenv("RAY_ADDRESS", "10.255.255.1:6379")  # unreachable: Ray would retry without end
+    with pytest.raises(ExecutorError, match="RAY_ADDRESS is set .* ray:auto"):
+        check_executor(parse_executor("ray"))
+
+
+@pytest.mark.parametrize("value, needle", [("relative/dir", "relative path"), ("FILE", "is a file")])
+def test_a_bad_worker_data_folder_is_refused_before_any_job(tiny, tmp_path, monkeypatch, value, needle):
+    if value == "FILE":
+        value = str(tmp_path / "f")
+        (tmp_path / "f").write_text("")
+    res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp", "--worker-data", "render",
+                 "--out", tmp_path / "e", TRACKAGENT_WORKER_DATA=value)
+    clean(res, 1, "TRACKAGENT_WORKER_DATA", needle)
+
+
+@pytest.mark.parametrize("option", ["--intrinsics", "--init-pose"])
+def test_a_folder_given_for_a_file_says_so(box_sources, tmp_path, option):
+    root = box_sources[0]
+    args = _source_args(root, root / "folder")
+    args[args.index(option) + 1] = tmp_path  # a folder that exists
+    clean(invoke("track", *args, "--out", tmp_path / "run"), 1, f"{tmp_path} is a directory, not a file")
+
+
+def test_the_demo_reads_its_checkpoint_before_rendering(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\0")
+    clean(invoke("demo", "own-object", "--checkpoint", bad, "--out", tmp_path / "d"), 1, "corrupt")
+    assert not (tmp_path / "d").exists()
+
+
+def test_a_depth_scale_wrong_on_one_image_mid_sequence_is_refused(tiny, tmp_path):
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny, ds)
+    cams = ds / "test" / "000048" / "scene_camera.json"
+    table = json.loads(cams.read_text())
+    table["5"]["depth_scale"] *= 10  # image 5 only: the first frame's check passes
+    cams.write_text(json.dumps(table))
+    args = ["track", "48", "--dataset", ds, "--tracker", "icp", "--frames", "all"]
+    res = invoke(*args, "--out", tmp_path / "r")
+    clean(res, 1, "scene 48 image 5", "x the", "depth units changed", "--force")
+    assert sorted({r.im_id for r in read_records(tmp_path / "r" / "records.csv")}) == [1, 2, 3, 4]  # kept
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["status"] == "failed"
+    res = invoke(*args, "--force", "--out", tmp_path / "forced")
+    assert res.exit_code == 0, res.output
+
+
+def test_depth_jumps_pass_the_motion_of_a_sequence_and_catch_a_units_change():
+    from trackagent.track.plausibility import DepthJumps
+
+    jumps = DepthJumps()
+    depth = np.full((48, 64), 0.8, np.float32)
+    for k in range(20):  # the camera backs off 2.5x over 20 frames: no unit change
+        assert jumps.check(depth * (1 + 1.5 * k / 19), f"image {k}") is None
+    assert jumps.check(depth * 2.0 * 10, "image 20") is not None  # a 10x jump
+    assert DepthJumps().check(np.zeros((8, 8), np.float32), "empty") is None
+
+
+def test_a_dataset_given_by_path_with_its_own_meshes_says_they_are_not_read(tiny, tmp_path):
+    from trackagent.data.catalog import own_meshes_note
+
+    assert (tiny / "models").is_dir()
+    assert "are not read" in own_meshes_note(tiny)
+    assert own_meshes_note(tmp_path) is None
+    res = invoke("track", "48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "2",
+                 "--out", tmp_path / "r")
+    assert res.exit_code == 0 and "are not read" in " ".join(res.output.split()), res.output
+
+
+def test_an_archive_of_only_the_annotations_is_refused(tiny, tmp_path):
+    import zipfile
+
+    archive = tmp_path / "ann.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        for f in (tiny / "test" / "000048").glob("*.json"):
+            zf.write(f, f"ycbv/test/000048/{f.name}")
+    clean(invoke("load", "ycbv", "--archive", archive, "--out", tmp_path / "y"), 1, "no depth/ images")
+    assert not (tmp_path / "y").exists()

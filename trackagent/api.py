@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence, Union
@@ -90,7 +91,10 @@ class PoseEstimate:
 
 
 def load_models(models: Iterable[ModelSpec] | Mapping[int, ModelSpec], units: str = "mm") -> dict[int, ObjectModel]:
-    """Objects by id from mesh paths (ids 1, 2, ... in order), ``{id: path}`` or ObjectModels."""
+    """Objects by id from mesh paths (ids 1, 2, ... in order), ``{id: path}`` or ObjectModels;
+    one path or ObjectModel alone is one object (id 1), not a sequence of characters."""
+    if isinstance(models, (str, os.PathLike, ObjectModel)):
+        models = [models]
     items = list(models.items()) if isinstance(models, Mapping) else list(enumerate(models, start=1))
     out: dict[int, ObjectModel] = {}
     for oid, m in items:

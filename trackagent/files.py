@@ -13,13 +13,22 @@ from typing import Iterator
 
 import numpy as np
 
-__all__ = ["atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json", "SHIPPED_DIRS", "shipped_path",
+__all__ = ["missing_file", "atomic_path", "write_text_atomic", "write_bytes_atomic", "write_json", "SHIPPED_DIRS", "shipped_path",
            "cached_arrays"]
 
 _PACKAGE = Path(__file__).resolve().parent
 SHIPPED_DIRS = (_PACKAGE / "checkpoints", _PACKAGE.parent / "data" / "checkpoints")
 """Where the shipped files are: ``trackagent/checkpoints`` in an installed wheel (package data,
 from ``data/checkpoints``), ``<repo>/data/checkpoints`` in the source tree (editable)."""
+
+
+def missing_file(path: str | Path) -> str | None:
+    """Why ``path`` is not a readable file, in a few words ("is a directory, not a file", "not
+    found"), or None when it is a file."""
+    path = Path(path)
+    if path.is_file():
+        return None
+    return "is a directory, not a file" if path.is_dir() else "not found"
 
 
 def shipped_path(name: str) -> Path:

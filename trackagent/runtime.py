@@ -7,6 +7,7 @@ import functools
 import hashlib
 import os
 import platform
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +15,8 @@ from pathlib import Path
 from trackagent import __version__
 
 __all__ = ["DEFAULT_THREADS", "set_threads", "usable_cores", "oversubscription", "check_parallelism",
-           "package_version", "git_revision", "file_sha256", "provenance", "ThreadsError", "interruptible", "interrupted"]
+           "package_version", "git_revision", "file_sha256", "provenance", "ThreadsError", "interruptible", "interrupted",
+           "MAX_THREADS", "DeviceError", "check_device", "check_seed"]
 
 DEFAULT_THREADS = 1
 """Torch CPU threads unless ``--threads`` says otherwise. Measured on the 2-core development
@@ -22,15 +24,55 @@ machine (README, "Threads"): with another job running, 2 threads were 8x slower 
 (torch's threads spin against the other job); idle, 2 threads saved at most ~6 %."""
 
 
+MAX_THREADS = 1024
+"""The most ``--threads`` taken: more than the cores of any machine this runs on (threads
+beyond the cores only compete for them), and far below where OpenMP's per-thread stacks
+exhaust the memory (``OMP_NUM_THREADS=1000000`` fails inside torch's import)."""
+
+
 class ThreadsError(ValueError):
     """More threads x workers than CPU cores; the message names the fix."""
+
+
+def check_seed(seed) -> int:
+    """``seed`` when it is an integer >= 0 (numpy's generators take no negative seed); a
+    ValueError naming it otherwise."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    return seed
+
+
+class DeviceError(ValueError):
+    """A torch device that is malformed or not on this machine; the message names the fix."""
+
+
+_DEVICE = re.compile(r"(cpu|cuda)(?::(\d+))?")
+
+
+def check_device(device: str) -> str:
+    """``device`` when it names a torch device this machine has: ``cpu``, ``cuda`` or
+    ``cuda:N`` (N below the visible GPUs); DeviceError otherwise, before any work (torch
+    itself fails later with an AssertionError or falls back silently)."""
+    m = _DEVICE.fullmatch(str(device))
+    if m is None or (m[1] == "cpu" and m[2] is not None):
+        raise DeviceError(f"device {device!r}: use cpu, cuda or cuda:N")
+    if m[1] == "cuda":
+        import torch  # local: only for a GPU device
+
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise DeviceError(f"device {device}: torch {torch.__version__} sees no CUDA device on this machine "
+                              "(a CPU build, or no GPU); use cpu")
+        if m[2] is not None and int(m[2]) >= n:
+            raise DeviceError(f"device {device}: torch sees {n} CUDA device(s) (cuda:0..cuda:{n - 1})")
+    return str(device)
 
 
 def set_threads(n: int) -> None:
     """Use ``n`` CPU threads for torch in this process, and for child processes (which read
     ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` when they import torch)."""
-    if n < 1:
-        raise ThreadsError(f"threads must be at least 1, got {n}")
+    if not 1 <= n <= MAX_THREADS:
+        raise ThreadsError(f"threads must be 1..{MAX_THREADS}, got {n}")
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(n)
     import torch  # local: torch (~1 s to import) only where tensors are needed
 

@@ -21,6 +21,7 @@ from trackagent.agent.checkpoint import load_agent
 from trackagent.agent.config import kernel_supports, use_kernel
 from trackagent.agent.network import AgentNet
 from trackagent.files import shipped_path
+from trackagent.runtime import check_device
 from trackagent.timing import section
 from trackagent.track.tracing import IterationRecord
 from trackagent.track.updater import UpdateRequest, UpdateResult
@@ -41,7 +42,7 @@ class AgentUpdater:
     def __init__(self, net: AgentNet, name: str | None = None, trace_iterations: bool = False,
                  device: str = "cpu", checkpoint: str | Path | None = None, seed: int = 0,
                  kernel: bool | None = None):
-        self.net = net.to(device).eval()
+        self.net = net.to(check_device(device)).eval()
         self.config = net.config
         self.name = name or ("trackagent" if net.config.fusion == "hybrid" else net.config.fusion)
         self.trace_iterations = trace_iterations

@@ -74,7 +74,7 @@ def import_ycbv(source: Path, dest: Path, scenes: list[int] | None = None) -> Pa
         split_dir = _find_split(found, source)
         root = tmp / "root"
         _stage(split_dir, root, wanted, move=found is not source, source=source)
-        _check_scenes(root)  # BopError on unreadable data, before anything lands in dest
+        _check_scenes(root, source)  # BopError on unreadable data, before anything lands in dest
         _commit(root, dest)
     log.info("imported YCB-V scenes %s into %s", sorted(scene_dirs(dest / SPLIT)), dest)
     return dest
@@ -126,14 +126,17 @@ def _copy_tree(src: str, dst: str) -> None:
     shutil.copytree(src, dst, ignore=lambda d, names: [n for n in names if n in _SKIPPED])
 
 
-def _check_scenes(root: Path) -> None:
-    """Open every scene and load one frame, so a broken import fails here, not in tracking."""
+def _check_scenes(root: Path, source: Path) -> None:
+    """Open every scene and load one frame, so a broken import fails here, not in tracking; a
+    scene without depth images (an archive of the annotations only) is refused."""
     dataset = BopDataset(root, split=SPLIT)
     for scene_id in dataset.scene_ids():
         scene = dataset.scene(scene_id)
         scene.gt(scene.im_ids[0])
-        if (scene.path / "depth").is_dir():
-            scene.frame(scene.im_ids[0])
+        if not (scene.path / "depth").is_dir():
+            raise DatasetError(f"scene {scene_id} in {source} has no depth/ images (only its annotations): "
+                               "pass the ycbv_test_bop19.zip archive, or a folder with test/NNNNNN/depth/")
+        scene.frame(scene.im_ids[0])
 
 
 def _commit(root: Path, dest: Path) -> None:
@@ -221,7 +224,7 @@ def download(url: str, dest_file: Path, sha256: str | None = None,
         reason = _reason(exc)
         kept = f" ({part.stat().st_size} bytes kept in {part}; run again to resume)" if part.is_file() else ""
         raise DatasetError(f"could not download {url}: {reason}; check the URL or use "
-                           f"--source FOLDER/ARCHIVE{kept}") from None
+                           f"--archive FOLDER/ARCHIVE{kept}") from None
     if sha256 is not None:
         got = _sha256(part)
         if got != sha256.lower():

@@ -106,6 +106,11 @@ def check_executor(spec: ExecutorSpec, timeout_s: float = 3.0) -> None:
     """Fail before any job starts: Ray not installed, or its address not reachable."""
     if spec.kind != "ray":
         return
+    if spec.address is None and os.environ.get("RAY_ADDRESS"):
+        # ray.init() without an address joins $RAY_ADDRESS, retrying without end where none answers
+        raise ExecutorError(f"executor ray starts a local Ray instance, but RAY_ADDRESS is set "
+                            f"({os.environ['RAY_ADDRESS']}), which Ray would join instead: use --executor ray:auto "
+                            "for that cluster, or unset RAY_ADDRESS")
     try:
         # local: optional extra [cluster]
         import ray  # noqa: F401

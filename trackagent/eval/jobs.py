@@ -21,7 +21,7 @@ import numpy as np
 
 from trackagent.errors import EvalError
 from trackagent.eval.executors import ExecutorSpec, JobFailure, run_jobs
-from trackagent.eval.worker_data import DatasetRef, dataset_ref, open_ref
+from trackagent.eval.worker_data import DatasetRef, dataset_ref, open_ref, worker_cache
 from trackagent.files import write_text_atomic
 from trackagent.run.registry import checkpoint_stamp, load_updater
 from trackagent.run.sequence import track_sequence
@@ -81,8 +81,9 @@ def plan_jobs(cfg, root: str | Path, worker_data: str = "path", policies: Sequen
     try:
         refs = {s: dataset_ref(root, worker_data, s) for s in cfg.scenes}
     except ValueError as exc:
-
         raise EvalError(str(exc)) from None
+    if worker_data == "render":
+        worker_cache()  # $TRACKAGENT_WORKER_DATA checked here, not first by a worker
     ckpts = dict(cfg.checkpoints)
     tc = cfg.run.tracker_config
     return [EvalJob(refs[s], s, replace(cfg.run, tracker=t, checkpoint=ckpts.get(t), reinit=p,

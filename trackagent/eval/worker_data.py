@@ -85,9 +85,25 @@ def _trimmed_poses(source: Path, im_ids: list[int]) -> dict:
     return out
 
 
+WORKER_DATA_ENV = "TRACKAGENT_WORKER_DATA"
+"""The environment variable that moves where ``--worker-data render`` workers render scenes."""
+
+
 def worker_cache() -> Path:
-    """Where workers render scenes: ``$TRACKAGENT_WORKER_DATA`` or the temp directory."""
-    return Path(os.environ.get("TRACKAGENT_WORKER_DATA", Path(tempfile.gettempdir()) / "trackagent-worker-data"))
+    """Where workers render scenes: ``$TRACKAGENT_WORKER_DATA`` (an absolute path: a worker on
+    another node runs in another directory; not a file) or the temp directory; BopError
+    otherwise, naming the variable."""
+    env = os.environ.get(WORKER_DATA_ENV)
+    if not env:
+        return Path(tempfile.gettempdir()) / "trackagent-worker-data"
+    path = Path(env).expanduser()
+    if not path.is_absolute():
+        raise BopError(f"{WORKER_DATA_ENV}={env!r} is a relative path, which each worker would read from its own "
+                       "working directory: give an absolute path")
+    if path.exists() and not path.is_dir():
+        raise BopError(f"{WORKER_DATA_ENV}={env!r} is a file, not a directory: give a directory for the "
+                       "workers' rendered scenes")
+    return path
 
 
 def open_ref(ref: DatasetRef) -> BopDataset:

@@ -39,7 +39,7 @@ from trackagent.score.summary import ms_per_frame, result_rows, summarise
 from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop
 from trackagent.track.reinit import ResultsSource, parse_reinit_source
-from trackagent.track.plausibility import diagnose
+from trackagent.track.plausibility import DepthJumps, diagnose
 from trackagent.track.tracing import (
     FrameCounter,
     NullTracer,
@@ -102,6 +102,8 @@ class SequencePlan:
     frame_ids: list[int]
     obj_ids: list[int]
     tracker: TrackingLoop
+    check_depth: bool = True
+    """Check each frame's depth units against the frames before it (``DepthJumps``)."""
 
 
 def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
@@ -133,7 +135,18 @@ def plan_sequence(dataset: BopDataset, scene_id: int, cfg: RunConfig,
                            cfg.tracker_config, renderer=renderer, detector=detector)
     if check_depth and ids:
         _check_first_frame(scene, ids[0], obj_ids, tracker)
-    return SequencePlan(dataset, scene, cfg, ids, obj_ids, tracker)
+    return SequencePlan(dataset, scene, cfg, ids, obj_ids, tracker, check_depth)
+
+
+def _checked_frames(plan: SequencePlan):
+    """The plan's frames, each checked for a jump of its depth units (EvalError)."""
+    jumps = DepthJumps() if plan.check_depth else None
+    for i in plan.frame_ids:
+        frame = plan.scene.frame(i)
+        problem = jumps and jumps.check(frame.depth, f"scene {plan.scene.scene_id} image {i}")
+        if problem:
+            raise EvalError(f"{problem}; `track --force` goes on")
+        yield frame
 
 
 def _check_first_frame(scene, im_id: int, obj_ids, tracker: TrackingLoop) -> None:
@@ -154,7 +167,7 @@ def _check_first_frame(scene, im_id: int, obj_ids, tracker: TrackingLoop) -> Non
 def run_plan(plan: SequencePlan, tracer=None, resume=None, start_index: int = 0) -> TrackRun:
     """Track a planned sequence; returns records, rows and timing. ``resume`` and
     ``start_index``: see ``TrackingLoop.track``."""
-    frames = (plan.scene.frame(i) for i in plan.frame_ids)
+    frames = _checked_frames(plan)
     records = plan.tracker.track(frames, plan.obj_ids, tracer or NullTracer(), resume=resume,
                                  start_index=start_index)
     rows = rows_from_records(records)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from trackagent.runtime import check_seed
+
 
 @dataclass(frozen=True)
 class TrackerConfig:
@@ -43,3 +45,4 @@ class TrackerConfig:
     def __post_init__(self):
         if not isinstance(self.mask_scale, int) or self.mask_scale < 1:
             raise ValueError(f"mask_scale must be an integer >= 1, got {self.mask_scale!r}")
+        check_seed(self.seed)

@@ -20,7 +20,7 @@ import numpy as np
 from trackagent.data.sources.checks import DEPTH_RANGE_M
 
 __all__ = ["RATIO_RANGE", "MIN_COVERAGE", "MIN_PIXELS", "DepthAgreement", "depth_agreement", "diagnose",
-           "frame_depth_median", "check_frame_depth"]
+           "frame_depth_median", "check_frame_depth", "DEPTH_JUMP", "DepthJumps"]
 
 RATIO_RANGE = (0.4, 2.5)
 """Median observed / rendered depth inside the silhouette outside this: refused."""
@@ -88,3 +88,37 @@ def check_frame_depth(depth: np.ndarray, index: int) -> str | None:
                 "the depth units changed, or the first frames had no depth to check them on "
                 "(--depth-scale is mm per unit)")
     return None
+
+
+DEPTH_JUMP = 3.0
+"""A recorded frame whose median depth differs from the running median of the frames before it
+by more than this factor is refused (``DepthJumps``): unit mistakes of 10 or 1000 (0.1 mm read as
+mm, metres read as mm) are caught. Measured on 2026-12-24 (``frame_depth_median`` against the
+median of up to 9 frames before): at most 1.52 on the replica 48-53 keyframes, 1.04 on
+real_dev, 1.03 on ycbv-synth 48."""
+
+
+class DepthJumps:
+    """The per-frame depth-units check of a recorded sequence: each frame's median depth
+    (``frame_depth_median``) against the median of the ``window`` frames before it. A
+    scene_camera.json whose depth_scale is wrong for one image (or a PNG written in other units)
+    passes the first frame's check and the range check, but jumps by its factor here."""
+
+    def __init__(self, window: int = 9, factor: float = DEPTH_JUMP):
+        self.window, self.factor = window, factor
+        self.recent: list[float] = []
+
+    def check(self, depth: np.ndarray, where: str) -> str | None:
+        """A message when the frame at ``where`` (e.g. "scene 48 image 45") jumps; None otherwise."""
+        med = frame_depth_median(depth)
+        if med != med:  # no valid depth: nothing to compare
+            return None
+        if self.recent:
+            ref = float(np.median(self.recent))
+            ratio = med / ref
+            if not 1 / self.factor <= ratio <= self.factor:
+                return (f"{where}: the median depth is {med:.4g} m, {ratio:.3g} x the {ref:.4g} m of the frames before "
+                        "it: the depth units changed (its depth_scale in scene_camera.json, or its image written in "
+                        "other units)")
+        self.recent = (self.recent + [med])[-self.window:]
+        return None

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 
 from trackagent.agent.config import AgentConfig
+from trackagent.runtime import check_seed
 
 __all__ = ["TrainConfig", "TRAIN_AGENT", "AGENT_FIELDS", "ROLLOUTS"]
 
@@ -122,6 +123,7 @@ class TrainConfig:
     def __post_init__(self):
         if self.rollout not in ROLLOUTS:
             raise ValueError(f"rollout {self.rollout!r}: use {' or '.join(ROLLOUTS)}")
+        check_seed(self.seed)
 
     def to_dict(self) -> dict:
         """Nested: ``{"agent": {...}, "epochs": ..., ...}``."""

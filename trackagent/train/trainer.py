@@ -44,7 +44,7 @@ from trackagent.data.objects import ycbv_object
 from trackagent.data.synth import SynthConfig
 from trackagent.data.synth.noise import NOISE_PRESETS
 from trackagent.geometry import invert_transform, perturb_transform
-from trackagent.runtime import git_revision
+from trackagent.runtime import DeviceError, check_device, git_revision
 from trackagent.score.metrics import add_error, adi_error, auc
 from trackagent.score.stats import grouped_auc_interval
 from trackagent.track.updater import UpdateRequest
@@ -350,8 +350,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: Callable | None = Non
         check_batch(cfg.batch_size, world, cfg.buffer_size)
     except ValueError as exc:
         raise TrainError(str(exc)) from None
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise TrainError("--device cuda: no CUDA device visible to torch on this machine; use --device cpu")
+    try:
+        check_device(cfg.device)
+    except DeviceError as exc:
+        raise TrainError(f"--{exc}") from None
     if cfg.real_depth:
         try:
             if not BopDataset(cfg.real_depth).scene_ids():

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from trackagent.data.sources.base import SourceError
+from trackagent.files import missing_file
 
 __all__ = ["read_intrinsics", "read_camera", "check_intrinsics", "write_intrinsics"]
 
@@ -78,8 +79,9 @@ def read_camera(path: str | Path) -> tuple[np.ndarray, float | None]:
     BOP ``scene_camera.json``'s (its first image's, mm per depth unit), None for the other forms
     or when it has none."""
     path = Path(path)
-    if not path.is_file():
-        raise SourceError(f"intrinsics file not found: {path} (a JSON file: {_FORMS})")
+    why = missing_file(path)
+    if why:
+        raise SourceError(f"intrinsics file {path} {why} (a JSON file: {_FORMS})")
     try:
         obj = json.loads(path.read_text())
     except (ValueError, UnicodeDecodeError) as exc:

@@ -9,6 +9,7 @@ from typing import Sequence
 import numpy as np
 
 from trackagent.data.sources.base import SourceError
+from trackagent.files import missing_file
 
 __all__ = ["read_init_poses", "check_rigid"]
 
@@ -62,8 +63,9 @@ def read_init_poses(path: str | Path, obj_ids: Sequence[int]) -> dict[int, np.nd
     order, or a JSON object keyed by object id. SourceError names the problem and the fix."""
     path = Path(path)
     obj_ids = list(obj_ids)
-    if not path.is_file():
-        raise SourceError(f"--init-pose file not found: {path}")
+    why = missing_file(path)
+    if why:
+        raise SourceError(f"--init-pose file {path} {why} (JSON, .npy or text: {_FORMS})")
     suffix = path.suffix.lower()
     if suffix == ".json":
         try:

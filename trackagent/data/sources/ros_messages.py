@@ -7,6 +7,8 @@ message objects) alike: the fields are read by name, so one decoding serves both
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from trackagent.data.sources.base import SourceError, depth_units
@@ -63,7 +65,15 @@ def stamp_of(msg) -> float:
     return float(msg.header.stamp.sec) + 1e-9 * float(msg.header.stamp.nanosec)
 
 
+MAX_STAMP_S = 2**31 - 1
+"""The largest stamp a ROS 2 header holds, seconds (``builtin_interfaces/Time.sec`` is int32)."""
+
+
 def stamp_parts(t: float) -> tuple[int, int]:
-    """(sec, nanosec) of a stamp in seconds, nanoseconds rounded (``stamp_of`` inverts it to 1 ns)."""
+    """(sec, nanosec) of a stamp in seconds, nanoseconds rounded (``stamp_of`` inverts it to 1 ns);
+    ValueError outside ``builtin_interfaces/Time`` (``int32 sec``: 0 .. ``MAX_STAMP_S``, not
+    wrapped around)."""
+    if not (math.isfinite(float(t)) and 0 <= float(t) <= MAX_STAMP_S):
+        raise ValueError(f"stamp {t!r} s: a ROS stamp is 0 .. {MAX_STAMP_S} s (int32 seconds)")
     ns = int(round(float(t) * 1e9))
     return ns // 1_000_000_000, ns % 1_000_000_000

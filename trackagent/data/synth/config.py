@@ -7,6 +7,8 @@ from dataclasses import dataclass, field, fields, replace
 
 from trackagent.data.synth.background import BackgroundConfig
 from trackagent.data.synth.noise import NoiseConfig
+from trackagent.data.sources.intrinsics import ASPECT_RANGE
+from trackagent.runtime import check_seed
 
 __all__ = ["SynthConfig", "ReplicaConfig", "Progress", "DEPTH_SCALE", "YCBV_K"]
 
@@ -20,6 +22,19 @@ DEPTH_SCALE = 0.1
 
 YCBV_K = (1066.778, 1067.487, 312.9869, 241.3109)
 """YCB-V test intrinsics (fx, fy, cx, cy) at 640x480, pixels."""
+
+
+def check_image_size(width: int, height: int, intrinsics=YCBV_K, size: tuple[int, int] = (640, 480)) -> None:
+    """ValueError when the intrinsics (fx, fy, cx, cy) at ``size``, scaled to ``width`` x
+    ``height``, get a pixel aspect fy / fx outside ``ASPECT_RANGE`` (the scenes would hold a
+    camera that ``track --source`` refuses as implausible): keep near the source's aspect."""
+    aspect = (intrinsics[1] * height / size[1]) / (intrinsics[0] * width / size[0])
+    lo, hi = ASPECT_RANGE
+    if not lo <= aspect <= hi:
+        w = round(height * size[0] / size[1])
+        raise ValueError(f"{width}x{height} images: the camera's {size[0]}x{size[1]} intrinsics scaled to them have "
+                         f"fy / fx = {aspect:.3g}, outside the plausible {lo:g}-{hi:g}; keep near {size[0]}:{size[1]} "
+                         f"(e.g. {w}x{height})")
 
 
 _TEST_SCENES = tuple(range(48, 60))
@@ -77,6 +92,8 @@ class SynthConfig:
             raise ValueError(f"SynthConfig.split must be 'test' or 'train', got {self.split!r}")
         if self.frames < 1 or self.width < 1 or self.height < 1:
             raise ValueError("SynthConfig.frames, width and height must be >= 1")
+        check_seed(self.seed)
+        check_image_size(self.width, self.height, self.intrinsics, self.intrinsics_size)
         if self.split == "test" and self.scenes is not None:
             bad = sorted(set(self.scenes) - set(_TEST_SCENES))
             if bad:
@@ -144,6 +161,7 @@ class ReplicaConfig:
             raise ValueError(f"ReplicaConfig.frames must be 'keyframes' or 'all', got {self.frames!r}")
         if self.max_frames is not None and self.max_frames < 1:
             raise ValueError(f"ReplicaConfig.max_frames must be >= 1, got {self.max_frames}")
+        check_seed(self.seed)
 
     @property
     def size(self) -> tuple[int, int]:
