@@ -77,8 +77,8 @@ def test_tracking_options_of_track_and_eval_show_the_run_config(name):
         if name == "eval" and flag in ("--tracker", "--checkpoint"):
             continue  # eval: --trackers NAMES, --checkpoint TRACKER=FILE
         value = config_default(RunConfig(), path)
-        if name == "track" and flag == "--frames":
-            value = None  # track: RunConfig's keyframes on a dataset; refused with --source
+        if name == "track" and flag in ("--frames", "--init"):
+            value = None  # track: RunConfig's on a dataset (keyframes, gt); with --source refused / results: only
         assert params[flag].default == value, flag
         assert params[flag].get_help_record(ctx)[1].startswith(config_help(RunConfig(), path)), flag
     reinit = params["--reinit"]

@@ -31,7 +31,7 @@ def test_config_round_trip():
 
     from trackagent.data.synth import ReplicaConfig, SynthConfig
 
-    for cfg in (SynthConfig(scenes=(48,), frames=3, width=80), ReplicaConfig(max_frames=2, width=64, height=48)):
+    for cfg in (SynthConfig(scenes=(48,), frames=3, width=80, height=60), ReplicaConfig(max_frames=2, width=64, height=48)):
         assert _from_dict(type(cfg), json.loads(json.dumps(asdict(cfg)))) == cfg
 
 
