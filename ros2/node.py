@@ -281,7 +281,8 @@ def _rcl_reason(exc: BaseException) -> str:
 def resolved_topics(node: Node, topics: Mapping[str, str]) -> dict[str, str]:
     """The fully qualified names ``node`` will use for ``topics`` (by what to call each in an
     error: an option, a parameter), after its namespace and the remap rules; RosNameError naming
-    the first that does not resolve to a valid name (``{ns}/x`` in the root namespace is ``//x``)."""
+    the first that does not resolve to a valid name (``{ns}/x`` in the root namespace is ``//x``),
+    or two that resolve to one name."""
     out = {}
     for what, topic in topics.items():
         try:
@@ -290,6 +291,13 @@ def resolved_topics(node: Node, topics: Mapping[str, str]) -> dict[str, str]:
             reason = _rcl_reason(exc).removeprefix("failed to resolve name: ")
             raise RosNameError(f"{what} {topic!r} is not a valid ROS topic name in the namespace "
                                f"{node.get_namespace()!r}: {reason}") from None
+    seen: dict[str, str] = {}
+    for what, name in out.items():  # one topic carries one message type: rcl refuses a second one
+        if name in seen:
+            raise RosNameError(f"{seen[name]} and {what} are one topic, {name}: the depth Image and the "
+                               "CameraInfo need a topic each; give another --info-topic (or leave it out: the "
+                               "depth topic's sibling camera_info)")
+        seen[name] = what
     return out
 
 

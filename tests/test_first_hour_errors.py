@@ -350,6 +350,10 @@ def test_one_mesh_path_is_one_model_not_its_characters(box_sources):
     for spec in (str(root / "box.ply"), root / "box.ply"):
         models = load_models(spec)
         assert list(models) == [1] and models[1].vertices.shape[1] == 3
+    assert list(load_models({np.int64(7): root / "box.ply"})) == [7]
+    for bad in ({"a": root / "box.ply"}, {"1": root / "box.ply"}, {True: root / "box.ply"}):
+        with pytest.raises(ValueError, match="keys of a mapping are object ids"):
+            load_models(bad)
 
 
 def test_a_local_ray_with_ray_address_set_is_refused_not_joined(monkeypatch):

@@ -178,6 +178,16 @@ def test_a_node_refuses_the_names_it_resolves_before_any_work(monkeypatch):
         player = Player(PlaySettings(depth_topic="~/depth"), context=context)
         assert player.info_pub.topic_name == "/trackagent_play/camera_info"
         player.destroy_node()
+        for make in (lambda: Player(PlaySettings(depth_topic="/d", info_topic="/d"), context=context),
+                     lambda: Player(PlaySettings(depth_topic="~/d", info_topic="/trackagent_play/d"), context=context)):
+            with pytest.raises(RosNameError, match="are one topic, /.*d: the depth Image and the CameraInfo"):
+                make()  # not rcl's "create_publisher() called for existing ..." traceback
+    finally:
+        context.try_shutdown()
+    context = ros_init(["t"])
+    try:
+        with pytest.raises(RosNameError, match="are one topic, /d: the depth Image and the CameraInfo"):
+            TrackNode("trackagent", NodeSettings(depth_topic="/d", info_topic="/d"), context=context)
     finally:
         context.try_shutdown()
 

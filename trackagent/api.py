@@ -98,6 +98,9 @@ def load_models(models: Iterable[ModelSpec] | Mapping[int, ModelSpec], units: st
     items = list(models.items()) if isinstance(models, Mapping) else list(enumerate(models, start=1))
     out: dict[int, ObjectModel] = {}
     for oid, m in items:
+        if isinstance(oid, bool) or not isinstance(oid, (int, np.integer)):
+            raise ValueError(f"models: the keys of a mapping are object ids (ints), got {oid!r}; or give a list "
+                             "of mesh paths (ids 1, 2, ...)")
         if isinstance(m, ObjectModel):
             out[int(m.obj_id if not isinstance(models, Mapping) else oid)] = m
         else:
