@@ -500,12 +500,9 @@ def _seeds(text: Optional[str]) -> tuple:
     if text is None:
         return ()
     try:
-        ids = tuple(parse_ids(text))
+        return tuple(parse_ids(text))  # refuses a seed named twice
     except EvalError as exc:
         raise typer.BadParameter(f"{exc}; e.g. --seeds 0-9", param_hint="--seeds")
-    if not ids or len(set(ids)) != len(ids):
-        raise typer.BadParameter(f"{text!r}: name each seed once, e.g. --seeds 0-9", param_hint="--seeds")
-    return ids
 
 
 def _checkpoints(specs: List[str], trackers) -> tuple:

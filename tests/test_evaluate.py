@@ -43,7 +43,7 @@ def test_parse_scene_bad(bad):
     ("48-53", [48, 49, 50, 51, 52, 53]),
     ("1,5,7", [1, 5, 7]),
     ("48-50,52", [48, 49, 50, 52]),
-    ("7,1,5,5", [1, 5, 7]),
+    ("7,1,5", [1, 5, 7]),
     ("seq48-seq50", [48, 49, 50]),
     ("52, 48-49 ,", [48, 49, 52]),
     ("5-5", [5]),
@@ -56,6 +56,12 @@ def test_parse_ids(text, expected):
 def test_parse_ids_bad(bad):
     with pytest.raises(EvalError, match="bad id list"):
         parse_ids(bad)
+
+
+@pytest.mark.parametrize("twice, named", [("1,1", "1"), ("7,1,5,5", "5"), ("48-50,49", "49"), ("1-3,2-4", "2, 3")])
+def test_parse_ids_refuses_an_id_named_twice(twice, named):
+    with pytest.raises(EvalError, match=f"{named} named twice"):
+        parse_ids(twice)
 
 
 def test_parse_ids_reversed_range_and_empty():

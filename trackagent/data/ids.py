@@ -17,7 +17,8 @@ def parse_scene(text: str) -> int:
 
 
 def parse_ids(text: str) -> list[int]:
-    """``48-53`` / ``1,5,7`` / ``48-50,52`` -> sorted ids."""
+    """``48-53`` / ``1,5,7`` / ``48-50,52`` -> sorted ids; an id named twice (``1,1``, ``48-50,49``)
+    is refused (EvalError), not merged: a list that repeats one was probably meant otherwise."""
     out: set[int] = set()
     for part in text.split(","):
         part = part.strip()
@@ -31,6 +32,9 @@ def parse_ids(text: str) -> list[int]:
             raise EvalError(f"bad id list {text!r}: use e.g. 48-59 or 1,5,7") from None
         if hi < lo:
             raise EvalError(f"bad id range {part!r}: the end is smaller than the start")
+        twice = sorted(out.intersection(range(lo, hi + 1)))
+        if twice:
+            raise EvalError(f"bad id list {text!r}: {', '.join(map(str, twice))} named twice; name each id once")
         out.update(range(lo, hi + 1))
     if not out:
         raise EvalError(f"empty id list {text!r}")
