@@ -78,6 +78,7 @@ def bench_cmd(
     with progress_bar() as bar:
         task = bar.add_task("bench frames", total=None)
         result = run_bench(cfg, make, lambda d, t: bar.update(task, completed=d, total=t))
+    result = {"tracker": tracker, "checkpoint": getattr(updater, "checkpoint", None), **result}  # which was timed
     json_out.parent.mkdir(parents=True, exist_ok=True)
     write_json(json_out, result)
     print(f"device: {result['device']}, threads {result['threads']}, {result['iterations']} iterations/frame")
@@ -112,7 +113,9 @@ def _profile(objects, json_out, plot, tracker, checkpoint, frames, warmup, threa
                             frames=frames, warmup=warmup, threads=threads, mask_scale=mask_scale)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--load") from None
-    updaters = {t: make_updater(t, checkpoint=checkpoint if t != "icp" else None) for t in cfg.trackers}
+    from trackagent.run.config import ICP_TRACKERS
+
+    updaters = {t: make_updater(t, checkpoint=None if t in ICP_TRACKERS else checkpoint) for t in cfg.trackers}
     with progress_bar() as bar:
         task = bar.add_task("profile runs", total=None)
         result = run_profile(cfg, updaters.__getitem__, lambda d, t: bar.update(task, completed=d, total=t))

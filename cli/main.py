@@ -138,6 +138,26 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
                      keyframes_file=str(keyframes) if keyframes else None, tracker_config=tc)
 
 
+def _warn_detector_tracker(detector: Optional[Path], trackers) -> None:
+    """A warning line when a --detector file was fitted on another tracker's rollouts than one of
+    ``trackers`` (its probabilities are calibrated on that tracker's signals); unreadable files
+    are left to the run's own check."""
+    if detector is None:
+        return
+    import json
+
+    try:
+        fitted = json.loads(Path(detector).read_text()).get("tracker")
+    except (OSError, ValueError, AttributeError):
+        return
+    other = [t for t in trackers if fitted and t != fitted]
+    if other:
+        console.print(f"warning: --detector {detector} was fitted on {fitted} rollouts, and is used here for "
+                      f"{', '.join(other)}: its loss probabilities are calibrated on {fitted}'s signals "
+                      f"(`trackagent train-detector --tracker {other[0]}` fits one)", highlight=False, soft_wrap=True,
+                      markup=False)
+
+
 def _ensure_dataset(name: str, scenes) -> None:
     """First use of a scene of the embedded dataset generates just that scene; a dataset given
     by path with meshes of its own gets a note that they are not read."""
@@ -161,7 +181,8 @@ _RUN = RunConfig()
 _OPT_MAX_FRAMES = config_option(_RUN, "max_frames", "--max-frames", min=1, metavar="N")
 _OPT_TRACKER = config_option(_RUN, "tracker", "--tracker", metavar="NAME")
 _OPT_CHECKPOINT = config_option(_RUN, "checkpoint", "--checkpoint", metavar="FILE")
-_OPT_REINIT = config_option(_RUN, "reinit", "--reinit", metavar="POLICY")
+_OPT_REINIT = config_option(_RUN, "reinit", "--reinit", metavar="POLICY", default=None,
+                            help=f"(Default: {_RUN.reinit}; a --sweep evaluates its grid and --references instead.)")
 _OPT_DETECTOR = config_option(_RUN, "detector", "--detector", metavar="FILE")
 _OPT_INIT = config_option(_RUN, "init", "--init", metavar="SOURCE")
 _OPT_FRAMES = config_option(_RUN, "frames", "--frames", metavar="keyframes|all", callback=one_of(FRAMES))
@@ -262,6 +283,7 @@ def track(
     warn_oversubscribed(threads)
     check_trackers([tracker], "--tracker")
     check_checkpoint_taker(tracker, checkpoint)
+    _warn_detector_tracker(detector, [tracker])
     if source is not None:
         if not source.strip():
             raise typer.BadParameter("give a depth-image folder, a bag / .mcap / .db3 file or realsense", param_hint="--source")
@@ -369,7 +391,7 @@ def eval_(
         None, "--checkpoint", metavar="[TRACKER=]FILE",
         help="TRACKER=FILE (repeatable), or FILE for the single agent tracker; gn=FILE takes the points, "
              "grid and iterations of FILE's network."),
-    reinit: str = _OPT_REINIT,
+    reinit: Optional[str] = _OPT_REINIT,
     detector: Optional[Path] = _OPT_DETECTOR,
     init: str = _OPT_INIT,
     frames: str = _OPT_FRAMES,
@@ -411,6 +433,9 @@ def eval_(
     With --sweep, evaluate every reinit setting of the grid instead and write the trade-off
     table and the reinits-vs-AUC plot (the paper's Fig. 3 analog).
     """
+    if sweep and reinit is not None:
+        raise typer.BadParameter("a sweep evaluates the policies of its grid (--sweep) and its --references "
+                                 "(every:N), not --reinit: drop --reinit", param_hint="--reinit")
     if from_config is None:  # the protocol options, checked before anything is loaded
         from trackagent.data.ids import parse_ids
 
@@ -419,8 +444,9 @@ def eval_(
             raise typer.BadParameter("name at least one tracker, e.g. --trackers trackagent,icp",
                                      param_hint="--trackers")
         check_trackers(names, "--trackers")
+        _warn_detector_tracker(detector, names)
         protocol = dict(dataset=dataset, scenes=tuple(parse_ids(scenes)), trackers=names,
-                        run=_run_config(names[0], reinit, init, frames, max_frames, None, keyframes,
+                        run=_run_config(names[0], reinit or _RUN.reinit, init, frames, max_frames, None, keyframes,
                                         init_noise, points, detector=detector, mask_scale=mask_scale),
                         checkpoints=_checkpoints(checkpoint or [], names), seeds=_seeds(seeds))
     from trackagent.eval.evaluate import EvalConfig, eval_config_from_dict, evaluate
@@ -444,7 +470,7 @@ def eval_(
     _ensure_dataset(cfg.dataset, cfg.scenes)
     if sweep:
         with RunLock(out):
-            _sweep(cfg, sweep, references, spec, resume, worker_data, out)
+            _sweep(cfg, sweep, references, spec, resume, worker_data, out, overwrite)
         return
     bar = progress_bar(console)
     task = bar.add_task(f"eval jobs on {spec.label}", total=None)
@@ -564,8 +590,8 @@ def inspect(
                                    help="A run directory (`track --out`), an eval or a sweep directory."),
     tracker: Optional[str] = typer.Option(None, "--tracker", metavar="NAME",
                                           help="In an eval directory: the tracker whose records to inspect."),
-    threshold_mm: float = typer.Option(50.0, "--threshold-mm", min=0.0, metavar="MM",
-                                       help="ADD error that counts as a failure."),
+    threshold_mm: Optional[float] = typer.Option(None, "--threshold-mm", min=0.0, metavar="MM",
+                                                 help="ADD error that counts as a failure (default 50)."),
     open_case: Optional[int] = typer.Option(None, "--open", metavar="K", help="Replay failure case K into Rerun."),
     margin: Optional[int] = typer.Option(None, "--margin", min=0, metavar="N",
                                          help="With --open: frames replayed before and after the case (default 5)."),
@@ -573,6 +599,7 @@ def inspect(
                                         help="With --open: write the replay to an .rrd instead of viewing."),
     bind: str = _OPT_BIND,
     plot: bool = typer.Option(False, "--plots", help="Write per-object error / visibility plots (PNG) into the run's plots/."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --save file."),
 ):
     """List a run's failure cases (error windows, events, reinits); replay or plot them."""
     from rich.console import Console
@@ -589,6 +616,11 @@ def inspect(
         raise typer.BadParameter("with --save the replay is written to the file, not served: leave --bind out",
                                  param_hint="--bind")
     if (run_dir / "sweep.json").is_file():
+        for flag, given in (("--tracker", tracker is not None), ("--threshold-mm", threshold_mm is not None),
+                            ("--open", open_case is not None), ("--plots", plot)):
+            if given:
+                raise typer.BadParameter(f"{run_dir} is a sweep: inspect replots its table only; inspect one setting's "
+                                         f"run, {run_dir}/runs/<setting>, with {flag}", param_hint=flag)
         _replot_sweep(run_dir)
         return
     try:
@@ -600,7 +632,10 @@ def inspect(
     if records.name.startswith("records_"):  # an eval directory: one plot folder per tracker
         plots = plots / records.stem[len("records_"):]
     if save is not None:
-        check_output_file(save, "--save", ".rrd")
+        check_output_file(save, "--save", ".rrd", overwrite)
+    elif overwrite:
+        raise typer.BadParameter("replaces an existing --save file; give --save FILE.rrd, or leave it out",
+                                 param_hint="--overwrite")
     rows = read_records(records)
     if not rows:
         raise typer.BadParameter(f"{records} holds no rows (a run stopped before its first frame?)", param_hint="DIR")
@@ -613,6 +648,7 @@ def inspect(
         if mine:
             raise typer.BadParameter(f"{mine[0]} exists and trackagent did not write it: move it, or plot into "
                                      "another run's folder", param_hint="--plots")
+    threshold_mm = 50.0 if threshold_mm is None else threshold_mm
     cases = failure_cases(rows, threshold_mm / 1000.0)
     table = Table(title=f"failure cases in {records} (ADD > {threshold_mm:g} mm, events, reinits)")
     for col in ("#", "scene", "object", "kind", "frames (im_id)", "detail"):
@@ -686,15 +722,17 @@ def _print_object_intervals(base: Path, records: Path) -> None:
         print(objects_markdown(summary, name))
 
 
-def _sweep(cfg, specs, references, executor, resume, worker_data, out) -> None:
+def _sweep(cfg, specs, references, executor, resume, worker_data, out, overwrite) -> None:
     from trackagent.viewers.plots import plot_sweep
 
     from trackagent.eval.sweep import (
         SweepConfig,
+        check_sweep_resume,
         parse_sweep,
         run_sweep,
         sweep_markdown,
     )
+    from trackagent.run.rundir import prepare_run_dir
 
     try:
         refs = tuple(int(x) for x in (references or "30,90,120").split(",") if x.strip())
@@ -702,6 +740,10 @@ def _sweep(cfg, specs, references, executor, resume, worker_data, out) -> None:
         raise typer.BadParameter("use whole numbers, e.g. 30,90,120", param_hint="--references")
     scfg = SweepConfig(base=cfg, sweeps=tuple(parse_sweep(s) for s in specs), references=refs,
                        executor=executor, worker_data=worker_data)
+    if resume:
+        check_sweep_resume(out, scfg)
+    else:
+        prepare_run_dir(out, overwrite)  # --overwrite removes the earlier run's files, an eval's too
     with progress_bar(console) as bar:
         task = bar.add_task("sweep jobs", total=None)
 
@@ -709,7 +751,9 @@ def _sweep(cfg, specs, references, executor, resume, worker_data, out) -> None:
             bar.update(task, description=f"sweep: {total} jobs on {executor.label}", completed=done, total=total)
 
         rows = run_sweep(scfg, out, progress=progress, resume=resume)
-    path = plot_sweep(rows, out / "fig3_reinits_vs_auc.png")
+    from trackagent.run.rundir import SWEEP_FIGURE
+
+    path = plot_sweep(rows, out / SWEEP_FIGURE)
     print(sweep_markdown(rows))
     console.print(f"wrote {out}/sweep.json, {out}/sweep.md and {path}")
 
@@ -738,7 +782,9 @@ def _replot_sweep(sweep_dir: Path) -> None:
     from trackagent.eval.sweep import read_sweep
 
     _, rows = read_sweep(sweep_dir)
-    path = plot_sweep(rows, sweep_dir / "fig3_reinits_vs_auc.png")
+    from trackagent.run.rundir import SWEEP_FIGURE
+
+    path = plot_sweep(rows, sweep_dir / SWEEP_FIGURE)
     print((sweep_dir / "sweep.md").read_text() if (sweep_dir / "sweep.md").is_file() else "")
     console.print(f"wrote {path}")
 

@@ -167,6 +167,9 @@ def node_cmd(
 
     check_trackers([tracker], "--tracker")
     check_checkpoint_taker(tracker, checkpoint)
+    if intrinsics is not None and info_topic:
+        raise typer.BadParameter("with --intrinsics the node reads no CameraInfo: give one of --intrinsics / "
+                                 "--info-topic", param_hint="--info-topic")
     try:
         parse_reinit_policy(reinit or DEFAULT_LIVE)
     except ValueError as exc:
@@ -211,6 +214,14 @@ def node_cmd(
         p = node.params
         if p["tracker"] != tracker:
             check_trackers([p["tracker"]], "tracker (ROS parameter)")
+        from trackagent.track.policies import live_reinit_problem
+
+        try:
+            problem = live_reinit_problem(parse_reinit_policy(p["reinit"]), on_lost)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="reinit (ROS parameter)") from None
+        if problem:
+            raise typer.BadParameter(f"{problem} (or --on-lost init-pose)", param_hint="--reinit")
         updater = make_updater(p["tracker"], checkpoint=p["checkpoint"],
                                trace_iterations=viz_level == "iteration" and (viz or save is not None))
         t0 = time.perf_counter()
@@ -313,7 +324,8 @@ def play_cmd(
         except KeyboardInterrupt:
             interrupted, seconds = True, 0.0
         console.print(f"published {player.published} frames of {src.description} on {depth_topic}"
-                      + (f" in {seconds:.2f} s ({player.published / seconds:.1f} Hz)" if seconds > 0 else ""),
+                      + (f" in {seconds:.2f} s ({(player.published - 1) / seconds:.1f} Hz between the first and "
+                         "the last)" if seconds > 0 and player.published > 1 else ""),
                       highlight=False, soft_wrap=True)
     finally:
         src.close()

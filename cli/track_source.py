@@ -64,12 +64,14 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
         raise typer.BadParameter("use hold or init-pose", param_hint="--on-lost")
     if viz_level not in ("frame", "iteration"):
         raise typer.BadParameter("use frame or iteration", param_hint="--viz-level")
-    from trackagent.track.policies import parse_reinit_policy
+    from trackagent.track.policies import live_reinit_problem, parse_reinit_policy
 
     try:
-        parse_reinit_policy(reinit)
+        problem = live_reinit_problem(parse_reinit_policy(reinit), on_lost, has_results=init is not None)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
+    if problem:
+        raise typer.BadParameter(f"{problem} (or --on-lost init-pose, --init results:FILE)", param_hint="--reinit")
     paths = parse_models(models)
     stop = interrupt_hook("frame")
     # the options are checked: now the library (numpy, the renderer; torch for the agent)

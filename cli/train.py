@@ -83,6 +83,12 @@ def train_cmd(
             raise typer.BadParameter(f"--widths {widths!r}: give comma-separated integers, e.g. 32,64,128")
         if not width_tuple or min(width_tuple) < 1:
             raise typer.BadParameter(f"--widths {widths!r}: every layer needs at least one unit, e.g. 32,64,128")
+        if not ppo:  # the PPO loss's weights do nothing without it: refused, not recorded as if used
+            for flag, value, field in (("--ppo-clip", ppo_clip, "ppo_clip"), ("--value-coef", value_coef, "value_coef"),
+                                       ("--entropy-coef", entropy_coef, "entropy_coef")):
+                if value != getattr(_C, field):
+                    raise typer.BadParameter("weighs the PPO loss, which --no-ppo turns off; drop one of them",
+                                             param_hint=flag)
         geo = encoder == "geo"
         # --gn-iterations 0: no solve in the state (gn_state off), stored as 0 iterations;
         # --model-grid is a geo setting (stored as 0 for pointnet)
@@ -223,9 +229,24 @@ def train_detector_cmd(
     from trackagent.score.records import find_records
     from trackagent.train.detector import train_detector
 
+    from trackagent.score.records import tracker_of
+
     check_output_file(out, "--detector-out", ".json", overwrite)
     paths = [find_records(p, tracker) if p.is_dir() else p for p in records]
-    name = tracker or next((p.stem[len("records_"):] for p in paths if p.stem.startswith("records_")), "")
+    seen: dict[Path, Path] = {}
+    for given, p in zip(records, paths):
+        if p.resolve() in seen:
+            raise typer.BadParameter(f"{given} and {seen[p.resolve()]} are one records table ({p}): each rollout "
+                                     "counts once", param_hint="RECORDS")
+        seen[p.resolve()] = given
+    trackers = {p: tracker_of(p) for p in paths}
+    named = sorted({t for t in trackers.values() if t})
+    if len(named) > 1 or (tracker and named and named != [tracker]):
+        listed = ", ".join(f"{p} ({t or 'unknown'})" for p, t in trackers.items())
+        raise typer.BadParameter(f"a detector is fitted on one tracker's rollouts; these are of {', '.join(named)}"
+                                 + (f", not --tracker {tracker}" if tracker else "") + f": {listed}",
+                                 param_hint="RECORDS")
+    name = tracker or (named[0] if named else "")
     try:
         det, report = train_detector(paths, lost_mm=lost_mm, tracker=name, l2=l2)
     except ValueError as exc:
@@ -233,10 +254,15 @@ def train_detector_cmd(
     out.parent.mkdir(parents=True, exist_ok=True)
     det.save(out)
     console.print(f"{report['samples']} samples ({report['lost']} lost, ADD > {lost_mm:g} mm) from "
-                  f"{report['scenes']} scene(s); signals: {', '.join(det.signals)}")
-    for row in report.get("held_out", {}).get("table", []):
+                  f"{report['scenes']} scene rollout(s); signals: {', '.join(det.signals)}")
+    table = report.get("held_out", {}).get("table", [])
+    for row in table:
         console.print(f"  held out, p > {row['threshold']:.1f}: precision {row['precision']:.2f}, "
                       f"recall {row['recall']:.2f} ({row['fired']} fired)")
+    if table and not any(row["fired"] and row["precision"] > 0 for row in table):
+        console.print("warning: on the held-out scenes the detector found no lost sample at any threshold: "
+                      "--reinit learned with it will not reinit where tracking is lost; give more rollouts with "
+                      "losses", highlight=False, soft_wrap=True)
     console.print(f"wrote {out}")
 
 

@@ -82,7 +82,8 @@ def test_tracking_options_of_track_and_eval_show_the_run_config(name):
         assert params[flag].default == value, flag
         assert params[flag].get_help_record(ctx)[1].startswith(config_help(RunConfig(), path)), flag
     reinit = params["--reinit"]
-    assert reinit.default == (RunConfig().reinit if name == "eval" else None)  # track: auto with --source
+    assert reinit.default is None  # track: auto with --source; eval: the sweep's grid with --sweep
+    assert f"Default: {RunConfig().reinit}" in reinit.get_help_record(ctx)[1]
 
 
 @pytest.fixture()
@@ -105,14 +106,18 @@ def test_train_without_options_is_the_train_config(train_config):
 
 
 def test_ppo_bc_and_learning_rate_flags_reach_the_train_config(train_config):
+    res, _ = train_config("--no-ppo", "--ppo-clip", "0.3")
+    assert res.exit_code == 2 and "--no-ppo turns off" in " ".join(res.output.split())  # refused, not ignored
     res, cfg = train_config("--no-ppo", "--lr", "0.01", "--lr-drop-epoch", "3", "--bc-coef", "0.5", "--seg-coef",
-                            "0.25", "--entropy-coef", "0", "--value-coef", "0.1", "--ppo-clip", "0.3", "--expert-mix",
+                            "0.25", "--expert-mix",
                             "0.5", "--expert-mix-final", "0", "--expert-mix-epochs", "4", "--rollout", "greedy",
                             "--buffer-fraction", "0.2", "--iterations", "5")
     assert res.exit_code == 0, res.output
     assert cfg.ppo is False and TrainConfig().ppo is True
-    assert (cfg.lr, cfg.lr_drop_epoch, cfg.bc_coef, cfg.seg_coef, cfg.entropy_coef, cfg.value_coef, cfg.ppo_clip) == \
-        (0.01, 3, 0.5, 0.25, 0.0, 0.1, 0.3)
+    assert (cfg.lr, cfg.lr_drop_epoch, cfg.bc_coef, cfg.seg_coef) == (0.01, 3, 0.5, 0.25)
+    res, with_ppo = train_config("--entropy-coef", "0", "--value-coef", "0.1", "--ppo-clip", "0.3")
+    assert res.exit_code == 0, res.output
+    assert (with_ppo.entropy_coef, with_ppo.value_coef, with_ppo.ppo_clip) == (0.0, 0.1, 0.3)
     assert (cfg.expert_mix, cfg.expert_mix_final, cfg.expert_mix_epochs, cfg.rollout, cfg.buffer_fraction) == \
         (0.5, 0.0, 4, "greedy", 0.2)
     assert cfg.agent.iterations == 5

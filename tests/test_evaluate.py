@@ -128,21 +128,24 @@ def test_frame_ids_keyframes(tiny_ds):
 
 def test_frame_ids_keyframes_file_txt(tiny_ds, tmp_path: Path):
     f = tmp_path / "keyframes_test.txt"
-    f.write_text("# toolbox list\ndata/0048/000005\ndata/0048/000003\ndata/0048/000099\n\n"
+    f.write_text("# toolbox list\ndata/0048/000005\ndata/0048/000003\n\n"
                  "data/0049/000001\n")
     s = tiny_ds.scene(48)
-    # overrides keyframes.json; ids outside the scene are dropped; sorted
+    # overrides keyframes.json; sorted
     assert run_frame_ids(s, RunConfig(keyframes_file=str(f))) == [3, 5]
     assert run_frame_ids(tiny_ds.scene(49), RunConfig(keyframes_file=str(f))) == [1]
     assert run_frame_ids(s, RunConfig(keyframes_file=str(f), max_frames=1)) == [3]
+    f.write_text("data/0048/000005\ndata/0048/000099\n")  # a list for a longer scene: refused, not a silent subset
+    with pytest.raises(EvalError, match=r"lists 1 keyframe\(s\) of scene 48 that are not images of it \(99;"):
+        run_frame_ids(s, RunConfig(keyframes_file=str(f)))
 
 
 def test_frame_ids_keyframes_file_json(tiny_ds, tmp_path: Path):
     f = tmp_path / "keyframes.json"
-    f.write_text(json.dumps({"keyframes": [7, 1]}))
-    assert run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(f))) == [1, 7]
+    f.write_text(json.dumps({"keyframes": [3, 1]}))
+    assert run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(f))) == [1, 3]
     # a keyframes.json applies to any scene, and gives a scene without keyframes.json some
-    assert run_frame_ids(tiny_ds.scene(49), RunConfig(keyframes_file=str(f))) == [1]
+    assert run_frame_ids(tiny_ds.scene(49), RunConfig(keyframes_file=str(f))) == [1, 3]
 
 
 def test_frame_ids_keyframes_file_errors(tiny_ds, tmp_path: Path):
@@ -152,7 +155,7 @@ def test_frame_ids_keyframes_file_errors(tiny_ds, tmp_path: Path):
         run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(f)))
     g = tmp_path / "other.txt"
     g.write_text("data/0048/000050\n")
-    with pytest.raises(EvalError, match="none of the keyframes of scene 48"):
+    with pytest.raises(EvalError, match="not images of it"):
         run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(g)))
     with pytest.raises((EvalError, BopError), match="keyframe file not found"):
         run_frame_ids(tiny_ds.scene(48), RunConfig(keyframes_file=str(tmp_path / "missing.txt")))

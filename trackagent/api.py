@@ -34,7 +34,7 @@ from trackagent.runtime import DEFAULT_THREADS, set_threads
 from trackagent.track.detector import load_detector
 from trackagent.track.loop import TrackerConfig, TrackingLoop, light_record
 from trackagent.track.plausibility import check_frame_depth, diagnose
-from trackagent.track.policies import DEFAULT_LIVE
+from trackagent.track.policies import DEFAULT_LIVE, live_reinit_problem
 from trackagent.track.reinit import (
     InitPoseSource,
     ReinitSource,
@@ -121,7 +121,20 @@ def _init_source(obj_ids: Sequence[int], init_pose, init: str | None, on_lost: s
 
         return InitPoseSource(read_init_poses(init_pose, obj_ids), on_lost, name=f"init-pose:{init_pose}")
 
-    poses = init_pose if isinstance(init_pose, Mapping) else {obj_ids[0]: init_pose}
+    if isinstance(init_pose, Mapping):
+        poses = init_pose
+    else:
+        try:
+            stacked = np.asarray(init_pose, dtype=np.float64)
+        except (TypeError, ValueError):
+            stacked = None
+        if stacked is not None and stacked.ndim == 3:  # one 4x4 per model, in models order (as a .npy file)
+            if stacked.shape[0] != len(obj_ids):
+                raise ValueError(f"init_pose: {stacked.shape[0]} poses for {len(obj_ids)} model(s); give one 4x4 "
+                                 "per model in models order, or {id: 4x4}")
+            poses = dict(zip(obj_ids, stacked))
+        else:
+            poses = {obj_ids[0]: init_pose}
     ids = {}
     for k in poses:
         try:
@@ -179,16 +192,24 @@ class Tracker:
                  init_pose=None, init: str | None = None, reinit: str | None = DEFAULT_REINIT, on_lost: str = "hold",
                  config: TrackerConfig | None = None, tracer: Tracer | None = None, model_units: str = "mm",
                  keep_records: bool = True, detector: str | Path | None = None, force: bool = False):
+        if isinstance(updater, (str, os.PathLike)):
+            raise TypeError(f"Tracker(models, updater): the second argument is a pose updater, got {updater!r}; "
+                            f"for a tracker by name (or a checkpoint file) use Tracker.from_checkpoint(models, "
+                            f"checkpoint, tracker=...)")
         self.models = load_models(models, model_units)
         self.obj_ids = sorted(self.models)
         self.source = _init_source(self.obj_ids, init_pose, init, on_lost)
         policy = parse_reinit_policy(DEFAULT_REINIT if reinit is None else reinit)
+        problem = live_reinit_problem(policy, on_lost, has_results=init is not None)
+        if problem:
+            raise ValueError(f"reinit={problem} (or on_lost='init-pose', init='results:FILE')")
         self.loop = TrackingLoop(self.models, updater, policy, self.source, config,
                                  detector=load_detector(detector, updater.name) if policy.uses_detector else None)
         self._session = self.loop.start(self.obj_ids, tracer)
         self.keep_records = keep_records
         self._checked = False
         self._closed = False
+        self._size: tuple[int, int] | None = None
         self.force = force
         """Skip the plausibility checks of the first frame's depth against the initial poses and
         of each frame's depth units (``trackagent.track.plausibility``)."""
@@ -238,6 +259,12 @@ class Tracker:
         problem = intrinsics_problem(frame.K)  # a Frame checks its K when made; this catches one edited since
         if problem:
             raise SourceError(f"frame {frame.im_id}: {problem}")
+        size = frame.depth.shape[:2]
+        if self._size is not None and size != self._size:
+            raise SourceError(f"frame {frame.im_id}: a {size[1]}x{size[0]} depth image after {self._size[1]}x"
+                              f"{self._size[0]} ones; one stream keeps one image size and camera (make a new Tracker "
+                              "for another camera)")
+        self._size = size
         if not self._checked:
             check_setup(frame, self.source.poses if isinstance(self.source, InitPoseSource) else None)
             if isinstance(self.source, ResultsSource):

@@ -193,6 +193,6 @@ def write_evaluation(cfg: EvalConfig, out_dir: str | Path, rows_by_tracker: dict
     write_json(out / "summary.json", summary)
     write_text_atomic(out / "table.md", table_markdown(summary))
     if root is not None:
-        write_json(out / "config.json", {"dataset": str(root), "scenes": list(cfg.scenes),
+        write_json(out / "config.json", {"dataset": str(Path(root).resolve()), "scenes": list(cfg.scenes),
                                          "trackers": list(cfg.trackers), "run": asdict(cfg.run), "status": "complete"})
     return summary

@@ -35,7 +35,8 @@ from trackagent.score.stats import paired_difference
 from trackagent.track.reinit import parse_reinit_policy
 
 __all__ = ["SweepError", "SweepParam", "SWEEP_PARAMS", "parse_sweep", "SweepConfig", "SweepRow",
-           "Setting", "sweep_settings", "run_sweep", "read_sweep", "sweep_markdown", "sweep_outputs"]
+           "Setting", "sweep_settings", "run_sweep", "read_sweep", "sweep_markdown", "sweep_outputs",
+           "check_sweep_resume"]
 
 log = logging.getLogger("trackagent")
 
@@ -361,6 +362,30 @@ def run_sweep(cfg: SweepConfig, out_dir: str | Path,
                                   "rows": [asdict(r) for r in rows]})
     write_text_atomic(out / SWEEP_MD, sweep_markdown(rows, _config_dict(cfg)))
     return rows
+
+
+def check_sweep_resume(out_dir: str | Path, cfg: SweepConfig) -> None:
+    """SweepError unless ``out_dir`` can be resumed as the sweep ``cfg``: a folder holding an
+    eval or track run (its ``config.json``) is not a sweep, and a finished sweep
+    (``sweep.json``) resumes only with its own settings (the ones that differ are named;
+    ``--overwrite`` replaces it)."""
+    from trackagent.run.sequence import changed_settings  # local: the run layer's helper
+
+    out = Path(out_dir)
+    if (out / "config.json").is_file():
+        raise SweepError(f"--resume: {out} holds an eval or track run (its config.json), not a sweep; give the "
+                         "sweep's own --out, or another one")
+    try:
+        recorded = json.loads((out / SWEEP_JSON).read_text())["config"]
+    except FileNotFoundError:
+        return  # an interrupted sweep: its finished jobs are matched job by job
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SweepError(f"--resume: {out / SWEEP_JSON} is unreadable ({exc}); pass --overwrite to run the sweep "
+                         "afresh") from None
+    diff = changed_settings({"sweep": recorded}, {"sweep": json.loads(json.dumps(_config_dict(cfg)))}, ["sweep"])
+    if diff:
+        raise SweepError(f"--resume: the sweep in {out} was made with other settings ({'; '.join(diff)}); repeat "
+                         "its command, or pass --overwrite to replace it")
 
 
 TIMING_KEYS = ("ms_per_frame", "first_frame_ms")

@@ -24,6 +24,9 @@ def make_updater(name: str, trace_iterations: bool = False, checkpoint: str | Pa
     trackers need none and take their points, grid and iterations from ``checkpoint``'s config
     when one is given (default: ``GnConfig``'s, the shipped agent's)."""
     if name in ICP_TRACKERS:
+        if checkpoint is not None:  # not ignored: the user believes a network is in play
+            raise EvalError(f"tracker {name} takes no checkpoint (the agent trackers and gn do): leave the "
+                            "checkpoint out, or name an agent tracker")
         return IcpConfig(trace_iterations=trace_iterations, engine=ICP_TRACKERS[name]).build(name)
     if name in GN_TRACKERS:
         # local: the solve imports torch (~1 s), which ICP-only commands never need

@@ -28,6 +28,8 @@ RUN_FILES = ("config.json", "summary.json", "records.csv", "results.csv", "table
 """What ``track`` / ``eval`` always write into a run directory. ``--overwrite`` removes these, an
 eval's ``records_<tracker>.csv`` / ``results_<tracker>.csv`` of the trackers its config.json
 names, and the files listed in ``MANIFEST`` (plots ``inspect`` wrote): never other files."""
+SWEEP_FIGURE = "fig3_reinits_vs_auc.png"
+"""The figure ``eval --sweep`` writes beside its ``sweep.json``."""
 MANIFEST = ".trackagent_files"
 """In a run directory: the other files trackagent wrote there, one relative path per line (``note_files``)."""
 LOCK_FILE = ".trackagent.lock"
@@ -83,6 +85,9 @@ def check_not_run_file(path: str | Path, out: str | Path, option: str) -> None:
 def check_output_dir(path: str | Path, option: str = "--out") -> Path:
     """Check that ``path`` can be (or is) a writable directory; OutputError explains."""
     path = Path(path)
+    if path.is_symlink() and not path.exists():
+        raise OutputError(f"{option} {path} is a symbolic link to {os.readlink(path)}, which does not exist: "
+                          "remove the link, or create the folder it points to")
     if path.exists() and not path.is_dir():
         raise OutputError(f"{option} {path} is a file; give a directory (it is created if missing)")
     if path.is_dir():
@@ -96,6 +101,8 @@ def check_output_dir(path: str | Path, option: str = "--out") -> Path:
 def _own_files(out: Path) -> list[Path]:
     """The files and folders of ``out`` a run wrote (``RUN_FILES``, its trackers' tables, ``MANIFEST``)."""
     found = [out / name for name in RUN_FILES if (out / name).exists()]
+    if (out / "sweep.json").exists():  # a sweep's own folders and figure (a plain run's runs/ is not its)
+        found += [p for p in (out / "runs", out / SWEEP_FIGURE) if p.exists()]
     conf = read_config(out) or {}
     trackers = conf.get("trackers") if isinstance(conf.get("trackers"), list) else []
     for name in trackers:

@@ -79,6 +79,11 @@ def run_frame_ids(scene, cfg: RunConfig) -> list[int]:
             raise EvalError(f"scene {scene.scene_id} of {scene.path.parent.parent} has no keyframes.json: "
                             "pass --frames all, or --keyframes FILE (the YCB-V toolbox keyframe list)")
         have = set(ids)
+        missing = [i for i in keys if i not in have]
+        if cfg.keyframes_file and missing:  # a list for another length of the scene: not a silent subset
+            raise EvalError(f"{cfg.keyframes_file} lists {len(missing)} keyframe(s) of scene {scene.scene_id} that are "
+                            f"not images of it ({', '.join(map(str, missing[:5]))}{', ...' if len(missing) > 5 else ''}; "
+                            f"its images are {min(ids)}..{max(ids)}): give the keyframes of this scene")
         ids = [i for i in keys if i in have]
         if not ids:
             raise EvalError(f"none of the keyframes of scene {scene.scene_id} exist in {scene.path}")

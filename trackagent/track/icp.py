@@ -70,6 +70,7 @@ class IcpUpdater:
     """Frame-to-model ICP: aligns each segment to its model, objects handled one by one."""
 
     points_per_segment = None  # ICP takes the loop's TrackerConfig.points_per_segment
+    reports_step_size = False  # no step size: the loop resolves ``auto`` to its visibility part
 
     def __init__(self, config: IcpConfig | None = None, name: str = "icp"):
         self.config = config or IcpConfig()

@@ -34,7 +34,7 @@ from trackagent.timing import section
 from trackagent.track.config import TrackerConfig
 from trackagent.track.detector import LossDetector
 from trackagent.track.plausibility import depth_agreement
-from trackagent.track.policies import AutoTrigger
+from trackagent.track.policies import AutoTrigger, VisibilityTrigger
 from trackagent.track.reinit import GtSource, ReinitPolicy, ReinitSource
 from trackagent.track.tracing import (
     FrameRecord,
@@ -157,6 +157,9 @@ class TrackingLoop:
         if isinstance(policy, AutoTrigger) and policy.own_threshold:  # plain auto: the checkpoint's threshold
             own = getattr(updater, "auto_step_max", None)
             policy = replace(policy, step_max=float(own) if own else policy.step_max, own_threshold=False)
+        if isinstance(policy, AutoTrigger) and not getattr(updater, "reports_step_size", True):
+            # its step part never fires without step sizes: the policy resolved (and recorded) is what acts
+            policy = VisibilityTrigger(tau=policy.tau, min_fraction=policy.min_fraction, budget=policy.budget)
         self.policy = policy
         self.source = source or GtSource()
         self.config = config or TrackerConfig()

@@ -61,7 +61,7 @@ seeds (docs/results.md, "Current figures"): 81.7 ADD AUC with 157.6 reinits per 
 every:30's 80.2 with 183, paired +1.5 [-1.7, +3.7]: no difference shown."""
 
 __all__ = ["DEFAULT_VISIBILITY", "DEFAULT_LIVE", "DEFAULT_AUTO", "DEFAULT_AUTO_BUDGET", "DEFAULT_LEARNED", "ReinitPolicy", "EveryN", "VisibilityTrigger",
-           "AutoTrigger", "LearnedTrigger", "parse_reinit_policy"]
+           "AutoTrigger", "LearnedTrigger", "parse_reinit_policy", "live_reinit_problem"]
 
 
 @dataclass(frozen=True)
@@ -383,3 +383,15 @@ def parse_reinit_policy(text: str | ReinitPolicy) -> ReinitPolicy:
     except ValueError:
         pass
     raise ValueError(f"bad reinit policy {text!r}: {usage}")
+
+
+def live_reinit_problem(policy: ReinitPolicy, on_lost: str, has_results: bool = False) -> str | None:
+    """Why ``policy`` cannot do what it says on a live source (no ground truth), or None:
+    ``every:N`` re-initialises on a schedule from a pose source; with ``on_lost="hold"`` and no
+    results CSV (``has_results``) there is none, so every frame from the Nth on would be recorded
+    ``lost`` with no pose published, however well the object is tracked."""
+    if policy.kind == "every" and on_lost == "hold" and not has_results:
+        return (f"{policy}: re-initialises on a schedule from a pose source (a dataset's ground truth, --init "
+                "results:FILE), which a live source holding its pose (--on-lost hold) lacks: every frame from the "
+                f"{policy.interval}th on would be 'lost'; use auto, visibility:TAU_MM,MIN_FRACTION or none")
+    return None

@@ -94,6 +94,9 @@ def _pools(cfg: TrainConfig, cache: Path, progress):
     pool_cfg = PoolConfig(frames=cfg.scene_frames, normals=cfg.agent.dense_prev > 0)
     paths = None
     if cfg.camera_paths:
+        if Path(cfg.camera_paths).is_file():
+            raise TrainError(f"--camera-paths {cfg.camera_paths} is a file: give the folder of TUM .txt trajectories "
+                             f"(e.g. {Path(cfg.camera_paths).parent}); each scene takes one of them")
         paths = sorted(Path(cfg.camera_paths).glob("*.txt"))
         if not paths:
             raise TrainError(f"--camera-paths {cfg.camera_paths}: no TUM .txt trajectories there")

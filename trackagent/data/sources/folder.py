@@ -14,7 +14,7 @@ from PIL import Image
 
 from trackagent.data.frame import Frame
 from trackagent.data.sources.base import SourceError, depth_units, make_frame
-from trackagent.data.sources.intrinsics import check_intrinsics, read_camera, write_intrinsics
+from trackagent.data.sources.intrinsics import check_intrinsics, declared_size, read_camera, write_intrinsics
 
 __all__ = ["DepthFolder", "write_depth_folder"]
 
@@ -135,6 +135,11 @@ class DepthFolder:
             raise SourceError(f"{self.root}: depth images of different sizes ({p1.name} is {s1[1]}x{s1[0]}, "
                               f"{p2.name} is {s2[1]}x{s2[0]}); one folder must hold one camera's images")
         self.size = next(iter(sizes))
+        declared = declared_size(k_from)
+        if declared is not None and declared != (self.size[1], self.size[0]):
+            raise SourceError(f"{k_from} gives the intrinsics of {declared[0]}x{declared[1]} images, but the depth "
+                              f"images of {self.root} are {self.size[1]}x{self.size[0]}: give these images' intrinsics "
+                              "(fx, cx scale with the width, fy, cy with the height)")
         check_intrinsics(self.K, self.size, f"{self.root} with intrinsics {k_from}")
         k_how = "--intrinsics " if intrinsics is not None else ""
         self.description = (f"depth folder {self.root} ({len(self.files)} frames, {self.size[1]}x{self.size[0]}; "

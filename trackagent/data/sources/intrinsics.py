@@ -86,8 +86,8 @@ def read_camera(path: str | Path) -> tuple[np.ndarray, float | None]:
         obj = json.loads(path.read_text())
     except (ValueError, UnicodeDecodeError) as exc:
         raise SourceError(f"{path}: not readable intrinsics ({exc}); give {_FORMS}") from None
-    scale = None
     K = _k_of(obj, str(path))
+    scale = _bop_depth_scale(obj, str(path)) if K is not None and isinstance(obj, dict) else None
     if K is None and isinstance(obj, dict) and obj and all(str(k).isdigit() for k in obj):
         first = min(obj, key=int)  # BOP scene_camera.json: {"im_id": {"cam_K": [...], "depth_scale": ..}}
         K = _k_of(obj[first], f"{path} (image {first})")
@@ -111,6 +111,20 @@ def read_camera(path: str | Path) -> tuple[np.ndarray, float | None]:
     if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise SourceError(f"{path}: focal lengths must be positive and finite, got fx={K[0, 0]} fy={K[1, 1]}")
     return K, scale
+
+
+def declared_size(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) an intrinsics JSON says its camera's images have (``"width"`` and
+    ``"height"`` beside fx, fy, cx, cy or K), or None when it says nothing (or is not a JSON
+    object); read so that a K for other images is refused, not applied."""
+    try:
+        obj = json.loads(Path(path).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(obj, dict) or "width" not in obj or "height" not in obj:
+        return None
+    w, h = (_number(obj[k], k, str(path)) for k in ("width", "height"))
+    return int(w), int(h)
 
 
 def read_intrinsics(path: str | Path) -> np.ndarray:
