@@ -436,3 +436,160 @@ def test_an_archive_of_only_the_annotations_is_refused(tiny, tmp_path):
             zf.write(f, f"ycbv/test/000048/{f.name}")
     clean(invoke("load", "ycbv", "--archive", archive, "--out", tmp_path / "y"), 1, "no depth/ images")
     assert not (tmp_path / "y").exists()
+
+
+# The fourth newcomer trial of 2026-12-24 (issue 33, 141 inputs): each case now refused or said.
+
+@pytest.mark.parametrize("args, needles", [
+    (["eval", "--sweep", "vis_min=0.3:0.5:2", "--reinit", "every:7"], ["--reinit", "a sweep evaluates"]),
+    (["train", "--no-ppo", "--value-coef", "2"], ["--value-coef", "--no-ppo turns off"]),
+    (["node", "--model", "m.ply", "--intrinsics", "k.json", "--info-topic", "/cam/info"],
+     ["--info-topic", "reads no CameraInfo"]),
+    (["eval", "--seeds", "0,0"], ["--seeds", "0 named twice"]),
+])
+def test_inputs_of_the_fourth_trial_are_usage_errors(args, needles, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    clean(invoke(*args), 2, *needles)
+
+
+def test_every_n_on_a_live_source_holding_its_pose_is_refused(box_sources, tmp_path):
+    import trackagent
+
+    root = box_sources[0]
+    args = _source_args(root, root / "folder")
+    clean(invoke("track", *args, "--reinit", "every:2", "--out", tmp_path / "r"), 2, "--reinit", "would be 'lost'")
+    with pytest.raises(ValueError, match="every:2: re-initialises on a schedule"):
+        trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=root / "init.json",
+                                           reinit="every:2")
+    trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=root / "init.json",
+                                       reinit="every:2", on_lost="init-pose")  # re-reads the pose: taken
+
+
+def test_the_api_refuses_a_tracker_name_as_updater_another_image_size_and_takes_stacked_poses(box_sources):
+    import trackagent
+    from trackagent.data.sources import make_frame
+    from conftest import K
+
+    root, _, poses, depths = box_sources
+    with pytest.raises(TypeError, match="use Tracker.from_checkpoint"):
+        trackagent.Tracker([root / "box.ply"], "icp")
+    trk = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0])
+    trk.step(make_frame(0, depths[0], K))
+    half = K.copy()
+    half[:2] /= 2
+    with pytest.raises(trackagent.sources.SourceError, match="a 16x12 depth image after 32x24 ones|depth image after"):
+        trk.step(make_frame(1, depths[1][::2, ::2], half))
+    two = trackagent.Tracker.from_checkpoint([root / "box.ply", root / "box.ply"], tracker="icp",
+                                             init_pose=np.stack([poses[0], poses[0]]))
+    assert sorted(two.source.poses) == [1, 2]
+    with pytest.raises(ValueError, match="3 poses for 2 model"):
+        trackagent.Tracker.from_checkpoint([root / "box.ply"] * 2, tracker="icp", init_pose=np.stack([poses[0]] * 3))
+
+
+def test_a_checkpoint_for_icp_is_refused_and_bench_records_what_it_timed(tmp_path):
+    from trackagent.errors import EvalError
+    from trackagent.run.registry import make_updater
+
+    with pytest.raises(EvalError, match="takes no checkpoint"):
+        make_updater("icp", checkpoint="x.pt")
+    clean(invoke("bench", "--trackers", "icp", "--checkpoint", tmp_path / "x.pt", "--json", tmp_path / "b.json"), 1,
+          "takes no checkpoint")
+    res = invoke("bench", "--trackers", "icp", "--n-objects", "1", "--n-frames", "1", "--warmup", "0",
+                 "--json", tmp_path / "b.json")
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "b.json").read_text())["tracker"] == "icp"
+
+
+def test_auto_on_icp_is_recorded_as_the_visibility_part_that_acts():
+    from conftest import box_model
+
+    from trackagent.run.registry import make_updater
+    from trackagent.track.loop import TrackingLoop
+    from trackagent.track.policies import VisibilityTrigger, parse_reinit_policy
+
+    loop = TrackingLoop({1: box_model(1)}, make_updater("icp"), parse_reinit_policy("auto:10,0.3,5,0.06+budget:30"))
+    assert isinstance(loop.policy, VisibilityTrigger) and str(loop.policy) == "visibility:10,0.3+budget:30"
+
+
+def test_an_intrinsics_file_gives_its_depth_scale_and_refuses_another_image_size(box_sources, tmp_path):
+    from trackagent.data.sources.folder import DepthFolder
+
+    root = box_sources[0]
+    folder = tmp_path / "f"
+    shutil.copytree(root / "folder", folder)
+    cam = json.loads((folder / "intrinsics.json").read_text())
+    (folder / "intrinsics.json").write_text(json.dumps({**cam, "depth_scale": 1.0}))
+    assert "from " + str(folder / "intrinsics.json") in DepthFolder(folder).description.replace("depth scale 1 mm/unit ", "")
+    (folder / "intrinsics.json").write_text(json.dumps({**cam, "width": 640, "height": 480}))
+    with pytest.raises(Exception, match="intrinsics of 640x480 images, but the depth images"):
+        DepthFolder(folder)
+
+
+def test_a_mesh_far_larger_than_an_object_warns_naming_the_units(box_sources, caplog):
+    from trackagent.data.objects import load_mesh_object
+
+    root = box_sources[0]
+    load_mesh_object(root / "box.ply", "in")  # a 100 mm box read as inches: 2.54 m across
+    assert "larger than most objects" in caplog.text and "--model-units mm: 100 mm" in caplog.text
+
+
+def test_a_dangling_out_link_and_a_camera_path_file_are_said(box_sources, tmp_path):
+    root = box_sources[0]
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "gone")
+    clean(invoke("track", *_source_args(root, root / "folder"), "--out", link), 1, "symbolic link", "does not exist")
+    traj = tmp_path / "0001.txt"
+    traj.write_text("0 0 0 0 0 0 0 1\n")
+    clean(invoke("train", "--camera-paths", traj, "--out", tmp_path / "t"), 1, "is a file: give the folder")
+
+
+@pytest.fixture(scope="module")
+def icp_gn_eval(tiny, tmp_path_factory):
+    out = tmp_path_factory.mktemp("trial4") / "ev"
+    res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp,gn", "--frames", "all",
+                 "--max-frames", "3", "--out", out)
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_sweeps_resume_only_their_own_settings_and_overwrite_clears_an_eval(tiny, icp_gn_eval, tmp_path):
+    ev = tmp_path / "ev"
+    shutil.copytree(icp_gn_eval, ev)
+    base = ["eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp", "--frames", "all", "--max-frames", "3",
+            "--references", "30"]
+    clean(invoke(*base, "--sweep", "vis_min=0.3:0.5:2", "--out", ev, "--resume"), 1, "holds an eval or track run")
+    res = invoke(*base, "--sweep", "vis_min=0.3:0.5:2", "--out", ev, "--overwrite")
+    assert res.exit_code == 0, res.output
+    assert not list(ev.glob("records_*.csv")) and not (ev / "config.json").exists()  # the eval's files are gone
+    setting = json.loads(next(ev.glob("runs/*/config.json")).read_text())
+    assert setting["dataset"] == str(tiny.resolve())  # as an eval records it: compare pairs them
+    clean(invoke(*base, "--sweep", "vis_min=0.6:0.8:2", "--out", ev, "--resume"), 1, "other settings", "sweeps")
+    clean(invoke(*base[:-2], "--max-frames", "4", "--references", "30", "--sweep", "vis_min=0.3:0.5:2", "--out", ev,
+                 "--resume"), 1, "other settings", "max_frames")
+    clean(invoke("inspect", ev, "--tracker", "icp"), 2, "is a sweep", "--tracker")
+
+
+def test_inspect_save_keeps_an_existing_recording_without_overwrite(icp_gn_eval, tmp_path):
+    mine = tmp_path / "mine.rrd"
+    mine.write_bytes(b"my recording")
+    clean(invoke("inspect", icp_gn_eval, "--tracker", "icp", "--threshold-mm", "0", "--open", "0", "--save", mine),
+          1, "exists; pass --overwrite")
+    assert mine.read_bytes() == b"my recording"
+
+
+def test_train_detector_counts_a_table_once_and_one_tracker(icp_gn_eval, tmp_path):
+    out = tmp_path / "d.json"
+    clean(invoke("train-detector", icp_gn_eval, icp_gn_eval, "--tracker", "icp", "--detector-out", out), 2,
+          "are one records table")
+    clean(invoke("train-detector", icp_gn_eval / "records_icp.csv", icp_gn_eval / "records_gn.csv",
+                 "--detector-out", out), 2, "one tracker's rollouts", "gn, icp")
+    assert not out.exists()
+
+
+def test_a_detector_of_another_tracker_is_warned(box_sources, tmp_path):
+    det = tmp_path / "det.json"
+    det.write_text(json.dumps({"tracker": "gn"}))
+    root = box_sources[0]
+    res = invoke("track", *_source_args(root, root / "folder"), "--reinit", "learned", "--detector", det,
+                 "--out", tmp_path / "r")
+    assert "fitted on gn rollouts" in " ".join(res.output.split()), res.output
