@@ -183,6 +183,11 @@ MODEL_SIZE_RANGE_M = (0.005, 3.0)
 """Plausible object sizes (largest bounding-box extent, metres): outside it the mesh's
 units are almost certainly wrong (``--model-units``)."""
 
+LARGE_OBJECT_M = 1.0
+"""An object larger than this is loaded with a warning that names the units that would make it
+hand-sized: a mm mesh read as cm or inches is 10-25x too large and still inside
+``MODEL_SIZE_RANGE_M`` (YCB-V's 191 mm mustard bottle read as cm: 1.9 m)."""
+
 SMALL_OBJECT_M = 0.03
 """An object smaller than this (largest extent) is loaded with a warning that names the units
 that would make it a hand-sized object: a mesh in cm or inches read as mm is 10-25x too small
@@ -234,11 +239,12 @@ def load_mesh_object(path: str | Path, units: str = "mm", obj_id: int = 1,
         raise ObjectLoadError(
             f"{path} is {extent:.4g} m across with --model-units {units}, outside {lo * 1000:g} mm .. {hi:g} m: "
             f"{fix}; --force accepts it as it is")
-    if extent < SMALL_OBJECT_M:
-        others = _other_units(extent, units, SMALL_OBJECT_M, 1.0)
+    if not SMALL_OBJECT_M <= extent <= LARGE_OBJECT_M:
+        others = _other_units(extent, units, SMALL_OBJECT_M, LARGE_OBJECT_M)
         if others:
-            log.warning("%s is %.3g mm across with --model-units %s, smaller than most objects: if its coordinates "
+            log.warning("%s is %.4g mm across with --model-units %s, %s than most objects: if its coordinates "
                         "are in other units, say so (%s)", path, extent * 1000, units,
+                        "smaller" if extent < SMALL_OBJECT_M else "larger",
                         "; ".join(f"--model-units {u}: {e * 1000:.4g} mm" for u, e in others))
     merged = trimesh.Trimesh(vertices, np.asarray(mesh.faces), process=True)  # vertices merged: true edges
     if not merged.area > 1e-10:

@@ -31,6 +31,7 @@ from trackagent.eval.executors import ExecutorSpec
 from trackagent.eval.jobs import JobsFailed, plan_jobs, run_eval_jobs
 from trackagent.files import write_json, write_text_atomic
 from trackagent.run.registry import STEP_SIZE_TRACKERS
+from trackagent.run.sequence import changed_settings
 from trackagent.score.stats import paired_difference
 from trackagent.track.reinit import parse_reinit_policy
 
@@ -369,8 +370,6 @@ def check_sweep_resume(out_dir: str | Path, cfg: SweepConfig) -> None:
     eval or track run (its ``config.json``) is not a sweep, and a finished sweep
     (``sweep.json``) resumes only with its own settings (the ones that differ are named;
     ``--overwrite`` replaces it)."""
-    from trackagent.run.sequence import changed_settings  # local: the run layer's helper
-
     out = Path(out_dir)
     if (out / "config.json").is_file():
         raise SweepError(f"--resume: {out} holds an eval or track run (its config.json), not a sweep; give the "
