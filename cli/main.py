@@ -579,6 +579,7 @@ def compare(
     summary = compare_runs(run_dirs, names)
     print(table_markdown(summary))
     if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)  # as bench / train-detector do
         write_json(json_out, summary)
         console.print(f"wrote {json_out}")
 

@@ -155,8 +155,10 @@ def node_cmd(
                                                help="Write the node's counts and latencies at exit."),
     viz: bool = typer.Option(False, "--viz", help="Open the Rerun viewer (web viewer when headless)."),
     save: Optional[Path] = typer.Option(None, "--save", metavar="FILE.rrd", help="Write a Rerun recording (.rrd)."),
-    viz_level: str = typer.Option("frame", "--viz-level", metavar="frame|iteration", callback=one_of(("frame", "iteration")),
-                                  help="Viewer detail: per frame, or every alignment iteration too."),
+    viz_level: Optional[str] = typer.Option(None, "--viz-level", metavar="frame|iteration",
+                                            callback=one_of(("frame", "iteration")),
+                                            help="With --viz / --save: per frame (the default), or every alignment "
+                                                 "iteration too."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --save / --summary-out file."),
     threads: int = threads_option(),
 ):
@@ -167,6 +169,9 @@ def node_cmd(
 
     check_trackers([tracker], "--tracker")
     check_checkpoint_taker(tracker, checkpoint)
+    if viz_level is not None and not (viz or save is not None):
+        raise typer.BadParameter("sets the detail of --viz / --save; give one of them", param_hint="--viz-level")
+    viz_level = viz_level or "frame"
     if intrinsics is not None and info_topic:
         raise typer.BadParameter("with --intrinsics the node reads no CameraInfo: give one of --intrinsics / "
                                  "--info-topic", param_hint="--info-topic")

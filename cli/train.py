@@ -16,6 +16,18 @@ _C = TrainConfig()
 """The defaults of every option below (``TrainConfig``; the network: ``TrainConfig.agent``)."""
 
 
+def _finite(flag: str):
+    """An option callback refusing NaN and inf (``min=`` lets inf through)."""
+    import math
+
+    def check(value):
+        if value is not None and not math.isfinite(value):
+            raise typer.BadParameter(f"{value!r}: give a finite number", param_hint=flag)
+        return value
+
+    return check
+
+
 def _opt(path: str, *flags: str, **kwargs):
     return config_option(_C, path, *flags, **kwargs)
 
@@ -220,7 +232,8 @@ def train_detector_cmd(
     tracker: Optional[str] = typer.Option(None, "--tracker", metavar="NAME",
                                           help="Tracker the rollouts are of (recorded in the file; default: from "
                                           "the records' names)."),
-    l2: float = typer.Option(1e-2, "--l2", min=0.0, metavar="W", help="L2 penalty on the standardised weights."),
+    l2: float = typer.Option(1e-2, "--l2", min=0.0, metavar="W", callback=_finite("--l2"),
+                             help="L2 penalty on the standardised weights."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --detector-out file."),
 ):
     """Fit a loss detector (what --reinit learned reads) on labelled rollouts: the records of

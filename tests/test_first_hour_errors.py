@@ -593,3 +593,65 @@ def test_a_detector_of_another_tracker_is_warned(box_sources, tmp_path):
     res = invoke("track", *_source_args(root, root / "folder"), "--reinit", "learned", "--detector", det,
                  "--out", tmp_path / "r")
     assert "fitted on gn rollouts" in " ".join(res.output.split()), res.output
+
+
+# The fifth newcomer trial of 2026-12-24 (issue 33, 99 inputs: 92 clean, 5 silent, 2 misleading).
+
+@pytest.mark.parametrize("args, needles", [
+    (["train-detector", ".", "--l2", "inf"], ["--l2", "finite"]),
+    (["node", "--model", "m.ply", "--viz-level", "iteration"], ["--viz-level", "--viz / --save"]),
+])
+def test_inputs_of_the_fifth_trial_are_usage_errors(args, needles, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    clean(invoke(*args), 2, *needles)
+
+
+def test_an_intrinsics_file_whose_k_and_fx_disagree_is_refused(tmp_path):
+    from trackagent.data.sources import SourceError
+    from trackagent.data.sources.intrinsics import read_intrinsics
+
+    f = tmp_path / "k.json"
+    K = [[500.0, 0, 80], [0, 500.0, 60], [0, 0, 1]]
+    f.write_text(json.dumps({"K": K, "fx": 500.0, "fy": 500.0, "cx": 80, "cy": 60}))
+    assert read_intrinsics(f)[0, 0] == 500.0  # the same camera twice: taken
+    f.write_text(json.dumps({"K": K, "fx": 266.7, "fy": 266.9, "cx": 77.9, "cy": 60}))
+    with pytest.raises(SourceError, match="K and fx, fy, cx, cy give different intrinsics"):
+        read_intrinsics(f)
+
+
+def test_a_detector_with_non_finite_numbers_is_refused(tmp_path):
+    from trackagent.errors import EvalError
+    from trackagent.track.detector import LossDetector, load_detector
+
+    bad = tmp_path / "nan.json"
+    bad.write_text(json.dumps({"kind": "trackagent-loss-detector", "signals": ["visibility"], "mean": [0.5],
+                               "scale": [0.1], "weights": [float("nan")], "bias": 0.0, "lost_mm": 30.0}))
+    with pytest.raises(EvalError, match="non-finite numbers"):
+        load_detector(bad, "icp")
+    with pytest.raises(ValueError, match="non-finite"):
+        LossDetector(("visibility",), (0.5,), (0.1,), (1.0,), float("inf"), 30.0)
+
+
+def test_the_api_refuses_another_camera_mid_stream_and_a_refused_first_frame_sets_nothing(box_sources):
+    import trackagent
+    from trackagent.data.sources import make_frame
+    from conftest import K
+
+    root, _, poses, depths = box_sources
+    trk = trackagent.Tracker.from_checkpoint([root / "box.ply"], tracker="icp", init_pose=poses[0])
+    with pytest.raises(trackagent.sources.SourceError):
+        trk.step(make_frame(0, depths[0][:10, :10], K))  # refused at its first-frame checks
+    trk.step(make_frame(0, depths[0], K))  # a right frame after it is not "after 10x10 ones"
+    other = K.copy()
+    other[0, 0] *= 1.1
+    with pytest.raises(trackagent.sources.SourceError, match="intrinsics K differ from the first frame's"):
+        trk.step(make_frame(1, depths[1], other))
+
+
+def test_eval_resume_into_a_track_run_says_what_the_folder_holds(box_sources, tiny, tmp_path):
+    root = box_sources[0]
+    run = tmp_path / "run"
+    assert invoke("track", *_source_args(root, root / "folder"), "--max-frames", "2", "--out", run).exit_code == 0
+    res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp", "--frames", "all", "--max-frames", "2",
+                 "--out", run, "--resume")
+    clean(res, 1, "holds a track run, not an eval", "--overwrite would delete it")

@@ -209,7 +209,8 @@ class Tracker:
         self.keep_records = keep_records
         self._checked = False
         self._closed = False
-        self._size: tuple[int, int] | None = None
+        self._camera: tuple[tuple[int, int], np.ndarray] | None = None
+        """The first tracked frame's (height, width) and K: every later frame must have both."""
         self.force = force
         """Skip the plausibility checks of the first frame's depth against the initial poses and
         of each frame's depth units (``trackagent.track.plausibility``)."""
@@ -260,11 +261,15 @@ class Tracker:
         if problem:
             raise SourceError(f"frame {frame.im_id}: {problem}")
         size = frame.depth.shape[:2]
-        if self._size is not None and size != self._size:
-            raise SourceError(f"frame {frame.im_id}: a {size[1]}x{size[0]} depth image after {self._size[1]}x"
-                              f"{self._size[0]} ones; one stream keeps one image size and camera (make a new Tracker "
-                              "for another camera)")
-        self._size = size
+        if self._camera is not None:
+            first_size, first_K = self._camera
+            if size != first_size:
+                raise SourceError(f"frame {frame.im_id}: a {size[1]}x{size[0]} depth image after {first_size[1]}x"
+                                  f"{first_size[0]} ones; one stream keeps one image size and camera (make a new "
+                                  "Tracker for another camera)")
+            if not np.allclose(frame.K, first_K, rtol=1e-6, atol=1e-9):
+                raise SourceError(f"frame {frame.im_id}: its intrinsics K differ from the first frame's; one stream "
+                                  "keeps one camera (make a new Tracker for another camera)")
         if not self._checked:
             check_setup(frame, self.source.poses if isinstance(self.source, InitPoseSource) else None)
             if isinstance(self.source, ResultsSource):
@@ -275,6 +280,7 @@ class Tracker:
             if not self.force:
                 self._check_initial(frame)
             self._checked = True
+            self._camera = (size, np.array(frame.K, dtype=np.float64))  # set once the first frame passed its checks
         elif not self.force:
             problem = check_frame_depth(frame.depth, frame.im_id)
             if problem:

@@ -85,6 +85,9 @@ def eval_config_from_dict(d: dict) -> EvalConfig:
 
 
 def _check_resumable(prev: dict, conf: dict, out: Path) -> None:
+    if prev.get("kind", "eval") != "eval":
+        raise EvalError(f"--resume: {out} holds a {prev.get('kind')} run, not an eval (--overwrite would delete it): "
+                        "give the eval's own --out, or another one")
     keys = changed_settings(prev, conf, ("eval", "resolved"))
     if keys:
         raise EvalError(f"--resume: the run in {out} was made with other settings ({'; '.join(keys[:4])}"

@@ -55,6 +55,10 @@ class LossDetector:
         if unknown or not (len(self.mean) == len(self.scale) == len(self.weights) == n):
             raise ValueError(f"malformed loss detector (signals {list(self.signals)}, unknown {unknown}, "
                              f"{len(self.mean)}/{len(self.scale)}/{len(self.weights)} values for {n} signals)")
+        values = [*self.mean, *self.scale, *self.weights, self.bias, self.lost_mm]
+        if not all(math.isfinite(float(v)) for v in values):
+            raise ValueError("a loss detector with non-finite numbers (NaN or inf: a fit that diverged) would give "
+                             "P(lost) NaN and never fire")
 
     def probabilities(self, rows: np.ndarray) -> np.ndarray:
         """P(lost) of (N, len(signals)) signal rows (NaN imputed with the training mean)."""

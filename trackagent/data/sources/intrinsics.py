@@ -54,7 +54,15 @@ def _k_of(entry: object, where: str) -> np.ndarray | None:
         return None
     for key in ("K", "cam_K"):
         if key in entry:
-            return _matrix(entry[key], key, where)
+            K = _matrix(entry[key], key, where)
+            given = [k for k in _KEYS if k in entry]
+            if given:  # two statements of one camera: they must agree, or neither is trusted
+                listed = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+                values = np.array([_number(entry[k], k, where) for k in _KEYS if k in entry])
+                if not np.allclose(listed[[_KEYS.index(k) for k in given]], values, rtol=1e-6, atol=1e-9):
+                    raise SourceError(f"{where}: {key} and {', '.join(given)} give different intrinsics; keep one "
+                                      "of them")
+            return K
     missing = [k for k in _KEYS if k not in entry]
     if len(missing) == len(_KEYS):
         return None
