@@ -341,6 +341,13 @@ def make_viz_tracer(viz: bool, save: Optional[Path], name: str, level: str = "fr
     return tracer
 
 
+def check_detector_use(detector, policy) -> None:
+    """``--detector`` with a reinit policy that reads no loss detector is a usage error, not ignored."""
+    if detector is not None and not policy.uses_detector:
+        raise typer.BadParameter(f"is read by --reinit learned[...]; --reinit {policy} reads no loss detector",
+                                 param_hint="--detector")
+
+
 def check_checkpoint_taker(tracker: str, checkpoint) -> None:
     """``--checkpoint`` with a tracker that reads none (ICP) is a usage error, not ignored."""
     from trackagent.run.config import AGENT_TRACKERS, GN_TRACKERS

@@ -20,6 +20,7 @@ from trackagent.cli.node import node_cmd, play_cmd
 from trackagent.cli.common import (
     bind_option,
     check_checkpoint_taker,
+    check_detector_use,
     check_trackers,
     console,
     exit_if_nothing_tracked,
@@ -130,6 +131,7 @@ def _run_config(tracker, reinit, init, frames, max_frames, objects, keyframes, i
         policy = parse_reinit_policy(reinit)  # parsed once, here at the edge; RunConfig keeps the object
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
+    check_detector_use(detector, policy)
     tc = TrackerConfig(points_per_segment=points, init_noise_deg=deg, init_noise_mm=mm, mask_scale=mask_scale,
                        seed=seed)
     return RunConfig(tracker=tracker, checkpoint=str(checkpoint) if checkpoint else None,
@@ -284,6 +286,10 @@ def track(
     check_trackers([tracker], "--tracker")
     check_checkpoint_taker(tracker, checkpoint)
     _warn_detector_tracker(detector, [tracker])
+    if poses_out is not None and init and init.startswith("results:") and \
+            Path(init[len("results:"):]).resolve() == poses_out.resolve():
+        raise typer.BadParameter("is the --init results file this run reads its poses from: give another file",
+                                 param_hint="--poses-out")
     if source is not None:
         if not source.strip():
             raise typer.BadParameter("give a depth-image folder, a bag / .mcap / .db3 file or realsense", param_hint="--source")
@@ -800,6 +806,7 @@ def run() -> None:
     try:
         app()
     except SystemExit as exc:
+        signals.quiet_teardown()  # the work is done: a signal from here on ends the process, no traceback
         if exc.code in signals.INTERRUPT_CODES:
             import sys
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import signal
 import threading
 
-__all__ = ["install", "exit_code", "INTERRUPT_CODES"]
+__all__ = ["install", "exit_code", "INTERRUPT_CODES", "quiet_teardown"]
 
 INTERRUPT_CODES = (128 + signal.SIGINT, 128 + signal.SIGTERM, 128 + signal.SIGHUP, 128 + signal.SIGPIPE)
 """The exit codes of an interrupted command (130, 143, 129; 141 when its stdout was closed)."""
@@ -43,3 +43,28 @@ def exit_code() -> int:
     """The exit code for an interrupted command: 143 once SIGTERM arrived, 129 once SIGHUP did,
     else 130 (Ctrl-C)."""
     return 128 + int(_received)
+
+
+def _leave(signum, frame):
+    import os
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(128 + int(signum))
+
+
+def quiet_teardown() -> None:
+    """After a command's work (its outputs written and closed): a signal during the
+    interpreter's teardown (atexit callbacks of torch, open3d, ...) ends the process at once with
+    128 + its number, instead of a ``KeyboardInterrupt`` traceback from inside a callback.
+    Only from the main thread; an ignored SIGHUP stays ignored."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    signal.signal(signal.SIGINT, _leave)
+    signal.signal(signal.SIGTERM, _leave)
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, _leave)

@@ -13,6 +13,7 @@ from typing import List, Optional
 import typer
 from trackagent.cli.common import (
     EXIT_STDOUT_CLOSED,
+    check_detector_use,
     console,
     exit_if_nothing_tracked,
     interrupt_hook,
@@ -67,9 +68,11 @@ def track_source(source: str, *, models: List[str], model_units: str, force: boo
     from trackagent.track.policies import live_reinit_problem, parse_reinit_policy
 
     try:
-        problem = live_reinit_problem(parse_reinit_policy(reinit), on_lost, has_results=init is not None)
+        policy = parse_reinit_policy(reinit)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--reinit")
+    check_detector_use(detector, policy)
+    problem = live_reinit_problem(policy, on_lost, has_results=init is not None)
     if problem:
         raise typer.BadParameter(f"{problem} (or --on-lost init-pose, --init results:FILE)", param_hint="--reinit")
     paths = parse_models(models)

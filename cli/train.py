@@ -64,9 +64,10 @@ def train_cmd(
     expert_mix_epochs: int = _opt("expert_mix_epochs", "--expert-mix-epochs", min=0, metavar="N"),
     rollout: str = _opt("rollout", "--rollout", metavar="sample|greedy"),
     ppo: bool = _opt("ppo", "--ppo/--no-ppo"),
-    ppo_clip: float = _opt("ppo_clip", "--ppo-clip", min=0.0, metavar="EPS"),
-    value_coef: float = _opt("value_coef", "--value-coef", min=0.0, metavar="W"),
-    entropy_coef: float = _opt("entropy_coef", "--entropy-coef", min=0.0, metavar="W"),
+    ppo_clip: float = _opt("ppo_clip", "--ppo-clip", min=0.0, metavar="EPS", callback=_finite("--ppo-clip")),
+    value_coef: float = _opt("value_coef", "--value-coef", min=0.0, metavar="W", callback=_finite("--value-coef")),
+    entropy_coef: float = _opt("entropy_coef", "--entropy-coef", min=0.0, metavar="W",
+                               callback=_finite("--entropy-coef")),
     buffer_fraction: float = _opt("buffer_fraction", "--buffer-fraction", min=0.0, max=1.0, metavar="F"),
     cache: Optional[Path] = typer.Option(None, "--cache", metavar="DIR", help="Scene-pool cache (default OUT/cache; shareable)."),
     snapshot_every: int = _opt("snapshot_every", "--snapshot-every", min=0, metavar="N"),
@@ -127,9 +128,12 @@ def train_cmd(
 def _start(cfg: TrainConfig, out: Path, restart: bool, cache: Optional[Path], export: Optional[Path],
            ddp: int, overwrite: bool = False) -> None:
     """Check the outputs, then train here or in ``ddp`` local processes (a test may replace it)."""
-    from trackagent.run.rundir import check_output_dir, check_output_file
+    from trackagent.run.rundir import OutputError, check_output_dir, check_output_file, read_config
 
     check_output_dir(out)
+    kind = (read_config(out) or {}).get("kind") or ("sweep" if (out / "sweep.json").exists() else None)
+    if kind:  # a track / eval / sweep folder: training would replace its config.json
+        raise OutputError(f"--out {out} holds a {kind} run, not a training run: give another --out")
     if export:
         check_output_file(export, "--export", ".pt", overwrite)
     if ddp > 1:

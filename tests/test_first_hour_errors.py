@@ -655,3 +655,80 @@ def test_eval_resume_into_a_track_run_says_what_the_folder_holds(box_sources, ti
     res = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "icp", "--frames", "all", "--max-frames", "2",
                  "--out", run, "--resume")
     clean(res, 1, "holds a track run, not an eval", "--overwrite would delete it")
+
+
+# The sixth newcomer trial of 2026-12-24 (issue 33).
+
+def test_a_signal_during_teardown_after_the_work_ends_quietly():
+    import subprocess
+    import sys
+
+    code = ("import atexit, os, signal, time\n"
+            "from trackagent.cli import signals\n"
+            "signals.install()\n"
+            "signals.quiet_teardown()\n"
+            "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGTERM), time.sleep(2)))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 143 and "Traceback" not in res.stderr, res.stderr  # SIGTERM's code, no traceback
+
+
+def test_a_download_url_that_is_not_a_url_is_one_line(tmp_path):
+    from trackagent.data.datasets import DatasetError, download
+
+    with pytest.raises(DatasetError, match="could not download not a url: unknown url type"):
+        download("not a url", tmp_path / "f.zip")
+    clean(invoke("load", "ycbv", "--url", "not a url", "--out", tmp_path / "y"), 1, "unknown url type")
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["track", "48", "--detector", "d.json"], ["--detector", "reads no loss detector"]),
+    (["eval", "--reinit", "every:30", "--detector", "d.json"], ["--detector", "reads no loss detector"]),
+    (["train", "--value-coef", "inf"], ["--value-coef", "finite"]),
+    (["track", "48", "--init", "results:r.csv", "--poses-out", "r.csv"], ["--poses-out", "reads its poses from"]),
+])
+def test_inputs_of_the_sixth_trial_are_usage_errors(args, needles, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    clean(invoke(*args), 2, *needles)
+
+
+def test_train_refuses_a_track_run_folder(box_sources, tmp_path):
+    root = box_sources[0]
+    run = tmp_path / "run"
+    assert invoke("track", *_source_args(root, root / "folder"), "--max-frames", "2", "--out", run).exit_code == 0
+    before = (run / "config.json").read_text()
+    clean(invoke("train", "--out", run), 1, "holds a track run, not a training run")
+    assert (run / "config.json").read_text() == before
+
+
+def test_api_sources_import_as_a_module_and_an_updater_of_none_is_named():
+    import trackagent
+    from trackagent.sources import make_frame, open as open_source  # noqa: F401
+
+    assert trackagent.sources.make_frame is make_frame
+    with pytest.raises(TypeError, match="the second argument is a pose updater, got None"):
+        trackagent.Tracker(["m.ply"], None)
+
+
+def test_calibrate_says_when_the_window_is_longer_than_the_reinit_interval():
+    from trackagent.eval.calibrate import calibrate_step_max
+
+    rows = _rows(6)
+    rows = [dataclasses_replace(r, step_size=0.01, reinit=r.index % 3 == 0) for r in rows]  # every:3
+    with pytest.raises(ValueError, match="no 5 in a row between two reinits.*every:N with N > 5"):
+        calibrate_step_max(rows, {1: 100.0}, window=5)
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)
+
+
+def test_compare_pairs_an_eval_and_a_track_run_of_the_same_objects(tiny, tmp_path):
+    base = ["--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "2"]
+    assert invoke("track", "48", *base, "--out", tmp_path / "t").exit_code == 0
+    ev = invoke("eval", "--dataset", tiny, "--scenes", "48", "--trackers", "gn", "--frames", "all", "--max-frames", "2",
+                "--out", tmp_path / "e")
+    assert ev.exit_code == 0, ev.output
+    res = invoke("compare", tmp_path / "t", tmp_path / "e")
+    assert res.exit_code == 0 and "gn" in res.output and "icp" in res.output, res.output

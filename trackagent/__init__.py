@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 ``tests/test_startup.py`` (read here, not from ``importlib.metadata``, which costs a scan of
 the installed distributions at every ``trackagent --version``)."""
 
-_LAZY = {"Tracker": ".api", "PoseEstimate": ".api", "sources": ".data.sources"}
+_LAZY = {"Tracker": ".api", "PoseEstimate": ".api", "sources": ".sources"}
 
 
 def __getattr__(name: str):

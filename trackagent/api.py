@@ -192,7 +192,7 @@ class Tracker:
                  init_pose=None, init: str | None = None, reinit: str | None = DEFAULT_REINIT, on_lost: str = "hold",
                  config: TrackerConfig | None = None, tracer: Tracer | None = None, model_units: str = "mm",
                  keep_records: bool = True, detector: str | Path | None = None, force: bool = False):
-        if isinstance(updater, (str, os.PathLike)):
+        if isinstance(updater, (str, os.PathLike)) or not callable(getattr(updater, "update", None)):
             raise TypeError(f"Tracker(models, updater): the second argument is a pose updater, got {updater!r}; "
                             f"for a tracker by name (or a checkpoint file) use Tracker.from_checkpoint(models, "
                             f"checkpoint, tracker=...)")

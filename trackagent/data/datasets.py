@@ -220,7 +220,7 @@ def download(url: str, dest_file: Path, sha256: str | None = None,
     part = dest_file.with_name(dest_file.name + ".part")
     try:
         _fetch(url, part, progress, timeout, chunk_size)
-    except (urllib.error.URLError, http.client.HTTPException, OSError) as exc:
+    except (urllib.error.URLError, http.client.HTTPException, OSError, ValueError) as exc:  # ValueError: not a URL
         reason = _reason(exc)
         kept = f" ({part.stat().st_size} bytes kept in {part}; run again to resume)" if part.is_file() else ""
         raise DatasetError(f"could not download {url}: {reason}; check the URL or use "

@@ -61,10 +61,15 @@ def calibrate_step_max(rows: Iterable[RecordRow], diameters_mm: Mapping[int, flo
     object's diameter) and tracked object-frames; ValueError when the records hold no step sizes
     or no frame of one of the two kinds. Returns ``{"step_max", "window", "youden_j", "tpr",
     "fpr", "frames", "lost_frames", "lost_fraction"}``."""
+    rows = list(rows)
     avgs, adds, ids = window_steps(rows, window)
     if avgs.size == 0:
-        raise ValueError("the records hold no step sizes in full windows: evaluate an agent checkpoint with "
-                         "--reinit every:N (or none)")
+        stepped = [r for r in rows if math.isfinite(r.step_size)]
+        if stepped:  # step sizes there, but no window of them between two reinits
+            raise ValueError(f"the records hold step sizes, but no {window} in a row between two reinits: a --window "
+                             f"{window} needs a longer reinit interval (every:N with N > {window}) or a smaller --window")
+        raise ValueError("the records hold no step sizes: evaluate an agent checkpoint with --reinit every:N "
+                         "(or none)")
     missing = sorted({int(o) for o in ids} - set(diameters_mm))
     if missing:
         raise ValueError(f"no diameter for objects {missing}")

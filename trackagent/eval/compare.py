@@ -64,7 +64,7 @@ def _entries_of(run_dir: Path) -> list[RunEntry]:
         rows = read_records(files[t])
         protocol = {"dataset": str(conf.get("dataset")), "scenes": sorted(scenes), "frames": run.get("frames"),
                     "max_frames": run.get("max_frames"),
-                    "objects": sorted({r.obj_id for r in rows}) if conf.get("kind") == "track" else run.get("objects"),
+                    "objects": sorted({r.obj_id for r in rows}),  # what was tracked (None in a config: all of them)
                     "keyframes_file": run.get("keyframes_file"), "init": run.get("init"),
                     "init_noise_deg": tc.get("init_noise_deg"), "init_noise_mm": tc.get("init_noise_mm"),
                     "seeds": sorted({r.seed for r in rows})}
