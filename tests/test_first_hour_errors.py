@@ -732,3 +732,31 @@ def test_compare_pairs_an_eval_and_a_track_run_of_the_same_objects(tiny, tmp_pat
     assert ev.exit_code == 0, ev.output
     res = invoke("compare", tmp_path / "t", tmp_path / "e")
     assert res.exit_code == 0 and "gn" in res.output and "icp" in res.output, res.output
+
+
+# The seventh newcomer trial of 2026-12-24 (issue 33, 68 inputs: 66 clean, 2 silent).
+
+def test_a_folder_with_depth_images_at_the_top_and_in_depth_is_refused(box_sources, tmp_path):
+    from trackagent.data.sources import SourceError
+    from trackagent.data.sources.folder import DepthFolder
+
+    root = box_sources[0]
+    folder = tmp_path / "both"
+    shutil.copytree(root / "folder", folder)
+    if not (folder / "depth").is_dir():
+        (folder / "depth").mkdir()
+        for p in folder.glob("*.png"):
+            shutil.copy(p, folder / "depth" / p.name)
+    else:
+        for p in list((folder / "depth").glob("*.png"))[:2]:
+            shutil.copy(p, folder / f"top_{p.name}")
+    with pytest.raises(SourceError, match="depth images both in it"):
+        DepthFolder(folder)
+
+
+def test_compare_refuses_runs_of_one_object_id_with_different_meshes(box_sources, tiny, tmp_path):
+    base = ["48", "--dataset", tiny, "--tracker", "icp", "--frames", "all", "--max-frames", "2", "--objects", "1"]
+    assert invoke("track", *base, "--out", tmp_path / "a").exit_code == 0
+    own = invoke("track", *base, "--model", f"1={box_sources[0] / 'box.ply'}", "--out", tmp_path / "b", "--force")
+    assert own.exit_code in (0, 3), own.output
+    clean(invoke("compare", tmp_path / "a", tmp_path / "b"), 1, "not paired samples", "meshes")

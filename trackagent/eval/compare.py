@@ -23,9 +23,10 @@ from trackagent.score.summary import ms_per_frame, summarise
 
 __all__ = ["RunEntry", "read_run_entries", "compare_runs", "PROTOCOL_KEYS"]
 
-PROTOCOL_KEYS = ("dataset", "scenes", "frames", "max_frames", "objects", "keyframes_file", "init",
+PROTOCOL_KEYS = ("dataset", "scenes", "frames", "max_frames", "objects", "meshes", "keyframes_file", "init",
                  "init_noise_deg", "init_noise_mm", "seeds")
-"""What two runs must share to be compared sample for sample."""
+"""What two runs must share to be compared sample for sample (``meshes``: a ``track --model``
+run's own mesh files by object id and their units; None: the YCB-V meshes)."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,7 @@ def _entries_of(run_dir: Path) -> list[RunEntry]:
         protocol = {"dataset": str(conf.get("dataset")), "scenes": sorted(scenes), "frames": run.get("frames"),
                     "max_frames": run.get("max_frames"),
                     "objects": sorted({r.obj_id for r in rows}),  # what was tracked (None in a config: all of them)
+                    "meshes": conf.get("model"),
                     "keyframes_file": run.get("keyframes_file"), "init": run.get("init"),
                     "init_noise_deg": tc.get("init_noise_deg"), "init_noise_mm": tc.get("init_noise_mm"),
                     "seeds": sorted({r.seed for r in rows})}

@@ -32,6 +32,10 @@ def _natural_key(p: Path) -> tuple[list, str]:
 
 
 def _depth_files(root: Path) -> list[Path]:
+    top = [p for p in root.iterdir() if p.suffix.lower() in (".png", ".npy") and p.is_file()] if root.is_dir() else []
+    if top and (root / "depth").is_dir() and any(p.suffix.lower() in (".png", ".npy") for p in (root / "depth").iterdir()):
+        raise SourceError(f"{root}: depth images both in it ({len(top)}) and in {root / 'depth'}: which are the "
+                          "frames? Move one set out, or give the depth/ folder itself as the source")
     for d in (root / "depth", root):
         if d.is_dir():
             found = {ext: [p for p in d.iterdir() if p.suffix.lower() == ext and p.is_file()]
