@@ -146,11 +146,12 @@ def _warn_detector_tracker(detector: Optional[Path], trackers) -> None:
     are left to the run's own check."""
     if detector is None:
         return
-    import json
+    from trackagent.errors import EvalError
+    from trackagent.track.detector import LossDetector
 
     try:
-        fitted = json.loads(Path(detector).read_text()).get("tracker")
-    except (OSError, ValueError, AttributeError):
+        fitted = LossDetector.load(detector).tracker
+    except EvalError:
         return
     other = [t for t in trackers if fitted and t != fitted]
     if other:

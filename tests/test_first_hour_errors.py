@@ -587,8 +587,10 @@ def test_train_detector_counts_a_table_once_and_one_tracker(icp_gn_eval, tmp_pat
 
 
 def test_a_detector_of_another_tracker_is_warned(box_sources, tmp_path):
+    from trackagent.track.detector import LossDetector
+
     det = tmp_path / "det.json"
-    det.write_text(json.dumps({"tracker": "gn"}))
+    LossDetector(("visibility",), (0.5,), (0.1,), (-1.0,), 0.0, 30.0, tracker="gn").save(det)
     root = box_sources[0]
     res = invoke("track", *_source_args(root, root / "folder"), "--reinit", "learned", "--detector", det,
                  "--out", tmp_path / "r")

@@ -257,11 +257,12 @@ class Tracker:
             raise TypeError(f"Tracker.step takes a trackagent Frame, got {type(frame).__name__}: make one with "
                             "trackagent.sources.make_frame(index, depth_m, K) or read a source "
                             "(trackagent.sources.open)")
-        problem = intrinsics_problem(frame.K)  # a Frame checks its K when made; this catches one edited since
-        if problem:
-            raise SourceError(f"frame {frame.im_id}: {problem}")
         size = frame.depth.shape[:2]
-        if self._camera is not None:
+        if self._camera is None:  # a Frame checks its K when made; this catches one edited since
+            problem = intrinsics_problem(frame.K)
+            if problem:
+                raise SourceError(f"frame {frame.im_id}: {problem}")
+        else:  # later frames: the first frame's checked camera, compared (not checked again)
             first_size, first_K = self._camera
             if size != first_size:
                 raise SourceError(f"frame {frame.im_id}: a {size[1]}x{size[0]} depth image after {first_size[1]}x"

@@ -64,8 +64,7 @@ def calibrate_step_max(rows: Iterable[RecordRow], diameters_mm: Mapping[int, flo
     rows = list(rows)
     avgs, adds, ids = window_steps(rows, window)
     if avgs.size == 0:
-        stepped = [r for r in rows if math.isfinite(r.step_size)]
-        if stepped:  # step sizes there, but no window of them between two reinits
+        if any(math.isfinite(r.step_size) for r in rows):  # step sizes, but no full window between two reinits
             raise ValueError(f"the records hold step sizes, but no {window} in a row between two reinits: a --window "
                              f"{window} needs a longer reinit interval (every:N with N > {window}) or a smaller --window")
         raise ValueError("the records hold no step sizes: evaluate an agent checkpoint with --reinit every:N "

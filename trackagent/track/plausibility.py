@@ -13,6 +13,7 @@ return where the object should be: a wrong pose, wrong intrinsics or a transpose
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,8 +106,8 @@ class DepthJumps:
     passes the first frame's check and the range check, but jumps by its factor here."""
 
     def __init__(self, window: int = 9, factor: float = DEPTH_JUMP):
-        self.window, self.factor = window, factor
-        self.recent: list[float] = []
+        self.factor = factor
+        self.recent: collections.deque[float] = collections.deque(maxlen=window)
 
     def check(self, depth: np.ndarray, where: str) -> str | None:
         """A message when the frame at ``where`` (e.g. "scene 48 image 45") jumps; None otherwise."""
@@ -120,5 +121,5 @@ class DepthJumps:
                 return (f"{where}: the median depth is {med:.4g} m, {ratio:.3g} x the {ref:.4g} m of the frames before "
                         "it: the depth units changed (its depth_scale in scene_camera.json, or its image written in "
                         "other units)")
-        self.recent = (self.recent + [med])[-self.window:]
+        self.recent.append(med)
         return None

@@ -31,22 +31,24 @@ def _natural_key(p: Path) -> tuple[list, str]:
     return [int(s) if i % 2 else s for i, s in enumerate(parts)], p.name
 
 
+def _images_in(d: Path) -> list[Path]:
+    """The .png / .npy files directly in ``d`` (none when it is not a folder)."""
+    return [p for p in d.iterdir() if p.suffix.lower() in (".png", ".npy") and p.is_file()] if d.is_dir() else []
+
+
 def _depth_files(root: Path) -> list[Path]:
-    top = [p for p in root.iterdir() if p.suffix.lower() in (".png", ".npy") and p.is_file()] if root.is_dir() else []
-    if top and (root / "depth").is_dir() and any(p.suffix.lower() in (".png", ".npy") for p in (root / "depth").iterdir()):
+    inner, top = _images_in(root / "depth"), _images_in(root)
+    if inner and top:
         raise SourceError(f"{root}: depth images both in it ({len(top)}) and in {root / 'depth'}: which are the "
                           "frames? Move one set out, or give the depth/ folder itself as the source")
-    for d in (root / "depth", root):
-        if d.is_dir():
-            found = {ext: [p for p in d.iterdir() if p.suffix.lower() == ext and p.is_file()]
-                     for ext in (".png", ".npy")}
-            if found[".png"] and found[".npy"]:
-                raise SourceError(f"{d}: both {len(found['.png'])} .png and {len(found['.npy'])} .npy depth images; "
-                                  "one folder must hold one kind: move the other kind out of it")
-            files = found[".png"] or found[".npy"]
-            if files:
-                return sorted(files, key=_natural_key)
-    raise SourceError(f"{root}: no depth images (*.png or *.npy) in it or in {root / 'depth'}")
+    files, d = (inner, root / "depth") if inner else (top, root)
+    if not files:
+        raise SourceError(f"{root}: no depth images (*.png or *.npy) in it or in {root / 'depth'}")
+    kinds = {ext: [p for p in files if p.suffix.lower() == ext] for ext in (".png", ".npy")}
+    if kinds[".png"] and kinds[".npy"]:
+        raise SourceError(f"{d}: both {len(kinds['.png'])} .png and {len(kinds['.npy'])} .npy depth images; "
+                          "one folder must hold one kind: move the other kind out of it")
+    return sorted(files, key=_natural_key)
 
 
 def _own_cameras(root: Path, names=_CAMERA_FILES) -> list[tuple[np.ndarray, float | None, Path]]:
