@@ -77,6 +77,29 @@ def test_visibility_trigger_reinits_when_occluded(moving_box):
     assert not recs[4].objects[0].reinit
 
 
+def test_a_pose_in_front_of_the_surface_is_visible_and_proj_front_flags_it(moving_box):
+    """The documented limit of the visibility trigger (usage.md, ``--reinit``): a pose 15 cm nearer
+    the camera than the box renders in front of the observed surface, so it scores as visible
+    and ``visibility`` does not fire; the ``proj_front`` signal (the health line's "judged
+    lost") is the one that sees it."""
+    model, poses, depths = moving_box
+    near = [T.copy() for T in poses[:4]]
+    for T in near:
+        T[2, 3] -= 0.15
+
+    class Hold(PoseUpdater):
+        name = "hold"
+
+        def update(self, requests):
+            return [UpdateResult(r.cam_from_model) for r in requests]
+
+    tr = TrackingLoop({1: model}, Hold(), parse_reinit_policy("visibility:10,0.5"))
+    recs = tr.track(frames_of(near, depths[:4]), [1])  # "GT" (the init) is the near pose
+    assert all(r.objects[0].visibility > 0.95 for r in recs)
+    assert [r.objects[0].reinit_reason for r in recs] == ["init", "", "", ""]
+    assert all(r.objects[0].signals["proj_front"] > 0.9 for r in recs[1:])
+
+
 def test_budget_defers_triggers(moving_box):
     """A trigger that fires on every frame (no pixel lies within 0.001 mm of the depth) reinits on every
     frame without a budget, and with ``+budget:4`` once per 4 tracked frames: frames 4 and 8 of
