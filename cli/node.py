@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import List, Optional
 
@@ -40,14 +39,16 @@ def ros_topic(optional: bool = False):
 
 
 def _check_start_stamp(value):
-    """``--start-stamp``: finite, within what a ROS header holds (int32 seconds, not wrapped)."""
+    """``--start-stamp``: finite, within what a ROS header holds (``stamp_parts``' check: int32
+    seconds, not wrapped)."""
     if value is None:
         return value
-    from trackagent.data.sources.ros_messages import MAX_STAMP_S
+    from trackagent.data.sources.ros_messages import stamp_parts
 
-    if not (math.isfinite(value) and 0 <= value <= MAX_STAMP_S):
-        raise typer.BadParameter(f"{value!r}: a ROS stamp is 0 .. {MAX_STAMP_S} s (int32 seconds; e.g. "
-                                 "--start-stamp 1700000000)")
+    try:
+        stamp_parts(value)
+    except ValueError as exc:
+        raise typer.BadParameter(f"{exc}; e.g. --start-stamp 1700000000") from None
     return value
 
 

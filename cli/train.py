@@ -243,10 +243,8 @@ def train_detector_cmd(
     """Fit a loss detector (what --reinit learned reads) on labelled rollouts: the records of
     track / eval runs on scenes with ground truth. Prints its held-out precision / recall."""
     from trackagent.run.rundir import check_output_file
-    from trackagent.score.records import find_records
+    from trackagent.score.records import find_records, tracker_of
     from trackagent.train.detector import train_detector
-
-    from trackagent.score.records import tracker_of
 
     check_output_file(out, "--detector-out", ".json", overwrite)
     paths = [find_records(p, tracker) if p.is_dir() else p for p in records]

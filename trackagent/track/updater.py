@@ -67,6 +67,12 @@ class PoseUpdater(Protocol):
     auto_step_max: float | None = None
     """The updater's own step threshold for plain ``auto`` (a calibrated checkpoint's); None: the
     policy's ``step_max``."""
+    reports_step_size: bool = True
+    """Whether its results carry ``UpdateResult.step_size``; False (ICP): the loop resolves an
+    ``auto`` policy to its visibility part, the only part that can fire."""
+    dense_prev_points: int = 0
+    """Points of the previous frame's dense cloud with normals the updater takes
+    (``UpdateRequest.prev_dense``); 0: none are computed."""
 
     def update(self, requests: Sequence[UpdateRequest]) -> list[UpdateResult]:
         """One result per request, in order."""
